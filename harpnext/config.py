@@ -1,0 +1,85 @@
+"""Presets: every number that differs between the nuScenes and SemanticKITTI networks.
+
+A preset is a plain frozen dataclass; there is no config indirection.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass(frozen=True)
+class Preset:
+    """One HARP-NeXt configuration (values from the official implementation)."""
+
+    name: str
+    labelset: str
+    num_classes: int
+    height: int                 # range image rows
+    width: int                  # range image columns
+    fov_up_deg: float
+    fov_down_deg: float
+    dw_kernel: int              # depthwise kernel of the Conv-SE-NeXt blocks
+    dw_padding: int             # the official config's "dilation" value, used as padding
+    block_bias: bool            # bias on the depthwise and pointwise convs
+    fusion_align_corners: bool  # bilinear resize in the per-stage multi-scale fusion
+    interp_width: int           # grid width of the range-interpolation augmentation
+    intensity_max: float        # intensity scale the preset is trained on (0..intensity_max)
+    expected_params: int        # trainable parameters of the official network
+    strides: tuple[int, ...] = (1, 2, 2, 2)
+    channels: int = 128
+    encoder_channels: tuple[int, ...] = (64, 128, 256, 256)
+    pixel_channels: int = 16
+    stem_channels: tuple[int, ...] = (64, 128, 128)
+    head_channels: tuple[int, ...] = (128, 256, 128, 64)
+    se_reduction: int = 16
+    bn_eps: float = 1e-3
+    bn_momentum: float = 0.01
+    ignore_index: int = 255
+    extra: dict = field(default_factory=dict, compare=False, hash=False)
+
+    @property
+    def fov_up(self) -> float:
+        """Upward field of view in radians."""
+        return self.fov_up_deg / 180.0 * math.pi
+
+    @property
+    def fov_down(self) -> float:
+        return self.fov_down_deg / 180.0 * math.pi
+
+    @property
+    def fov(self) -> float:
+        """Total vertical field of view in radians."""
+        return abs(self.fov_up) + abs(self.fov_down)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("extra")
+        return d
+
+
+NUSCENES = Preset(
+    name="nuscenes", labelset="nuscenes16", num_classes=16,
+    height=32, width=480, fov_up_deg=10.0, fov_down_deg=-30.0,
+    dw_kernel=3, dw_padding=1, block_bias=False, fusion_align_corners=False,
+    interp_width=1920, intensity_max=255.0, expected_params=5_381_392,
+)
+
+SEMANTICKITTI = Preset(
+    name="semantickitti", labelset="semantickitti19", num_classes=19,
+    height=64, width=512, fov_up_deg=3.0, fov_down_deg=-25.0,
+    dw_kernel=7, dw_padding=3, block_bias=True, fusion_align_corners=True,
+    interp_width=2048, intensity_max=1.0, expected_params=5_404_639,
+)
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (NUSCENES, SEMANTICKITTI)}
+
+
+def get_preset(name: str | Preset) -> Preset:
+    """Look a preset up by name; a Preset passes through."""
+    if isinstance(name, Preset):
+        return name
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise KeyError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}") from None
