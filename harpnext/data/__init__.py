@@ -1,0 +1,10 @@
+"""The dataset on disk: Parquet files of labelled scans (one row group per scan) plus a manifest.
+
+``DatasetWriter`` writes ``root/<split>/<sequence>.parquet`` and ``root/manifest.json``;
+``ScanDataset`` reads scan i of a split without loading the others.
+"""
+from .layout import MANIFEST_NAME
+from .reader import ScanDataset, read_manifest
+from .writer import DatasetWriter, SequenceWriter
+
+__all__ = ["DatasetWriter", "SequenceWriter", "ScanDataset", "read_manifest", "MANIFEST_NAME"]

@@ -1,0 +1,176 @@
+"""Random access to the scans of one split of a dataset written by ``DatasetWriter``.
+
+The index (which file and row group holds scan i) comes from the manifest and the Parquet footers;
+no point data is read until a scan is asked for, and then only that scan's row group. Parquet files
+are opened lazily and per process, so the dataset pickles into ``torch.utils.data.DataLoader``
+workers, each of which opens its own handles.
+"""
+from __future__ import annotations
+
+import json
+import os
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ..errors import InputError
+from ..labelsets import LabelSet, get_labelset
+from .layout import MANIFEST_NAME
+
+POINT_COLUMNS = ("x", "y", "z", "intensity")
+_LIST_COLUMNS = ("x", "y", "z", "intensity", "ring", "time", "label", "score")
+_MAX_OPEN_FILES = 32
+
+
+def read_manifest(root: Path | str) -> dict[str, Any]:
+    """The manifest of a dataset folder; ``InputError`` if it is absent or unreadable."""
+    path = Path(root) / MANIFEST_NAME
+    if not path.is_file():
+        raise InputError(f"{root}: no {MANIFEST_NAME}; not a harpnext dataset (or DatasetWriter.finish was not run)")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable manifest ({exc})") from None
+    if not isinstance(manifest, dict) or "splits" not in manifest or "labelset" not in manifest:
+        raise InputError(f"{path}: not a harpnext dataset manifest")
+    return manifest
+
+
+def _flat(column: pa.ChunkedArray) -> np.ndarray | None:
+    """Values of a one-row list column as numpy, or None where the list is null."""
+    arr = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    if arr.null_count:
+        return None
+    return arr.flatten().to_numpy(zero_copy_only=False)
+
+
+class ScanDataset:
+    """Scans of ``split`` under ``root``. ``ds[i] -> (points (N,4) float32, labels (N,) uint8)``.
+
+    Unlabelled scans (e.g. SemanticKITTI test) give labels filled with 255 (ignore).
+    """
+
+    def __init__(self, root: Path | str, split: str = "train"):
+        self.root = Path(root)
+        self.split = split
+        self.manifest = read_manifest(self.root)
+        splits = self.manifest["splits"]
+        if split not in splits:
+            known = ", ".join(sorted(splits)) or "none"
+            raise InputError(f"{self.root}: no split {split!r} (splits: {known})")
+        try:
+            self.labelset: LabelSet = get_labelset(self.manifest["labelset"])
+        except KeyError as exc:
+            raise InputError(str(exc.args[0])) from None
+        self.files: list[str] = [entry["path"] for entry in splits[split]["files"]]
+        counts = [self._row_groups(p) for p in self.files]
+        self._offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int64)
+        self._handles: OrderedDict[int, pq.ParquetFile] = OrderedDict()
+        self._pid = os.getpid()
+
+    def _row_groups(self, relative: str) -> int:
+        """Row-group count of one file from its footer; each row group must hold exactly one scan."""
+        path = self.root / relative
+        try:
+            meta = pq.read_metadata(path)
+        except (OSError, pa.ArrowException) as exc:
+            raise InputError(f"{path}: cannot read Parquet footer ({exc})") from None
+        for g in range(meta.num_row_groups):
+            if meta.row_group(g).num_rows != 1:
+                raise InputError(f"{path}: row group {g} holds {meta.row_group(g).num_rows} rows, expected 1 scan")
+        return meta.num_row_groups
+
+    # -- pickling: drop open handles; each process (DataLoader worker) opens its own
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_handles"] = OrderedDict()
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._pid = os.getpid()
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    def _locate(self, index: int) -> tuple[int, int]:
+        n = len(self)
+        i = int(index)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"scan index {index} out of range for split {self.split!r} of {n} scans")
+        f = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        return f, i - int(self._offsets[f])
+
+    def locate(self, index: int) -> tuple[str, int]:
+        """(file relative to root, row group) holding scan ``index``."""
+        f, group = self._locate(index)
+        return self.files[f], group
+
+    def _file(self, f: int) -> pq.ParquetFile:
+        if self._pid != os.getpid():  # forked worker: never share the parent's file handles
+            self._handles = OrderedDict()
+            self._pid = os.getpid()
+        handle = self._handles.get(f)
+        if handle is None:
+            path = self.root / self.files[f]
+            try:
+                handle = pq.ParquetFile(path)
+            except (OSError, pa.ArrowException) as exc:
+                raise InputError(f"{path}: cannot open ({exc})") from None
+            self._handles[f] = handle
+            while len(self._handles) > _MAX_OPEN_FILES:
+                _, old = self._handles.popitem(last=False)
+                old.close()
+        else:
+            self._handles.move_to_end(f)
+        return handle
+
+    def _read(self, index: int, columns: list[str] | None) -> pa.Table:
+        f, group = self._locate(index)
+        try:
+            return self._file(f).read_row_group(group, columns=columns)
+        except (OSError, pa.ArrowException) as exc:
+            raise InputError(f"{self.root / self.files[f]}: cannot read scan {group} ({exc})") from None
+
+    def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        table = self._read(index, [*POINT_COLUMNS, "label"])
+        cols = [_flat(table.column(c)) for c in POINT_COLUMNS]
+        points = np.empty((cols[0].shape[0], 4), dtype=np.float32)
+        for k, col in enumerate(cols):
+            points[:, k] = col
+        labels = _flat(table.column("label"))
+        if labels is None:
+            labels = np.full(points.shape[0], self.labelset.ignore_index, dtype=np.uint8)
+        return points, labels
+
+    def read_scan(self, index: int) -> dict[str, Any]:
+        """Every column of scan ``index``: scalars as Python values, per-point lists as numpy arrays
+        (None where null), ``pose`` as a (4,4) float64 array or None, plus ``points`` (N,4)."""
+        table = self._read(index, None)
+        out: dict[str, Any] = {}
+        for name in table.column_names:
+            if name in _LIST_COLUMNS:
+                out[name] = _flat(table.column(name))
+            elif name == "pose":
+                value = table.column(name)[0].as_py()
+                out[name] = None if value is None else np.asarray(value, dtype=np.float64).reshape(4, 4)
+            else:
+                out[name] = table.column(name)[0].as_py()
+        out["points"] = np.stack([out[c] for c in POINT_COLUMNS], axis=1).astype(np.float32, copy=False)
+        return out
+
+    def close(self) -> None:
+        """Close the open file handles (they reopen on the next read)."""
+        for handle in self._handles.values():
+            handle.close()
+        self._handles.clear()
+
+    def __repr__(self) -> str:
+        return (f"ScanDataset({str(self.root)!r}, split={self.split!r}: {len(self)} scans in "
+                f"{len(self.files)} files, labelset={self.labelset.name})")

@@ -1,0 +1,39 @@
+"""Features encoder: per-point MLP on (x, y, z, i, d, xyz - pixel mean), per-pixel max, compression."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .layers import LinearBNReLU, bn1d
+from .mapping import points_to_pixels
+from .preprocess import PointBatch
+
+
+class FeaturesEncoder(nn.Module):
+    """Embeds points (Eq. 8) and pixels (Eq. 9).
+
+    Returns the four point-feature tensors (64, 128, 256, 256 channels; the head reuses the first
+    three) and a (B, 16, H, W) pixel map, zero at empty pixels.
+    """
+
+    def __init__(self, in_channels: int = 8, channels: tuple[int, ...] = (64, 128, 256, 256),
+                 pixel_channels: int = 16):
+        super().__init__()
+        self.prenorm = bn1d(in_channels)
+        widths = (in_channels, *channels[:-1])
+        self.mlp = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.out = nn.Linear(channels[-2], channels[-1], bias=True)
+        self.compress = nn.Linear(channels[-1], pixel_channels, bias=True)
+
+    def forward(self, batch: PointBatch) -> tuple[list[torch.Tensor], torch.Tensor]:
+        x = self.prenorm(batch.features)
+        point_feats = []
+        for layer in self.mlp:
+            x = layer(x)
+            point_feats.append(x)
+        x = self.out(x)
+        point_feats.append(x)
+        pixels = points_to_pixels(x, batch.pixel, batch.batch_size, batch.height, batch.width)
+        occupied = (batch.pixel_count > 0).view(batch.batch_size, 1, batch.height, batch.width)
+        pixels = torch.relu(self.compress(pixels.permute(0, 2, 3, 1))).permute(0, 3, 1, 2)
+        return point_feats, pixels * occupied.to(pixels.dtype)

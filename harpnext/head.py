@@ -1,0 +1,40 @@
+"""Fusion head (per-point classifier) and the auxiliary range-image heads."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .layers import LinearBNReLU
+from .mapping import pixels_to_points
+
+
+class FusionHead(nn.Module):
+    """Gathers the fused pixel map at each point and refines it with residuals from point features.
+
+    Residuals after each layer, in order: the backbone's fused point features, then the encoder's
+    256-, 128- and 64-channel outputs.
+    """
+
+    def __init__(self, in_channels: int, channels: tuple[int, ...], num_classes: int):
+        super().__init__()
+        widths = (in_channels, *channels)
+        self.mlps = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.classifier = nn.Linear(channels[-1], num_classes)
+
+    def forward(self, fused_pixels: torch.Tensor, pixel: torch.Tensor, residuals: list[torch.Tensor]
+                ) -> torch.Tensor:
+        x = pixels_to_points(fused_pixels, pixel)
+        for layer, residual in zip(self.mlps, residuals):
+            x = layer(x) + residual
+        return self.classifier(x)
+
+
+class AuxiliaryHeads(nn.Module):
+    """1x1 conv classifiers on the fused map and on stages 2, 3 and 4 (full resolution)."""
+
+    def __init__(self, channels: int, num_classes: int, count: int = 4):
+        super().__init__()
+        self.heads = nn.ModuleList(nn.Conv2d(channels, num_classes, 1) for _ in range(count))
+
+    def forward(self, maps: list[torch.Tensor]) -> list[torch.Tensor]:
+        return [head(m) for head, m in zip(self.heads, maps)]
