@@ -1,0 +1,197 @@
+"""Timing of pre-processing and inference in the paper's Table I form, with honest speed figures.
+
+Besides milliseconds (which are noise on a shared machine), it measures the machine's fp32 matrix
+product rate in the same run and reports the network's achieved rate (2 x MACs / inference time)
+as a fraction of it, and the ratio of the classical CPU pre-processing to ours.
+"""
+from __future__ import annotations
+
+import contextlib
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from .classical import classical_preprocess
+from .config import Preset, get_preset
+from .model import HARPNeXt, count_parameters
+from .preprocess import preprocess
+from .scangen import generate_scan
+from .segmenter import PRECISIONS, resolve_device
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    arr = np.asarray(values, dtype=np.float64)
+    return {"median": round(float(np.median(arr)), 3), "p90": round(float(np.percentile(arr, 90)), 3)}
+
+
+def _rss_kb(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    return 0
+
+
+def _reset_peak_rss() -> bool:
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def matmul_gflops(device: torch.device, n: int = 2048, repeat: int = 5) -> float:
+    """The device's fp32 matrix-product rate in GFLOP/s (median of ``repeat`` products)."""
+    a = torch.randn(n, n, device=device)
+    b = torch.randn(n, n, device=device)
+    a @ b
+    _sync(device)
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        a @ b
+        _sync(device)
+        times.append(time.perf_counter() - t0)
+    return 2 * n ** 3 / float(np.median(times)) / 1e9
+
+
+def count_macs(model: HARPNeXt, points: torch.Tensor, preset: Preset) -> int:
+    """Multiply-accumulates of one inference forward pass, counted by torch's FLOP counter."""
+    batch = preprocess(points, [points.shape[0]], preset)
+    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+        model(batch, with_aux=False)
+    return int(counter.get_total_flops() // 2)
+
+
+def load_scans(path: str | Path, preset: Preset) -> list[np.ndarray]:
+    """Scans from a file: .bin (4 or 5 float32 per point), .npy (N, >=4) or .npz with ``points``."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        return [np.load(path)["points"][:, :4].astype(np.float32)]
+    if path.suffix == ".npy":
+        return [np.load(path)[:, :4].astype(np.float32)]
+    raw = np.fromfile(path, dtype=np.float32)
+    width = 5 if preset.name == "nuscenes" and raw.size % 5 == 0 else 4
+    return [raw.reshape(-1, width)[:, :4].copy()]
+
+
+def _time_ours(model, scans, preset, device, precision, warmup):
+    pre, inf, labels = [], [], []
+    autocast = (contextlib.nullcontext() if precision == "fp32"
+                else torch.autocast(device_type=device.type, dtype=PRECISIONS[precision]))
+    for i, scan in enumerate(scans):
+        _sync(device)
+        t0 = time.perf_counter()
+        points = torch.from_numpy(scan).to(device)
+        batch = preprocess(points, [points.shape[0]], preset)
+        _sync(device)
+        t1 = time.perf_counter()
+        with torch.inference_mode(), autocast:
+            pred = model(batch, with_aux=False)["logits"].argmax(dim=1)
+        _sync(device)
+        t2 = time.perf_counter()
+        if i >= warmup:
+            pre.append((t1 - t0) * 1e3)
+            inf.append((t2 - t1) * 1e3)
+            labels.append(pred.cpu().numpy())
+    return pre, inf, labels
+
+
+def _time_classical(scans, preset, device, warmup):
+    times = []
+    for i, scan in enumerate(scans):
+        _sync(device)
+        t0 = time.perf_counter()
+        inputs = classical_preprocess(scan, preset)
+        moved = [torch.from_numpy(v).to(device) for v in inputs.values()]
+        _sync(device)
+        if i >= warmup:
+            times.append((time.perf_counter() - t0) * 1e3)
+        del moved
+    return times
+
+
+def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", precision: str = "fp32",
+                  num_scans: int = 20, warmup: int = 3, scans: list[np.ndarray] | None = None,
+                  model: HARPNeXt | None = None) -> dict:
+    """Benchmark one preset on one device; returns the figures as a JSON-ready dict."""
+    preset = get_preset(preset)
+    dev = resolve_device(device)
+    model = (model or HARPNeXt(preset)).to(dev).eval()
+    if scans is None:
+        scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
+    sequence = [scans[i % len(scans)] for i in range(warmup + num_scans)]
+    macs = count_macs(model, torch.from_numpy(sequence[0]).to(dev), preset)
+    rate = matmul_gflops(dev)
+
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+        base = torch.cuda.memory_allocated(dev)
+    else:
+        _reset_peak_rss()
+        base = _rss_kb("VmRSS")
+    pre, inf, labels = _time_ours(model, sequence, preset, dev, precision, warmup)
+    if dev.type == "cuda":
+        peak_mb = (torch.cuda.max_memory_allocated(dev) - base) / 2 ** 20
+    else:
+        peak_mb = max(_rss_kb("VmHWM") - base, 0) / 1024
+    classical = _time_classical(sequence, preset, dev, warmup)
+
+    total = [a + b for a, b in zip(pre, inf)]
+    inference = _stats(inf)
+    achieved = 2 * macs / (inference["median"] / 1e3) / 1e9
+    result = {
+        "preset": preset.name,
+        "device": str(dev) if dev.type != "cuda" else torch.cuda.get_device_name(dev),
+        "precision": precision,
+        "threads": torch.get_num_threads(),
+        "scans": num_scans,
+        "points_per_scan": int(np.median([len(s) for s in sequence])),
+        "params": count_parameters(model),
+        "macs": macs,
+        "preprocess_ms": _stats(pre),
+        "inference_ms": inference,
+        "total_ms": _stats(total),
+        "peak_memory_mb": round(peak_mb, 1),
+        "classical_preprocess_ms": _stats(classical),
+        "preprocess_speedup": round(float(np.median(classical) / np.median(pre)), 2),
+        "matmul_gflops": round(rate, 1),
+        "achieved_gflops": round(achieved, 1),
+        "achieved_fraction": round(achieved / rate, 3),
+    }
+    if precision != "fp32":
+        _, inf32, labels32 = _time_ours(model, sequence, preset, dev, "fp32", warmup)
+        agree = np.concatenate([a == b for a, b in zip(labels, labels32)]).mean()
+        result["fp32_inference_ms"] = _stats(inf32)
+        result["speedup_vs_fp32"] = round(float(np.median(inf32) / np.median(inf)), 2)
+        result["label_agreement_vs_fp32"] = round(float(agree), 4)
+    return result
+
+
+def format_table(results: list[dict]) -> str:
+    """Results as a text table in the form of the paper's Table I."""
+    head = ["preset", "device", "prec", "params (M)", "MACs (G)", "pre-proc ms", "inference ms", "total ms",
+            "memory MB", "classical pre ms", "pre speed-up", "matmul GF/s", "achieved", "vs fp32"]
+    rows = []
+    for r in results:
+        ms = lambda k: f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"  # noqa: E731
+        vs = (f"{r['speedup_vs_fp32']:.2f}x, {100 * r['label_agreement_vs_fp32']:.2f}% agree"
+              if "speedup_vs_fp32" in r else "-")
+        rows.append([r["preset"], r["device"], r["precision"], f"{r['params'] / 1e6:.3f}", f"{r['macs'] / 1e9:.1f}",
+                     ms("preprocess_ms"), ms("inference_ms"), ms("total_ms"), f"{r['peak_memory_mb']:.0f}",
+                     ms("classical_preprocess_ms"), f"{r['preprocess_speedup']:.2f}x", f"{r['matmul_gflops']:.0f}",
+                     f"{r['achieved_fraction']:.2f}", vs])
+    widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
+    line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    out = [line(head), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
+    out += [line(row) for row in rows]
+    out.append("times: median / p90 over the timed scans; 'achieved' = 2*MACs/inference time as a fraction of "
+               "the fp32 matmul rate measured in this run")
+    return "\n".join(out)

@@ -1,0 +1,124 @@
+"""Inference API: lists of raw scans in, per-point class ids and scores out.
+
+The whole batch goes to the device once as one concatenated tensor; filtering, projection,
+network and softmax run there; one copy brings labels and scores back.
+"""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from .config import Preset, get_preset
+from .errors import InputError
+from .labelsets import IGNORE_INDEX, get_labelset
+from .model import HARPNeXt
+from .preprocess import preprocess
+from .weights import check_state_fits, file_sha256, load_weights
+
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+@dataclass
+class Prediction:
+    """Per-point result for one scan, in the scan's input order."""
+
+    labels: np.ndarray  # (N,) uint8 class id, 255 for points left out (non-finite, zero depth)
+    scores: np.ndarray  # (N,) float32 softmax score of the chosen class, 0 for points left out
+
+
+def resolve_device(device: str | torch.device = "auto") -> torch.device:
+    """``auto`` picks CUDA when present, else the CPU."""
+    if isinstance(device, torch.device):
+        return device
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError("--device cuda asked for, but no CUDA device is available")
+    return torch.device(device)
+
+
+def _as_points(scan, index: int) -> torch.Tensor:
+    t = torch.as_tensor(scan)
+    if t.ndim != 2 or t.shape[1] < 4:
+        raise InputError(f"scan {index}: expected an (N, 4) array of x, y, z, intensity; got shape {tuple(t.shape)}")
+    return t[:, :4].float()
+
+
+class Segmenter:
+    """HARP-NeXt in eval mode on one device, with a selectable inference precision."""
+
+    def __init__(self, preset: Preset | str = "nuscenes", device: str | torch.device = "auto",
+                 precision: str = "fp32", model: HARPNeXt | None = None, weights_sha256: str | None = None):
+        if precision not in PRECISIONS:
+            raise InputError(f"unknown precision {precision!r}; choose fp32, bf16 or fp16")
+        self.preset = get_preset(preset)
+        self.device = resolve_device(device)
+        self.precision = precision
+        self.model = (model or HARPNeXt(self.preset)).to(self.device).eval()
+        self.weights_sha256 = weights_sha256
+        self.class_names = get_labelset(self.preset.labelset).class_names
+
+    @classmethod
+    def from_weights(cls, path: str | Path, device: str | torch.device = "auto", precision: str = "fp32",
+                     preset: Preset | str | None = None) -> "Segmenter":
+        """Load our safetensors weights file (see ``harpnext.weights``)."""
+        state, meta = load_weights(path, preset)
+        model = HARPNeXt(meta["preset"])
+        check_state_fits(state, model, str(path))
+        model.load_state_dict(state)
+        return cls(meta["preset"], device, precision, model=model, weights_sha256=file_sha256(path))
+
+    def _autocast(self):
+        if self.precision == "fp32":
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=PRECISIONS[self.precision])
+
+    def _forward_valid(self, points: torch.Tensor, sizes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Network on one concatenated batch; returns (logits of valid points, valid mask)."""
+        xyz = points[:, :3]
+        valid = torch.isfinite(xyz).all(dim=1) & (xyz.abs().sum(dim=1) > 0)
+        points = torch.nan_to_num(points, nan=0.0, posinf=0.0, neginf=0.0)
+        scan_of_point = torch.repeat_interleave(torch.arange(sizes.numel(), device=points.device), sizes)
+        valid_sizes = torch.bincount(scan_of_point[valid], minlength=sizes.numel())
+        batch = preprocess(points[valid], valid_sizes, self.preset)
+        if batch.points.shape[0] == 0:
+            return points.new_zeros(0, self.preset.num_classes), valid
+        with self._autocast():
+            logits = self.model(batch, with_aux=False)["logits"]
+        return logits.float(), valid
+
+    @torch.inference_mode()
+    def predict(self, scans: Sequence[np.ndarray | torch.Tensor]) -> list[Prediction]:
+        """Segment a batch of scans; a scan's result does not depend on its batch mates."""
+        if len(scans) == 0:
+            return []
+        tensors = [_as_points(s, i) for i, s in enumerate(scans)]
+        sizes = torch.tensor([t.shape[0] for t in tensors], dtype=torch.long)
+        host = torch.cat(tensors) if len(tensors) > 1 else tensors[0]
+        if self.device.type == "cuda":
+            host = host.pin_memory()
+        points = host.to(self.device, non_blocking=True)
+        logits, valid = self._forward_valid(points, sizes.to(self.device))
+        labels = torch.full((points.shape[0],), IGNORE_INDEX, dtype=torch.uint8, device=self.device)
+        scores = torch.zeros(points.shape[0], dtype=torch.float32, device=self.device)
+        if logits.shape[0]:
+            best, idx = torch.softmax(logits, dim=1).max(dim=1)
+            labels[valid] = idx.to(torch.uint8)
+            scores[valid] = best
+        labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
+        cuts = np.cumsum(sizes.numpy())[:-1]
+        return [Prediction(l, s) for l, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts))]
+
+    @torch.inference_mode()
+    def logits(self, points: np.ndarray | torch.Tensor) -> np.ndarray:
+        """(N, C) float32 logits of one scan in eval mode; rows of points left out are 0."""
+        pts = _as_points(points, 0).to(self.device)
+        logits, valid = self._forward_valid(pts, torch.tensor([pts.shape[0]], device=self.device))
+        out = torch.zeros(pts.shape[0], self.preset.num_classes, dtype=torch.float32, device=self.device)
+        out[valid] = logits
+        return out.cpu().numpy()

@@ -1,0 +1,143 @@
+"""Our weights file: safetensors tensors plus metadata naming the preset, classes and format version.
+
+Loading never unpickles anything. A file of another preset, of other shapes, or not ours at all is
+refused with a message that says what is wrong.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .config import Preset, get_preset
+from .errors import WeightsError
+from .labelsets import get_labelset
+from .version import __version__
+
+FORMAT = "harpnext-weights"
+FORMAT_VERSION = 1
+DEMO_WEIGHTS = Path(__file__).resolve().parent / "weights" / "demo-nuscenes.safetensors"
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex sha256 of a file, read in chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def save_weights(model: nn.Module | dict[str, torch.Tensor], path: str | Path, preset: Preset | str,
+                 extra_metadata: dict[str, str] | None = None, dtype: torch.dtype = torch.float32) -> Path:
+    """Write a state dict (or a model's) as our safetensors file, atomically.
+
+    ``dtype=torch.float16`` halves the file; loading casts back to float32.
+    """
+    from safetensors.torch import save_file
+
+    preset = get_preset(preset)
+    state = model.state_dict() if isinstance(model, nn.Module) else model
+    tensors = {}
+    for key, value in state.items():
+        value = value.detach().cpu()
+        if value.is_floating_point():
+            value = value.to(dtype)
+        tensors[key] = value.contiguous()
+    labelset = get_labelset(preset.labelset)
+    meta = {
+        "format": FORMAT,
+        "format_version": str(FORMAT_VERSION),
+        "preset": preset.name,
+        "preset_config": json.dumps(preset.to_dict(), sort_keys=True),
+        "labelset": labelset.name,
+        "class_names": json.dumps(list(labelset.class_names)),
+        "num_classes": str(preset.num_classes),
+        "harpnext_version": __version__,
+        "dtype": str(dtype).replace("torch.", ""),
+    }
+    meta.update({str(k): str(v) for k, v in (extra_metadata or {}).items()})
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata=meta)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The metadata of a weights file, checked to be ours."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"{path}: no such weights file")
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            meta = dict(fh.metadata() or {})
+    except Exception as exc:
+        hint = " (an official .pth checkpoint? convert it with `harpnext weights import`)" if path.suffix in (".pth", ".pt") else ""
+        raise WeightsError(f"{path}: not a safetensors weights file{hint}: {' '.join(str(exc).split())[:160]}") from None
+    if meta.get("format") != FORMAT:
+        raise WeightsError(f"{path}: a safetensors file, but not harpnext weights (no '{FORMAT}' metadata)")
+    if int(meta.get("format_version", "0")) > FORMAT_VERSION:
+        raise WeightsError(f"{path}: weights format version {meta.get('format_version')} is newer than this "
+                           f"harpnext understands ({FORMAT_VERSION}); upgrade harpnext")
+    if meta.get("preset") not in ("nuscenes", "semantickitti"):
+        raise WeightsError(f"{path}: unknown preset {meta.get('preset')!r} in metadata")
+    return meta
+
+
+def load_weights(path: str | Path, preset: Preset | str | None = None
+                 ) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """Read our weights file -> (float32 state dict, metadata); refuse a preset mismatch."""
+    from safetensors.torch import load_file
+
+    meta = read_metadata(path)
+    if preset is not None and get_preset(preset).name != meta["preset"]:
+        raise WeightsError(f"{path}: weights are for preset '{meta['preset']}', not '{get_preset(preset).name}'")
+    try:
+        state = load_file(str(path), device="cpu")
+    except Exception as exc:
+        raise WeightsError(f"{path}: corrupt weights file: {' '.join(str(exc).split())[:160]}") from None
+    state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
+    return state, meta
+
+
+def check_state_fits(state: dict[str, torch.Tensor], model: nn.Module, source: str = "weights") -> None:
+    """Raise WeightsError naming missing, unexpected and mis-shaped keys."""
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    extra = sorted(set(state) - set(expected))
+    shapes = [f"{k} {tuple(state[k].shape)} != {tuple(v.shape)}" for k, v in expected.items()
+              if k in state and tuple(state[k].shape) != tuple(v.shape)]
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} missing ({', '.join(missing[:4])})")
+    if extra:
+        problems.append(f"{len(extra)} unexpected ({', '.join(extra[:4])})")
+    if shapes:
+        problems.append(f"{len(shapes)} of another shape ({', '.join(shapes[:3])})")
+    if problems:
+        raise WeightsError(f"{source} do not fit the network: " + "; ".join(problems))
+
+
+def load_into(model: nn.Module, path: str | Path) -> dict[str, str]:
+    """Load our weights file into ``model`` (whose preset must match); returns the metadata."""
+    preset = getattr(model, "preset", None)
+    state, meta = load_weights(path, preset)
+    check_state_fits(state, model, str(path))
+    model.load_state_dict(state)
+    return meta

@@ -1,0 +1,102 @@
+"""``harpnext weights import|info``: bring official checkpoints into our format, inspect weights files."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from harpnext.config import PRESETS, get_preset
+from harpnext.errors import InputError, WeightsError
+from harpnext.model import HARPNeXt, count_parameters
+from harpnext.official import convert_official_state, read_official_checkpoint
+from harpnext.weights import file_sha256, load_weights, read_metadata, save_weights
+
+weights_app = typer.Typer(help="Import official checkpoints and inspect weights files.", no_args_is_help=True)
+
+
+def _guess_preset(state: dict) -> str:
+    """The preset whose network has the checkpoint's classifier width and block layout."""
+    classifier = state.get("decode_head.conv_seg.weight")
+    if classifier is None:
+        raise WeightsError("cannot tell the preset (no decode_head.conv_seg.weight); pass --preset")
+    for name, preset in PRESETS.items():
+        if classifier.shape[0] == preset.num_classes:
+            return name
+    raise WeightsError(f"no preset has {classifier.shape[0]} classes; pass --preset")
+
+
+@weights_app.command("import")
+def import_official(
+    checkpoint: Path = typer.Argument(..., help="Official HARP-NeXt training checkpoint (.pth)."),
+    output: Path = typer.Option(..., "-o", "--output", help="Our safetensors weights file to write."),
+    preset: Optional[str] = typer.Option(None, help="nuscenes or semantickitti (default: from the classifier width)."),
+    fp16: bool = typer.Option(False, "--fp16", help="Store tensors as float16 (half the size)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing output file."),
+) -> None:
+    """Convert an official checkpoint (loaded with weights_only=True) into our weights format.
+
+    A `module.` prefix (DataParallel/DDP) is stripped; every key must map onto our network, and the
+    command refuses a checkpoint with missing or left-over keys, naming them.
+    """
+    import torch
+
+    if output.exists() and not overwrite:
+        raise InputError(f"{output} exists; pass --overwrite to replace it")
+    try:
+        read_metadata(checkpoint)
+    except WeightsError:
+        pass
+    else:
+        raise InputError(f"{checkpoint} is already a harpnext weights file; nothing to import")
+    official = read_official_checkpoint(checkpoint)
+    name = get_preset(preset).name if preset else _guess_preset(official)
+    model = HARPNeXt(name)
+    state = convert_official_state(official, model.state_dict())
+    model.load_state_dict(state)
+    save_weights(model, output, name, {"source": f"official checkpoint {checkpoint.name}",
+                                       "source_sha256": file_sha256(checkpoint)},
+                 dtype=torch.float16 if fp16 else torch.float32)
+    typer.echo(f"wrote {output} (preset {name}, {count_parameters(model):,} parameters)")
+
+
+@weights_app.command("info")
+def info(
+    path: Path = typer.Argument(..., help="Our safetensors weights file."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+) -> None:
+    """Print a weights file's preset, classes, format version, size and sha256, after checking it loads."""
+    meta = read_metadata(path)
+    state, _ = load_weights(path)
+    model = HARPNeXt(meta["preset"])
+    from harpnext.weights import check_state_fits
+
+    check_state_fits(state, model, str(path))
+    summary = {
+        "path": str(path),
+        "preset": meta["preset"],
+        "labelset": meta.get("labelset"),
+        "class_names": json.loads(meta.get("class_names", "[]")),
+        "format_version": int(meta["format_version"]),
+        "harpnext_version": meta.get("harpnext_version"),
+        "dtype": meta.get("dtype"),
+        "params": count_parameters(model),
+        "size_bytes": path.stat().st_size,
+        "sha256": file_sha256(path),
+        "metadata": {k: v for k, v in meta.items() if k not in ("class_names", "preset_config")},
+    }
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2))
+        return
+    typer.echo(f"{path}")
+    for key in ("preset", "labelset", "format_version", "harpnext_version", "dtype", "params", "size_bytes", "sha256"):
+        typer.echo(f"  {key:<17} {summary[key]}")
+    typer.echo(f"  {'classes':<17} {', '.join(summary['class_names'])}")
+    for key, value in summary["metadata"].items():
+        if key not in summary and key not in ("format",):
+            typer.echo(f"  {key:<17} {value}")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(weights_app, name="weights")

@@ -1,0 +1,49 @@
+"""The network: parameter counts, output shapes, gradients reaching every parameter."""
+import numpy as np
+import pytest
+import torch
+
+from harpnext import HARPNeXt, count_parameters, get_preset
+from harpnext.preprocess import preprocess
+from harpnext.scangen import generate_scan
+
+
+@pytest.mark.parametrize("name, expected", [("nuscenes", 5_381_392), ("semantickitti", 5_404_639)])
+def test_parameter_count_matches_official(name, expected):
+    assert count_parameters(HARPNeXt(name)) == expected
+
+
+@pytest.mark.parametrize("name", ["nuscenes", "semantickitti"])
+def test_output_shapes(name):
+    preset = get_preset(name)
+    model = HARPNeXt(preset).eval()
+    scans = [generate_scan(preset, 3000, seed=1), generate_scan(preset, 2000, seed=2)]
+    points = torch.from_numpy(np.concatenate(scans))
+    batch = preprocess(points, [3000, 2000], preset)
+    with torch.inference_mode():
+        out = model(batch)
+    assert out["logits"].shape == (5000, preset.num_classes)
+    assert len(out["aux"]) == 4
+    for aux in out["aux"]:
+        assert aux.shape == (2, preset.num_classes, preset.height, preset.width)
+    assert torch.isfinite(out["logits"]).all()
+
+
+def test_one_training_step_reaches_every_parameter():
+    preset = get_preset("nuscenes")
+    torch.manual_seed(0)
+    model = HARPNeXt(preset).train()
+    scans = [generate_scan(preset, 4000, seed=3), generate_scan(preset, 3000, seed=4)]
+    batch = preprocess(torch.from_numpy(np.concatenate(scans)), [4000, 3000], preset)
+    target = torch.randint(0, preset.num_classes, (7000,))
+    out = model(batch)
+    loss = torch.nn.functional.cross_entropy(out["logits"], target)
+    for aux in out["aux"]:
+        loss = loss + aux.mean()
+    loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert missing == []
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    before = model.head.classifier.weight.detach().clone()
+    opt.step()
+    assert not torch.equal(before, model.head.classifier.weight)

@@ -1,0 +1,96 @@
+"""The inference API: input order, ignore label for bad points, batch invariance, precisions."""
+import numpy as np
+import pytest
+import torch
+
+from harpnext import Segmenter, get_preset
+from harpnext.errors import InputError
+from harpnext.scangen import generate_scan
+
+
+@pytest.fixture(scope="module")
+def seg():
+    torch.manual_seed(0)
+    s = Segmenter("nuscenes", device="cpu")
+    # give BatchNorm non-trivial statistics so that predictions vary across points
+    s.model.train()
+    with torch.no_grad():
+        from harpnext.preprocess import preprocess
+        for i in range(3):
+            scan = torch.from_numpy(generate_scan(s.preset, 6000, seed=10 + i))
+            s.model(preprocess(scan, [len(scan)], s.preset))
+    s.model.eval()
+    return s
+
+
+def scans():
+    p = get_preset("nuscenes")
+    return [generate_scan(p, 5000, seed=1), generate_scan(p, 3000, seed=2), generate_scan(p, 4000, seed=3)]
+
+
+def test_predict_types_and_order(seg):
+    a = scans()[0]
+    pred = seg.predict([a])[0]
+    assert pred.labels.dtype == np.uint8 and pred.labels.shape == (5000,)
+    assert pred.scores.dtype == np.float32 and pred.scores.shape == (5000,)
+    assert (pred.labels < 16).all() and ((pred.scores > 0) & (pred.scores <= 1)).all()
+    perm = np.random.default_rng(0).permutation(5000)
+    shuffled = seg.predict([a[perm]])[0]
+    np.testing.assert_array_equal(shuffled.labels, pred.labels[perm])
+    np.testing.assert_allclose(shuffled.scores, pred.scores[perm], atol=1e-5)
+    assert len(set(pred.labels.tolist())) > 1
+
+
+def test_batch_invariance(seg):
+    a, b, c = scans()
+    alone = [seg.logits(s) for s in (a, b, c)]
+    together = seg.predict([a, b, c])
+    pairs = seg.predict([c, a])
+    for logits, pred in zip(alone, together):
+        top = np.sort(logits, axis=1)
+        clear = top[:, -1] - top[:, -2] > 1e-3  # ties may fall either way
+        np.testing.assert_array_equal(pred.labels[clear], logits.argmax(1)[clear].astype(np.uint8))
+    np.testing.assert_array_equal(pairs[1].labels, together[0].labels)
+    np.testing.assert_allclose(pairs[1].scores, together[0].scores, atol=1e-4)
+
+
+def test_bad_points_get_ignore_and_do_not_poison(seg):
+    a = scans()[0]
+    clean = seg.predict([a])[0]
+    bad = a.copy()
+    bad[[0, 10, 20, 30]] = [[np.nan, 0, 0, 1], [np.inf, 1, 1, 1], [0, 0, 0, 5], [1, -np.inf, 0, 1]]
+    out = seg.predict([bad, a])
+    assert list(out[0].labels[[0, 10, 20, 30]]) == [255] * 4
+    assert list(out[0].scores[[0, 10, 20, 30]]) == [0.0] * 4
+    np.testing.assert_array_equal(out[1].labels, clean.labels)
+    assert np.isfinite(out[0].scores).all()
+
+
+def test_empty_and_all_invalid_scans(seg):
+    empty = np.zeros((0, 4), np.float32)
+    nan = np.full((7, 4), np.nan, np.float32)
+    out = seg.predict([empty, nan, scans()[1]])
+    assert out[0].labels.shape == (0,)
+    assert (out[1].labels == 255).all() and (out[1].scores == 0).all()
+    assert out[2].labels.shape == (3000,)
+    assert seg.predict([]) == []
+
+
+def test_wrong_shape_is_input_error(seg):
+    with pytest.raises(InputError, match="scan 1"):
+        seg.predict([scans()[0], np.zeros((10, 3), np.float32)])
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp16"])
+def test_low_precision_runs_and_mostly_agrees(seg, precision):
+    low = Segmenter("nuscenes", device="cpu", precision=precision, model=seg.model)
+    a = scans()[0]
+    ref = seg.predict([a])[0]
+    out = low.predict([a])[0]
+    assert out.labels.shape == ref.labels.shape
+    assert (out.labels == ref.labels).mean() > 0.8
+
+
+def test_unknown_precision():
+    with pytest.raises(InputError):
+        Segmenter("nuscenes", device="cpu", precision="int3")
