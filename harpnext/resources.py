@@ -1,23 +1,21 @@
-"""Locate the data contracts of ``schemas/`` whether installed or run from a source checkout."""
+"""Locate the data contracts of ``schemas/``.
+
+``harpnext/schemas`` is a link to the top-level ``schemas/`` folder, so the same files serve a source
+checkout, an editable install and a wheel (which stores copies as package data).
+"""
 from __future__ import annotations
 
 import json
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 
 def schema_dir() -> Path:
-    """Folder holding ``scan.schema.json`` and ``labelsets/`` (installed as ``harpnext.schemas``)."""
-    try:
-        path = Path(str(resources.files("harpnext.schemas")))
+    """Folder holding ``scan.schema.json`` and ``labelsets/``."""
+    here = Path(__file__).resolve().parent
+    for path in (here / "schemas", here.parent / "schemas"):
         if (path / "scan.schema.json").is_file():
             return path
-    except Exception:  # noqa: BLE001 - editable installs map the folder lazily
-        pass
-    source = Path(__file__).resolve().parent.parent / "schemas"
-    if (source / "scan.schema.json").is_file():
-        return source
     raise FileNotFoundError("harpnext schema files not found: reinstall the package")
 
 
