@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+from .errors import UnknownNameError
+
 
 @dataclass(frozen=True)
 class Preset:
@@ -82,4 +84,4 @@ def get_preset(name: str | Preset) -> Preset:
     try:
         return PRESETS[name]
     except KeyError:
-        raise KeyError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}") from None
+        raise UnknownNameError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}") from None

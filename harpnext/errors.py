@@ -11,3 +11,10 @@ class WeightsError(HarpnextError):
 
 class InputError(HarpnextError):
     """Points, datasets or other input the library cannot use."""
+
+
+class UnknownNameError(InputError, KeyError):
+    """An unknown preset or label-set name (also a KeyError for library callers)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""

@@ -6,6 +6,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .errors import UnknownNameError
 from .resources import load_json, schema_dir
 
 IGNORE_INDEX = 255
@@ -44,7 +45,7 @@ class LabelSet:
 def get_labelset(name: str) -> LabelSet:
     """Load a label set by name (``nuscenes16`` or ``semantickitti19``)."""
     if not (schema_dir() / "labelsets" / f"{name}.json").is_file():
-        raise KeyError(f"unknown label set {name!r}; known: {', '.join(available_labelsets())}")
+        raise UnknownNameError(f"unknown label set {name!r}; known: {', '.join(available_labelsets())}")
     data = load_json(f"labelsets/{name}.json")
     classes = sorted(data["classes"], key=lambda c: c["id"])
     if [c["id"] for c in classes] != list(range(len(classes))):

@@ -25,7 +25,14 @@ app = typer.Typer(
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
 
 
+_registered = False
+
+
 def _register_commands() -> None:
+    global _registered
+    if _registered:
+        return
+    _registered = True
     import importlib
     import pkgutil
 
@@ -36,6 +43,16 @@ def _register_commands() -> None:
         register = getattr(module, "register", None)
         if register is not None:
             register(app)
+
+
+@app.callback(invoke_without_command=True)
+def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.")) -> None:
+    """harpnext: label LiDAR logs with HARP-NeXt. Add --debug to any command for a traceback on error."""
+    if version:
+        from harpnext.version import __version__
+
+        typer.echo(f"harpnext {__version__}")
+        raise typer.Exit(0)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -9,9 +9,6 @@ import typer
 
 from harpnext.config import PRESETS, get_preset
 from harpnext.errors import InputError, WeightsError
-from harpnext.model import HARPNeXt, count_parameters
-from harpnext.official import convert_official_state, read_official_checkpoint
-from harpnext.weights import file_sha256, load_weights, read_metadata, save_weights
 
 weights_app = typer.Typer(help="Import official checkpoints and inspect weights files.", no_args_is_help=True)
 
@@ -42,6 +39,10 @@ def import_official(
     """
     import torch
 
+    from harpnext.model import HARPNeXt, count_parameters
+    from harpnext.official import convert_official_state, read_official_checkpoint
+    from harpnext.weights import file_sha256, read_metadata, save_weights
+
     if output.exists() and not overwrite:
         raise InputError(f"{output} exists; pass --overwrite to replace it")
     try:
@@ -67,10 +68,12 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """Print a weights file's preset, classes, format version, size and sha256, after checking it loads."""
+    from harpnext.model import HARPNeXt, count_parameters
+    from harpnext.weights import check_state_fits, file_sha256, load_weights, read_metadata
+
     meta = read_metadata(path)
     state, _ = load_weights(path)
     model = HARPNeXt(meta["preset"])
-    from harpnext.weights import check_state_fits
 
     check_state_fits(state, model, str(path))
     summary = {

@@ -1,0 +1,46 @@
+"""`harpnext bench`: the JSON figures exist, are consistent, and come from real measurements."""
+import json
+
+import numpy as np
+
+from harpnext import get_preset
+from harpnext.classical import classical_preprocess
+from harpnext.preprocess import preprocess
+from harpnext.scangen import generate_scan
+from pipeline.cli import main
+
+
+def test_bench_json_keys_and_consistency(capsys, tmp_path):
+    scan = generate_scan(get_preset("nuscenes"), 4000, seed=0)
+    path = tmp_path / "scan.npy"
+    np.save(path, scan)
+    assert main(["bench", "--preset", "nuscenes", "--scans", "2", "--warmup", "1", "--input", str(path),
+                 "--precision", "bf16", "--json"]) == 0
+    [r] = json.loads(capsys.readouterr().out)
+    for key in ("preset", "device", "params", "macs", "preprocess_ms", "inference_ms", "total_ms",
+                "peak_memory_mb", "classical_preprocess_ms", "preprocess_speedup"):
+        assert key in r, key
+    assert r["preset"] == "nuscenes" and r["device"] == "cpu" and r["params"] == 5_381_392
+    assert r["points_per_scan"] == 4000
+    # MACs are counted over a forward pass: they grow with the number of points
+    assert 1e9 < r["macs"] < 1e11
+    for key in ("preprocess_ms", "inference_ms", "total_ms"):
+        assert 0 < r[key]["median"] <= r[key]["p90"]
+    assert r["matmul_gflops"] > 0 and r["achieved_fraction"] > 0
+    assert 0 <= r["label_agreement_vs_fp32"] <= 1 and r["speedup_vs_fp32"] > 0
+
+
+def test_bench_rejects_bad_input(tmp_path, capsys):
+    assert main(["bench", "--preset", "nuscenes", "--input", str(tmp_path / "missing.bin")]) == 1
+    assert main(["bench", "--preset", "nope", "--scans", "1"]) == 1
+    assert "unknown preset" in capsys.readouterr().err
+
+
+def test_classical_and_device_preprocessing_agree():
+    preset = get_preset("nuscenes")
+    scan = generate_scan(preset, 5000, seed=2)
+    ours = preprocess(__import__("torch").from_numpy(scan), [5000], preset)
+    ref = classical_preprocess(scan, preset)
+    np.testing.assert_array_equal(ours.rows.numpy(), ref["rows"])
+    np.testing.assert_array_equal(ours.cols.numpy(), ref["cols"])
+    np.testing.assert_allclose(ours.features.numpy(), ref["features"], atol=1e-4)
