@@ -1,0 +1,12 @@
+"""The LiDAR simulator behind ``harpnext synth``: a procedural street, ray-cast by a spinning multi-beam sensor.
+
+``Drive(seed, scans, sensor)`` builds the world and yields labelled revolutions (``SimScan``);
+``write_drive_mcap`` records them as a ROS 2 MCAP log. Modules: ``sensor`` (beam models), ``scene`` and
+``primitives`` (geometry), ``objects`` and ``world`` (what stands where), ``ground``, ``raycast``, ``drive``
+(ego motion, noise, intensity), ``rosmsgs`` and ``mcap_log`` (the log).
+"""
+from .drive import Drive, SimScan
+from .mcap_log import GT_TOPIC, LIDAR_TOPIC, write_drive_mcap
+from .sensor import SENSORS, SensorModel, get_sensor
+
+__all__ = ["Drive", "SimScan", "write_drive_mcap", "LIDAR_TOPIC", "GT_TOPIC", "SENSORS", "SensorModel", "get_sensor"]

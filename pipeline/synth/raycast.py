@@ -1,0 +1,202 @@
+"""Vectorised ray casting of one revolution against a street.
+
+Rays are laid out on the sensor's (ring, column) grid. For every primitive we bound the columns (azimuth)
+and rings (elevation) it can cover as seen from the sensor, and expand those windows into a flat list of
+(ray, primitive) pairs with ``np.repeat`` arithmetic; the pairs are intersected kind by kind
+(:mod:`.primitives`) and the nearest hit per ray is kept by one lexsort. The ground is intersected
+analytically for every ray. No Python loop runs over rays or over primitives.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .classes import TERRAIN
+from .primitives import hit_boxes, hit_ellipsoids, hit_frustums
+from .scene import BOX, ELLIPSOID, Primitives
+from .sensor import SensorModel
+from .world import Street
+
+
+@dataclass(frozen=True)
+class Hits:
+    """The first surface along each ray of a revolution (R = beams * columns rays)."""
+
+    t: np.ndarray        # (R,) distance, inf where nothing was hit
+    label: np.ndarray    # (R,) uint8 class id (255 where nothing was hit)
+    refl: np.ndarray     # (R,) float32 reflectivity
+    cos: np.ndarray      # (R,) float32 |cos| of the incidence angle
+    jitter: np.ndarray   # (R,) float32 extra range noise sigma of the surface
+
+
+def _footprint(p: Primitives, centers: np.ndarray, margin: float):
+    """Per primitive: footprint corners (K, 4, 2) or circle radius, and the z extent (K, 2)."""
+    if p.kind == BOX:
+        c, s = np.cos(p.yaw), np.sin(p.yaw)
+        hx, hy = p.size[:, 0] + margin, p.size[:, 1] + margin
+        sx = np.array([1, 1, -1, -1])[None, :]
+        sy = np.array([1, -1, -1, 1])[None, :]
+        dx, dy = sx * hx[:, None], sy * hy[:, None]
+        corners = np.stack([centers[:, :1] + c[:, None] * dx - s[:, None] * dy,
+                            centers[:, 1:2] + s[:, None] * dx + c[:, None] * dy], -1)
+        z = np.stack([centers[:, 2] - p.size[:, 2], centers[:, 2] + p.size[:, 2]], 1)
+        return corners, None, z
+    if p.kind == ELLIPSOID:
+        radius = np.maximum(p.size[:, 0], p.size[:, 1]) + margin
+        z = np.stack([centers[:, 2] - p.size[:, 2], centers[:, 2] + p.size[:, 2]], 1)
+        return None, radius, z
+    radius = np.maximum(p.size[:, 0], p.size[:, 1]) + margin
+    z = np.stack([centers[:, 2], centers[:, 2] + p.size[:, 2]], 1)
+    return None, radius, z
+
+
+def _windows(p: Primitives, centers: np.ndarray, origin: np.ndarray, yaw: float, sensor: SensorModel,
+             margin: float, tilt: float = 0.0):
+    """Column start, column count, ring start and ring count of every primitive's angular window."""
+    corners, radius, z = _footprint(p, centers, margin)
+    rel = centers[:, :2] - origin[None, :2]
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    az_c = np.arctan2(rel[:, 1], rel[:, 0])
+    if corners is not None:
+        crel = corners - origin[None, None, :2]
+        caz = np.arctan2(crel[..., 1], crel[..., 0])
+        dif = np.angle(np.exp(1j * (caz - az_c[:, None])))
+        az_lo, az_hi = az_c + dif.min(1), az_c + dif.max(1)
+        # horizontal distance range to the rotated rectangle
+        c, s = np.cos(p.yaw), np.sin(p.yaw)
+        lx = c * -rel[:, 0] + s * -rel[:, 1]
+        ly = -s * -rel[:, 0] + c * -rel[:, 1]
+        hx, hy = p.size[:, 0] + margin, p.size[:, 1] + margin
+        d_min = np.hypot(np.maximum(np.abs(lx) - hx, 0), np.maximum(np.abs(ly) - hy, 0))
+        d_max = np.linalg.norm(crel, axis=-1).max(1)
+        inside = (np.abs(lx) <= hx) & (np.abs(ly) <= hy)
+    else:
+        half = np.arcsin(np.clip(radius / np.maximum(dist, 1e-9), 0.0, 1.0))
+        az_lo, az_hi = az_c - half, az_c + half
+        d_min = np.maximum(dist - radius, 0.0)
+        d_max = dist + radius
+        inside = dist <= radius
+    dz_lo, dz_hi = z[:, 0] - origin[2], z[:, 1] - origin[2]
+    el_hi = np.where(dz_hi >= 0, np.arctan2(dz_hi, np.maximum(d_min, 1e-9)), np.arctan2(dz_hi, d_max))
+    el_lo = np.where(dz_lo <= 0, np.arctan2(dz_lo, np.maximum(d_min, 1e-9)), np.arctan2(dz_lo, d_max))
+    el_hi = np.where(inside & (dz_hi >= 0), np.pi / 2, el_hi)
+    el_lo = np.where(inside & (dz_lo <= 0), -np.pi / 2, el_lo)
+    # sensor-frame azimuths -> columns (the column index decreases with azimuth)
+    # a tilted sensor: widen by the tilt in elevation, and in azimuth by what it shifts at high elevations
+    el_lo, el_hi = el_lo - tilt, el_hi + tilt
+    az_pad = tilt * np.tan(np.minimum(np.maximum(np.abs(el_lo), np.abs(el_hi)), 1.2)) + 1e-9
+    c_from = np.floor(sensor.column_of_azimuth(az_hi + az_pad - yaw)).astype(np.int64) - 1
+    c_to = np.ceil(sensor.column_of_azimuth(az_lo - az_pad - yaw)).astype(np.int64) + 1
+    n_col = np.where(inside, sensor.columns, np.minimum(c_to - c_from + 1, sensor.columns))
+    c_from = np.where(inside, 0, c_from)
+    el = sensor.elevations
+    r_from = np.searchsorted(el, el_lo - 1e-6)
+    r_to = np.searchsorted(el, el_hi + 1e-6, side="right")
+    n_ring = np.maximum(r_to - r_from, 0)
+    n_col = np.where(d_min > sensor.max_range, 0, n_col)
+    return c_from, n_col, r_from, n_ring
+
+
+def _pairs(c_from, n_col, r_from, n_ring, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Expand windows to flat (ray, primitive) index pairs; ray = ring * columns + column."""
+    counts = n_col * n_ring
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    prim = np.repeat(np.arange(len(counts)), counts)
+    starts = np.cumsum(counts) - counts
+    local = np.arange(total, dtype=np.int64) - starts[prim]
+    nr = n_ring[prim]
+    col = np.mod(c_from[prim] + local // nr, columns)
+    ring = r_from[prim] + local % nr
+    return ring * columns + col, prim
+
+
+def passes_through(ray: np.ndarray, prim: np.ndarray, kind: int, porosity: np.ndarray, salt: int) -> np.ndarray:
+    """Which (ray, primitive) hits a porous surface lets through: a hash of ray, primitive uid and ``salt`` (the
+    revolution), compared with the porosity, so it is deterministic and independent of the pair order."""
+    h = (ray.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+         ^ (prim.astype(np.uint64) + np.uint64(kind << 40)) * np.uint64(0xC2B2AE3D27D4EB4F)
+         ^ np.uint64(((salt & 0xFFFFFFFF) * 0x165667B19E3779F9) & 0xFFFFFFFFFFFFFFFF))
+    h ^= h >> np.uint64(29)
+    h *= np.uint64(0xBF58476D1CE4E5B9)
+    h ^= h >> np.uint64(32)
+    u = (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+    return u < porosity
+
+
+def cast(street: Street, sensor: SensorModel, origins: np.ndarray, yaw: float, t_world: float,
+         salt: int = 0, rotation: np.ndarray | None = None) -> Hits:
+    """Cast one revolution. ``origins`` (R,3) per-ray sensor positions (the ego moves during a turn), ``yaw`` the
+    sensor heading, ``t_world`` the time at which moving objects are frozen for this revolution, ``salt`` picks
+    which rays slip through porous surfaces (foliage, glass). ``rotation`` (3x3 sensor -> world, default: the
+    yaw alone) adds the body's pitch and roll; the angular windows widen by that tilt."""
+    if rotation is None:
+        c, s = np.cos(yaw), np.sin(yaw)
+        rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    dirs = sensor.directions @ rotation.T
+    tilt = float(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0)))
+    n_rays = len(dirs)
+    mid = origins.mean(0)
+    margin = float(np.linalg.norm(origins.max(0) - origins.min(0))) / 2 + 0.05
+
+    all_t, all_ray, all_lab, all_refl, all_cos, all_jit = [], [], [], [], [], []
+    for p in street.primitives:
+        centers = p.centers_at(t_world)
+        ray, prim = _pairs(*_windows(p, centers, mid, yaw, sensor, margin, tilt), sensor.columns)
+        if len(ray) == 0:
+            continue
+        o, d = origins[ray], dirs[ray]
+        if p.kind == BOX:
+            t, n = hit_boxes(o, d, centers[prim], p.size[prim], p.yaw[prim])
+        elif p.kind == ELLIPSOID:
+            t, n = hit_ellipsoids(o, d, centers[prim], p.size[prim], p.yaw[prim])
+        else:
+            t, n = hit_frustums(o, d, centers[prim], p.size[prim, 2], p.size[prim, 0], p.size[prim, 1])
+        ok = np.isfinite(t)
+        porous = ok & (p.porosity[prim] > 0)
+        if porous.any():
+            idx = np.flatnonzero(porous)
+            ok[idx[passes_through(ray[idx], p.uid[prim[idx]], p.kind, p.porosity[prim[idx]], salt)]] = False
+        prim, ray, t = prim[ok], ray[ok], t[ok]
+        all_t.append(t)
+        all_ray.append(ray)
+        all_lab.append(p.label[prim])
+        all_refl.append(p.refl[prim])
+        all_cos.append(np.abs(np.einsum("ij,ij->i", n[ok], d[ok])).astype(np.float32))
+        all_jit.append(p.jitter[prim])
+
+    t_best = street.ground.intersect(origins, dirs)
+    label = np.full(n_rays, 255, np.uint8)
+    refl = np.zeros(n_rays, np.float32)
+    cos = np.abs(dirs[:, 2]).astype(np.float32)
+    jitter = np.zeros(n_rays, np.float32)
+    on_ground = np.isfinite(t_best)
+    if all_t:
+        t = np.concatenate(all_t)
+        ray = np.concatenate(all_ray)
+        order = np.lexsort((t, ray))
+        ray_s = ray[order]
+        first = order[np.r_[True, ray_s[1:] != ray_s[:-1]]] if len(order) else order
+        r1 = ray[first]
+        closer = t[first] < t_best[r1]
+        r1, first = r1[closer], first[closer]
+        t_best[r1] = t[first]
+        label[r1] = np.concatenate(all_lab)[first]
+        refl[r1] = np.concatenate(all_refl)[first]
+        cos[r1] = np.concatenate(all_cos)[first]
+        jitter[r1] = np.concatenate(all_jit)[first]
+        on_ground[r1] = False
+    obj_hit = np.flatnonzero(np.isfinite(t_best) & ~on_ground)
+    if len(obj_hit):   # surface texture: reflectivity varies a little across every object (paint, grime, tiles)
+        p = origins[obj_hit] + t_best[obj_hit, None] * dirs[obj_hit]
+        refl[obj_hit] *= (1.0 + 0.12 * np.sin(2.1 * p[:, 0] + 0.7 * p[:, 2]) * np.cos(1.7 * p[:, 1] - 1.3 * p[:, 2])
+                          ).astype(np.float32)
+    g = np.flatnonzero(on_ground)
+    if len(g):
+        hx = origins[g, 0] + t_best[g] * dirs[g, 0]
+        hy = origins[g, 1] + t_best[g] * dirs[g, 1]
+        label[g], refl[g] = street.ground.shade(hx, hy)
+        jitter[g] = np.where(label[g] == TERRAIN, 0.03, 0.0)   # grass and soil are not flat to the centimetre
+    return Hits(t=t_best, label=label, refl=refl, cos=cos, jitter=jitter)
