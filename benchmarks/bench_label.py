@@ -1,0 +1,227 @@
+"""Benchmark of ``harpnext label``: where the time goes, the I/O floor, and memory vs log length.
+
+    python benchmarks/bench_label.py [--scans 4] [--points 30000] [--factor 10] [--device auto]
+                                     [--batch-size 4] [--weights PATH] [--json OUT]
+
+1. Writes a synthetic ROS 2 MCAP (PointCloud2, 32-byte points with padding, ring and time, plus
+   a small String topic) of ``--scans`` scans, and one ``--factor`` times longer.
+2. Times each stage on the short log, in one thread so the stages do not overlap:
+   read+decode (stream source + codec), device pre-processing (upload, filter, projection),
+   network (forward + softmax), encode+write (labelled clouds + every record into a zstd MCAP).
+3. Times a plain copy of the same file with the ``mcap`` library (reader -> writer, zstd): the I/O
+   floor, and gives our read+decode+encode+write time as a multiple of it.
+4. Runs the real job (``harpnext label``, threaded pipeline) on both logs in fresh processes and
+   reports wall time, scans/s and peak RSS; flat memory means the 10x peak is within 10% of the 1x.
+Without ``--weights`` a fresh random network is used (speed does not depend on the weights).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
+    """A ROS 2 MCAP of ``scans`` PointCloud2 messages at 10 Hz and a 2 Hz String topic."""
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    rng = np.random.default_rng(seed)
+    dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
+                   "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+                   "offsets": [0, 4, 8, 16, 20, 24], "itemsize": 32})
+    fields = [{"name": n, "offset": o, "datatype": d, "count": 1}
+              for n, o, d in (("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, 7), ("ring", 20, 4),
+                              ("time", 24, 7))]
+    with open(path, "wb") as f:
+        w = Writer(f)
+        pc = w.register_msgdef("sensor_msgs/msg/PointCloud2",
+                               ts.generate_msgdef("sensor_msgs/msg/PointCloud2", ros_version=2)[0])
+        st = w.register_msgdef("std_msgs/msg/String", "string data\n")
+        for i in range(scans):
+            ring = rng.integers(0, 32, points)
+            el = np.deg2rad(-30 + ring * 40 / 31)
+            az = rng.uniform(-np.pi, np.pi, points)
+            r = rng.uniform(1.5, 60, points)
+            a = np.zeros(points, dt)
+            a["x"], a["y"], a["z"] = r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)
+            a["intensity"], a["ring"], a["time"] = rng.uniform(0, 255, points), ring, np.linspace(0, 0.1, points)
+            t = 1_000_000_000 + i * 100_000_000
+            msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "lidar"},
+                   "height": 1, "width": points, "fields": fields, "is_bigendian": False, "point_step": 32,
+                   "row_step": 32 * points, "data": a.tobytes(), "is_dense": False}
+            w.write_message("/points", pc, msg, log_time=t, publish_time=t, sequence=i)
+            if i % 5 == 0:
+                w.write_message("/status", st, {"data": f"scan {i}"}, log_time=t + 1, publish_time=t + 1)
+        w.finish()
+
+
+def mcap_copy(src: Path, dst: Path) -> float:
+    """The I/O floor: read every record with the mcap library and write it to a zstd MCAP."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    t0 = time.perf_counter()
+    with open(src, "rb") as fi, open(dst, "wb") as fo:
+        r = make_reader(fi)
+        w = Writer(fo)
+        w.start(profile=r.get_header().profile, library="copy")
+        schemas, channels = {}, {}
+        for sch, ch, m in r.iter_messages(log_time_order=False):
+            if ch.id not in channels:
+                if sch.id not in schemas:
+                    schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, schemas[sch.id], ch.metadata)
+            w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    return time.perf_counter() - t0
+
+
+def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
+    """Each stage of the job on its own, in this thread."""
+    import torch
+
+    from harpnext.preprocess import preprocess
+    from pipeline.label import TopicPlan
+    from pipeline.sinks import LabelledScan, McapSink
+    from pipeline.sources import open_source
+
+    def sync():
+        if seg.device.type == "cuda":
+            torch.cuda.synchronize()
+
+    plan = TopicPlan((), seg.preset.intensity_max, None, "/labelled", lambda s: None)
+    t0 = time.perf_counter()
+    with open_source(log) as src:
+        profile = src.profile
+        items = [plan.prepare(r) for r in src.records()]
+    read_decode = time.perf_counter() - t0
+    scans = [it for it in items if it.points is not None]
+    pre = net = 0.0
+    results = []
+    with torch.inference_mode():
+        for i in range(0, len(scans), batch_size):
+            chunk = scans[i:i + batch_size]
+            sync()
+            t0 = time.perf_counter()
+            pts = torch.from_numpy(np.concatenate([c.points for c in chunk])).to(seg.device)
+            sizes = torch.tensor([len(c.points) for c in chunk], device=seg.device)
+            valid = torch.isfinite(pts[:, :3]).all(1) & (pts[:, :3].abs().sum(1) > 0)
+            scan_of = torch.repeat_interleave(torch.arange(len(chunk), device=seg.device), sizes)
+            batch = preprocess(pts[valid], torch.bincount(scan_of[valid], minlength=len(chunk)), seg.preset)
+            sync()
+            t1 = time.perf_counter()
+            logits = seg.model(batch, with_aux=False)["logits"]
+            score, label = torch.softmax(logits.float(), 1).max(1)
+            label, score = label.to(torch.uint8).cpu().numpy(), score.cpu().numpy()
+            sync()
+            net += time.perf_counter() - t1
+            pre += t1 - t0
+            off = 0
+            for c in chunk:   # valid points only here; the job fills 255/0 for the others
+                n = len(c.points)
+                lab = np.full(n, 255, np.uint8)
+                sc = np.zeros(n, np.float32)
+                v = np.isfinite(c.points[:, :3]).all(1)
+                k = int(v.sum())
+                lab[v], sc[v] = label[off:off + k], score[off:off + k]
+                off += k
+                results.append((lab, sc))
+    t0 = time.perf_counter()
+    sink = McapSink(out, profile=profile, library="bench", overwrite=True)
+    it_results = iter(results)
+    for it in items:
+        sink.copy(it.record)
+        if it.points is not None:
+            lab, sc = next(it_results)
+            sink.add_scan(LabelledScan(it.record, it.cloud, it.topic.codec, it.points, lab, sc, it.frame_index))
+    sink.commit({"bench": "1"})
+    encode_write = time.perf_counter() - t0
+    return {"read_decode": read_decode, "preprocess": pre, "network": net, "encode_write": encode_write}
+
+
+CHILD = """
+import json, resource, sys, time
+from pathlib import Path
+from pipeline.label import LabelOptions, run_label
+o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]), device=sys.argv[4],
+                 batch_size=int(sys.argv[5]), overwrite=True, quiet=True)
+s = run_label(o)
+print(json.dumps({"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_per_s, "timings": s.timings,
+                  "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def run_job(log: Path, out: Path, weights: Path, device: str, batch_size: int) -> dict:
+    """The real job in a fresh process, so its peak RSS is its own."""
+    res = subprocess.run([sys.executable, "-c", CHILD, str(log), str(out), str(weights), device, str(batch_size)],
+                         capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise SystemExit(f"job failed: {res.stderr.strip()}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scans", type=int, default=4)
+    ap.add_argument("--points", type=int, default=30_000)
+    ap.add_argument("--factor", type=int, default=10)
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--weights", type=Path)
+    ap.add_argument("--workdir", type=Path)
+    ap.add_argument("--json", type=Path, help="also write the figures here")
+    args = ap.parse_args(argv)
+
+    from harpnext import Segmenter
+    from harpnext.weights import save_weights
+
+    work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-label-"))
+    work.mkdir(parents=True, exist_ok=True)
+    short, long = work / "short.mcap", work / "long.mcap"
+    write_log(short, args.scans, args.points)
+    write_log(long, args.scans * args.factor, args.points)
+    if args.weights is None:
+        args.weights = work / "random.safetensors"
+        fresh = Segmenter("nuscenes", device="cpu")
+        save_weights(fresh.model, args.weights, fresh.preset)
+    seg = Segmenter.from_weights(args.weights, device=args.device)
+    seg.predict([np.zeros((100, 4), np.float32) + 5])   # warm-up (allocator, kernels)
+    stages = stage_times(short, work / "stages.mcap", seg, args.batch_size)
+    floor = min(mcap_copy(short, work / "copy.mcap") for _ in range(2))
+    one = run_job(short, work / "out1.mcap", args.weights, args.device, args.batch_size)
+    ten = run_job(long, work / "out10.mcap", args.weights, args.device, args.batch_size)
+    io = stages["read_decode"] + stages["encode_write"]
+    fig = {"device": str(seg.device), "scans": args.scans, "points": args.points, "batch_size": args.batch_size,
+           "log_mib": short.stat().st_size / 2**20, "stages_s": stages, "mcap_copy_s": floor,
+           "io_ratio_to_mcap_copy": io / floor, "job_1x": one, f"job_{args.factor}x": ten,
+           "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"]}
+    total = sum(stages.values())
+    print(f"harpnext label benchmark: {args.scans} scans x {args.points:,} points "
+          f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, batch {args.batch_size}, "
+          f"torch threads {__import__('torch').get_num_threads()}")
+    print(f"{'stage':<28}{'seconds':>10}{'share':>8}{'ms/scan':>10}")
+    for name, label in (("read_decode", "read + decode"), ("preprocess", "device pre-processing"),
+                        ("network", "network"), ("encode_write", "encode + write")):
+        v = stages[name]
+        print(f"{label:<28}{v:>10.3f}{v / total:>8.1%}{1000 * v / args.scans:>10.1f}")
+    print(f"{'plain mcap copy (I/O floor)':<28}{floor:>10.3f}")
+    print(f"read+decode+encode+write = {fig['io_ratio_to_mcap_copy']:.2f} x the plain mcap copy")
+    print(f"{'job':<10}{'scans':>7}{'wall s':>9}{'scans/s':>9}{'peak RSS MiB':>14}")
+    for name, j in (("1x", one), (f"{args.factor}x", ten)):
+        print(f"{name:<10}{j['scans']:>7}{j['wall_s']:>9.2f}{j['scans_per_s']:>9.2f}{j['peak_rss_mib']:>14.1f}")
+    print(f"peak RSS {args.factor}x / 1x = {fig['rss_ratio']:.3f}")
+    if args.json:
+        args.json.write_text(json.dumps(fig, indent=2))
+    return fig
+
+
+if __name__ == "__main__":
+    main()

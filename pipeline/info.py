@@ -1,0 +1,198 @@
+"""``harpnext info``: what a log holds, and how its LiDAR clouds look to the labeller.
+
+One streaming pass: every message is counted; every cloud's header is parsed (points per scan);
+the first few clouds of each LiDAR topic are analysed for beams and vertical field of view.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from harpnext.config import PRESETS
+from pipeline.errors import CorruptLogError
+from pipeline.pointcloud import CloudDecodeError, codec_for, is_pointcloud_schema
+from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source
+
+ANALYSED_SCANS = 3
+
+
+def elevation_deg(xyz: np.ndarray, min_range: float = 2.0) -> np.ndarray:
+    """Elevation angle in degrees of the finite points farther than ``min_range`` (drops ego-vehicle hits)."""
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    horiz = np.hypot(xyz[:, 0], xyz[:, 1])
+    keep = np.hypot(horiz, xyz[:, 2]) > min_range
+    return np.degrees(np.arctan2(xyz[keep, 2], horiz[keep]))
+
+
+def estimate_beams(elev: np.ndarray, bin_deg: float = 0.05) -> int | None:
+    """Number of distinct elevation rings: runs of populated 0.05-degree bins split by empty gaps."""
+    if elev.size < 100:
+        return None
+    lo, hi = float(elev.min()), float(elev.max())
+    if hi - lo < bin_deg:
+        return 1
+    hist, _ = np.histogram(elev, bins=max(int((hi - lo) / bin_deg), 1), range=(lo, hi))
+    occupied = hist >= max(2, 0.05 * hist[hist > 0].mean())
+    # a ring starts at an occupied bin preceded by at least two empty bins (or at the start)
+    starts = occupied & ~np.concatenate([[False], occupied[:-1]]) & ~np.concatenate([[False, False], occupied[:-2]])
+    return int(starts.sum())
+
+
+def best_preset(beams: int | None, fov_up: float | None, fov_down: float | None) -> str | None:
+    """The preset whose range image (rows) and vertical FOV are closest to the sensor's."""
+    if fov_up is None:
+        return None
+    scores = {}
+    for p in PRESETS.values():
+        s = (abs(fov_up - p.fov_up_deg) + abs(fov_down - p.fov_down_deg)) / (p.fov_up_deg - p.fov_down_deg)
+        if beams:
+            s += abs(beams - p.height) / p.height
+        scores[p.name] = s
+    return min(scores, key=scores.get)
+
+
+class _Lidar:
+    def __init__(self, codec):
+        self.codec = codec
+        self.sizes: list[int] = []
+        self.fields: list[dict] | None = None
+        self.organised = False
+        self.shape = None
+        self.elev: list[np.ndarray] = []
+        self.rings: set[int] = set()
+        self.has_ring = False
+        self.errors = 0
+
+    def add(self, data) -> None:
+        try:
+            cloud = self.codec.decode(data)
+        except CloudDecodeError:
+            self.errors += 1
+            return
+        self.sizes.append(cloud.num_points)
+        self.organised |= cloud.organised
+        if self.fields is None:
+            self.fields = [{"name": f.name, "offset": f.offset, "type": f.dtype.name, "count": f.count,
+                            "endianness": "big" if f.dtype.byteorder == ">" else "little"} for f in cloud.fields]
+            self.shape = [cloud.height, cloud.width]
+        if len(self.elev) < ANALYSED_SCANS and cloud.num_points:
+            xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
+            self.elev.append(elevation_deg(xyz))
+            if "ring" in cloud.field_names:
+                self.has_ring = True
+                self.rings.update(np.unique(cloud.column("ring")).tolist())
+
+    def report(self) -> dict:
+        sizes = np.array(self.sizes or [0])
+        elev = np.concatenate(self.elev) if self.elev else np.zeros(0)
+        if self.has_ring:
+            beams, how = len(self.rings), "ring field"
+        elif self.organised and self.shape and 1 < self.shape[0] <= 256:
+            beams, how = self.shape[0], "organised height"
+        else:
+            beams, how = estimate_beams(elev), "elevation histogram"
+        up = float(np.percentile(elev, 99.9)) if elev.size else None
+        down = float(np.percentile(elev, 0.1)) if elev.size else None
+        return {"points_per_scan": {"min": int(sizes.min()), "median": float(np.median(sizes)),
+                                    "max": int(sizes.max())},
+                "fields": self.fields or [], "organised": bool(self.organised),
+                "first_shape": self.shape, "beams": beams, "beams_from": how if beams else None,
+                "vertical_fov_deg": {"up": up, "down": down} if up is not None else None,
+                "best_preset": best_preset(beams, up, down), "undecodable_messages": self.errors}
+
+
+def _records_until_damage(source, salvage: bool, damage: list):
+    try:
+        yield from source.records()
+    except CorruptLogError as exc:
+        if not salvage:
+            raise
+        damage.append(exc.where or str(exc))
+
+
+def inspect_log(path: str | Path, salvage: bool = False) -> dict:
+    """Container, profile, duration, topics (type, encoding, count) and LiDAR details of a log.
+
+    With ``salvage``, a truncated or corrupt log is described up to the damage (``damaged_at``).
+    """
+    path = Path(path)
+    with open_source(path) as source:
+        topics: dict[int, dict] = {}
+        lidars: dict[int, _Lidar] = {}
+        t_min, t_max, n = None, None, 0
+        metadata, attachments, damage = [], [], []
+        for rec in _records_until_damage(source, salvage, damage):
+            if isinstance(rec, MetadataRecord):
+                metadata.append(rec.name)
+                continue
+            if isinstance(rec, AttachmentRecord):
+                attachments.append(rec.name)
+                continue
+            assert isinstance(rec, MessageRecord)
+            n += 1
+            t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
+            t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
+            ch = rec.channel
+            entry = topics.get(ch.id)
+            if entry is None:
+                entry = topics[ch.id] = {"topic": ch.topic, "type": ch.schema_name,
+                                         "schema_encoding": ch.schema.encoding if ch.schema else "",
+                                         "message_encoding": ch.message_encoding, "count": 0, "lidar": False}
+                if is_pointcloud_schema(ch.schema_name):
+                    codec = codec_for(ch.schema_name, ch.schema.encoding, ch.schema.data, ch.message_encoding)
+                    if codec is not None:
+                        lidars[ch.id] = _Lidar(codec)
+                        entry["lidar"] = True
+            entry["count"] += 1
+            if ch.id in lidars:
+                lidars[ch.id].add(rec.data)
+        out_topics = []
+        for cid, entry in sorted(topics.items(), key=lambda kv: kv[1]["topic"]):
+            if cid in lidars:
+                entry["cloud"] = lidars[cid].report()
+            out_topics.append(entry)
+        return {"path": str(path), "container": source.container, "profile": source.profile,
+                "library": source.library, "messages": n, "start_ns": t_min, "end_ns": t_max,
+                "duration_s": (t_max - t_min) / 1e9 if n else 0.0, "topics": out_topics,
+                "metadata": metadata, "attachments": attachments, "damaged_at": damage[0] if damage else None}
+
+
+def format_info(info: dict) -> str:
+    """Human-readable text of :func:`inspect_log`'s result."""
+    lines = [f"log:        {info['path']}",
+             f"container:  {info['container']}" + (f" (profile {info['profile']})" if info["profile"] else "")
+             + (f", written by {info['library']}" if info["library"] else ""),
+             f"duration:   {info['duration_s']:.3f} s, {info['messages']} messages"]
+    if info.get("damaged_at"):
+        lines.append(f"damaged:    reading stopped at {info['damaged_at']}; figures cover what came before")
+    if info["metadata"]:
+        lines.append(f"metadata:   {', '.join(info['metadata'])}")
+    if info["attachments"]:
+        lines.append(f"attachments: {', '.join(info['attachments'])}")
+    lines.append("topics:")
+    w = max([len(t["topic"]) for t in info["topics"]] + [5])
+    tw = max([len(t["type"] or "-") for t in info["topics"]] + [4])
+    for t in info["topics"]:
+        lines.append(f"  {t['topic']:<{w}}  {t['type'] or '-':<{tw}}  {t['message_encoding']:<8} "
+                     f"{t['count']:>7} msgs" + ("  [LiDAR]" if t["lidar"] else ""))
+    for t in info["topics"]:
+        c = t.get("cloud")
+        if not c:
+            continue
+        pps = c["points_per_scan"]
+        lines.append(f"LiDAR {t['topic']}:")
+        lines.append(f"  points per scan: min {pps['min']:,}, median {pps['median']:,.0f}, max {pps['max']:,}")
+        lines.append("  fields: " + ", ".join(f"{f['name']} {f['type']}" + (f"x{f['count']}" if f["count"] > 1 else "")
+                                              + (" (BE)" if f["endianness"] == "big" else "") for f in c["fields"]))
+        shape = c["first_shape"]
+        lines.append(f"  organised: {'yes' if c['organised'] else 'no'}"
+                     + (f" ({shape[0]} x {shape[1]})" if shape else ""))
+        fov = c["vertical_fov_deg"]
+        beams = f"{c['beams']} (from {c['beams_from']})" if c["beams"] else "unknown"
+        lines.append(f"  beams (estimated): {beams}" + (f"; vertical FOV {fov['up']:+.1f} / {fov['down']:+.1f} deg"
+                                                        if fov else ""))
+        lines.append(f"  best preset: {c['best_preset'] or 'unknown'}")
+        if c["undecodable_messages"]:
+            lines.append(f"  undecodable messages: {c['undecodable_messages']}")
+    return "\n".join(lines)

@@ -1,0 +1,51 @@
+"""The sink interface, the labelled scan it receives, and ``open_sink`` (picked by file suffix)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from harpnext.errors import InputError
+from pipeline.pointcloud import Cloud, Codec
+from pipeline.sources.records import MessageRecord, Record
+
+SUFFIXES = {".mcap": "mcap", ".parquet": "parquet"}
+
+
+@dataclass
+class LabelledScan:
+    """One labelled cloud: its source message, decoded cloud and codec, model input and result."""
+
+    record: MessageRecord
+    cloud: Cloud
+    codec: Codec
+    points: np.ndarray        # (N,4) float32 x, y, z, intensity in the preset's scale
+    labels: np.ndarray        # (N,) uint8, 255 = ignore
+    scores: np.ndarray        # (N,) float32
+    frame_index: int          # index of the scan within its topic
+
+
+class Sink(Protocol):
+    """Receives every record (``copy``) and every labelled scan (``add_scan``) in log order."""
+
+    path: Path
+
+    def copy(self, record: Record) -> None: ...
+
+    def add_scan(self, scan: LabelledScan) -> None: ...
+
+    def commit(self, metadata: dict[str, str]) -> None:
+        """Finish and move the file into place; ``metadata`` is the ``harpnext`` record."""
+        ...
+
+    def abort(self) -> None: ...
+
+
+def output_format(path: str | Path) -> str:
+    """'mcap' or 'parquet' from the suffix of the output path."""
+    fmt = SUFFIXES.get(Path(path).suffix.lower())
+    if fmt is None:
+        raise InputError(f"{path}: output must end in .mcap or .parquet")
+    return fmt

@@ -1,0 +1,155 @@
+"""ROS 1 ``.bag`` files and ROS 2 bag folders (sqlite3 or mcap storage), read through rosbags.
+
+Bags are mapped onto the MCAP ROS profiles: a ROS 1 bag gives ``ros1`` channels with ``ros1msg``
+schemas (the bag's own message definitions), a ROS 2 bag ``cdr`` channels with ``ros2msg``/``ros2idl``
+schemas (embedded definitions, else generated from rosbags' type store for known types).
+Messages come in time order, with log time = publish time = the bag's receive time.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterator
+
+from pipeline.errors import CorruptLogError, LogError
+
+from .records import ChannelInfo, MessageRecord, Record, SchemaInfo
+
+
+def ros1_type_name(msgtype: str) -> str:
+    """``sensor_msgs/msg/PointCloud2`` -> ``sensor_msgs/PointCloud2`` (the ROS 1 spelling)."""
+    parts = msgtype.split("/")
+    return f"{parts[0]}/{parts[-1]}" if len(parts) == 3 and parts[1] == "msg" else msgtype
+
+
+class _BagSource:
+    container = ""
+    profile = ""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._reader = None
+        self._count = 0
+        self._total = 0
+        self._channels: dict[int, ChannelInfo] = {}
+        self.library = ""
+
+    def _wrap(self, exc: Exception, when: str) -> LogError:
+        msg = " ".join(str(exc).split()) or exc.__class__.__name__
+        if when == "open":
+            if self.container == "ros1-bag":
+                return CorruptLogError(f"{self.path}: cannot open ros1-bag: {msg}; its index is damaged or missing "
+                                       "(a truncated bag?): rerun with --salvage to read its chunks in file order "
+                                       "up to the damage", where="bag index")
+            if any(self.path.glob("*.mcap")):
+                return CorruptLogError(f"{self.path}: cannot open ros2-bag: {msg}; rerun with --salvage to stream "
+                                       "its MCAP storage file up to the damage", where="bag storage")
+            return LogError(f"{self.path}: cannot open {self.container}: {msg}")
+        where = f"message {self._count + 1} of {self._total}"
+        return CorruptLogError(f"{self.path}: {self.container} breaks at {where}: {msg}; rerun with --salvage "
+                               "to keep every complete message before the damage", where=where)
+
+    def progress(self) -> float | None:
+        return self._count / self._total if self._total else None
+
+    def close(self) -> None:
+        if self._reader is not None:
+            try:
+                self._reader.close()
+            except Exception:  # noqa: BLE001 - closing a broken bag must not mask the real error
+                pass
+            self._reader = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def records(self) -> Iterator[Record]:
+        """Every message in time order, with its channel."""
+        it = self._reader.messages()
+        while True:
+            try:
+                conn, timestamp, data = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:  # noqa: BLE001 - rosbags raises ReaderError, zstd/lz4/sqlite errors
+                raise self._wrap(exc, "read") from exc
+            self._count += 1
+            yield MessageRecord(self._channels[conn.id], int(timestamp), int(timestamp), 0, data)
+
+
+class Ros1BagSource(_BagSource):
+    """A ROS 1 bag (format 2.0), opened read-only."""
+
+    container = "ros1-bag"
+    profile = "ros1"
+
+    def __init__(self, path: str | Path):
+        super().__init__(Path(path))
+        from rosbags.rosbag1 import Reader
+
+        try:
+            self._reader = Reader(self.path)
+            self._reader.open()
+        except Exception as exc:  # noqa: BLE001
+            self.close()
+            raise self._wrap(exc, "open") from exc
+        self._total = self._reader.message_count
+        schemas: dict[tuple[str, str], SchemaInfo] = {}
+        for c in self._reader.connections:
+            name = ros1_type_name(c.msgtype)
+            key = (name, c.msgdef.data)
+            if key not in schemas:
+                schemas[key] = SchemaInfo(len(schemas) + 1, name, "ros1msg", c.msgdef.data.encode())
+            meta = {}
+            if getattr(c.ext, "callerid", None):
+                meta["callerid"] = str(c.ext.callerid)
+            if getattr(c.ext, "latching", None) is not None:
+                meta["latching"] = "true" if c.ext.latching else "false"
+            meta["md5sum"] = c.digest
+            self._channels[c.id] = ChannelInfo(c.id, c.topic, "ros1", schemas[key], meta)
+
+
+class Ros2BagSource(_BagSource):
+    """A ROS 2 bag folder (metadata.yaml + sqlite3 or mcap storage files), opened read-only."""
+
+    container = "ros2-bag"
+    profile = "ros2"
+
+    def __init__(self, path: str | Path):
+        super().__init__(Path(path))
+        from rosbags.interfaces import MessageDefinitionFormat
+        from rosbags.rosbag2 import Reader
+
+        try:
+            self._reader = Reader(self.path)
+            self._reader.open()
+        except Exception as exc:  # noqa: BLE001
+            self.close()
+            raise self._wrap(exc, "open") from exc
+        self._total = self._reader.message_count
+        schemas: dict[tuple[str, str], SchemaInfo] = {}
+        for c in self._reader.connections:
+            fmt, text = c.msgdef.format, c.msgdef.data
+            if fmt == MessageDefinitionFormat.IDL:
+                enc = "ros2idl"
+            else:
+                enc = "ros2msg"
+                if not text:
+                    text = _generated_msgdef(c.msgtype)
+                    enc = "ros2msg" if text else ""
+            key = (c.msgtype, text)
+            if key not in schemas:
+                schemas[key] = SchemaInfo(len(schemas) + 1, c.msgtype, enc, text.encode())
+            self._channels[c.id] = ChannelInfo(c.id, c.topic, c.ext.serialization_format, schemas[key], {})
+
+
+def _generated_msgdef(msgtype: str) -> str:
+    """A ros2msg definition from rosbags' type store, or '' for a type it does not know."""
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        return get_typestore(Stores.LATEST).generate_msgdef(msgtype, ros_version=2)[0]
+    except Exception:  # noqa: BLE001 - unknown type: the bag carries no definition either
+        return ""
