@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 from ..errors import InputError
 from ..labelsets import LabelSet, get_labelset
 from ..scan_schema import SCHEMA_VERSION, scan_schema
-from .atomic import atomic_target, stale_temps, write_text_atomic
+from ..atomic import atomic_target, stale_temps, write_text_atomic
 from .layout import (DATASET_FORMAT, DATASET_FORMAT_VERSION, MANIFEST_NAME, META_DATASET, META_SEQUENCE,
                      META_SPLIT, META_STATS, check_name, sequence_path)
 from .stats import SequenceStats

@@ -5,6 +5,7 @@ import os
 from pathlib import Path
 from typing import BinaryIO
 
+from harpnext.atomic import fsync_path, temp_path_for
 from harpnext.errors import InputError
 from pipeline.errors import OutputExistsError
 
@@ -25,7 +26,7 @@ class AtomicFile:
     def __init__(self, path: str | Path, overwrite: bool = False):
         self.path = Path(path)
         check_output(self.path, overwrite)
-        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self.tmp = temp_path_for(self.path)
         self.file: BinaryIO = open(self.tmp, "wb")
         self.done = False
 
@@ -36,16 +37,7 @@ class AtomicFile:
         self.file.close()
         os.replace(self.tmp, self.path)
         self.done = True
-        try:
-            fd = os.open(self.path.parent, os.O_RDONLY)
-        except OSError:
-            return
-        try:
-            os.fsync(fd)
-        except OSError:
-            pass
-        finally:
-            os.close(fd)
+        fsync_path(self.path.parent)
 
     def abort(self) -> None:
         """Close and delete the temporary file; the target is left as it was."""
