@@ -18,6 +18,10 @@ def points_to_pixels(features: torch.Tensor, pixel: torch.Tensor, batch_size: in
 
 
 def pixels_to_points(pixels: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:
-    """Gather a (B, C, H, W) map at each point's linear pixel index -> (N, C)."""
+    """Gather a (B, C, H, W) map at each point's linear pixel index -> (N, C).
+
+    ``index_select`` (backward: index_add) rather than advanced indexing, whose backward is not
+    deterministic on the CPU.
+    """
     b, c, h, w = pixels.shape
-    return pixels.permute(0, 2, 3, 1).reshape(b * h * w, c)[pixel]
+    return pixels.permute(0, 2, 3, 1).reshape(b * h * w, c).index_select(0, pixel)

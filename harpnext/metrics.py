@@ -95,9 +95,13 @@ class ConfusionMeter:
         return scores_from_confusion(self.matrix, class_names)
 
 
+#: the paper's column headings where a class name is long (Table II, nuScenes)
+ABBREVIATIONS = {"construction_vehicle": "const. veh.", "driveable_surface": "driv. surf."}
+
+
 def format_iou_table(scores: SegmentationScores, title: str = "HARP-NeXt") -> str:
     """The paper's Table II layout (method | mIoU % | one column per class), as fixed-width text."""
-    names = ["mIoU"] + list(scores.class_names)
+    names = ["mIoU"] + [ABBREVIATIONS.get(n, n.replace("_", " ")) for n in scores.class_names]
     values = [scores.miou] + list(scores.iou)
     cells = ["-" if v is None else f"{100 * v:.1f}" for v in values]
     width = [max(len(n), len(v)) for n, v in zip(names, cells)]

@@ -67,11 +67,15 @@ class TrainConfig:
     val_split: str | None = "val"    # None or a missing split: no validation, best = last
     max_scans: int | None = None     # train on a seeded random subset of this many scans
     max_val_scans: int | None = None
+    scans_per_epoch: int | None = None   # an epoch = this many scans, a new seeded draw each epoch
     max_points: int | None = None    # random subset of points per training scan (speed on CPU)
     augment: dict = field(default_factory=dict)   # AugmentConfig fields overriding the preset's
     no_augment: bool = False
     loss: dict = field(default_factory=dict)      # LossWeights fields
     grad_clip: float | None = None
+    init_weights: str | None = None   # start from these weights (fine-tuning) instead of a fresh network
+    bn_momentum: float | None = None  # override the network's BatchNorm momentum (0.01) for short runs
+    deterministic: bool = True        # deterministic kernels (CPU index_put backward is not, by default)
     log_every: int = 0               # a plain log line every N iterations (0: only with no bar)
     quiet: bool = False
 
@@ -210,6 +214,31 @@ def export_weights(model: torch.nn.Module, path: Path, preset: Preset, metadata:
     return path
 
 
+def export_run_weights(run: str | Path, path: str | Path, fp16: bool = False,
+                       metadata: dict | None = None, which: str = BEST) -> Path:
+    """Copy a run's best (or last) weights to ``path``, in fp16 if asked, adding training facts
+    (epochs, steps, scans, best validation mIoU, the run's config) to the file's metadata."""
+    from .weights import load_weights, save_weights
+
+    run = Path(run)
+    source = run / which
+    state, meta = load_weights(source)
+    config = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
+    history = []
+    if (run / METRICS).is_file():
+        history = [json.loads(line) for line in (run / METRICS).read_text().splitlines() if line.strip()]
+    extra = {k: v for k, v in meta.items() if k not in ("format", "format_version", "preset", "preset_config",
+                                                        "labelset", "class_names", "num_classes",
+                                                        "harpnext_version", "dtype")}
+    extra.update({"train_config": json.dumps(config, sort_keys=True),
+                  "train_epochs_done": str(len(history)),
+                  "train_steps": str(history[-1]["step"]) if history else "0",
+                  "train_scans_seen": str(sum(h.get("train_scans", 0) for h in history))})
+    extra.update({str(k): str(v) for k, v in (metadata or {}).items()})
+    return save_weights(state, path, meta["preset"], extra_metadata=extra,
+                        dtype=torch.float16 if fp16 else torch.float32)
+
+
 def _subset(n: int, limit: int | None, seed: int) -> np.ndarray | None:
     if limit is None or limit >= n:
         return None
@@ -312,8 +341,15 @@ def train(config: TrainConfig, resume: bool = False,
     if resume:
         if not ckpt_path.is_file():
             raise InputError(f"{run}: nothing to resume (no {CHECKPOINT})")
-        saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
-        for key in ("preset", "batch_size", "accum", "seed", "max_scans", "train_split", "dataset"):
+        try:
+            saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+        except (OSError, ValueError, TypeError) as exc:
+            raise InputError(f"{run}: unreadable config.json ({exc})") from None
+        if saved.epochs != config.epochs and not config.quiet:
+            print(f"note: --epochs {config.epochs} differs from the run's {saved.epochs}: the learning-rate "
+                  "schedule is recomputed, so the run is no longer the uninterrupted one", file=sys.stderr)
+        for key in ("preset", "batch_size", "accum", "seed", "max_scans", "scans_per_epoch", "train_split",
+                    "dataset"):
             mine, theirs = getattr(config, key), getattr(saved, key)
             if key == "preset":
                 mine, theirs = get_preset(mine), get_preset(theirs)
@@ -333,10 +369,15 @@ def train(config: TrainConfig, resume: bool = False,
         if len(val_scans) == 0:
             val_scans = None
 
+    elif config.val_split and config.val_split != "val" and not config.quiet:
+        print(f"note: no split {config.val_split!r} in {config.dataset}; best weights = last epoch's",
+              file=sys.stderr)
+
     seed_everything(config.seed)
     train_set = TrainScans(train_scans, preset, config.augment_config(), config.seed,
                            _subset(len(train_scans), config.max_scans, config.seed), config.max_points)
-    sampler = EpochSampler(len(train_set), config.seed, shuffle=True, rank=d.rank, world=d.world, pad=True)
+    sampler = EpochSampler(len(train_set), config.seed, shuffle=True, rank=d.rank, world=d.world, pad=True,
+                           per_epoch=config.scans_per_epoch)
     loader_kw = dict(num_workers=config.workers, collate_fn=collate, pin_memory=device.type == "cuda",
                      persistent_workers=config.workers > 0)
     if config.workers > 0:
@@ -349,7 +390,16 @@ def train(config: TrainConfig, resume: bool = False,
         val_sampler = EpochSampler(len(val_set), shuffle=False, rank=d.rank, world=d.world, pad=False)
         val_loader = DataLoader(val_set, batch_size=config.batch_size, sampler=val_sampler, **loader_kw)
 
-    model = HARPNeXt(preset).to(device)
+    model = HARPNeXt(preset)
+    if config.init_weights and not resume:
+        from .weights import load_into
+
+        load_into(model, config.init_weights)
+    model = model.to(device)
+    if config.bn_momentum is not None:
+        for module in model.modules():
+            if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
+                module.momentum = config.bn_momentum
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scaler = torch.amp.GradScaler("cuda", enabled=amp is torch.float16)
     batches = len(loader)
@@ -360,24 +410,34 @@ def train(config: TrainConfig, resume: bool = False,
 
     start_epoch, step, best, history = 0, 0, None, []
     if resume:
-        state = torch.load(ckpt_path, map_location=device, weights_only=False)
-        model.load_state_dict(state["model"])
+        try:
+            state = torch.load(ckpt_path, map_location=device, weights_only=False)
+            model.load_state_dict(state["model"])
+        except Exception as exc:  # noqa: BLE001 - a truncated or foreign checkpoint
+            raise InputError(f"{ckpt_path}: cannot resume from it ({' '.join(str(exc).split())[:160]})") from None
         optimizer.load_state_dict(state["optimizer"])
         scaler.load_state_dict(state["scaler"])
         start_epoch, step, best = state["epoch"], state["step"], state["best_miou"]
         history = state.get("history", [])
         _set_rng_state(state["rng"])
     if d.enabled:
-        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        if device.type == "cuda":   # SyncBatchNorm runs on GPUs only; CPU ranks keep per-rank statistics
+            model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
         model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
     core = model.module if d.enabled else model
     if d.main:
         run.mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+        if resume:   # the metrics of the checkpointed epochs only (a crash may have left one more line)
+            (run / METRICS).write_text("".join(json.dumps(h) + "\n" for h in history))
     progress = _Progress(d.main and not config.quiet, config.log_every or (0 if sys.stderr.isatty() else 10))
     meta = {"preset": preset.name, "dataset": config.dataset, "seed": config.seed}
     best_path = run / BEST if d.main else None
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
+    if config.deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         for epoch in range(start_epoch, config.epochs):
             t0 = time.time()
@@ -427,7 +487,7 @@ def train(config: TrainConfig, resume: bool = False,
                       "train_miou": train_scores.miou, "train_oacc": train_scores.oacc,
                       "train_scans": scans * d.world, "time_s": None}
             if val_loader is not None:
-                vm = evaluate_model(model, val_loader, preset, device, amp, d)
+                vm = evaluate_model(core, val_loader, preset, device, amp, d)   # not through DDP: no collectives
                 vs = vm.scores(train_scans.labelset.class_names)
                 record.update(val_miou=vs.miou, val_oacc=vs.oacc, val_iou=dict(zip(vs.class_names, vs.iou)),
                               val_points=vs.points)
@@ -463,6 +523,7 @@ def train(config: TrainConfig, resume: bool = False,
                 export_weights(core, run / BEST, preset, {**meta, "epoch": len(history)})
     finally:
         progress.close()
+        torch.use_deterministic_algorithms(was_deterministic)
         if d.enabled and dist.is_initialized():
             dist.destroy_process_group()
     return TrainResult(run, len(history), step, best, (run / BEST) if d.main else None, last_path, history)

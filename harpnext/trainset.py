@@ -80,32 +80,36 @@ def collate(samples: list[dict]) -> dict:
 class EpochSampler(Sampler):
     """Yields ``(epoch, k)``: a seeded permutation per epoch (or the identity), sharded over ranks.
 
+    ``per_epoch`` draws that many samples per epoch, a different seeded subset each epoch.
     ``pad=True`` (training) repeats a few samples so every rank runs the same number of batches;
     ``pad=False`` (evaluation) gives each sample to exactly one rank, so the whole split is scored once.
     """
 
     def __init__(self, size: int, seed: int = 0, shuffle: bool = True, rank: int = 0, world: int = 1,
-                 pad: bool = True):
+                 pad: bool = True, per_epoch: int | None = None):
         self.size, self.seed, self.shuffle = size, int(seed), shuffle
         self.rank, self.world, self.pad = rank, world, pad
+        self.per_epoch = size if per_epoch is None else max(1, min(int(per_epoch), size))
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
     def _order(self) -> np.ndarray:
+        """This epoch's samples: a permutation (cut to ``per_epoch``: a new subset every epoch)."""
         if self.shuffle:
-            return np.random.default_rng([self.seed, self.epoch, 7]).permutation(self.size)
-        return np.arange(self.size)
+            return np.random.default_rng([self.seed, self.epoch, 7]).permutation(self.size)[: self.per_epoch]
+        return np.arange(self.per_epoch)
 
     def __len__(self) -> int:
         if self.pad:
-            return math.ceil(self.size / self.world)
-        return len(range(self.rank, self.size, self.world))
+            return math.ceil(self.per_epoch / self.world)
+        return len(range(self.rank, self.per_epoch, self.world))
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         order = self._order()
-        if self.pad and self.size and self.size % self.world:
-            order = np.concatenate([order, order[: self.world - self.size % self.world]])
+        n = len(order)
+        if self.pad and n and n % self.world:
+            order = np.concatenate([order, order[: self.world - n % self.world]])
         for k in order[self.rank::self.world]:
             yield self.epoch, int(k)
