@@ -16,6 +16,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from .classical import classical_preprocess
 from .config import Preset, get_preset
+from .fusion import fold_batchnorm
 from .model import HARPNeXt, count_parameters
 from .preprocess import preprocess
 from .scangen import generate_scan
@@ -124,10 +125,11 @@ def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", preci
     """Benchmark one preset on one device; returns the figures as a JSON-ready dict."""
     preset = get_preset(preset)
     dev = resolve_device(device)
-    model = (model or HARPNeXt(preset)).to(dev).eval()
+    model = fold_batchnorm((model or HARPNeXt(preset)).to(dev).eval())  # what the Segmenter runs
     if scans is None:
         scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
     sequence = [scans[i % len(scans)] for i in range(warmup + num_scans)]
+    params = count_parameters(HARPNeXt(preset))
     macs = count_macs(model, torch.from_numpy(sequence[0]).to(dev), preset)
     rate = matmul_gflops(dev)
 
@@ -154,7 +156,7 @@ def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", preci
         "threads": torch.get_num_threads(),
         "scans": num_scans,
         "points_per_scan": int(np.median([len(s) for s in sequence])),
-        "params": count_parameters(model),
+        "params": params,
         "macs": macs,
         "preprocess_ms": _stats(pre),
         "inference_ms": inference,

@@ -15,6 +15,7 @@ import torch
 
 from .config import Preset, get_preset
 from .errors import InputError
+from .fusion import fold_batchnorm
 from .labelsets import IGNORE_INDEX, get_labelset
 from .model import HARPNeXt
 from .preprocess import preprocess
@@ -60,6 +61,7 @@ class Segmenter:
         self.device = resolve_device(device)
         self.precision = precision
         self.model = (model or HARPNeXt(self.preset)).to(self.device).eval()
+        self._folded: HARPNeXt | None = None
         self.weights_sha256 = weights_sha256
         self.class_names = get_labelset(self.preset.labelset).class_names
 
@@ -72,6 +74,18 @@ class Segmenter:
         check_state_fits(state, model, str(path))
         model.load_state_dict(state)
         return cls(meta["preset"], device, precision, model=model, weights_sha256=file_sha256(path))
+
+    @property
+    def inference_model(self) -> HARPNeXt:
+        """``model`` with every BatchNorm folded in (built on first use; see ``refresh``)."""
+        if self._folded is None:
+            self.model.eval()
+            self._folded = fold_batchnorm(self.model)
+        return self._folded
+
+    def refresh(self) -> None:
+        """Rebuild the folded inference copy after changing ``model``'s weights in place."""
+        self._folded = None
 
     def _autocast(self):
         if self.precision == "fp32":
@@ -89,7 +103,7 @@ class Segmenter:
         if batch.points.shape[0] == 0:
             return points.new_zeros(0, self.preset.num_classes), valid
         with self._autocast():
-            logits = self.model(batch, with_aux=False)["logits"]
+            logits = self.inference_model(batch, with_aux=False)["logits"]
         return logits.float(), valid
 
     @torch.inference_mode()

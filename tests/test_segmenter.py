@@ -94,3 +94,28 @@ def test_low_precision_runs_and_mostly_agrees(seg, precision):
 def test_unknown_precision():
     with pytest.raises(InputError):
         Segmenter("nuscenes", device="cpu", precision="int3")
+
+
+def test_folded_inference_model_matches_batchnorm_model(seg):
+    from harpnext.preprocess import preprocess
+
+    a = scans()[0]
+    folded = seg.inference_model
+    assert not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in folded.modules())
+    batch = preprocess(torch.from_numpy(a), [len(a)], seg.preset)
+    with torch.inference_mode():
+        ref = seg.model(batch)["logits"]
+        out = folded(batch)["logits"]
+    assert torch.allclose(out, ref, atol=1e-4 * float(ref.abs().max()))
+    assert any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in seg.model.modules())
+
+
+def test_refresh_picks_up_new_weights(seg):
+    a = scans()[1]
+    other = Segmenter("nuscenes", device="cpu", model=type(seg.model)(seg.preset))
+    before = other.logits(a)
+    with torch.no_grad():
+        other.model.head.classifier.bias.add_(torch.arange(16, dtype=torch.float32))
+    other.refresh()
+    after = other.logits(a)
+    np.testing.assert_allclose(after - before, np.broadcast_to(np.arange(16, dtype=np.float32), after.shape), atol=1e-3)

@@ -1,0 +1,62 @@
+"""Inference-only rewrite of the network: every BatchNorm folded into the layer next to it.
+
+In eval mode a BatchNorm is an affine map per channel, so it can be merged into the weights of the
+linear or conv layer before it (and the features encoder's pre-norm into the first linear layer after
+it). The folded copy computes the same function with fewer memory passes; training never uses it.
+"""
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_linear_bn_eval
+
+from .blocks import ConvSENeXt
+from .layers import ConvBNAct, LinearBNReLU
+from .model import HARPNeXt
+
+
+def _bn_affine(bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    return scale, bn.bias - bn.running_mean * scale
+
+
+def _fold_prenorm(bn: nn.BatchNorm1d, linear: nn.Linear) -> nn.Linear:
+    """Linear(BN(x)) as one Linear: W' = W diag(s), b' = b + W t."""
+    scale, shift = _bn_affine(bn)
+    fused = nn.Linear(linear.in_features, linear.out_features, bias=True)
+    with torch.no_grad():
+        fused.weight.copy_(linear.weight * scale[None, :])
+        bias = linear.weight @ shift
+        fused.bias.copy_(bias if linear.bias is None else bias + linear.bias)
+    return fused
+
+
+@torch.no_grad()
+def fold_batchnorm(model: HARPNeXt) -> HARPNeXt:
+    """An eval-mode copy of ``model`` with no BatchNorm left; the original is untouched."""
+    folded = copy.deepcopy(model).eval()
+    encoder = folded.encoder
+    first = encoder.mlp[0]
+    first.linear = _fold_prenorm(encoder.prenorm, first.linear)
+    encoder.prenorm = nn.Identity()
+    folded.eval()
+    for module in folded.modules():
+        if isinstance(module, LinearBNReLU):
+            module.linear = fuse_linear_bn_eval(module.linear, module.norm)
+            module.norm = nn.Identity()
+        elif isinstance(module, ConvBNAct):
+            module.conv = fuse_conv_bn_eval(module.conv, module.norm)
+            module.norm = nn.Identity()
+        elif isinstance(module, ConvSENeXt):
+            module.dw = fuse_conv_bn_eval(module.dw, module.dw_norm)
+            module.dw_norm = nn.Identity()
+            module.pw = fuse_conv_bn_eval(module.pw, module.pw_norm)
+            module.pw_norm = nn.Identity()
+            if isinstance(module.skip, nn.Sequential):
+                module.skip = fuse_conv_bn_eval(module.skip[0], module.skip[1])
+    leftover = [name for name, m in folded.named_modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if leftover:
+        raise RuntimeError(f"BatchNorm layers left unfolded: {leftover}")
+    return folded.eval()
