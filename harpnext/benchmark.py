@@ -125,11 +125,12 @@ def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", preci
     """Benchmark one preset on one device; returns the figures as a JSON-ready dict."""
     preset = get_preset(preset)
     dev = resolve_device(device)
-    model = fold_batchnorm((model or HARPNeXt(preset)).to(dev).eval())  # what the Segmenter runs
+    model = (model or HARPNeXt(preset)).to(dev).eval()
+    params = count_parameters(model)
+    model = fold_batchnorm(model)  # what the Segmenter runs
     if scans is None:
         scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
     sequence = [scans[i % len(scans)] for i in range(warmup + num_scans)]
-    params = count_parameters(HARPNeXt(preset))
     macs = count_macs(model, torch.from_numpy(sequence[0]).to(dev), preset)
     rate = matmul_gflops(dev)
 

@@ -6,19 +6,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from shared_paths import shared_dir
 
 torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
-
-
-def shared_dir() -> Path | None:
-    """The project's shared/ folder (samples, reference cases), or None in a user's clone."""
-    env = os.environ.get("HARPNEXT_SHARED")
-    candidates = [Path(env)] if env else []
-    candidates.append(Path(__file__).resolve().parents[2] / "shared")
-    for path in candidates:
-        if path.is_dir():
-            return path
-    return None
 
 
 @pytest.fixture(scope="session")

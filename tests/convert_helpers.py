@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -24,15 +23,6 @@ NUSCENES_CATEGORIES = (
     "flat.other", "flat.sidewalk", "flat.terrain", "static.manmade", "static.other", "static.vegetation",
     "vehicle.ego",
 )
-
-
-def shared_samples() -> Path | None:
-    """``/work/shared/samples`` (or $HARPNEXT_SHARED/samples) if present."""
-    base = Path(__file__).resolve().parents[2] / "shared"
-    if not base.is_dir() and os.environ.get("HARPNEXT_SHARED"):
-        base = Path(os.environ["HARPNEXT_SHARED"])
-    samples = base / "samples"
-    return samples if samples.is_dir() else None
 
 
 def rot_z(theta: float) -> np.ndarray:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,15 +14,6 @@ import numpy as np
 
 ROS_CODES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
 FOXGLOVE_CODES = {"u1": 1, "i1": 2, "u2": 3, "i2": 4, "u4": 5, "i4": 6, "f4": 7, "f8": 8}
-
-
-def shared_dir() -> Path | None:
-    """``../shared`` beside the checkout, else $HARPNEXT_SHARED, else None."""
-    p = Path(__file__).resolve().parents[2] / "shared"
-    if p.is_dir():
-        return p
-    env = os.environ.get("HARPNEXT_SHARED")
-    return Path(env) if env and Path(env).is_dir() else None
 
 
 @dataclass

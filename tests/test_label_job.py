@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from label_helpers import (Layout, foxglove_classes, make_cloud, make_weights, read_mcap, shared_dir,
+from label_helpers import (Layout, foxglove_classes, make_cloud, make_weights, read_mcap,
                            write_foxglove_json_mcap, write_foxglove_protobuf_mcap, write_ros1_bag, write_ros1_mcap,
                            write_ros2_bag, write_ros2_mcap)
 from rosbags.typesys import Stores, get_typestore
@@ -20,6 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 from harpnext.scan_schema import scan_schema
 from harpnext.weights import file_sha256
 from pipeline.cli import main
+from shared_paths import shared_dir
 
 TS1, TS2 = get_typestore(Stores.ROS1_NOETIC), get_typestore(Stores.ROS2_HUMBLE)
 PC2 = "sensor_msgs/msg/PointCloud2"

@@ -146,7 +146,8 @@ def test_info_on_a_truncated_log(tmp_path, capsys):
 
 
 def test_info_on_the_real_nuscenes_sweep(tmp_path):
-    from label_helpers import SampleCloud, shared_dir
+    from label_helpers import SampleCloud
+    from shared_paths import shared_dir
 
     shared = shared_dir()
     sweep = (shared / "samples" / "nuscenes" / "samples" / "LIDAR_TOP" /

@@ -1,7 +1,6 @@
 """The bundled demonstration weights: small, fp16, labelled as such, and useful on a simulated drive."""
 import json
 
-import numpy as np
 import pytest
 import torch
 

@@ -1,6 +1,5 @@
 """End-to-end training: a short deterministic run learns, resume is bit-for-bit, the CLI works."""
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

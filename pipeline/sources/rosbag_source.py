@@ -65,6 +65,16 @@ class _BagSource:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def _open(self, reader_class) -> None:
+        """Open the bag with rosbags' reader; a failure becomes a typed, one-line error."""
+        try:
+            self._reader = reader_class(self.path)
+            self._reader.open()
+        except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds
+            self.close()
+            raise self._wrap(exc, "open") from exc
+        self._total = self._reader.message_count
+
     def records(self) -> Iterator[Record]:
         """Every message in time order, with its channel."""
         it = self._reader.messages()
@@ -89,13 +99,7 @@ class Ros1BagSource(_BagSource):
         super().__init__(Path(path))
         from rosbags.rosbag1 import Reader
 
-        try:
-            self._reader = Reader(self.path)
-            self._reader.open()
-        except Exception as exc:  # noqa: BLE001
-            self.close()
-            raise self._wrap(exc, "open") from exc
-        self._total = self._reader.message_count
+        self._open(Reader)
         schemas: dict[tuple[str, str], SchemaInfo] = {}
         for c in self._reader.connections:
             name = ros1_type_name(c.msgtype)
@@ -122,13 +126,7 @@ class Ros2BagSource(_BagSource):
         from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.rosbag2 import Reader
 
-        try:
-            self._reader = Reader(self.path)
-            self._reader.open()
-        except Exception as exc:  # noqa: BLE001
-            self.close()
-            raise self._wrap(exc, "open") from exc
-        self._total = self._reader.message_count
+        self._open(Reader)
         schemas: dict[tuple[str, str], SchemaInfo] = {}
         for c in self._reader.connections:
             fmt, text = c.msgdef.format, c.msgdef.data
