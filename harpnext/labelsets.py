@@ -34,12 +34,6 @@ class LabelSet:
                 table[raw] = cls
         return table
 
-    def map_raw(self, raw: np.ndarray) -> np.ndarray:
-        """Map an integer array of raw ids to class ids (uint8, 255 = ignore)."""
-        raw = np.asarray(raw).astype(np.int64, copy=False)
-        table = self.lookup_table(max(int(raw.max(initial=0)) + 1, 1 << 16))
-        return table[raw]
-
 
 @lru_cache(maxsize=None)
 def get_labelset(name: str) -> LabelSet:

@@ -29,20 +29,12 @@ class PointBatch:
     height: int
     width: int
 
-    @property
-    def num_pixels(self) -> int:
-        return self.batch_size * self.height * self.width
-
     def pixel_at_stride(self, stride: int) -> torch.Tensor:
         """Linear pixel index of every point in the range image downsampled by ``stride``."""
         if stride == 1:
             return self.pixel
         h, w = self.height // stride, self.width // stride
         return (self.batch * h + self.rows // stride) * w + self.cols // stride
-
-    def to(self, device: torch.device | str) -> "PointBatch":
-        fields = {k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in self.__dict__.items()}
-        return PointBatch(**fields)
 
 
 def batch_index(sizes: torch.Tensor, device: torch.device | str) -> torch.Tensor:

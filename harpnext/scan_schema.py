@@ -37,8 +37,7 @@ def _definition() -> dict:
     return load_json("scan.schema.json")
 
 
-SCHEMA_VERSION: int = 1
-POINT_COLUMNS: tuple[str, ...] = ("x", "y", "z", "intensity", "ring", "time", "label", "score")
+SCHEMA_VERSION: int = int(_definition()["version"])
 
 
 def scan_schema(labelset: str | None = None, class_names: tuple[str, ...] | list[str] | None = None,
@@ -67,8 +66,3 @@ def scan_schema(labelset: str | None = None, class_names: tuple[str, ...] | list
     meta.update(extra_metadata or {})
     return pa.schema(fields, metadata=meta)
 
-
-def class_names_from_schema(schema: pa.Schema) -> list[str] | None:
-    """Class names stored in a scan schema's metadata, or None."""
-    raw = (schema.metadata or {}).get(b"harpnext.class_names")
-    return json.loads(raw) if raw else None
