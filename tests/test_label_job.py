@@ -387,3 +387,21 @@ def test_real_bag_without_point_clouds_is_refused(tmp_path, weights, capsys):
     err = capsys.readouterr().err
     assert "no point clouds to label" in err and "velodyne_msgs/msg/VelodyneScan" in err
     assert not out.exists()
+
+
+def test_cloud_without_z_is_refused_cleanly(tmp_path, weights, capsys):
+    import dataclasses
+
+    from label_helpers import Layout
+
+    plain = make_cloud("plain", N, seed=21)
+    no_z = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("elevation", "f4", 8, 1), ("intensity", "f4", 12, 1)], 16)
+    inp = tmp_path / "noz.mcap"
+    write_ros2_mcap(inp, {"/points": [dataclasses.replace(plain, layout=no_z)]}, chatter=1)
+    before = inp.read_bytes()
+    capsys.readouterr()
+    assert _label(inp, tmp_path / "out.mcap", weights) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "'z'" in err[0], err
+    _no_leftovers(tmp_path, {"noz.mcap"})
+    assert inp.read_bytes() == before
