@@ -88,7 +88,7 @@ def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
     """Each stage of the job on its own, in this thread."""
     import torch
 
-    from harpnext.preprocess import preprocess
+    from harpnext.model.preprocess import preprocess
     from pipeline.label import TopicPlan
     from pipeline.sinks import LabelledScan, McapSink
     from pipeline.sources import open_source
@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
 
     from harpnext import Segmenter
-    from harpnext.weights import save_weights
+    from harpnext.inference.weights_file import save_weights
 
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-label-"))
     work.mkdir(parents=True, exist_ok=True)

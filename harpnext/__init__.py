@@ -8,19 +8,19 @@ from __future__ import annotations
 from importlib import import_module
 from typing import TYPE_CHECKING
 
-from .config import NUSCENES, PRESETS, SEMANTICKITTI, Preset, get_preset
-from .version import __version__
+from harpnext.presets import NUSCENES, PRESETS, SEMANTICKITTI, Preset, get_preset
+from harpnext.version import __version__
 
 _LAZY = {
-    "HARPNeXt": "harpnext.model",
-    "count_parameters": "harpnext.model",
-    "Segmenter": "harpnext.segmenter",
-    "Prediction": "harpnext.segmenter",
+    "HARPNeXt": "harpnext.model.network",
+    "count_parameters": "harpnext.model.network",
+    "Segmenter": "harpnext.inference.segmenter",
+    "Prediction": "harpnext.inference.segmenter",
 }
 
 if TYPE_CHECKING:
-    from .model import HARPNeXt, count_parameters
-    from .segmenter import Prediction, Segmenter
+    from harpnext.model.network import HARPNeXt, count_parameters
+    from harpnext.inference.segmenter import Prediction, Segmenter
 
 
 def __getattr__(name: str):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.config import PRESETS
+from harpnext.presets import PRESETS
 from pipeline.errors import CorruptLogError
 from pipeline.pointcloud import CloudDecodeError, codec_for, is_pointcloud_schema
 from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source

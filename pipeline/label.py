@@ -208,7 +208,7 @@ def resolve_weights(weights: Path | None) -> tuple[Path, bool]:
     """The weights to use: ``weights``, else the bundled demo weights; (path, is_demo)."""
     if weights is not None:
         return Path(weights), False
-    from harpnext.weights import DEMO_WEIGHTS
+    from harpnext.inference.weights_file import DEMO_WEIGHTS
 
     if Path(DEMO_WEIGHTS).is_file():
         return Path(DEMO_WEIGHTS), True
@@ -345,7 +345,7 @@ class _WriteThread(threading.Thread):
 def _harpnext_metadata(seg, weights: Path, opts: LabelOptions, source, topics: dict[str, str],
                        rules: dict[str, str], salvaged: str | None) -> dict[str, str]:
     from harpnext import __version__
-    from harpnext.labelsets import get_labelset
+    from harpnext.data.labelsets import get_labelset
 
     ls = get_labelset(seg.preset.labelset)
     return {

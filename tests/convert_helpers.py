@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-# Independent of harpnext.labelsets: the maps of the notes, spelled out for the raw ids the trees use.
+# Independent of harpnext.data.labelsets: the maps of the notes, spelled out for the raw ids the trees use.
 NUSCENES_EXPECTED = {0: 255, 2: 6, 9: 0, 12: 7, 14: 1, 15: 2, 16: 2, 17: 3, 23: 9, 24: 10, 26: 12, 28: 14,
                      29: 255, 30: 15, 31: 255}
 KITTI_EXPECTED = {0: 255, 1: 255, 10: 0, 11: 1, 30: 5, 40: 8, 44: 9, 48: 10, 50: 12, 52: 255, 70: 14, 71: 15,

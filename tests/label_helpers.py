@@ -408,7 +408,7 @@ def make_weights(path: Path, preset: str = "nuscenes", seed: int = 0) -> Path:
     import torch
 
     from harpnext import Segmenter
-    from harpnext.weights import save_weights
+    from harpnext.inference.weights_file import save_weights
 
     torch.manual_seed(seed)
     seg = Segmenter(preset=preset, device="cpu")

@@ -4,9 +4,9 @@ import json
 import numpy as np
 
 from harpnext import get_preset
-from harpnext.classical import classical_preprocess
-from harpnext.preprocess import preprocess
-from harpnext.scangen import generate_scan
+from harpnext.bench.classical import classical_preprocess
+from harpnext.model.preprocess import preprocess
+from harpnext.bench.scangen import generate_scan
 from pipeline.cli import main
 
 

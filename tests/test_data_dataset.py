@@ -10,7 +10,7 @@ import pytest
 
 from harpnext.data import DatasetWriter, ScanDataset, read_manifest
 from harpnext.errors import InputError
-from harpnext.scan_schema import scan_schema
+from harpnext.data.scan_schema import scan_schema
 
 
 def _scan(rng: np.random.Generator, n: int, num_classes: int = 16):

@@ -17,8 +17,8 @@ from label_helpers import (Layout, foxglove_classes, make_cloud, make_weights, r
                            write_ros2_bag, write_ros2_mcap)
 from rosbags.typesys import Stores, get_typestore
 
-from harpnext.scan_schema import scan_schema
-from harpnext.weights import file_sha256
+from harpnext.data.scan_schema import scan_schema
+from harpnext.inference.weights_file import file_sha256
 from pipeline.cli import main
 from shared_paths import shared_dir
 

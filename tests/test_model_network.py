@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from harpnext import HARPNeXt, count_parameters, get_preset
-from harpnext.preprocess import preprocess
-from harpnext.scangen import generate_scan
+from harpnext.model.preprocess import preprocess
+from harpnext.bench.scangen import generate_scan
 
 
 @pytest.mark.parametrize("name, expected", [("nuscenes", 5_381_392), ("semantickitti", 5_404_639)])

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from harpnext import get_preset
-from harpnext.preprocess import preprocess
-from harpnext.projection import nearest_winner, spherical_projection
+from harpnext.model.preprocess import preprocess
+from harpnext.model.projection import nearest_winner, spherical_projection
 
 P = get_preset("nuscenes")
 

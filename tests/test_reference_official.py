@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from harpnext import HARPNeXt, Segmenter, get_preset
-from harpnext.official import convert_official_state, map_official_key, read_official_checkpoint
-from harpnext.preprocess import preprocess
-from harpnext.projection import spherical_projection
+from harpnext.inference.official_import import convert_official_state, map_official_key, read_official_checkpoint
+from harpnext.model.preprocess import preprocess
+from harpnext.model.projection import spherical_projection
 from pipeline.cli import main
 
 CASES = ["nuscenes", "semantickitti"]

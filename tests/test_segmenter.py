@@ -5,7 +5,7 @@ import torch
 
 from harpnext import Segmenter, get_preset
 from harpnext.errors import InputError
-from harpnext.scangen import generate_scan
+from harpnext.bench.scangen import generate_scan
 
 
 @pytest.fixture(scope="module")
@@ -15,7 +15,7 @@ def seg():
     # give BatchNorm non-trivial statistics so that predictions vary across points
     s.model.train()
     with torch.no_grad():
-        from harpnext.preprocess import preprocess
+        from harpnext.model.preprocess import preprocess
         for i in range(3):
             scan = torch.from_numpy(generate_scan(s.preset, 6000, seed=10 + i))
             s.model(preprocess(scan, [len(scan)], s.preset))
@@ -97,7 +97,7 @@ def test_unknown_precision():
 
 
 def test_folded_inference_model_matches_batchnorm_model(seg):
-    from harpnext.preprocess import preprocess
+    from harpnext.model.preprocess import preprocess
 
     a = scans()[0]
     folded = seg.inference_model

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harpnext.labelsets import get_labelset
+from harpnext.data.labelsets import get_labelset
 from pipeline.synth.classes import (CONE, DRIVEABLE, MANMADE, OTHER_FLAT, PEDESTRIAN, SIDEWALK, TERRAIN,
                                     VEGETATION)
 from pipeline.synth.drive import Drive

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from harpnext import mixing
-from harpnext.augment import (AugmentConfig, augment_scan, flip_x, flip_y, project, random_keep, random_scale,
+from harpnext.train import mixing
+from harpnext.train.augment import (AugmentConfig, augment_scan, flip_x, flip_y, project, random_keep, random_scale,
                               range_interpolation, rotate_z, translate_jitter)
 
 from training_helpers import aligned, ring_scan

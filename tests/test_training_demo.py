@@ -4,7 +4,7 @@ import json
 import pytest
 import torch
 
-from harpnext.weights import DEMO_WEIGHTS, read_metadata
+from harpnext.inference.weights_file import DEMO_WEIGHTS, read_metadata
 from pipeline.cli import main
 
 pytestmark = pytest.mark.skipif(not DEMO_WEIGHTS.is_file(), reason="no bundled demo weights in this checkout")

@@ -5,8 +5,8 @@ import json
 import pytest
 import torch
 
-from harpnext.model import HARPNeXt
-from harpnext.weights import save_weights
+from harpnext.model.network import HARPNeXt
+from harpnext.inference.weights_file import save_weights
 from pipeline.cli import main
 
 

@@ -3,7 +3,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from harpnext.losses import boundary_loss, harpnext_loss, lovasz_softmax, pixel_pseudo_labels
+from harpnext.train.losses import boundary_loss, harpnext_loss, lovasz_softmax, pixel_pseudo_labels
 
 
 def test_pseudo_labels_most_frequent_class():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from harpnext.metrics import (ConfusionMeter, confusion_matrix, format_iou_table, scores_from_confusion)
+from harpnext.evaluation.metrics import (ConfusionMeter, confusion_matrix, format_iou_table, scores_from_confusion)
 
 
 def test_confusion_matrix_hand_case():

@@ -7,12 +7,12 @@ import pytest
 import torch
 
 from harpnext.data import ScanDataset
-from harpnext.evaluate import ScoreAccumulator
-from harpnext.model import HARPNeXt
-from harpnext.preprocess import preprocess
-from harpnext.schedule import WarmupCosine
-from harpnext.train import TrainConfig, train
-from harpnext.weights import load_weights
+from harpnext.evaluation.evaluate import ScoreAccumulator
+from harpnext.model.network import HARPNeXt
+from harpnext.model.preprocess import preprocess
+from harpnext.train.schedule import WarmupCosine
+from harpnext.train.loop import TrainConfig, train
+from harpnext.inference.weights_file import load_weights
 from pipeline.cli import main
 
 from training_helpers import TINY_PRESET, write_street_dataset
@@ -123,7 +123,7 @@ def test_cli_train_and_evaluate(tiny, tmp_path, capsys):
                  "--max-scans", "2", "--threads", "2", "--quiet", "--augment", "frustum_mix=1.0",
                  "--export", str(tmp_path / "small.safetensors"), "--export-fp16"])
     assert code == 0
-    from harpnext.weights import read_metadata
+    from harpnext.inference.weights_file import read_metadata
     meta = read_metadata(tmp_path / "small.safetensors")
     assert meta["dtype"] == "float16" and meta["train_steps"] == "1" and meta["train_scans_seen"] == "2"
     assert (tmp_path / "small.safetensors").stat().st_size < 0.6 * (run / "best.safetensors").stat().st_size
@@ -159,7 +159,7 @@ def test_cli_errors(tiny, tmp_path, capsys):
 
 
 def test_sampler_shards_and_draws_per_epoch():
-    from harpnext.trainset import EpochSampler
+    from harpnext.train.trainset import EpochSampler
 
     s = EpochSampler(10, seed=1, per_epoch=4)
     s.set_epoch(0)

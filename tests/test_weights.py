@@ -7,8 +7,8 @@ import torch
 
 from harpnext import HARPNeXt, Segmenter
 from harpnext.errors import WeightsError
-from harpnext.scangen import generate_scan
-from harpnext.weights import load_into, load_weights, read_metadata, save_weights
+from harpnext.bench.scangen import generate_scan
+from harpnext.inference.weights_file import load_into, load_weights, read_metadata, save_weights
 from pipeline.cli import main
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.config import NUSCENES
-from harpnext.labelsets import get_labelset
+from harpnext.presets import NUSCENES
+from harpnext.data.labelsets import get_labelset
 
 NAMES = get_labelset("nuscenes16").class_names
 CAR, DRIVEABLE, SIDEWALK, MANMADE, VEGETATION = (NAMES.index(n) for n in

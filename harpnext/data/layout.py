@@ -4,7 +4,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from ..errors import InputError
+from harpnext.errors import InputError
 
 MANIFEST_NAME = "manifest.json"
 DATASET_FORMAT = "harpnext.dataset"

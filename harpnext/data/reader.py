@@ -17,9 +17,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..errors import InputError
-from ..labelsets import LabelSet, get_labelset
-from .layout import MANIFEST_NAME
+from harpnext.errors import InputError
+from harpnext.data.labelsets import LabelSet, get_labelset
+from harpnext.data.layout import MANIFEST_NAME
 
 POINT_COLUMNS = ("x", "y", "z", "intensity")
 _LIST_COLUMNS = ("x", "y", "z", "intensity", "ring", "time", "label", "score")

@@ -17,13 +17,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ..errors import InputError
-from ..labelsets import LabelSet, get_labelset
-from ..scan_schema import SCHEMA_VERSION, scan_schema
-from ..atomic import atomic_target, stale_temps, write_text_atomic
-from .layout import (DATASET_FORMAT, DATASET_FORMAT_VERSION, MANIFEST_NAME, META_DATASET, META_SEQUENCE,
+from harpnext.errors import InputError
+from harpnext.data.labelsets import LabelSet, get_labelset
+from harpnext.data.scan_schema import SCHEMA_VERSION, scan_schema
+from harpnext.atomic import atomic_target, stale_temps, write_text_atomic
+from harpnext.data.layout import (DATASET_FORMAT, DATASET_FORMAT_VERSION, MANIFEST_NAME, META_DATASET, META_SEQUENCE,
                      META_SPLIT, META_STATS, check_name, sequence_path)
-from .stats import SequenceStats
+from harpnext.data.stats import SequenceStats
 
 # Dictionary-encode only the repeated scalar strings; per-point lists gain nothing from it.
 _DICTIONARY_COLUMNS = ["dataset", "sequence", "frame_id", "topic"]

@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from harpnext.config import get_preset
+from harpnext.presets import get_preset
 from harpnext.errors import InputError
 
 
@@ -27,9 +27,9 @@ def bench(
     scans and the network's achieved rate as a fraction of this machine's fp32 matmul rate."""
     import torch
 
-    from harpnext.benchmark import format_table, load_scans, run_benchmark
-    from harpnext.model import HARPNeXt
-    from harpnext.weights import load_into
+    from harpnext.bench.timing import format_table, load_scans, run_benchmark
+    from harpnext.model.network import HARPNeXt
+    from harpnext.inference.weights_file import load_into
 
     if scans < 1 or warmup < 0:
         raise InputError("--scans must be >= 1 and --warmup >= 0")

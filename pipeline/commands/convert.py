@@ -9,10 +9,10 @@ import typer
 
 from harpnext.data import DatasetWriter
 from harpnext.errors import InputError
-from harpnext.labelsets import get_labelset
+from harpnext.data.labelsets import get_labelset
 
-from ..convert import nuscenes, semantickitti
-from ..convert.common import format_summary, parse_names, run_jobs, skipped_entries
+from pipeline.convert import nuscenes, semantickitti
+from pipeline.convert.common import format_summary, parse_names, run_jobs, skipped_entries
 
 Root = Annotated[Path, typer.Argument(help="dataset root folder (read only, never modified)", show_default=False)]
 Out = Annotated[Path, typer.Option("-o", "--output", help="output dataset folder (created; re-running resumes)",

@@ -50,8 +50,8 @@ def evaluate(
     prints mIoU, overall accuracy and the per-class IoU table (the paper's Table II form)."""
     import torch
 
-    from harpnext.evaluate import evaluate_dataset, evaluate_pairs
-    from harpnext.segmenter import Segmenter
+    from harpnext.evaluation.evaluate import evaluate_dataset, evaluate_pairs
+    from harpnext.inference.segmenter import Segmenter
     from pipeline.label import resolve_weights
 
     if not path.exists():
@@ -105,9 +105,9 @@ def evaluate(
 
 
 def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, quiet: bool):
-    from harpnext.config import get_preset
-    from harpnext.evaluate import evaluate_labels
-    from harpnext.labelsets import get_labelset
+    from harpnext.presets import get_preset
+    from harpnext.evaluation.evaluate import evaluate_labels
+    from harpnext.data.labelsets import get_labelset
     from pipeline.evaluate_log import LogPairing, log_label_pairs
 
     try:
@@ -129,7 +129,7 @@ def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, 
 
 
 def _print(report, as_json: bool, weights_name: str | None) -> None:
-    from harpnext.metrics import format_iou_table
+    from harpnext.evaluation.metrics import format_iou_table
 
     if as_json:
         typer.echo(json.dumps(report.to_dict(), indent=2))

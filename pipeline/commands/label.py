@@ -6,7 +6,7 @@ from typing import List, Optional
 
 import typer
 
-from harpnext.config import PRESETS
+from harpnext.presets import PRESETS
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 DEVICES = ("auto", "cpu", "cuda")

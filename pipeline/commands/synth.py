@@ -11,7 +11,7 @@ import typer
 
 from harpnext.errors import InputError
 
-from ..errors import OutputExistsError
+from pipeline.errors import OutputExistsError
 
 
 def synth(
@@ -30,9 +30,9 @@ def synth(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress or summary output")] = False,
 ) -> None:
     """Simulate a drive: a rotating LiDAR ray-cast against a street world, every point labelled (nuScenes-16)."""
-    from ..synth.drive import Drive
-    from ..synth.mcap_log import write_drive_mcap
-    from ..synth.sensor import SENSORS
+    from pipeline.synth.drive import Drive
+    from pipeline.synth.mcap_log import write_drive_mcap
+    from pipeline.synth.sensor import SENSORS
 
     if scans < 1 or scans > 100_000:
         raise InputError(f"--scans must be between 1 and 100000, got {scans}")

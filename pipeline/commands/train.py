@@ -65,8 +65,8 @@ def train_command(
     probability; a checkpoint every epoch, best weights by validation mIoU as OUTPUT/best.safetensors."""
     import torch
 
-    from harpnext.config import get_preset
-    from harpnext.train import TrainConfig, train
+    from harpnext.presets import get_preset
+    from harpnext.train.loop import TrainConfig, train
 
     try:
         get_preset(preset)
@@ -88,7 +88,7 @@ def train_command(
         raise InputError(f"--export {export} is a folder; give a file name ending in .safetensors")
     result = train(config, resume=resume)
     if export is not None and result.best_weights is not None:
-        from harpnext.train import export_run_weights
+        from harpnext.train.loop import export_run_weights
 
         export_run_weights(output, export, fp16=export_fp16)
         if not quiet:

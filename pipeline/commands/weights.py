@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from harpnext.config import PRESETS, get_preset
+from harpnext.presets import PRESETS, get_preset
 from harpnext.errors import InputError, WeightsError
 
 weights_app = typer.Typer(help="Import official checkpoints and inspect weights files.", no_args_is_help=True)
@@ -39,9 +39,9 @@ def import_official(
     """
     import torch
 
-    from harpnext.model import HARPNeXt, count_parameters
-    from harpnext.official import convert_official_state, read_official_checkpoint
-    from harpnext.weights import file_sha256, read_metadata, save_weights
+    from harpnext.model.network import HARPNeXt, count_parameters
+    from harpnext.inference.official_import import convert_official_state, read_official_checkpoint
+    from harpnext.inference.weights_file import file_sha256, read_metadata, save_weights
 
     if output.exists() and not overwrite:
         raise InputError(f"{output} exists; pass --overwrite to replace it")
@@ -68,8 +68,8 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """Print a weights file's preset, classes, format version, size and sha256, after checking it loads."""
-    from harpnext.model import HARPNeXt, count_parameters
-    from harpnext.weights import check_state_fits, file_sha256, load_weights, read_metadata
+    from harpnext.model.network import HARPNeXt, count_parameters
+    from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights, read_metadata
 
     meta = read_metadata(path)
     state, _ = load_weights(path)

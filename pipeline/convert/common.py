@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 
 from harpnext.data import DatasetWriter
 from harpnext.errors import InputError
-from harpnext.labelsets import LabelSet
+from harpnext.data.labelsets import LabelSet
 
 META_SKIPPED = "harpnext.convert.skipped"
 

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
-from harpnext.labelsets import get_labelset
+from harpnext.data.labelsets import get_labelset
 
-from .common import BadScan, Frame, LoadedScan, SequenceJob, iter_json_array, read_float_records, read_int_records, warn
+from pipeline.convert.common import BadScan, Frame, LoadedScan, SequenceJob, iter_json_array, read_float_records, read_int_records, warn
 
 LABELSET = "nuscenes16"
 FRAME_ID = "LIDAR_TOP"

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
-from harpnext.labelsets import get_labelset
+from harpnext.data.labelsets import get_labelset
 
-from .common import Frame, LoadedScan, SequenceJob, read_float_records, read_int_records, warn
+from pipeline.convert.common import Frame, LoadedScan, SequenceJob, read_float_records, read_int_records, warn
 
 LABELSET = "semantickitti19"
 FRAME_ID = "velodyne"

@@ -15,8 +15,8 @@ from harpnext.errors import InputError
 from pipeline.errors import LogError
 from pipeline.sources.records import AttachmentRecord, ChannelInfo, MessageRecord, MetadataRecord, Record
 
-from .atomic import AtomicFile
-from .base import LabelledScan
+from pipeline.sinks.atomic import AtomicFile
+from pipeline.sinks.base import LabelledScan
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 

@@ -1,6 +1,6 @@
 """Parquet sink: one row per labelled scan in the scan schema, one row group per scan.
 
-The schema comes from ``harpnext.scan_schema.scan_schema`` (the one definition the dataset
+The schema comes from ``harpnext.data.scan_schema.scan_schema`` (the one definition the dataset
 converters use too); its metadata and the ``label`` field's metadata carry the class names.
 ``intensity`` is in the preset's training scale (what the network saw); ``ring`` and ``time`` are
 filled when the cloud has them (``time`` in seconds: a float ``time`` field as is, an integer
@@ -14,11 +14,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from harpnext.scan_schema import scan_schema
+from harpnext.data.scan_schema import scan_schema
 from pipeline.sources.records import Record
 
-from .atomic import AtomicFile
-from .base import LabelledScan
+from pipeline.sinks.atomic import AtomicFile
+from pipeline.sinks.base import LabelledScan
 
 
 def _list(values: np.ndarray, type_: pa.DataType) -> pa.Array:

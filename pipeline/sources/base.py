@@ -6,7 +6,7 @@ from typing import Iterator, Protocol
 
 from pipeline.errors import LogError
 
-from .records import Record
+from pipeline.sources.records import Record
 
 
 class Source(Protocol):
@@ -65,21 +65,21 @@ def open_source(path: str | Path, salvage: bool = False) -> Source:
     path = Path(path)
     kind = detect_container(path)
     if kind == "mcap":
-        from .mcap_source import McapSource
+        from pipeline.sources.mcap_source import McapSource
 
         return McapSource(path)
     if kind == "ros1-bag":
-        from .rosbag_source import Ros1BagSource
+        from pipeline.sources.rosbag_source import Ros1BagSource
 
         try:
             return Ros1BagSource(path)
         except CorruptLogError:
             if not salvage:
                 raise
-            from .ros1_stream import Ros1BagStreamSource
+            from pipeline.sources.ros1_stream import Ros1BagStreamSource
 
             return Ros1BagStreamSource(path)
-    from .rosbag_source import Ros2BagSource
+    from pipeline.sources.rosbag_source import Ros2BagSource
 
     folder = path.parent if path.suffix == ".db3" else path
     try:
@@ -88,7 +88,7 @@ def open_source(path: str | Path, salvage: bool = False) -> Source:
         storage = sorted(folder.glob("*.mcap"))
         if not salvage or len(storage) != 1:
             raise
-        from .mcap_source import McapSource
+        from pipeline.sources.mcap_source import McapSource
 
         src = McapSource(storage[0])
         src.container = "ros2-bag"

@@ -20,8 +20,8 @@ from mcap.records import Attachment, Channel, Header, Metadata, Schema
 
 from pipeline.errors import CorruptLogError, LogError
 
-from .base import MCAP_MAGIC
-from .records import AttachmentRecord, ChannelInfo, MessageRecord, MetadataRecord, Record, SchemaInfo
+from pipeline.sources.base import MCAP_MAGIC
+from pipeline.sources.records import AttachmentRecord, ChannelInfo, MessageRecord, MetadataRecord, Record, SchemaInfo
 
 SALVAGE_HINT = "rerun with --salvage to keep every complete message before the damage"
 _OPNAMES = {int(op): op.name.lower() for op in Opcode}

@@ -14,9 +14,9 @@ from typing import Iterator
 
 from pipeline.errors import CorruptLogError, LogError
 
-from .base import ROS1_MAGIC
-from .records import ChannelInfo, MessageRecord, Record, SchemaInfo
-from .rosbag_source import ros1_type_name
+from pipeline.sources.base import ROS1_MAGIC
+from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
+from pipeline.sources.rosbag_source import ros1_type_name
 
 OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
 

@@ -12,7 +12,7 @@ from typing import Iterator
 
 from pipeline.errors import CorruptLogError, LogError
 
-from .records import ChannelInfo, MessageRecord, Record, SchemaInfo
+from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 
 
 def ros1_type_name(msgtype: str) -> str:

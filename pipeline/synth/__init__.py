@@ -5,8 +5,8 @@
 ``primitives`` (geometry), ``objects`` and ``world`` (what stands where), ``ground``, ``raycast``, ``drive``
 (ego motion, noise, intensity), ``rosmsgs`` and ``mcap_log`` (the log).
 """
-from .drive import Drive, SimScan
-from .mcap_log import GT_TOPIC, LIDAR_TOPIC, write_drive_mcap
-from .sensor import SENSORS, SensorModel, get_sensor
+from pipeline.synth.drive import Drive, SimScan
+from pipeline.synth.mcap_log import GT_TOPIC, LIDAR_TOPIC, write_drive_mcap
+from pipeline.synth.sensor import SENSORS, SensorModel, get_sensor
 
 __all__ = ["Drive", "SimScan", "write_drive_mcap", "LIDAR_TOPIC", "GT_TOPIC", "SENSORS", "SensorModel", "get_sensor"]

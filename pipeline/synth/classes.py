@@ -1,7 +1,7 @@
 """nuScenes-16 class ids used by the simulator, looked up by name in the label set file."""
 from __future__ import annotations
 
-from harpnext.labelsets import get_labelset
+from harpnext.data.labelsets import get_labelset
 
 LABELSET = "nuscenes16"
 CLASS_NAMES: tuple[str, ...] = get_labelset(LABELSET).class_names

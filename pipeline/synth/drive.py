@@ -11,10 +11,10 @@ from typing import Iterator
 
 import numpy as np
 
-from .primitives import hit_boxes
-from .raycast import Hits, cast
-from .sensor import SensorModel, get_sensor
-from .world import Street, generate_street
+from pipeline.synth.primitives import hit_boxes
+from pipeline.synth.raycast import Hits, cast
+from pipeline.synth.sensor import SensorModel, get_sensor
+from pipeline.synth.world import Street, generate_street
 
 START_TIME_NS = 1_717_243_200_000_000_000      # 2024-06-01 12:00:00 UTC: logs start at a fixed, plausible time
 LIDAR_OFFSET = np.array([0.95, 0.0, 0.0])        # sensor ahead of base_link (rear axle); height from the sensor

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .classes import DRIVEABLE, SIDEWALK, TERRAIN
+from pipeline.synth.classes import DRIVEABLE, SIDEWALK, TERRAIN
 
 _EMPTY = np.zeros(0)
 

@@ -15,9 +15,9 @@ from typing import Callable, Iterable
 import numpy as np
 from mcap_ros2.writer import Writer
 
-from . import rosmsgs
-from .drive import LIDAR_OFFSET, Drive, SimScan
-from .sensor import SensorModel
+from pipeline.synth import rosmsgs
+from pipeline.synth.drive import LIDAR_OFFSET, Drive, SimScan
+from pipeline.synth.sensor import SensorModel
 
 LIDAR_TOPIC = "/lidar/points"
 GT_TOPIC = LIDAR_TOPIC + "/ground_truth"

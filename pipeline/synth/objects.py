@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .classes import (BARRIER, BICYCLE, BUS, CAR, CONE, CONSTRUCTION, MANMADE, MOTORCYCLE, PEDESTRIAN, TRAILER,
+from pipeline.synth.classes import (BARRIER, BICYCLE, BUS, CAR, CONE, CONSTRUCTION, MANMADE, MOTORCYCLE, PEDESTRIAN, TRAILER,
                       TRUCK, VEGETATION)
-from .scene import Frame, SceneBuilder
+from pipeline.synth.scene import Frame, SceneBuilder
 
 TIRE, GLASS, RETRO = 0.03, 0.025, 0.95      # dark rubber, windows, retro-reflective sheeting
 Vel = tuple[float, float, float]

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .classes import TERRAIN
-from .primitives import hit_boxes, hit_ellipsoids, hit_frustums
-from .scene import BOX, ELLIPSOID, Primitives
-from .sensor import SensorModel
-from .world import Street
+from pipeline.synth.classes import TERRAIN
+from pipeline.synth.primitives import hit_boxes, hit_ellipsoids, hit_frustums
+from pipeline.synth.scene import BOX, ELLIPSOID, Primitives
+from pipeline.synth.sensor import SensorModel
+from pipeline.synth.world import Street
 
 
 @dataclass(frozen=True)

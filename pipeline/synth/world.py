@@ -16,10 +16,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import objects as obj
-from .classes import OTHER_FLAT, SIDEWALK
-from .ground import Ground
-from .scene import Primitives, SceneBuilder
+from pipeline.synth import objects as obj
+from pipeline.synth.classes import OTHER_FLAT, SIDEWALK
+from pipeline.synth.ground import Ground
+from pipeline.synth.scene import Primitives, SceneBuilder
 
 
 @dataclass(frozen=True)

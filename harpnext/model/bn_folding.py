@@ -12,9 +12,9 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_linear_bn_eval
 
-from .blocks import ConvSENeXt
-from .layers import ConvBNAct, LinearBNReLU
-from .model import HARPNeXt
+from harpnext.model.blocks import ConvSENeXt
+from harpnext.model.layers import ConvBNAct, LinearBNReLU
+from harpnext.model.network import HARPNeXt
 
 
 def _bn_affine(bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:

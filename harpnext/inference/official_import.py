@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from .errors import WeightsError
+from harpnext.errors import WeightsError
 
 # (official regex, our template). Groups are substituted in order; "{s}" is the stage index minus one.
 _RULES: list[tuple[str, str]] = [

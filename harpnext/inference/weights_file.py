@@ -12,15 +12,15 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .atomic import atomic_target
-from .config import Preset, get_preset
-from .errors import WeightsError
-from .labelsets import get_labelset
-from .version import __version__
+from harpnext.atomic import atomic_target
+from harpnext.presets import Preset, get_preset
+from harpnext.errors import WeightsError
+from harpnext.data.labelsets import get_labelset
+from harpnext.version import __version__
 
 FORMAT = "harpnext-weights"
 FORMAT_VERSION = 1
-DEMO_WEIGHTS = Path(__file__).resolve().parent / "weights" / "demo-nuscenes.safetensors"
+DEMO_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "demo-nuscenes.safetensors"
 
 
 def file_sha256(path: str | Path) -> str:

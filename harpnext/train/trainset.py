@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from .augment import AugmentConfig, augment_scan
-from .config import Preset, get_preset
+from harpnext.train.augment import AugmentConfig, augment_scan
+from harpnext.presets import Preset, get_preset
 
 
 def clean_scan(points: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from .errors import UnknownNameError
-from .resources import load_json, schema_dir
+from harpnext.errors import UnknownNameError
+from harpnext.resources import load_json, schema_dir
 
 IGNORE_INDEX = 255
 

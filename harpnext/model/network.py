@@ -4,11 +4,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .backbone import FusionBackbone
-from .config import Preset, get_preset
-from .encoder import FeaturesEncoder
-from .head import AuxiliaryHeads, FusionHead
-from .preprocess import PointBatch
+from harpnext.model.backbone import FusionBackbone
+from harpnext.presets import Preset, get_preset
+from harpnext.model.encoder import FeaturesEncoder
+from harpnext.model.head import AuxiliaryHeads, FusionHead
+from harpnext.model.preprocess import PointBatch
 
 
 class HARPNeXt(nn.Module):

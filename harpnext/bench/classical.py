@@ -1,13 +1,13 @@
 """The classical pre-processing workflow the paper compares against (Fig. 2, left): CPU numpy.
 
-Used only by the benchmark: it computes the same network inputs as ``harpnext.preprocess`` on the
+Used only by the benchmark: it computes the same network inputs as ``harpnext.model.preprocess`` on the
 host, and the inputs are then transferred to the device.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .config import Preset
+from harpnext.presets import Preset
 
 
 def classical_preprocess(points: np.ndarray, preset: Preset) -> dict[str, np.ndarray]:

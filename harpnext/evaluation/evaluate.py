@@ -13,9 +13,9 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from .errors import InputError
-from .labelsets import get_labelset
-from .metrics import ConfusionMeter, SegmentationScores
+from harpnext.errors import InputError
+from harpnext.data.labelsets import get_labelset
+from harpnext.evaluation.metrics import ConfusionMeter, SegmentationScores
 
 
 @dataclass
@@ -109,7 +109,7 @@ def evaluate_dataset(segmenter, root, split: str = "val", batch_size: int = 4, w
     """Score ``segmenter`` on every scan of ``split`` of a dataset folder (``harpnext.data``)."""
     from torch.utils.data import DataLoader
 
-    from .data import ScanDataset
+    from harpnext.data import ScanDataset
 
     ds = ScanDataset(root, split)
     if ds.labelset.name != get_labelset(segmenter.preset.labelset).name:

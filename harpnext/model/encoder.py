@@ -4,9 +4,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import LinearBNReLU, bn1d
-from .mapping import points_to_pixels
-from .preprocess import PointBatch
+from harpnext.model.layers import LinearBNReLU, bn1d
+from harpnext.model.mapping import points_to_pixels
+from harpnext.model.preprocess import PointBatch
 
 
 class FeaturesEncoder(nn.Module):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-from .errors import UnknownNameError
+from harpnext.errors import UnknownNameError
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import Preset
+from harpnext.presets import Preset
 
 
 def generate_scan(preset: Preset, num_points: int | None = None, seed: int = 0) -> np.ndarray:

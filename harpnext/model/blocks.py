@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from .layers import bn2d
+from harpnext.model.layers import bn2d
 
 
 class SqueezeExcite(nn.Module):

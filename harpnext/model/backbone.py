@@ -9,11 +9,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .blocks import ConvSENeXt
-from .config import Preset
-from .layers import ConvBNAct, LinearBNReLU
-from .mapping import pixels_to_points, points_to_pixels
-from .preprocess import PointBatch
+from harpnext.model.blocks import ConvSENeXt
+from harpnext.presets import Preset
+from harpnext.model.layers import ConvBNAct, LinearBNReLU
+from harpnext.model.mapping import pixels_to_points, points_to_pixels
+from harpnext.model.preprocess import PointBatch
 
 
 class FusionStage(nn.Module):

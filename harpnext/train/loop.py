@@ -8,7 +8,7 @@ The run folder holds:
     config.json        the TrainConfig of the run
     checkpoint.pt      model, optimiser, grad scaler, step, epoch, best score, RNG states (every epoch)
     metrics.jsonl      one JSON object per epoch (losses, lr, train and val mIoU, per-class IoU, time)
-    best.safetensors   weights with the best validation mIoU (our format, ``harpnext.weights``)
+    best.safetensors   weights with the best validation mIoU (our format, ``harpnext.inference.weights_file``)
     last.safetensors   weights after the last epoch
 Resuming loads checkpoint.pt and continues at the next epoch; since every random draw is a function
 of (seed, epoch, sample) and the learning rate a function of the step, the resumed run is the one
@@ -31,13 +31,13 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
-from .augment import AugmentConfig
-from .config import Preset, get_preset
-from .errors import InputError
-from .losses import LossWeights, harpnext_loss
-from .metrics import ConfusionMeter
-from .schedule import WarmupCosine
-from .trainset import EpochSampler, TrainScans, collate
+from harpnext.train.augment import AugmentConfig
+from harpnext.presets import Preset, get_preset
+from harpnext.errors import InputError
+from harpnext.train.losses import LossWeights, harpnext_loss
+from harpnext.evaluation.metrics import ConfusionMeter
+from harpnext.train.schedule import WarmupCosine
+from harpnext.train.trainset import EpochSampler, TrainScans, collate
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
@@ -206,8 +206,8 @@ def seed_everything(seed: int) -> None:
 
 def export_weights(model: torch.nn.Module, path: Path, preset: Preset, metadata: dict,
                    dtype: torch.dtype | None = None) -> Path:
-    """Write ``model`` in our safetensors format (``harpnext.weights``), optionally cast (fp16)."""
-    from .weights import save_weights
+    """Write ``model`` in our safetensors format (``harpnext.inference.weights_file``), optionally cast (fp16)."""
+    from harpnext.inference.weights_file import save_weights
 
     save_weights(model, path, preset, extra_metadata={k: str(v) for k, v in metadata.items()},
                  dtype=dtype or torch.float32)
@@ -218,7 +218,7 @@ def export_run_weights(run: str | Path, path: str | Path, fp16: bool = False,
                        metadata: dict | None = None, which: str = BEST) -> Path:
     """Copy a run's best (or last) weights to ``path``, in fp16 if asked, adding training facts
     (epochs, steps, scans, best validation mIoU, the run's config) to the file's metadata."""
-    from .weights import load_weights, save_weights
+    from harpnext.inference.weights_file import load_weights, save_weights
 
     run = Path(run)
     source = run / which
@@ -247,7 +247,7 @@ def _subset(n: int, limit: int | None, seed: int) -> np.ndarray | None:
 
 def open_split(root: str, split: str, preset: Preset):
     """A ``ScanDataset`` split checked against the preset's label set."""
-    from .data import ScanDataset
+    from harpnext.data import ScanDataset
 
     ds = ScanDataset(root, split)
     if ds.labelset.name != preset.labelset:
@@ -304,7 +304,7 @@ def evaluate_model(model: torch.nn.Module, loader: DataLoader, preset: Preset, d
 
     Under DDP each rank scores its own shard (no padding) and the matrices are summed.
     """
-    from .preprocess import preprocess
+    from harpnext.model.preprocess import preprocess
 
     meter = ConfusionMeter(preset.num_classes, preset.ignore_index)
     was_training = model.training
@@ -327,8 +327,8 @@ def evaluate_model(model: torch.nn.Module, loader: DataLoader, preset: Preset, d
 def train(config: TrainConfig, resume: bool = False,
           on_epoch: Callable[[dict], None] | None = None) -> TrainResult:
     """Run (or resume) a training run into ``config.output``; returns where the weights are."""
-    from .model import HARPNeXt
-    from .preprocess import preprocess
+    from harpnext.model.network import HARPNeXt
+    from harpnext.model.preprocess import preprocess
 
     preset = get_preset(config.preset)
     if config.accum < 1 or config.batch_size < 1 or config.epochs < 1:
@@ -392,7 +392,7 @@ def train(config: TrainConfig, resume: bool = False,
 
     model = HARPNeXt(preset)
     if config.init_weights and not resume:
-        from .weights import load_into
+        from harpnext.inference.weights_file import load_into
 
         load_into(model, config.init_weights)
     model = model.to(device)

@@ -2,7 +2,7 @@
 
 ``points`` is (N, 4) float32 x, y, z, intensity; ``labels`` (N,) uint8 class ids (255 = ignore).
 Every function returns new arrays and keeps ``labels[i]`` the label of ``points[i]``. Two-scan mixes
-live in ``harpnext.mixing``; ``AugmentConfig`` + ``augment_scan`` apply all of them, each with its own
+live in ``harpnext.train.mixing``; ``AugmentConfig`` + ``augment_scan`` apply all of them, each with its own
 probability (the official code returns after the first configured augmentation).
 """
 from __future__ import annotations
@@ -12,9 +12,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from . import mixing
-from .config import Preset, get_preset
-from .labelsets import get_labelset
+from harpnext.train import mixing
+from harpnext.presets import Preset, get_preset
+from harpnext.data.labelsets import get_labelset
 
 IGNORE = 255
 

@@ -14,13 +14,13 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from .classical import classical_preprocess
-from .config import Preset, get_preset
-from .fusion import fold_batchnorm
-from .model import HARPNeXt, count_parameters
-from .preprocess import preprocess
-from .scangen import generate_scan
-from .segmenter import PRECISIONS, resolve_device
+from harpnext.bench.classical import classical_preprocess
+from harpnext.presets import Preset, get_preset
+from harpnext.model.bn_folding import fold_batchnorm
+from harpnext.model.network import HARPNeXt, count_parameters
+from harpnext.model.preprocess import preprocess
+from harpnext.bench.scangen import generate_scan
+from harpnext.inference.segmenter import PRECISIONS, resolve_device
 
 
 def _sync(device: torch.device) -> None:

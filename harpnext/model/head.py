@@ -4,8 +4,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import LinearBNReLU
-from .mapping import pixels_to_points
+from harpnext.model.layers import LinearBNReLU
+from harpnext.model.mapping import pixels_to_points
 
 
 class FusionHead(nn.Module):

@@ -13,13 +13,13 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from .config import Preset, get_preset
-from .errors import InputError
-from .fusion import fold_batchnorm
-from .labelsets import IGNORE_INDEX, get_labelset
-from .model import HARPNeXt
-from .preprocess import preprocess
-from .weights import check_state_fits, file_sha256, load_weights
+from harpnext.presets import Preset, get_preset
+from harpnext.errors import InputError
+from harpnext.model.bn_folding import fold_batchnorm
+from harpnext.data.labelsets import IGNORE_INDEX, get_labelset
+from harpnext.model.network import HARPNeXt
+from harpnext.model.preprocess import preprocess
+from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
 
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 
@@ -68,7 +68,7 @@ class Segmenter:
     @classmethod
     def from_weights(cls, path: str | Path, device: str | torch.device = "auto", precision: str = "fp32",
                      preset: Preset | str | None = None) -> "Segmenter":
-        """Load our safetensors weights file (see ``harpnext.weights``)."""
+        """Load our safetensors weights file (see ``harpnext.inference.weights_file``)."""
         state, meta = load_weights(path, preset)
         model = HARPNeXt(meta["preset"])
         check_state_fits(state, model, str(path))

@@ -9,7 +9,7 @@ from functools import lru_cache
 
 import pyarrow as pa
 
-from .resources import load_json
+from harpnext.resources import load_json
 
 _SCALARS = {
     "string": pa.string(),
@@ -48,7 +48,7 @@ def scan_schema(labelset: str | None = None, class_names: tuple[str, ...] | list
     """
     spec = _definition()
     if labelset is not None and class_names is None:
-        from .labelsets import get_labelset
+        from harpnext.data.labelsets import get_labelset
 
         class_names = get_labelset(labelset).class_names
     fields = []

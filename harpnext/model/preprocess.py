@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import Preset
-from .projection import point_depth, spherical_projection
+from harpnext.presets import Preset
+from harpnext.model.projection import point_depth, spherical_projection
 
 
 @dataclass

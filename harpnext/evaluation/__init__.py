@@ -1,0 +1,1 @@
+"""Scoring predictions: the confusion matrix and IoU figures, and evaluation of a Segmenter on scans."""

@@ -1,0 +1,1 @@
+"""Inference: the Segmenter API, our safetensors weights format, and import of the authors' checkpoints."""
