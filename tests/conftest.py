@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from shared_paths import shared_dir
+from tests.helpers.shared import shared_dir
 
 torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
 

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from label_helpers import LAYOUTS, Layout, _rosbags_cloud, foxglove_classes, make_cloud
+from tests.helpers.logs import LAYOUTS, Layout, _rosbags_cloud, foxglove_classes, make_cloud
 from rosbags.typesys import Stores, get_typestore
 
 from pipeline.pointcloud import (CloudDecodeError, FoxgloveJsonCodec, FoxgloveProtobufCodec, PointCloud2Codec,

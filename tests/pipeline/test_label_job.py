@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from label_helpers import (Layout, foxglove_classes, make_cloud, make_weights, read_mcap,
+from tests.helpers.logs import (Layout, foxglove_classes, make_cloud, make_weights, read_mcap,
                            write_foxglove_json_mcap, write_foxglove_protobuf_mcap, write_ros1_bag, write_ros1_mcap,
                            write_ros2_bag, write_ros2_mcap)
 from rosbags.typesys import Stores, get_typestore
@@ -20,7 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 from harpnext.data.scan_schema import scan_schema
 from harpnext.inference.weights_file import file_sha256
 from pipeline.cli import main
-from shared_paths import shared_dir
+from tests.helpers.shared import shared_dir
 
 TS1, TS2 = get_typestore(Stores.ROS1_NOETIC), get_typestore(Stores.ROS2_HUMBLE)
 PC2 = "sensor_msgs/msg/PointCloud2"
@@ -341,7 +341,7 @@ def test_real_nuscenes_sweep_through_the_pipeline(tmp_path, weights):
     if sweep is None or not sweep.is_file():
         pytest.skip("shared samples not present")
     pts = np.fromfile(sweep, dtype=np.float32).reshape(-1, 5)
-    from label_helpers import SampleCloud
+    from tests.helpers.logs import SampleCloud
 
     lay = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "f4", 12, 1),
                   ("ring", "f4", 16, 1)], 20)
@@ -392,7 +392,7 @@ def test_real_bag_without_point_clouds_is_refused(tmp_path, weights, capsys):
 def test_cloud_without_z_is_refused_cleanly(tmp_path, weights, capsys):
     import dataclasses
 
-    from label_helpers import Layout
+    from tests.helpers.logs import Layout
 
     plain = make_cloud("plain", N, seed=21)
     no_z = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("elevation", "f4", 8, 1), ("intensity", "f4", 12, 1)], 16)

@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 import pytest
-from label_helpers import make_cloud, write_ros1_bag, write_ros2_bag
+from tests.helpers.logs import make_cloud, write_ros1_bag, write_ros2_bag
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.pointcloud import codec_for
 from pipeline.sources import MessageRecord, open_source
 from pipeline.sources.ros1_stream import Ros1BagStreamSource
-from shared_paths import shared_dir
+from tests.helpers.shared import shared_dir
 
 
 def _clouds():

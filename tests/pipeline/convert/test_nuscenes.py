@@ -10,9 +10,9 @@ from harpnext.data import ScanDataset
 from pipeline.cli import main
 from pipeline.convert.nuscenes import category_table, official_splits, quaternion_matrix
 
-from convert_helpers import (NUSCENES_CATEGORIES, NUSCENES_EXPECTED, make_nuscenes, rot_z,
+from tests.helpers.datasets import (NUSCENES_CATEGORIES, NUSCENES_EXPECTED, make_nuscenes, rot_z,
                              tree_state)
-from shared_paths import shared_samples
+from tests.helpers.shared import shared_samples
 
 MINI = {"scene-0061": 3, "scene-0103": 2, "scene-0553": 2}  # official mini_train, mini_val, mini_train
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from label_helpers import make_cloud, read_mcap, write_ros2_mcap
+from tests.helpers.logs import make_cloud, read_mcap, write_ros2_mcap
 
 from harpnext.errors import InputError
 from pipeline.errors import OutputExistsError

@@ -8,7 +8,7 @@ from rosbags.typesys import Stores, get_typestore
 from pipeline.cli import main
 from pipeline.synth.drive import Drive
 
-from synth_helpers import cloud_array, read_log
+from tests.helpers.synth import cloud_array, read_log
 
 
 @pytest.fixture(scope="module")

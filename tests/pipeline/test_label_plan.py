@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from label_helpers import Layout, make_cloud, write_foxglove_json_mcap, write_ros1_bag, write_ros2_mcap
+from tests.helpers.logs import Layout, make_cloud, write_foxglove_json_mcap, write_ros1_bag, write_ros2_mcap
 
 from pipeline.cli import main
 from pipeline.errors import LogError
@@ -146,8 +146,8 @@ def test_info_on_a_truncated_log(tmp_path, capsys):
 
 
 def test_info_on_the_real_nuscenes_sweep(tmp_path):
-    from label_helpers import SampleCloud
-    from shared_paths import shared_dir
+    from tests.helpers.logs import SampleCloud
+    from tests.helpers.shared import shared_dir
 
     shared = shared_dir()
     sweep = (shared / "samples" / "nuscenes" / "samples" / "LIDAR_TOP" /

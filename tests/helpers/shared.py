@@ -10,7 +10,7 @@ from pathlib import Path
 
 def shared_dir() -> Path | None:
     """``../shared`` beside the checkout, else $HARPNEXT_SHARED, else None."""
-    candidates = [Path(__file__).resolve().parents[2] / "shared"]
+    candidates = [Path(__file__).resolve().parents[3] / "shared"]
     if os.environ.get("HARPNEXT_SHARED"):
         candidates.append(Path(os.environ["HARPNEXT_SHARED"]))
     return next((p for p in candidates if p.is_dir()), None)

@@ -10,8 +10,8 @@ import pytest
 from harpnext.data import ScanDataset
 from pipeline.cli import main
 
-from convert_helpers import KITTI_EXPECTED, make_semantickitti, tree_state
-from shared_paths import shared_samples
+from tests.helpers.datasets import KITTI_EXPECTED, make_semantickitti, tree_state
+from tests.helpers.shared import shared_samples
 
 SEQS = {"00": 3, "08": 2, "11": 2}
 

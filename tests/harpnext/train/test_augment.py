@@ -8,7 +8,7 @@ from harpnext.train import mixing
 from harpnext.train.augment import (AugmentConfig, augment_scan, flip_x, flip_y, project, random_keep, random_scale,
                               range_interpolation, rotate_z, translate_jitter)
 
-from training_helpers import aligned, ring_scan
+from tests.helpers.training import aligned, ring_scan
 
 
 @pytest.fixture

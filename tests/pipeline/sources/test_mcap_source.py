@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import pytest
-from label_helpers import make_cloud, read_mcap, write_ros2_mcap
+from tests.helpers.logs import make_cloud, read_mcap, write_ros2_mcap
 from mcap.writer import CompressionType, IndexType, Writer
 
 from pipeline.errors import CorruptLogError, LogError

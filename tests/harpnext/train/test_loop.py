@@ -15,7 +15,7 @@ from harpnext.train.loop import TrainConfig, train
 from harpnext.inference.weights_file import load_weights
 from pipeline.cli import main
 
-from training_helpers import TINY_PRESET, write_street_dataset
+from tests.helpers.training import TINY_PRESET, write_street_dataset
 
 
 @pytest.fixture(scope="module")
