@@ -14,6 +14,7 @@
    reports wall time, scans/s and peak RSS; flat memory means the 10x peak is within 10% of the 1x.
 Without ``--weights`` a fresh random network is used (speed does not depend on the weights).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,16 +35,31 @@ def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     rng = np.random.default_rng(seed)
-    dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
-                   "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
-                   "offsets": [0, 4, 8, 16, 20, 24], "itemsize": 32})
-    fields = [{"name": n, "offset": o, "datatype": d, "count": 1}
-              for n, o, d in (("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, 7), ("ring", 20, 4),
-                              ("time", 24, 7))]
+    dt = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity", "ring", "time"],
+            "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+            "offsets": [0, 4, 8, 16, 20, 24],
+            "itemsize": 32,
+        }
+    )
+    fields = [
+        {"name": n, "offset": o, "datatype": d, "count": 1}
+        for n, o, d in (
+            ("x", 0, 7),
+            ("y", 4, 7),
+            ("z", 8, 7),
+            ("intensity", 16, 7),
+            ("ring", 20, 4),
+            ("time", 24, 7),
+        )
+    ]
     with open(path, "wb") as f:
         w = Writer(f)
-        pc = w.register_msgdef("sensor_msgs/msg/PointCloud2",
-                               ts.generate_msgdef("sensor_msgs/msg/PointCloud2", ros_version=2)[0])
+        pc = w.register_msgdef(
+            "sensor_msgs/msg/PointCloud2",
+            ts.generate_msgdef("sensor_msgs/msg/PointCloud2", ros_version=2)[0],
+        )
         st = w.register_msgdef("std_msgs/msg/String", "string data\n")
         for i in range(scans):
             ring = rng.integers(0, 32, points)
@@ -51,12 +67,28 @@ def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
             az = rng.uniform(-np.pi, np.pi, points)
             r = rng.uniform(1.5, 60, points)
             a = np.zeros(points, dt)
-            a["x"], a["y"], a["z"] = r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)
-            a["intensity"], a["ring"], a["time"] = rng.uniform(0, 255, points), ring, np.linspace(0, 0.1, points)
+            a["x"], a["y"], a["z"] = (
+                r * np.cos(el) * np.cos(az),
+                r * np.cos(el) * np.sin(az),
+                r * np.sin(el),
+            )
+            a["intensity"], a["ring"], a["time"] = (
+                rng.uniform(0, 255, points),
+                ring,
+                np.linspace(0, 0.1, points),
+            )
             t = 1_000_000_000 + i * 100_000_000
-            msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "lidar"},
-                   "height": 1, "width": points, "fields": fields, "is_bigendian": False, "point_step": 32,
-                   "row_step": 32 * points, "data": a.tobytes(), "is_dense": False}
+            msg = {
+                "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "lidar"},
+                "height": 1,
+                "width": points,
+                "fields": fields,
+                "is_bigendian": False,
+                "point_step": 32,
+                "row_step": 32 * points,
+                "data": a.tobytes(),
+                "is_dense": False,
+            }
             w.write_message("/points", pc, msg, log_time=t, publish_time=t, sequence=i)
             if i % 5 == 0:
                 w.write_message("/status", st, {"data": f"scan {i}"}, log_time=t + 1, publish_time=t + 1)
@@ -78,7 +110,9 @@ def mcap_copy(src: Path, dst: Path) -> float:
             if ch.id not in channels:
                 if sch.id not in schemas:
                     schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
-                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, schemas[sch.id], ch.metadata)
+                channels[ch.id] = w.register_channel(
+                    ch.topic, ch.message_encoding, schemas[sch.id], ch.metadata
+                )
             w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()
     return time.perf_counter() - t0
@@ -108,7 +142,7 @@ def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
     results = []
     with torch.inference_mode():
         for i in range(0, len(scans), batch_size):
-            chunk = scans[i:i + batch_size]
+            chunk = scans[i : i + batch_size]
             sync()
             t0 = time.perf_counter()
             pts = torch.from_numpy(np.concatenate([c.points for c in chunk])).to(seg.device)
@@ -125,13 +159,13 @@ def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
             net += time.perf_counter() - t1
             pre += t1 - t0
             off = 0
-            for c in chunk:   # valid points only here; the job fills 255/0 for the others
+            for c in chunk:  # valid points only here; the job fills 255/0 for the others
                 n = len(c.points)
                 lab = np.full(n, 255, np.uint8)
                 sc = np.zeros(n, np.float32)
                 v = np.isfinite(c.points[:, :3]).all(1)
                 k = int(v.sum())
-                lab[v], sc[v] = label[off:off + k], score[off:off + k]
+                lab[v], sc[v] = label[off : off + k], score[off : off + k]
                 off += k
                 results.append((lab, sc))
     t0 = time.perf_counter()
@@ -141,10 +175,17 @@ def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
         sink.copy(it.record)
         if it.points is not None:
             lab, sc = next(it_results)
-            sink.add_scan(LabelledScan(it.record, it.cloud, it.topic.codec, it.points, lab, sc, it.frame_index))
+            sink.add_scan(
+                LabelledScan(it.record, it.cloud, it.topic.codec, it.points, lab, sc, it.frame_index)
+            )
     sink.commit({"bench": "1"})
     encode_write = time.perf_counter() - t0
-    return {"read_decode": read_decode, "preprocess": pre, "network": net, "encode_write": encode_write}
+    return {
+        "read_decode": read_decode,
+        "preprocess": pre,
+        "network": net,
+        "encode_write": encode_write,
+    }
 
 
 CHILD = """
@@ -161,8 +202,12 @@ print(json.dumps({"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_p
 
 def run_job(log: Path, out: Path, weights: Path, device: str, batch_size: int) -> dict:
     """The real job in a fresh process, so its peak RSS is its own."""
-    res = subprocess.run([sys.executable, "-c", CHILD, str(log), str(out), str(weights), device, str(batch_size)],
-                         capture_output=True, text=True, check=False)
+    res = subprocess.run(
+        [sys.executable, "-c", CHILD, str(log), str(out), str(weights), device, str(batch_size)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     if res.returncode != 0:
         raise SystemExit(f"job failed: {res.stderr.strip()}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -193,30 +238,47 @@ def main(argv: list[str] | None = None) -> dict:
         fresh = Segmenter("nuscenes", device="cpu")
         save_weights(fresh.model, args.weights, fresh.preset)
     seg = Segmenter.from_weights(args.weights, device=args.device)
-    seg.predict([np.zeros((100, 4), np.float32) + 5])   # warm-up (allocator, kernels)
+    seg.predict([np.zeros((100, 4), np.float32) + 5])  # warm-up (allocator, kernels)
     stages = stage_times(short, work / "stages.mcap", seg, args.batch_size)
     floor = min(mcap_copy(short, work / "copy.mcap") for _ in range(2))
     one = run_job(short, work / "out1.mcap", args.weights, args.device, args.batch_size)
     ten = run_job(long, work / "out10.mcap", args.weights, args.device, args.batch_size)
     io = stages["read_decode"] + stages["encode_write"]
-    fig = {"device": str(seg.device), "scans": args.scans, "points": args.points, "batch_size": args.batch_size,
-           "log_mib": short.stat().st_size / 2**20, "stages_s": stages, "mcap_copy_s": floor,
-           "io_ratio_to_mcap_copy": io / floor, "job_1x": one, f"job_{args.factor}x": ten,
-           "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"]}
+    fig = {
+        "device": str(seg.device),
+        "scans": args.scans,
+        "points": args.points,
+        "batch_size": args.batch_size,
+        "log_mib": short.stat().st_size / 2**20,
+        "stages_s": stages,
+        "mcap_copy_s": floor,
+        "io_ratio_to_mcap_copy": io / floor,
+        "job_1x": one,
+        f"job_{args.factor}x": ten,
+        "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"],
+    }
     total = sum(stages.values())
-    print(f"harpnext label benchmark: {args.scans} scans x {args.points:,} points "
-          f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, batch {args.batch_size}, "
-          f"torch threads {__import__('torch').get_num_threads()}")
+    print(
+        f"harpnext label benchmark: {args.scans} scans x {args.points:,} points "
+        f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, batch {args.batch_size}, "
+        f"torch threads {__import__('torch').get_num_threads()}"
+    )
     print(f"{'stage':<28}{'seconds':>10}{'share':>8}{'ms/scan':>10}")
-    for name, label in (("read_decode", "read + decode"), ("preprocess", "device pre-processing"),
-                        ("network", "network"), ("encode_write", "encode + write")):
+    for name, label in (
+        ("read_decode", "read + decode"),
+        ("preprocess", "device pre-processing"),
+        ("network", "network"),
+        ("encode_write", "encode + write"),
+    ):
         v = stages[name]
         print(f"{label:<28}{v:>10.3f}{v / total:>8.1%}{1000 * v / args.scans:>10.1f}")
     print(f"{'plain mcap copy (I/O floor)':<28}{floor:>10.3f}")
     print(f"read+decode+encode+write = {fig['io_ratio_to_mcap_copy']:.2f} x the plain mcap copy")
     print(f"{'job':<10}{'scans':>7}{'wall s':>9}{'scans/s':>9}{'peak RSS MiB':>14}")
     for name, j in (("1x", one), (f"{args.factor}x", ten)):
-        print(f"{name:<10}{j['scans']:>7}{j['wall_s']:>9.2f}{j['scans_per_s']:>9.2f}{j['peak_rss_mib']:>14.1f}")
+        print(
+            f"{name:<10}{j['scans']:>7}{j['wall_s']:>9.2f}{j['scans_per_s']:>9.2f}{j['peak_rss_mib']:>14.1f}"
+        )
     print(f"peak RSS {args.factor}x / 1x = {fig['rss_ratio']:.3f}")
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2))

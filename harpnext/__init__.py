@@ -3,6 +3,7 @@
 The torch-backed names are imported on first use, so that light users (the CLI's help, the schema
 readers) do not pay for importing torch.
 """
+
 from __future__ import annotations
 
 from importlib import import_module
@@ -19,8 +20,8 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:
-    from harpnext.model.network import HARPNeXt, count_parameters
     from harpnext.inference.segmenter import Prediction, Segmenter
+    from harpnext.model.network import HARPNeXt, count_parameters
 
 
 def __getattr__(name: str):
@@ -29,5 +30,15 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'harpnext' has no attribute {name!r}")
 
 
-__all__ = ["HARPNeXt", "NUSCENES", "PRESETS", "Prediction", "Preset", "SEMANTICKITTI", "Segmenter",
-           "count_parameters", "get_preset", "__version__"]
+__all__ = [
+    "NUSCENES",
+    "PRESETS",
+    "SEMANTICKITTI",
+    "HARPNeXt",
+    "Prediction",
+    "Preset",
+    "Segmenter",
+    "__version__",
+    "count_parameters",
+    "get_preset",
+]

@@ -1,11 +1,12 @@
 """Atomic file writes: write beside the target, fsync, rename, so a target is whole or absent."""
+
 from __future__ import annotations
 
 import os
 import uuid
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 
 def temp_path_for(target: Path) -> Path:
@@ -51,7 +52,6 @@ def atomic_target(target: Path | str) -> Iterator[Path]:
 
 def write_text_atomic(target: Path | str, text: str) -> None:
     """Write a text file atomically."""
-    with atomic_target(target) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
+    with atomic_target(target) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()

@@ -1,8 +1,23 @@
 """Typed errors of the model library. Callers (the CLI) turn them into exit codes."""
 
+from __future__ import annotations
+
 
 class HarpnextError(Exception):
-    """Base of every error caused by bad input rather than by a bug."""
+    """Base of every error caused by bad input rather than by a bug.
+
+    ``message`` says what is wrong; ``hint``, when given, says what the user can do about it (for
+    example "rerun with --salvage ..."). ``str()`` joins the two, so a one-line report needs nothing
+    else, and a caller that offers the remedy itself reads ``message`` alone.
+    """
+
+    def __init__(self, message: str = "", *args: object, hint: str | None = None) -> None:
+        super().__init__(message, *args)
+        self.message = message
+        self.hint = hint
+
+    def __str__(self) -> str:
+        return f"{self.message}; {self.hint}" if self.hint else self.message
 
 
 class WeightsError(HarpnextError):
@@ -17,4 +32,4 @@ class UnknownNameError(InputError, KeyError):
     """An unknown preset or label-set name (also a KeyError for library callers)."""
 
     def __str__(self) -> str:
-        return str(self.args[0]) if self.args else ""
+        return HarpnextError.__str__(self)

@@ -2,6 +2,7 @@
 
 A preset is a plain frozen dataclass; there is no config indirection.
 """
+
 from __future__ import annotations
 
 import math
@@ -17,17 +18,17 @@ class Preset:
     name: str
     labelset: str
     num_classes: int
-    height: int                 # range image rows
-    width: int                  # range image columns
+    height: int  # range image rows
+    width: int  # range image columns
     fov_up_deg: float
     fov_down_deg: float
-    dw_kernel: int              # depthwise kernel of the Conv-SE-NeXt blocks
-    dw_padding: int             # the official config's "dilation" value, used as padding
-    block_bias: bool            # bias on the depthwise and pointwise convs
+    dw_kernel: int  # depthwise kernel of the Conv-SE-NeXt blocks
+    dw_padding: int  # the official config's "dilation" value, used as padding
+    block_bias: bool  # bias on the depthwise and pointwise convs
     fusion_align_corners: bool  # bilinear resize in the per-stage multi-scale fusion
-    interp_width: int           # grid width of the range-interpolation augmentation
-    intensity_max: float        # intensity scale the preset is trained on (0..intensity_max)
-    expected_params: int        # trainable parameters of the official network
+    interp_width: int  # grid width of the range-interpolation augmentation
+    intensity_max: float  # intensity scale the preset is trained on (0..intensity_max)
+    expected_params: int  # trainable parameters of the official network
     strides: tuple[int, ...] = (1, 2, 2, 2)
     channels: int = 128
     encoder_channels: tuple[int, ...] = (64, 128, 256, 256)
@@ -61,17 +62,37 @@ class Preset:
 
 
 NUSCENES = Preset(
-    name="nuscenes", labelset="nuscenes16", num_classes=16,
-    height=32, width=480, fov_up_deg=10.0, fov_down_deg=-30.0,
-    dw_kernel=3, dw_padding=1, block_bias=False, fusion_align_corners=False,
-    interp_width=1920, intensity_max=255.0, expected_params=5_381_392,
+    name="nuscenes",
+    labelset="nuscenes16",
+    num_classes=16,
+    height=32,
+    width=480,
+    fov_up_deg=10.0,
+    fov_down_deg=-30.0,
+    dw_kernel=3,
+    dw_padding=1,
+    block_bias=False,
+    fusion_align_corners=False,
+    interp_width=1920,
+    intensity_max=255.0,
+    expected_params=5_381_392,
 )
 
 SEMANTICKITTI = Preset(
-    name="semantickitti", labelset="semantickitti19", num_classes=19,
-    height=64, width=512, fov_up_deg=3.0, fov_down_deg=-25.0,
-    dw_kernel=7, dw_padding=3, block_bias=True, fusion_align_corners=True,
-    interp_width=2048, intensity_max=1.0, expected_params=5_404_639,
+    name="semantickitti",
+    labelset="semantickitti19",
+    num_classes=19,
+    height=64,
+    width=512,
+    fov_up_deg=3.0,
+    fov_down_deg=-25.0,
+    dw_kernel=7,
+    dw_padding=3,
+    block_bias=True,
+    fusion_align_corners=True,
+    interp_width=2048,
+    intensity_max=1.0,
+    expected_params=5_404_639,
 )
 
 PRESETS: dict[str, Preset] = {p.name: p for p in (NUSCENES, SEMANTICKITTI)}

@@ -3,6 +3,7 @@
 ``harpnext/schemas`` is a link to the top-level ``schemas/`` folder, so the same files serve a source
 checkout, an editable install and a wheel (which stores copies as package data).
 """
+
 from __future__ import annotations
 
 import json

@@ -3,6 +3,7 @@
 Exit codes: 0 success, 1 bad input, 2 usage error (click's convention), 3 internal error.
 Errors print one line; ``--debug`` (anywhere on the line, or HARPNEXT_DEBUG=1) shows the traceback.
 """
+
 from __future__ import annotations
 
 import os
@@ -47,7 +48,9 @@ def _register_commands() -> None:
 
 
 @app.callback(invoke_without_command=True)
-def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.")) -> None:
+def _root(
+    version: bool = typer.Option(False, "--version", help="Print the version and exit."),
+) -> None:
     """harpnext: label LiDAR logs with HARP-NeXt. Add --debug to any command for a traceback on error."""
     if version:
         from harpnext.version import __version__
@@ -85,8 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: say so in one line
         if debug:
             traceback.print_exc()
-        print(f"internal error: {exc.__class__.__name__}: {_one_line(exc)} (rerun with --debug for a traceback)",
-              file=sys.stderr)
+        print(
+            f"internal error: {exc.__class__.__name__}: {_one_line(exc)} (rerun with --debug for a traceback)",
+            file=sys.stderr,
+        )
         code = EXIT_INTERNAL
     if argv is None:
         sys.exit(code)

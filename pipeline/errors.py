@@ -1,4 +1,7 @@
 """Typed errors of the I/O side. Only ``pipeline.cli`` maps them to exit codes."""
+
+from __future__ import annotations
+
 from harpnext.errors import HarpnextError, InputError
 
 
@@ -9,8 +12,8 @@ class LogError(InputError):
 class CorruptLogError(LogError):
     """A truncated or corrupt log. ``where`` says where reading broke."""
 
-    def __init__(self, message: str, where: str | None = None):
-        super().__init__(message)
+    def __init__(self, message: str, where: str | None = None, *, hint: str | None = None):
+        super().__init__(message, hint=hint)
         self.where = where
 
 
@@ -18,4 +21,4 @@ class OutputExistsError(HarpnextError):
     """The output path exists and ``--overwrite`` was not given."""
 
 
-__all__ = ["HarpnextError", "InputError", "LogError", "CorruptLogError", "OutputExistsError"]
+__all__ = ["CorruptLogError", "HarpnextError", "InputError", "LogError", "OutputExistsError"]

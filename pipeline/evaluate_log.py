@@ -5,12 +5,13 @@ same points, in the same order, with a ``label`` (uint8 class id, 255 = ignore) 
 paired by header stamp (a truth cloud may come before or after its scan); the log is read once, as a
 stream, and only a few unpaired clouds are held at a time.
 """
+
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
@@ -28,15 +29,19 @@ _MAX_PENDING = 64
 class LogPairing:
     """What was found while pairing (filled as the stream is consumed)."""
 
-    topics: dict[str, int] = field(default_factory=dict)   # base topic -> scans paired
+    topics: dict[str, int] = field(default_factory=dict)  # base topic -> scans paired
     unpaired_scans: int = 0
     unpaired_truth: int = 0
     notes: list[str] = field(default_factory=list)
 
 
-def log_pairs(path: str | Path, intensity_max: float, topic: str | None = None,
-              pairing: LogPairing | None = None, progress: Callable[[float | None], None] | None = None
-              ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+def log_pairs(
+    path: str | Path,
+    intensity_max: float,
+    topic: str | None = None,
+    pairing: LogPairing | None = None,
+    progress: Callable[[float | None], None] | None = None,
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Yield (points (N,4) float32 in the preset's intensity scale, truth (N,) uint8) per paired scan."""
     pairing = pairing if pairing is not None else LogPairing()
     plan = TopicPlan((topic,) if topic else (), intensity_max, None, "/labelled", pairing.notes.append)
@@ -80,8 +85,10 @@ def log_pairs(path: str | Path, intensity_max: float, topic: str | None = None,
     if topic is not None and topic not in gt_topics:
         raise InputError(f"{path}: no {topic}{GROUND_TRUTH_SUFFIX} topic to score {topic} against")
     if not gt_topics:
-        raise InputError(f"{path}: no '<topic>{GROUND_TRUTH_SUFFIX}' topic; nothing to score against "
-                         "(simulated drives from `harpnext synth` carry one)")
+        raise InputError(
+            f"{path}: no '<topic>{GROUND_TRUTH_SUFFIX}' topic; nothing to score against "
+            "(simulated drives from `harpnext synth` carry one)"
+        )
     pairing.unpaired_scans += sum(len(scans.get(t, ())) for t in gt_topics)
     pairing.unpaired_truth += sum(len(v) for v in truths.values() if v)
 
@@ -108,8 +115,10 @@ def _decode_truth(rec: MessageRecord, codecs: dict) -> tuple[np.ndarray, int]:
     codec = codecs.get(ch.id)
     if codec is None:
         if not is_pointcloud_schema(ch.schema_name):
-            raise InputError(f"{ch.topic}: ground truth must be a point cloud with a 'label' field, "
-                             f"not {ch.schema_name or 'schemaless'} messages")
+            raise InputError(
+                f"{ch.topic}: ground truth must be a point cloud with a 'label' field, "
+                f"not {ch.schema_name or 'schemaless'} messages"
+            )
         codec = codec_for(ch.schema_name, ch.schema.encoding, ch.schema.data, ch.message_encoding)
         if codec is None:
             raise InputError(f"{ch.topic}: unsupported encoding {ch.message_encoding} for ground truth")
@@ -117,7 +126,9 @@ def _decode_truth(rec: MessageRecord, codecs: dict) -> tuple[np.ndarray, int]:
     try:
         cloud = codec.decode(rec.data)
     except LogError as exc:
-        raise LogError(f"cannot decode the ground truth on {ch.topic} at log time {rec.log_time}: {exc}") from exc
+        raise LogError(
+            f"cannot decode the ground truth on {ch.topic} at log time {rec.log_time}: {exc}"
+        ) from exc
     if "label" not in cloud.field_names:
         raise InputError(f"{ch.topic}: ground-truth clouds have no 'label' field")
     labels = cloud.column("label")
@@ -128,9 +139,13 @@ def _decode_truth(rec: MessageRecord, codecs: dict) -> tuple[np.ndarray, int]:
     return labels.astype(np.uint8, copy=False), cloud.stamp_ns
 
 
-def log_label_pairs(path: str | Path, suffix: str = "/labelled", topic: str | None = None,
-                    pairing: LogPairing | None = None, progress: Callable[[float | None], None] | None = None
-                    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+def log_label_pairs(
+    path: str | Path,
+    suffix: str = "/labelled",
+    topic: str | None = None,
+    pairing: LogPairing | None = None,
+    progress: Callable[[float | None], None] | None = None,
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Yield (predicted labels, truth) per scan of a log labelled by ``harpnext label``: the ``label``
     field of ``T<suffix>`` against ``T/ground_truth``, paired by header stamp; no network runs."""
     pairing = pairing if pairing is not None else LogPairing()
@@ -159,8 +174,13 @@ def log_label_pairs(path: str | Path, suffix: str = "/labelled", topic: str | No
                 pred, truth = (labels, mate) if kind == "pred" else (mate, labels)
                 yield _pair(pred, truth, base, stamp, pairing)
             else:
-                _hold(sides[kind].setdefault(base, OrderedDict()), stamp, labels, pairing,
-                      "scan" if kind == "pred" else "truth")
+                _hold(
+                    sides[kind].setdefault(base, OrderedDict()),
+                    stamp,
+                    labels,
+                    pairing,
+                    "scan" if kind == "pred" else "truth",
+                )
             if progress is not None:
                 progress(source.progress())
     finally:
@@ -168,7 +188,9 @@ def log_label_pairs(path: str | Path, suffix: str = "/labelled", topic: str | No
     both = found["pred"] & found["truth"]
     if not both:
         what = f"{topic}{suffix}" if topic else f"'<topic>{suffix}'"
-        raise InputError(f"{path}: no {what} topic with a matching '{GROUND_TRUTH_SUFFIX}' topic; label the log "
-                         "with `harpnext label` first, or evaluate the original log to label it on the fly")
+        raise InputError(
+            f"{path}: no {what} topic with a matching '{GROUND_TRUTH_SUFFIX}' topic; label the log "
+            "with `harpnext label` first, or evaluate the original log to label it on the fly"
+        )
     pairing.unpaired_scans += sum(len(v) for v in sides["pred"].values())
     pairing.unpaired_truth += sum(len(v) for v in sides["truth"].values())

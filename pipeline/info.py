@@ -3,6 +3,7 @@
 One streaming pass: every message is counted; every cloud's header is parsed (points per scan);
 the first few clouds of each LiDAR topic are analysed for beams and vertical field of view.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -35,7 +36,11 @@ def estimate_beams(elev: np.ndarray, bin_deg: float = 0.05) -> int | None:
     hist, _ = np.histogram(elev, bins=max(int((hi - lo) / bin_deg), 1), range=(lo, hi))
     occupied = hist >= max(2, 0.05 * hist[hist > 0].mean())
     # a ring starts at an occupied bin preceded by at least two empty bins (or at the start)
-    starts = occupied & ~np.concatenate([[False], occupied[:-1]]) & ~np.concatenate([[False, False], occupied[:-2]])
+    starts = (
+        occupied
+        & ~np.concatenate([[False], occupied[:-1]])
+        & ~np.concatenate([[False, False], occupied[:-2]])
+    )
     return int(starts.sum())
 
 
@@ -73,8 +78,16 @@ class _Lidar:
         self.sizes.append(cloud.num_points)
         self.organised |= cloud.organised
         if self.fields is None:
-            self.fields = [{"name": f.name, "offset": f.offset, "type": f.dtype.name, "count": f.count,
-                            "endianness": "big" if f.dtype.byteorder == ">" else "little"} for f in cloud.fields]
+            self.fields = [
+                {
+                    "name": f.name,
+                    "offset": f.offset,
+                    "type": f.dtype.name,
+                    "count": f.count,
+                    "endianness": "big" if f.dtype.byteorder == ">" else "little",
+                }
+                for f in cloud.fields
+            ]
             self.shape = [cloud.height, cloud.width]
         if len(self.elev) < ANALYSED_SCANS and cloud.num_points:
             xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
@@ -94,12 +107,21 @@ class _Lidar:
             beams, how = estimate_beams(elev), "elevation histogram"
         up = float(np.percentile(elev, 99.9)) if elev.size else None
         down = float(np.percentile(elev, 0.1)) if elev.size else None
-        return {"points_per_scan": {"min": int(sizes.min()), "median": float(np.median(sizes)),
-                                    "max": int(sizes.max())},
-                "fields": self.fields or [], "organised": bool(self.organised),
-                "first_shape": self.shape, "beams": beams, "beams_from": how if beams else None,
-                "vertical_fov_deg": {"up": up, "down": down} if up is not None else None,
-                "best_preset": best_preset(beams, up, down), "undecodable_messages": self.errors}
+        return {
+            "points_per_scan": {
+                "min": int(sizes.min()),
+                "median": float(np.median(sizes)),
+                "max": int(sizes.max()),
+            },
+            "fields": self.fields or [],
+            "organised": bool(self.organised),
+            "first_shape": self.shape,
+            "beams": beams,
+            "beams_from": how if beams else None,
+            "vertical_fov_deg": {"up": up, "down": down} if up is not None else None,
+            "best_preset": best_preset(beams, up, down),
+            "undecodable_messages": self.errors,
+        }
 
 
 def _records_until_damage(source, salvage: bool, damage: list):
@@ -136,9 +158,14 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             ch = rec.channel
             entry = topics.get(ch.id)
             if entry is None:
-                entry = topics[ch.id] = {"topic": ch.topic, "type": ch.schema_name,
-                                         "schema_encoding": ch.schema.encoding if ch.schema else "",
-                                         "message_encoding": ch.message_encoding, "count": 0, "lidar": False}
+                entry = topics[ch.id] = {
+                    "topic": ch.topic,
+                    "type": ch.schema_name,
+                    "schema_encoding": ch.schema.encoding if ch.schema else "",
+                    "message_encoding": ch.message_encoding,
+                    "count": 0,
+                    "lidar": False,
+                }
                 if is_pointcloud_schema(ch.schema_name):
                     codec = codec_for(ch.schema_name, ch.schema.encoding, ch.schema.data, ch.message_encoding)
                     if codec is not None:
@@ -152,18 +179,31 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             if cid in lidars:
                 entry["cloud"] = lidars[cid].report()
             out_topics.append(entry)
-        return {"path": str(path), "container": source.container, "profile": source.profile,
-                "library": source.library, "messages": n, "start_ns": t_min, "end_ns": t_max,
-                "duration_s": (t_max - t_min) / 1e9 if n else 0.0, "topics": out_topics,
-                "metadata": metadata, "attachments": attachments, "damaged_at": damage[0] if damage else None}
+        return {
+            "path": str(path),
+            "container": source.container,
+            "profile": source.profile,
+            "library": source.library,
+            "messages": n,
+            "start_ns": t_min,
+            "end_ns": t_max,
+            "duration_s": (t_max - t_min) / 1e9 if n else 0.0,
+            "topics": out_topics,
+            "metadata": metadata,
+            "attachments": attachments,
+            "damaged_at": damage[0] if damage else None,
+        }
 
 
 def format_info(info: dict) -> str:
     """Human-readable text of :func:`inspect_log`'s result."""
-    lines = [f"log:        {info['path']}",
-             f"container:  {info['container']}" + (f" (profile {info['profile']})" if info["profile"] else "")
-             + (f", written by {info['library']}" if info["library"] else ""),
-             f"duration:   {info['duration_s']:.3f} s, {info['messages']} messages"]
+    lines = [
+        f"log:        {info['path']}",
+        f"container:  {info['container']}"
+        + (f" (profile {info['profile']})" if info["profile"] else "")
+        + (f", written by {info['library']}" if info["library"] else ""),
+        f"duration:   {info['duration_s']:.3f} s, {info['messages']} messages",
+    ]
     if info.get("damaged_at"):
         lines.append(f"damaged:    reading stopped at {info['damaged_at']}; figures cover what came before")
     if info["metadata"]:
@@ -174,24 +214,39 @@ def format_info(info: dict) -> str:
     w = max([len(t["topic"]) for t in info["topics"]] + [5])
     tw = max([len(t["type"] or "-") for t in info["topics"]] + [4])
     for t in info["topics"]:
-        lines.append(f"  {t['topic']:<{w}}  {t['type'] or '-':<{tw}}  {t['message_encoding']:<8} "
-                     f"{t['count']:>7} msgs" + ("  [LiDAR]" if t["lidar"] else ""))
+        lines.append(
+            f"  {t['topic']:<{w}}  {t['type'] or '-':<{tw}}  {t['message_encoding']:<8} "
+            f"{t['count']:>7} msgs" + ("  [LiDAR]" if t["lidar"] else "")
+        )
     for t in info["topics"]:
         c = t.get("cloud")
         if not c:
             continue
         pps = c["points_per_scan"]
         lines.append(f"LiDAR {t['topic']}:")
-        lines.append(f"  points per scan: min {pps['min']:,}, median {pps['median']:,.0f}, max {pps['max']:,}")
-        lines.append("  fields: " + ", ".join(f"{f['name']} {f['type']}" + (f"x{f['count']}" if f["count"] > 1 else "")
-                                              + (" (BE)" if f["endianness"] == "big" else "") for f in c["fields"]))
+        lines.append(
+            f"  points per scan: min {pps['min']:,}, median {pps['median']:,.0f}, max {pps['max']:,}"
+        )
+        lines.append(
+            "  fields: "
+            + ", ".join(
+                f"{f['name']} {f['type']}"
+                + (f"x{f['count']}" if f["count"] > 1 else "")
+                + (" (BE)" if f["endianness"] == "big" else "")
+                for f in c["fields"]
+            )
+        )
         shape = c["first_shape"]
-        lines.append(f"  organised: {'yes' if c['organised'] else 'no'}"
-                     + (f" ({shape[0]} x {shape[1]})" if shape else ""))
+        lines.append(
+            f"  organised: {'yes' if c['organised'] else 'no'}"
+            + (f" ({shape[0]} x {shape[1]})" if shape else "")
+        )
         fov = c["vertical_fov_deg"]
         beams = f"{c['beams']} (from {c['beams_from']})" if c["beams"] else "unknown"
-        lines.append(f"  beams (estimated): {beams}" + (f"; vertical FOV {fov['up']:+.1f} / {fov['down']:+.1f} deg"
-                                                        if fov else ""))
+        lines.append(
+            f"  beams (estimated): {beams}"
+            + (f"; vertical FOV {fov['up']:+.1f} / {fov['down']:+.1f} deg" if fov else "")
+        )
         lines.append(f"  best preset: {c['best_preset'] or 'unknown'}")
         if c["undecodable_messages"]:
             lines.append(f"  undecodable messages: {c['undecodable_messages']}")

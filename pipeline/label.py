@@ -13,6 +13,7 @@ else as 0..255; values are then scaled to the preset's training range (nuScenes 
 SemanticKITTI 0..1). An explicit ``intensity_scale`` multiplies raw values instead. A cloud
 without an intensity field gets 0 and one warning per topic.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,16 +22,29 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from harpnext.errors import InputError, WeightsError
 from pipeline.errors import CorruptLogError, LogError
-from pipeline.pointcloud import Codec, codec_for, find_intensity, is_pointcloud_schema, xyz_intensity
-from pipeline.sinks import LabelledScan, McapSink, ParquetSink, check_output, labelled_suffix, output_format
+from pipeline.pointcloud import (
+    Codec,
+    codec_for,
+    find_intensity,
+    is_pointcloud_schema,
+    xyz_intensity,
+)
+from pipeline.sinks import (
+    LabelledScan,
+    McapSink,
+    ParquetSink,
+    check_output,
+    labelled_suffix,
+    output_format,
+)
 from pipeline.sources import MessageRecord, Record, open_source
 
 _END = object()
@@ -54,8 +68,8 @@ class LabelOptions:
     salvage: bool = False
     overwrite: bool = False
     quiet: bool = False
-    progress: bool | None = None      # None: when stderr is a terminal and not quiet
-    queue_size: int = 0               # 0: 4 x batch_size records
+    progress: bool | None = None  # None: when stderr is a terminal and not quiet
+    queue_size: int = 0  # 0: 4 x batch_size records
 
 
 @dataclass
@@ -70,8 +84,9 @@ class LabelSummary:
     class_counts: np.ndarray = field(default_factory=lambda: np.zeros(256, dtype=np.int64))
     class_names: tuple[str, ...] = ()
     wall_s: float = 0.0
-    timings: dict[str, float] = field(default_factory=lambda: {"read_decode": 0.0, "predict": 0.0,
-                                                               "encode_write": 0.0})
+    timings: dict[str, float] = field(
+        default_factory=lambda: {"read_decode": 0.0, "predict": 0.0, "encode_write": 0.0}
+    )
     salvaged_at: str | None = None
     weights: str = ""
     weights_sha256: str | None = None
@@ -87,8 +102,10 @@ class LabelSummary:
         return out
 
     def format(self) -> str:
-        lines = [f"labelled {self.scans} scans ({self.points:,} points) on {len(self.topics)} topic(s) in "
-                 f"{self.wall_s:.2f} s ({self.scans_per_s:.2f} scans/s) -> {self.output}"]
+        lines = [
+            f"labelled {self.scans} scans ({self.points:,} points) on {len(self.topics)} topic(s) in "
+            f"{self.wall_s:.2f} s ({self.scans_per_s:.2f} scans/s) -> {self.output}"
+        ]
         for topic, n in self.topics.items():
             lines.append(f"  {topic}: {n} scans")
         shares = sorted(self.class_shares().items(), key=lambda kv: -kv[1])
@@ -116,7 +133,7 @@ class _Item:
     cloud: object = None
     points: np.ndarray | None = None
     frame_index: int = 0
-    position: float | None = None      # fraction of the log read when this record was read
+    position: float | None = None  # fraction of the log read when this record was read
 
 
 def _auto_source_max(cloud, name: str) -> float:
@@ -132,8 +149,14 @@ def _auto_source_max(cloud, name: str) -> float:
 class TopicPlan:
     """Decides per channel whether and how to label it; runs on the decode thread."""
 
-    def __init__(self, topics: tuple[str, ...], intensity_max: float, intensity_scale: float | None,
-                 suffix: str, note: Callable[[str], None]):
+    def __init__(
+        self,
+        topics: tuple[str, ...],
+        intensity_max: float,
+        intensity_scale: float | None,
+        suffix: str,
+        note: Callable[[str], None],
+    ):
         self.named = set(topics)
         self.intensity_max = intensity_max
         self.intensity_scale = intensity_scale
@@ -152,9 +175,11 @@ class TopicPlan:
             if is_pointcloud_schema(ch.schema_name):
                 codec = codec_for(ch.schema_name, ch.schema.encoding, ch.schema.data, ch.message_encoding)
             if ch.topic in self.named and codec is None:
-                raise LogError(f"topic {ch.topic} carries {ch.schema_name or 'schemaless'} "
-                               f"({ch.message_encoding}) messages, not a supported point cloud "
-                               "(sensor_msgs/PointCloud2 in ros1/cdr, foxglove.PointCloud in protobuf/json)")
+                raise LogError(
+                    f"topic {ch.topic} carries {ch.schema_name or 'schemaless'} "
+                    f"({ch.message_encoding}) messages, not a supported point cloud "
+                    "(sensor_msgs/PointCloud2 in ros1/cdr, foxglove.PointCloud in protobuf/json)"
+                )
             selected = codec is not None and (ch.topic in self.named if self.named else True)
             t = _Topic(codec, selected)
             self.by_channel[ch.id] = t
@@ -165,14 +190,18 @@ class TopicPlan:
         names = cloud.field_names
         if not self.named and ("label" in names or topic.endswith(self.suffix)):
             t.selected = False
-            self.note(f"skipping {topic}: its clouds already carry a label field (name it with --topic to label it)")
+            self.note(
+                f"skipping {topic}: its clouds already carry a label field (name it with --topic to label it)"
+            )
             return
         t.intensity = find_intensity(names)
         if t.intensity is None:
             t.scale = 0.0
             self.rules[topic] = "none (0)"
-            self.note(f"warning: {topic} has no intensity field (looked for intensity, i, reflectivity, "
-                      "remission); labelling with intensity 0")
+            self.note(
+                f"warning: {topic} has no intensity field (looked for intensity, i, reflectivity, "
+                "remission); labelling with intensity 0"
+            )
         elif self.intensity_scale is not None:
             t.scale = float(self.intensity_scale)
             self.rules[topic] = f"{t.intensity} x {t.scale:g} (--intensity-scale)"
@@ -191,8 +220,10 @@ class TopicPlan:
         try:
             cloud = t.codec.decode(rec.data)
         except LogError as exc:
-            raise LogError(f"cannot decode the {rec.channel.schema_name} message on {topic} at log time "
-                           f"{rec.log_time}: {exc}") from exc
+            raise LogError(
+                f"cannot decode the {rec.channel.schema_name} message on {topic} at log time "
+                f"{rec.log_time}: {exc}"
+            ) from exc
         if not t.decided:
             self._decide(topic, t, cloud)
             if not t.selected:
@@ -224,12 +255,24 @@ class _Progress:
         if not enabled:
             return
         from rich.console import Console
-        from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            Progress,
+            TaskProgressColumn,
+            TextColumn,
+            TimeRemainingColumn,
+        )
 
-        self.bar = Progress(TextColumn("labelling"), BarColumn(), TaskProgressColumn(),
-                            TextColumn("{task.fields[scans]} scans, {task.fields[rate]:.1f} scans/s"),
-                            TextColumn("ETA"), TimeRemainingColumn(),
-                            console=Console(stderr=True), transient=False)
+        self.bar = Progress(
+            TextColumn("labelling"),
+            BarColumn(),
+            TaskProgressColumn(),
+            TextColumn("{task.fields[scans]} scans, {task.fields[rate]:.1f} scans/s"),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
         self.task = self.bar.add_task("label", total=1.0, scans=0, rate=0.0)
         self.bar.start()
 
@@ -289,7 +332,7 @@ class _WriteThread(threading.Thread):
     next ``submit`` or at ``finish``.
     """
 
-    def __init__(self, sink, summary: LabelSummary, progress: "_Progress", t_start: float):
+    def __init__(self, sink, summary: LabelSummary, progress: _Progress, t_start: float):
         super().__init__(name="harpnext-write", daemon=True)
         self.sink, self.summary, self.progress, self.t_start = sink, summary, progress, t_start
         self.q: queue.Queue = queue.Queue(maxsize=2)
@@ -311,15 +354,24 @@ class _WriteThread(threading.Thread):
         for it, pred in job:
             self.sink.copy(it.record)
             if pred is not None:
-                self.sink.add_scan(LabelledScan(it.record, it.cloud, it.topic.codec, it.points, pred.labels,
-                                                pred.scores, it.frame_index))
+                self.sink.add_scan(
+                    LabelledScan(
+                        it.record,
+                        it.cloud,
+                        it.topic.codec,
+                        it.points,
+                        pred.labels,
+                        pred.scores,
+                        it.frame_index,
+                    )
+                )
                 topic = it.record.channel.topic
                 s.topics[topic] = s.topics.get(topic, 0) + 1
                 s.scans += 1
                 s.points += int(pred.labels.shape[0])
                 s.class_counts += np.bincount(pred.labels, minlength=256)
         s.timings["encode_write"] += time.perf_counter() - t0
-        if any(pred is not None for _, pred in job):    # progress: what is written, not what is read
+        if any(pred is not None for _, pred in job):  # progress: what is written, not what is read
             self.progress.update(job[-1][0].position, s.scans, time.perf_counter() - self.t_start)
 
     def submit(self, job: list) -> None:
@@ -342,20 +394,37 @@ class _WriteThread(threading.Thread):
             self.join(timeout=30.0)
 
 
-def _harpnext_metadata(seg, weights: Path, opts: LabelOptions, source, topics: dict[str, str],
-                       rules: dict[str, str], salvaged: str | None) -> dict[str, str]:
+def _harpnext_metadata(
+    seg,
+    weights: Path,
+    opts: LabelOptions,
+    source,
+    topics: dict[str, str],
+    rules: dict[str, str],
+    salvaged: str | None,
+) -> dict[str, str]:
     from harpnext import __version__
     from harpnext.data.labelsets import get_labelset
 
     ls = get_labelset(seg.preset.labelset)
     return {
-        "version": __version__, "preset": seg.preset.name, "labelset": ls.name,
-        "weights": weights.name, "weights_sha256": seg.weights_sha256 or "",
-        "class_names": json.dumps(list(seg.class_names)), "class_colors": json.dumps([list(c) for c in ls.colors]),
-        "ignore_index": str(ls.ignore_index), "label_field": "label (uint8)", "score_field": "score (float32)",
-        "topics": json.dumps(topics), "intensity": json.dumps(rules),
-        "source": Path(opts.input).name, "source_container": source.container,
-        "source_profile": source.profile, "source_library": source.library, "salvaged_at": salvaged or "",
+        "version": __version__,
+        "preset": seg.preset.name,
+        "labelset": ls.name,
+        "weights": weights.name,
+        "weights_sha256": seg.weights_sha256 or "",
+        "class_names": json.dumps(list(seg.class_names)),
+        "class_colors": json.dumps([list(c) for c in ls.colors]),
+        "ignore_index": str(ls.ignore_index),
+        "label_field": "label (uint8)",
+        "score_field": "score (float32)",
+        "topics": json.dumps(topics),
+        "intensity": json.dumps(rules),
+        "source": Path(opts.input).name,
+        "source_container": source.container,
+        "source_profile": source.profile,
+        "source_library": source.library,
+        "salvaged_at": salvaged or "",
     }
 
 
@@ -372,18 +441,22 @@ def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
         raise InputError(f"{out}: the output would be written inside the input bag folder")
     check_output(out, opts.overwrite)
     source = open_source(inp, salvage=opts.salvage)
-    progress = _Progress(bool(opts.progress) if opts.progress is not None
-                         else (not opts.quiet and sys.stderr.isatty()))
+    progress = _Progress(
+        bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
+    )
     say = progress.print if not opts.quiet else (lambda text: None)
     try:
         if segmenter is None:
             from harpnext import Segmenter
 
             weights, demo = resolve_weights(opts.weights)
-            segmenter = Segmenter.from_weights(weights, device=opts.device, precision=opts.precision,
-                                               preset=opts.preset)
-            say(f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "
-                f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}")
+            segmenter = Segmenter.from_weights(
+                weights, device=opts.device, precision=opts.precision, preset=opts.preset
+            )
+            say(
+                f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "
+                f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}"
+            )
         else:
             weights = Path(opts.weights or "in-memory")
         return _run(opts, fmt, source, segmenter, weights, progress, say, t_start)
@@ -396,25 +469,53 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
     from harpnext import __version__
 
     seg_preset = seg.preset
-    summary = LabelSummary(output=Path(opts.output), class_names=tuple(seg.class_names), weights=str(weights),
-                           weights_sha256=seg.weights_sha256)
-    notes: "queue.Queue[str]" = queue.Queue()
-    plan = TopicPlan(tuple(opts.topics), seg_preset.intensity_max, opts.intensity_scale, opts.labelled_suffix,
-                     notes.put)
+    summary = LabelSummary(
+        output=Path(opts.output),
+        class_names=tuple(seg.class_names),
+        weights=str(weights),
+        weights_sha256=seg.weights_sha256,
+    )
+    notes: queue.Queue[str] = queue.Queue()
+    plan = TopicPlan(
+        tuple(opts.topics),
+        seg_preset.intensity_max,
+        opts.intensity_scale,
+        opts.labelled_suffix,
+        notes.put,
+    )
     if fmt == "mcap":
-        sink = McapSink(opts.output, profile=source.profile, library=f"harpnext {__version__}",
-                        compression=opts.compression, overwrite=opts.overwrite,
-                        topic_name=labelled_suffix(opts.labelled_suffix))
+        sink = McapSink(
+            opts.output,
+            profile=source.profile,
+            library=f"harpnext {__version__}",
+            compression=opts.compression,
+            overwrite=opts.overwrite,
+            topic_name=labelled_suffix(opts.labelled_suffix),
+        )
     else:
-        meta = {"harpnext.preset": seg_preset.name, "harpnext.weights_sha256": seg.weights_sha256 or "",
-                "harpnext.version": __version__, "harpnext.source": Path(opts.input).name}
-        sink = ParquetSink(opts.output, dataset=Path(opts.input).stem, labelset=seg_preset.labelset,
-                           class_names=seg.class_names, extra_metadata=meta, overwrite=opts.overwrite,
-                           compression=opts.compression)
+        meta = {
+            "harpnext.preset": seg_preset.name,
+            "harpnext.weights_sha256": seg.weights_sha256 or "",
+            "harpnext.version": __version__,
+            "harpnext.source": Path(opts.input).name,
+        }
+        sink = ParquetSink(
+            opts.output,
+            dataset=Path(opts.input).stem,
+            labelset=seg_preset.labelset,
+            class_names=seg.class_names,
+            extra_metadata=meta,
+            overwrite=opts.overwrite,
+            compression=opts.compression,
+        )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
-    thread = threading.Thread(target=_decode_loop, args=(source, plan, q, stop, summary.timings),
-                              name="harpnext-decode", daemon=True)
+    thread = threading.Thread(
+        target=_decode_loop,
+        args=(source, plan, q, stop, summary.timings),
+        name="harpnext-decode",
+        daemon=True,
+    )
     thread.start()
     writer = _WriteThread(sink, summary, progress, t_start)
     writer.start()
@@ -427,7 +528,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         t0 = time.perf_counter()
         preds = seg.predict([it.points for it in scans]) if scans else []
         summary.timings["predict"] += time.perf_counter() - t0
-        by_id = {id(it): p for it, p in zip(scans, preds)}
+        by_id = {id(it): p for it, p in zip(scans, preds, strict=False)}
         writer.submit([(it, by_id.get(id(it))) for it in pending])
         pending.clear()
         n_pending = 0
@@ -442,12 +543,14 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             if isinstance(item, BaseException):
                 if opts.salvage and isinstance(item, CorruptLogError):
                     summary.salvaged_at = item.where or "unknown position"
-                    say(f"warning: {str(item).split('; rerun')[0]}; --salvage: labelled every complete "
-                        "message before the damage")
+                    say(
+                        f"warning: {item.message}; --salvage: labelled every complete "
+                        "message before the damage"
+                    )
                     break
                 raise item
             if item.points is None and n_pending == 0:
-                writer.submit([(item, None)])   # nothing waits on the network: write it through
+                writer.submit([(item, None)])  # nothing waits on the network: write it through
                 continue
             pending.append(item)
             if item.points is not None:
@@ -461,17 +564,23 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             say(notes.get())
         missing = sorted(plan.named - set(plan.seen_topics))
         if missing:
-            raise LogError(f"topic(s) not in {opts.input}: {', '.join(missing)} "
-                           f"(topics: {', '.join(sorted(plan.seen_topics)) or 'none'})")
+            raise LogError(
+                f"topic(s) not in {opts.input}: {', '.join(missing)} "
+                f"(topics: {', '.join(sorted(plan.seen_topics)) or 'none'})"
+            )
         if summary.scans == 0:
             kinds = ", ".join(f"{t} ({s or 'schemaless'})" for t, s in sorted(plan.seen_topics.items()))
-            raise LogError(f"{opts.input}: no point clouds to label (sensor_msgs/PointCloud2 or foxglove.PointCloud); "
-                           f"topics: {kinds or 'none'}")
+            raise LogError(
+                f"{opts.input}: no point clouds to label (sensor_msgs/PointCloud2 or foxglove.PointCloud); "
+                f"topics: {kinds or 'none'}"
+            )
         t0 = time.perf_counter()
-        topics = getattr(sink, "labelled_topics", None) or {t: t for t in summary.topics}
-        sink.commit(_harpnext_metadata(seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at))
+        topics = sink.labelled_topics or {t: t for t in summary.topics}
+        sink.commit(
+            _harpnext_metadata(seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at)
+        )
         summary.timings["encode_write"] += time.perf_counter() - t0
-        summary.messages = getattr(sink, "messages", summary.scans)
+        summary.messages = sink.messages
     except BaseException:
         stop.set()
         writer.close()

@@ -9,6 +9,7 @@ point; ``point_step``/``row_step`` (``point_stride``) and the field list are upd
 
 ROS and foxglove number their datatypes differently; both map to numpy dtypes here.
 """
+
 from __future__ import annotations
 
 import base64
@@ -22,10 +23,36 @@ import numpy as np
 from pipeline.errors import LogError
 
 # PointField datatypes (sensor_msgs/PointField) and foxglove.PackedElementField.NumericType
-ROS_DATATYPES: dict[int, str] = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-FOXGLOVE_DATATYPES: dict[int, str] = {1: "u1", 2: "i1", 3: "u2", 4: "i2", 5: "u4", 6: "i4", 7: "f4", 8: "f8"}
-_FOXGLOVE_NAMES = {"UINT8": 1, "INT8": 2, "UINT16": 3, "INT16": 4, "UINT32": 5, "INT32": 6,
-                   "FLOAT32": 7, "FLOAT64": 8}
+ROS_DATATYPES: dict[int, str] = {
+    1: "i1",
+    2: "u1",
+    3: "i2",
+    4: "u2",
+    5: "i4",
+    6: "u4",
+    7: "f4",
+    8: "f8",
+}
+FOXGLOVE_DATATYPES: dict[int, str] = {
+    1: "u1",
+    2: "i1",
+    3: "u2",
+    4: "i2",
+    5: "u4",
+    6: "i4",
+    7: "f4",
+    8: "f8",
+}
+_FOXGLOVE_NAMES = {
+    "UINT8": 1,
+    "INT8": 2,
+    "UINT16": 3,
+    "INT16": 4,
+    "UINT32": 5,
+    "INT32": 6,
+    "FLOAT32": 7,
+    "FLOAT64": 8,
+}
 _ROS_CODES = {v: k for k, v in ROS_DATATYPES.items()}
 _FOXGLOVE_CODES = {v: k for k, v in FOXGLOVE_DATATYPES.items()}
 
@@ -60,8 +87,8 @@ class Cloud:
     point_step: int
     row_step: int
     is_bigendian: bool
-    raw: memoryview               # the point bytes, height * row_step long (rows may be padded)
-    context: Any = field(default=None, repr=False)   # codec-specific state needed to re-encode
+    raw: memoryview  # the point bytes, height * row_step long (rows may be padded)
+    context: Any = field(default=None, repr=False)  # codec-specific state needed to re-encode
 
     @property
     def height(self) -> int:
@@ -131,8 +158,12 @@ def _point_dtype(fields: tuple[PointField, ...], point_step: int) -> np.dtype:
     return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step})
 
 
-def _make_fields(raw_fields: list[tuple[str, int, int, int]], table: dict[int, str], bigendian: bool,
-                 point_step: int) -> tuple[PointField, ...]:
+def _make_fields(
+    raw_fields: list[tuple[str, int, int, int]],
+    table: dict[int, str],
+    bigendian: bool,
+    point_step: int,
+) -> tuple[PointField, ...]:
     """Validate (name, offset, datatype, count) tuples into PointFields; rename duplicate names."""
     order = ">" if bigendian else "<"
     seen: dict[str, int] = {}
@@ -143,8 +174,10 @@ def _make_fields(raw_fields: list[tuple[str, int, int, int]], table: dict[int, s
         count = max(int(count), 1)
         dt = np.dtype(order + table[datatype])
         if offset < 0 or offset + dt.itemsize * count > point_step:
-            raise CloudDecodeError(f"field {name!r} (offset {offset}, {count} x {dt.itemsize} bytes) "
-                                   f"does not fit in a point of {point_step} bytes")
+            raise CloudDecodeError(
+                f"field {name!r} (offset {offset}, {count} x {dt.itemsize} bytes) "
+                f"does not fit in a point of {point_step} bytes"
+            )
         key = name or "_"
         if key in seen:
             seen[key] += 1
@@ -160,8 +193,14 @@ def _make_fields(raw_fields: list[tuple[str, int, int, int]], table: dict[int, s
     return tuple(out)
 
 
-def _grid(buf: memoryview, fields: tuple[PointField, ...], height: int, width: int,
-          point_step: int, row_step: int) -> np.ndarray:
+def _grid(
+    buf: memoryview,
+    fields: tuple[PointField, ...],
+    height: int,
+    width: int,
+    point_step: int,
+    row_step: int,
+) -> np.ndarray:
     if point_step <= 0 and width * height > 0:
         raise CloudDecodeError(f"point_step {point_step} is not positive")
     if width * height > 0:
@@ -176,8 +215,9 @@ def _grid(buf: memoryview, fields: tuple[PointField, ...], height: int, width: i
     return np.ndarray(shape=(height, width), dtype=dt, buffer=buf, strides=(row_step, point_step))
 
 
-def labelled_layout(cloud: Cloud, label_name: str = "label", score_name: str = "score"
-                    ) -> tuple[int, int, int]:
+def labelled_layout(
+    cloud: Cloud, label_name: str = "label", score_name: str = "score"
+) -> tuple[int, int, int]:
     """(label offset, score offset, new point_step): label after the old point, score 4-aligned."""
     label_off = cloud.point_step
     score_off = (label_off + 1 + 3) // 4 * 4
@@ -202,13 +242,17 @@ def labelled_bytes(cloud: Cloud, labels: np.ndarray, scores: np.ndarray) -> tupl
     label_off, score_off, step = labelled_layout(cloud)
     out = np.zeros((cloud.height, cloud.width, step), dtype=np.uint8)
     if n:
-        src = np.ndarray(shape=(cloud.height, cloud.width, cloud.point_step), dtype=np.uint8,
-                         buffer=cloud.raw, strides=(cloud.row_step, cloud.point_step, 1))
-        out[:, :, :cloud.point_step] = src
+        src = np.ndarray(
+            shape=(cloud.height, cloud.width, cloud.point_step),
+            dtype=np.uint8,
+            buffer=cloud.raw,
+            strides=(cloud.row_step, cloud.point_step, 1),
+        )
+        out[:, :, : cloud.point_step] = src
         flat = out.reshape(n, step)
         flat[:, label_off] = labels
         order = ">" if cloud.is_bigendian else "<"
-        flat[:, score_off:score_off + 4] = scores.astype(order + "f4").view(np.uint8).reshape(n, 4)
+        flat[:, score_off : score_off + 4] = scores.astype(order + "f4").view(np.uint8).reshape(n, 4)
     return out.reshape(-1), step
 
 
@@ -247,7 +291,7 @@ class _Reader:
         end = self.pos + n
         if end > len(self.buf):
             raise CloudDecodeError("string runs past the end of the message")
-        raw = bytes(self.buf[self.pos:end])
+        raw = bytes(self.buf[self.pos : end])
         self.pos = end
         if self.cdr:
             raw = raw.rstrip(b"\x00")
@@ -257,8 +301,10 @@ class _Reader:
         n = self.u32()
         end = self.pos + n
         if end > len(self.buf):
-            raise CloudDecodeError(f"data array claims {n} bytes, message has {len(self.buf) - self.pos} left")
-        out = self.buf[self.pos:end]
+            raise CloudDecodeError(
+                f"data array claims {n} bytes, message has {len(self.buf) - self.pos} left"
+            )
+        out = self.buf[self.pos : end]
         self.pos = end
         return out
 
@@ -297,7 +343,7 @@ class _Writer:
 # ------------------------------------------------------------------------------------------ PointCloud2
 @dataclass
 class _PointCloud2Context:
-    prefix: memoryview    # message bytes up to the field list: (CDR header,) header, height, width
+    prefix: memoryview  # message bytes up to the field list: (CDR header,) header, height, width
     little: bool
     origin: int
     is_dense: int
@@ -344,8 +390,17 @@ class PointCloud2Codec:
         fields = _make_fields(raw_fields, ROS_DATATYPES, big, point_step)
         grid = _grid(blob, fields, height, width, point_step, row_step)
         ctx = _PointCloud2Context(buf[:prefix_end], r.e == "<", r.origin, is_dense)
-        return Cloud(grid=grid, fields=fields, frame_id=frame_id, stamp_ns=int(sec) * 1_000_000_000 + int(nsec),
-                     point_step=point_step, row_step=row_step, is_bigendian=big, raw=blob, context=ctx)
+        return Cloud(
+            grid=grid,
+            fields=fields,
+            frame_id=frame_id,
+            stamp_ns=int(sec) * 1_000_000_000 + int(nsec),
+            point_step=point_step,
+            row_step=row_step,
+            is_bigendian=big,
+            raw=blob,
+            context=ctx,
+        )
 
     def encode(self, cloud: Cloud, labels: np.ndarray, scores: np.ndarray) -> bytes:
         ctx = cloud.context
@@ -388,14 +443,16 @@ class FoxgloveProtobufCodec:
             for fd in fds.file:
                 pool.Add(fd)
             self._cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
-        except Exception as exc:  # noqa: BLE001 - any protobuf failure means an unusable schema
-            raise CloudDecodeError(f"cannot build protobuf type {schema_name} from its schema: {exc}") from exc
+        except Exception as exc:
+            raise CloudDecodeError(
+                f"cannot build protobuf type {schema_name} from its schema: {exc}"
+            ) from exc
 
     def decode(self, data: bytes | memoryview) -> Cloud:
         msg = self._cls()
         try:
             msg.ParseFromString(bytes(data))
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             raise CloudDecodeError(f"cannot parse protobuf message: {exc}") from exc
         raw_fields = [(f.name, f.offset, int(f.type), 1) for f in msg.fields]
         stamp = msg.timestamp.seconds * 1_000_000_000 + msg.timestamp.nanos
@@ -435,7 +492,7 @@ class FoxgloveJsonCodec:
             frame_id = str(msg.get("frame_id", ""))
         except CloudDecodeError:
             raise
-        except Exception as exc:  # noqa: BLE001 - malformed JSON of any kind
+        except Exception as exc:
             raise CloudDecodeError(f"cannot parse JSON foxglove.PointCloud: {exc}") from exc
         return _foxglove_cloud(raw, raw_fields, stride, frame_id, stamp, msg)
 
@@ -445,9 +502,11 @@ class FoxgloveJsonCodec:
         label_off, score_off, _ = labelled_layout(cloud)
         msg = dict(cloud.context)
         msg["point_stride"] = step
-        msg["fields"] = list(msg.get("fields", [])) + [
+        msg["fields"] = [
+            *list(msg.get("fields", [])),
             {"name": label_name, "offset": label_off, "type": 1},
-            {"name": score_name, "offset": score_off, "type": 7}]
+            {"name": score_name, "offset": score_off, "type": 7},
+        ]
         msg["data"] = base64.b64encode(data.tobytes()).decode("ascii")
         return json.dumps(msg, separators=(",", ":")).encode()
 
@@ -459,8 +518,17 @@ def _foxglove_cloud(raw, raw_fields, stride: int, frame_id: str, stamp: int, ctx
     if stride > 0 and len(buf) % stride:
         raise CloudDecodeError(f"data length {len(buf)} is not a multiple of point_stride {stride}")
     grid = _grid(buf, fields, 1, n, stride, n * stride)
-    return Cloud(grid=grid, fields=fields, frame_id=frame_id, stamp_ns=stamp, point_step=stride,
-                 row_step=n * stride, is_bigendian=False, raw=buf, context=ctx)
+    return Cloud(
+        grid=grid,
+        fields=fields,
+        frame_id=frame_id,
+        stamp_ns=stamp,
+        point_step=stride,
+        row_step=n * stride,
+        is_bigendian=False,
+        raw=buf,
+        context=ctx,
+    )
 
 
 Codec = PointCloud2Codec | FoxgloveProtobufCodec | FoxgloveJsonCodec
@@ -471,7 +539,9 @@ def is_pointcloud_schema(schema_name: str) -> bool:
     return schema_name in (ROS2_POINTCLOUD2, ROS1_POINTCLOUD2, FOXGLOVE_POINTCLOUD)
 
 
-def codec_for(schema_name: str, schema_encoding: str, schema_data: bytes, message_encoding: str) -> Codec | None:
+def codec_for(
+    schema_name: str, schema_encoding: str, schema_data: bytes, message_encoding: str
+) -> Codec | None:
     """The codec for a channel, or None if it carries no point cloud we handle."""
     if schema_name in (ROS2_POINTCLOUD2, ROS1_POINTCLOUD2):
         if message_encoding == "cdr":
@@ -487,7 +557,21 @@ def codec_for(schema_name: str, schema_encoding: str, schema_data: bytes, messag
     return None
 
 
-__all__ = ["Cloud", "PointField", "CloudDecodeError", "PointCloud2Codec", "FoxgloveProtobufCodec",
-           "FoxgloveJsonCodec", "codec_for", "is_pointcloud_schema", "find_intensity", "xyz_intensity",
-           "labelled_bytes", "labelled_layout", "output_field_names", "INTENSITY_NAMES",
-           "ROS_DATATYPES", "FOXGLOVE_DATATYPES"]
+__all__ = [
+    "FOXGLOVE_DATATYPES",
+    "INTENSITY_NAMES",
+    "ROS_DATATYPES",
+    "Cloud",
+    "CloudDecodeError",
+    "FoxgloveJsonCodec",
+    "FoxgloveProtobufCodec",
+    "PointCloud2Codec",
+    "PointField",
+    "codec_for",
+    "find_intensity",
+    "is_pointcloud_schema",
+    "labelled_bytes",
+    "labelled_layout",
+    "output_field_names",
+    "xyz_intensity",
+]

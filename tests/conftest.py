@@ -1,4 +1,5 @@
 """Fixtures shared by every test module: where ../shared is, and CPU thread settings."""
+
 from __future__ import annotations
 
 import os
@@ -6,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from tests.helpers.shared import shared_dir
 
 torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))

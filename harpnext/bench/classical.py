@@ -3,6 +3,7 @@
 Used only by the benchmark: it computes the same network inputs as ``harpnext.model.preprocess`` on the
 host, and the inputs are then transferred to the device.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,8 +19,9 @@ def classical_preprocess(points: np.ndarray, preset: Preset) -> dict[str, np.nda
     pitch = np.arcsin(xyz[:, 2] / depth)
     fov = abs(preset.fov_up) + abs(preset.fov_down)
     cols = np.clip(np.floor(0.5 * (yaw / np.pi + 1.0) * preset.width), 0, preset.width - 1).astype(np.int64)
-    rows = np.clip(np.floor((1.0 - (pitch + abs(preset.fov_down)) / fov) * preset.height), 0,
-                   preset.height - 1).astype(np.int64)
+    rows = np.clip(
+        np.floor((1.0 - (pitch + abs(preset.fov_down)) / fov) * preset.height), 0, preset.height - 1
+    ).astype(np.int64)
     pixel = rows * preset.width + cols
     count = np.bincount(pixel, minlength=preset.height * preset.width)
     mean = np.stack([np.bincount(pixel, weights=xyz[:, k], minlength=count.size) for k in range(3)], axis=1)

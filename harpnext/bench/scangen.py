@@ -3,6 +3,7 @@
 Points lie on the beams of a rotating sensor hitting a ground plane, walls and a few boxes, so the
 range image has the occupancy and per-pixel clustering of a real scan. Not labelled; not a simulator.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,9 +17,14 @@ def generate_scan(preset: Preset, num_points: int | None = None, seed: int = 0) 
     beams = 32 if preset.name == "nuscenes" else 64
     n = num_points or (34_000 if preset.name == "nuscenes" else 120_000)
     pitch = np.deg2rad(rng.uniform(preset.fov_down_deg, preset.fov_up_deg, n))
-    pitch = np.deg2rad(preset.fov_down_deg) + (np.round((pitch - np.deg2rad(preset.fov_down_deg)) /
-                                                         np.deg2rad(preset.fov_up_deg - preset.fov_down_deg) * (beams - 1))
-                                                / (beams - 1)) * np.deg2rad(preset.fov_up_deg - preset.fov_down_deg)
+    pitch = np.deg2rad(preset.fov_down_deg) + (
+        np.round(
+            (pitch - np.deg2rad(preset.fov_down_deg))
+            / np.deg2rad(preset.fov_up_deg - preset.fov_down_deg)
+            * (beams - 1)
+        )
+        / (beams - 1)
+    ) * np.deg2rad(preset.fov_up_deg - preset.fov_down_deg)
     yaw = rng.uniform(-np.pi, np.pi, n)
     height = 1.8
     down = np.sin(pitch) < -1e-3

@@ -4,6 +4,7 @@ Besides milliseconds (which are noise on a shared machine), it measures the mach
 product rate in the same run and reports the network's achieved rate (2 x MACs / inference time)
 as a fraction of it, and the ratio of the classical CPU pre-processing to ours.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -15,12 +16,12 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from harpnext.bench.classical import classical_preprocess
-from harpnext.presets import Preset, get_preset
+from harpnext.bench.scangen import generate_scan
+from harpnext.inference.segmenter import PRECISIONS, resolve_device
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt, count_parameters
 from harpnext.model.preprocess import preprocess
-from harpnext.bench.scangen import generate_scan
-from harpnext.inference.segmenter import PRECISIONS, resolve_device
+from harpnext.presets import Preset, get_preset
 
 
 def _sync(device: torch.device) -> None:
@@ -30,7 +31,10 @@ def _sync(device: torch.device) -> None:
 
 def _stats(values: list[float]) -> dict[str, float]:
     arr = np.asarray(values, dtype=np.float64)
-    return {"median": round(float(np.median(arr)), 3), "p90": round(float(np.percentile(arr, 90)), 3)}
+    return {
+        "median": round(float(np.median(arr)), 3),
+        "p90": round(float(np.percentile(arr, 90)), 3),
+    }
 
 
 def _rss_kb(field: str) -> int:
@@ -60,7 +64,7 @@ def matmul_gflops(device: torch.device, n: int = 2048, repeat: int = 5) -> float
         a @ b
         _sync(device)
         times.append(time.perf_counter() - t0)
-    return 2 * n ** 3 / float(np.median(times)) / 1e9
+    return 2 * n**3 / float(np.median(times)) / 1e9
 
 
 def count_macs(model: HARPNeXt, points: torch.Tensor, preset: Preset) -> int:
@@ -85,8 +89,11 @@ def load_scans(path: str | Path, preset: Preset) -> list[np.ndarray]:
 
 def _time_ours(model, scans, preset, device, precision, warmup):
     pre, inf, labels = [], [], []
-    autocast = (contextlib.nullcontext() if precision == "fp32"
-                else torch.autocast(device_type=device.type, dtype=PRECISIONS[precision]))
+    autocast = (
+        contextlib.nullcontext()
+        if precision == "fp32"
+        else torch.autocast(device_type=device.type, dtype=PRECISIONS[precision])
+    )
     for i, scan in enumerate(scans):
         _sync(device)
         t0 = time.perf_counter()
@@ -119,9 +126,15 @@ def _time_classical(scans, preset, device, warmup):
     return times
 
 
-def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", precision: str = "fp32",
-                  num_scans: int = 20, warmup: int = 3, scans: list[np.ndarray] | None = None,
-                  model: HARPNeXt | None = None) -> dict:
+def run_benchmark(
+    preset: Preset | str = "nuscenes",
+    device: str = "auto",
+    precision: str = "fp32",
+    num_scans: int = 20,
+    warmup: int = 3,
+    scans: list[np.ndarray] | None = None,
+    model: HARPNeXt | None = None,
+) -> dict:
     """Benchmark one preset on one device; returns the figures as a JSON-ready dict."""
     preset = get_preset(preset)
     dev = resolve_device(device)
@@ -142,12 +155,12 @@ def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", preci
         base = _rss_kb("VmRSS")
     pre, inf, labels = _time_ours(model, sequence, preset, dev, precision, warmup)
     if dev.type == "cuda":
-        peak_mb = (torch.cuda.max_memory_allocated(dev) - base) / 2 ** 20
+        peak_mb = (torch.cuda.max_memory_allocated(dev) - base) / 2**20
     else:
         peak_mb = max(_rss_kb("VmHWM") - base, 0) / 1024
     classical = _time_classical(sequence, preset, dev, warmup)
 
-    total = [a + b for a, b in zip(pre, inf)]
+    total = [a + b for a, b in zip(pre, inf, strict=False)]
     inference = _stats(inf)
     achieved = 2 * macs / (inference["median"] / 1e3) / 1e9
     result = {
@@ -171,7 +184,7 @@ def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", preci
     }
     if precision != "fp32":
         _, inf32, labels32 = _time_ours(model, sequence, preset, dev, "fp32", warmup)
-        agree = np.concatenate([a == b for a, b in zip(labels, labels32)]).mean()
+        agree = np.concatenate([a == b for a, b in zip(labels, labels32, strict=False)]).mean()
         result["fp32_inference_ms"] = _stats(inf32)
         result["speedup_vs_fp32"] = round(float(np.median(inf32) / np.median(inf)), 2)
         result["label_agreement_vs_fp32"] = round(float(agree), 4)
@@ -180,21 +193,54 @@ def run_benchmark(preset: Preset | str = "nuscenes", device: str = "auto", preci
 
 def format_table(results: list[dict]) -> str:
     """Results as a text table in the form of the paper's Table I."""
-    head = ["preset", "device", "prec", "params (M)", "MACs (G)", "pre-proc ms", "inference ms", "total ms",
-            "memory MB", "classical pre ms", "pre speed-up", "matmul GF/s", "achieved", "vs fp32"]
+    head = [
+        "preset",
+        "device",
+        "prec",
+        "params (M)",
+        "MACs (G)",
+        "pre-proc ms",
+        "inference ms",
+        "total ms",
+        "memory MB",
+        "classical pre ms",
+        "pre speed-up",
+        "matmul GF/s",
+        "achieved",
+        "vs fp32",
+    ]
     rows = []
     for r in results:
         ms = lambda k: f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"  # noqa: E731
-        vs = (f"{r['speedup_vs_fp32']:.2f}x, {100 * r['label_agreement_vs_fp32']:.2f}% agree"
-              if "speedup_vs_fp32" in r else "-")
-        rows.append([r["preset"], r["device"], r["precision"], f"{r['params'] / 1e6:.3f}", f"{r['macs'] / 1e9:.1f}",
-                     ms("preprocess_ms"), ms("inference_ms"), ms("total_ms"), f"{r['peak_memory_mb']:.0f}",
-                     ms("classical_preprocess_ms"), f"{r['preprocess_speedup']:.2f}x", f"{r['matmul_gflops']:.0f}",
-                     f"{r['achieved_fraction']:.2f}", vs])
+        vs = (
+            f"{r['speedup_vs_fp32']:.2f}x, {100 * r['label_agreement_vs_fp32']:.2f}% agree"
+            if "speedup_vs_fp32" in r
+            else "-"
+        )
+        rows.append(
+            [
+                r["preset"],
+                r["device"],
+                r["precision"],
+                f"{r['params'] / 1e6:.3f}",
+                f"{r['macs'] / 1e9:.1f}",
+                ms("preprocess_ms"),
+                ms("inference_ms"),
+                ms("total_ms"),
+                f"{r['peak_memory_mb']:.0f}",
+                ms("classical_preprocess_ms"),
+                f"{r['preprocess_speedup']:.2f}x",
+                f"{r['matmul_gflops']:.0f}",
+                f"{r['achieved_fraction']:.2f}",
+                vs,
+            ]
+        )
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
-    line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths)) + " |"  # noqa: E731
+    line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=False)) + " |"  # noqa: E731
     out = [line(head), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
     out += [line(row) for row in rows]
-    out.append("times: median / p90 over the timed scans; 'achieved' = 2*MACs/inference time as a fraction of "
-               "the fp32 matmul rate measured in this run")
+    out.append(
+        "times: median / p90 over the timed scans; 'achieved' = 2*MACs/inference time as a fraction of "
+        "the fp32 matmul rate measured in this run"
+    )
     return "\n".join(out)

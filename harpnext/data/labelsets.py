@@ -1,8 +1,9 @@
 """Label sets (class names, colours, raw-id maps) read from ``schemas/labelsets/*.json``."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -35,7 +36,7 @@ class LabelSet:
         return table
 
 
-@lru_cache(maxsize=None)
+@cache
 def get_labelset(name: str) -> LabelSet:
     """Load a label set by name (``nuscenes16`` or ``semantickitti19``)."""
     if not (schema_dir() / "labelsets" / f"{name}.json").is_file():

@@ -1,4 +1,5 @@
 """Names and keys of the dataset folder layout: ``root/<split>/<sequence>.parquet`` + ``manifest.json``."""
+
 from __future__ import annotations
 
 import re

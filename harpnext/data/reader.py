@@ -5,6 +5,7 @@ no point data is read until a scan is asked for, and then only that scan's row g
 are opened lazily and per process, so the dataset pickles into ``torch.utils.data.DataLoader``
 workers, each of which opens its own handles.
 """
+
 from __future__ import annotations
 
 import json
@@ -17,9 +18,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from harpnext.errors import InputError
 from harpnext.data.labelsets import LabelSet, get_labelset
 from harpnext.data.layout import MANIFEST_NAME
+from harpnext.errors import InputError
 
 POINT_COLUMNS = ("x", "y", "z", "intensity")
 _LIST_COLUMNS = ("x", "y", "z", "intensity", "ring", "time", "label", "score")
@@ -30,7 +31,9 @@ def read_manifest(root: Path | str) -> dict[str, Any]:
     """The manifest of a dataset folder; ``InputError`` if it is absent or unreadable."""
     path = Path(root) / MANIFEST_NAME
     if not path.is_file():
-        raise InputError(f"{root}: no {MANIFEST_NAME}; not a harpnext dataset (or DatasetWriter.finish was not run)")
+        raise InputError(
+            f"{root}: no {MANIFEST_NAME}; not a harpnext dataset (or DatasetWriter.finish was not run)"
+        )
     try:
         manifest = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -81,7 +84,9 @@ class ScanDataset:
             raise InputError(f"{path}: cannot read Parquet footer ({exc})") from None
         for g in range(meta.num_row_groups):
             if meta.row_group(g).num_rows != 1:
-                raise InputError(f"{path}: row group {g} holds {meta.row_group(g).num_rows} rows, expected 1 scan")
+                raise InputError(
+                    f"{path}: row group {g} holds {meta.row_group(g).num_rows} rows, expected 1 scan"
+                )
         return meta.num_row_groups
 
     # -- pickling: drop open handles; each process (DataLoader worker) opens its own
@@ -172,5 +177,7 @@ class ScanDataset:
         self._handles.clear()
 
     def __repr__(self) -> str:
-        return (f"ScanDataset({str(self.root)!r}, split={self.split!r}: {len(self)} scans in "
-                f"{len(self.files)} files, labelset={self.labelset.name})")
+        return (
+            f"ScanDataset({str(self.root)!r}, split={self.split!r}: {len(self)} scans in "
+            f"{len(self.files)} files, labelset={self.labelset.name})"
+        )

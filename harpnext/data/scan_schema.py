@@ -2,6 +2,7 @@
 
 One definition serves the dataset converters, the simulator and the labeller's Parquet sink.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,7 +28,7 @@ def _arrow_type(spec: str) -> pa.DataType:
     if spec.startswith("list<") and spec.endswith(">"):
         return pa.list_(_arrow_type(spec[5:-1]))
     if spec.startswith("fixed_size_list<") and spec.endswith(">"):
-        inner, size = spec[len("fixed_size_list<"):-1].rsplit(",", 1)
+        inner, size = spec[len("fixed_size_list<") : -1].rsplit(",", 1)
         return pa.list_(_arrow_type(inner), int(size))
     raise ValueError(f"unknown type in scan schema: {spec}")
 
@@ -40,8 +41,11 @@ def _definition() -> dict:
 SCHEMA_VERSION: int = int(_definition()["version"])
 
 
-def scan_schema(labelset: str | None = None, class_names: tuple[str, ...] | list[str] | None = None,
-                extra_metadata: dict[str, str] | None = None) -> pa.Schema:
+def scan_schema(
+    labelset: str | None = None,
+    class_names: tuple[str, ...] | list[str] | None = None,
+    extra_metadata: dict[str, str] | None = None,
+) -> pa.Schema:
     """The scan schema, with the label set's name and class names in its metadata.
 
     The ``label`` field also carries the class names in its own field metadata.
@@ -56,8 +60,9 @@ def scan_schema(labelset: str | None = None, class_names: tuple[str, ...] | list
         meta = {}
         if f["name"] == "label" and class_names is not None:
             meta = {b"class_names": json.dumps(list(class_names)).encode()}
-        fields.append(pa.field(f["name"], _arrow_type(f["type"]), nullable=f["nullable"],
-                               metadata=meta or None))
+        fields.append(
+            pa.field(f["name"], _arrow_type(f["type"]), nullable=f["nullable"], metadata=meta or None)
+        )
     meta = {"harpnext.schema": spec["name"], "harpnext.schema_version": str(spec["version"])}
     if labelset is not None:
         meta["harpnext.labelset"] = labelset
@@ -65,4 +70,3 @@ def scan_schema(labelset: str | None = None, class_names: tuple[str, ...] | list
         meta["harpnext.class_names"] = json.dumps(list(class_names))
     meta.update(extra_metadata or {})
     return pa.schema(fields, metadata=meta)
-

@@ -1,4 +1,5 @@
 """Per-file statistics (scan and point counts, class histogram) kept in each file's Parquet footer."""
+
 from __future__ import annotations
 
 import json
@@ -31,7 +32,7 @@ class SequenceStats:
             self.histogram += label_counts[: self.num_classes]
             self.ignored += int(label_counts[255])
 
-    def merge(self, other: "SequenceStats") -> None:
+    def merge(self, other: SequenceStats) -> None:
         self.scans += other.scans
         self.points += other.points
         self.labelled_scans += other.labelled_scans
@@ -39,17 +40,30 @@ class SequenceStats:
         self.histogram += other.histogram
 
     def to_json(self) -> str:
-        return json.dumps({"scans": self.scans, "points": self.points, "labelled_scans": self.labelled_scans,
-                           "ignored": self.ignored, "histogram": [int(v) for v in self.histogram]})
+        return json.dumps(
+            {
+                "scans": self.scans,
+                "points": self.points,
+                "labelled_scans": self.labelled_scans,
+                "ignored": self.ignored,
+                "histogram": [int(v) for v in self.histogram],
+            }
+        )
 
     @classmethod
-    def from_json(cls, text: str | bytes, num_classes: int) -> "SequenceStats":
+    def from_json(cls, text: str | bytes, num_classes: int) -> SequenceStats:
         d = json.loads(text)
         hist = np.asarray(d["histogram"], dtype=np.int64)
         if hist.shape != (num_classes,):
             raise ValueError(f"histogram has {hist.size} classes, expected {num_classes}")
-        return cls(num_classes=num_classes, scans=int(d["scans"]), points=int(d["points"]),
-                   labelled_scans=int(d["labelled_scans"]), ignored=int(d["ignored"]), histogram=hist)
+        return cls(
+            num_classes=num_classes,
+            scans=int(d["scans"]),
+            points=int(d["points"]),
+            labelled_scans=int(d["labelled_scans"]),
+            ignored=int(d["ignored"]),
+            histogram=hist,
+        )
 
     def histogram_dict(self, class_names: tuple[str, ...] | list[str]) -> dict[str, int]:
-        return {name: int(v) for name, v in zip(class_names, self.histogram)}
+        return {name: int(v) for name, v in zip(class_names, self.histogram, strict=False)}

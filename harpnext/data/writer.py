@@ -5,25 +5,36 @@ sequence closes, so a file that exists is complete; this is what makes converter
 processes may write different sequences of the same root at once; ``finish`` then builds the manifest
 from the footers of every finished file.
 """
+
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from harpnext.errors import InputError
-from harpnext.data.labelsets import LabelSet, get_labelset
-from harpnext.data.scan_schema import SCHEMA_VERSION, scan_schema
 from harpnext.atomic import atomic_target, stale_temps, write_text_atomic
-from harpnext.data.layout import (DATASET_FORMAT, DATASET_FORMAT_VERSION, MANIFEST_NAME, META_DATASET, META_SEQUENCE,
-                     META_SPLIT, META_STATS, check_name, sequence_path)
+from harpnext.data.labelsets import LabelSet, get_labelset
+from harpnext.data.layout import (
+    DATASET_FORMAT,
+    DATASET_FORMAT_VERSION,
+    MANIFEST_NAME,
+    META_DATASET,
+    META_SEQUENCE,
+    META_SPLIT,
+    META_STATS,
+    check_name,
+    sequence_path,
+)
+from harpnext.data.scan_schema import SCHEMA_VERSION, scan_schema
 from harpnext.data.stats import SequenceStats
+from harpnext.errors import InputError
 
 # Dictionary-encode only the repeated scalar strings; per-point lists gain nothing from it.
 _DICTIONARY_COLUMNS = ["dataset", "sequence", "frame_id", "topic"]
@@ -42,8 +53,14 @@ def _null_list(type_: pa.DataType) -> pa.Array:
 class SequenceWriter:
     """Appends scans of one sequence; each ``add`` writes one row group. Made by ``DatasetWriter.sequence``."""
 
-    def __init__(self, writer: pq.ParquetWriter, schema: pa.Schema, labelset: LabelSet, dataset: str,
-                 sequence: str):
+    def __init__(
+        self,
+        writer: pq.ParquetWriter,
+        schema: pa.Schema,
+        labelset: LabelSet,
+        dataset: str,
+        sequence: str,
+    ):
         self._writer = writer
         self._schema = schema
         self._labelset = labelset
@@ -56,9 +73,18 @@ class SequenceWriter:
     def __len__(self) -> int:
         return self.stats.scans
 
-    def add(self, *, frame_index: int, timestamp_ns: int, frame_id: str, points: np.ndarray,
-            labels: np.ndarray | None = None, ring: np.ndarray | None = None, time: np.ndarray | None = None,
-            pose: np.ndarray | None = None) -> None:
+    def add(
+        self,
+        *,
+        frame_index: int,
+        timestamp_ns: int,
+        frame_id: str,
+        points: np.ndarray,
+        labels: np.ndarray | None = None,
+        ring: np.ndarray | None = None,
+        time: np.ndarray | None = None,
+        pose: np.ndarray | None = None,
+    ) -> None:
         """Append one scan. ``points`` (N,4) x,y,z,intensity; ``labels`` (N,) class ids, 255 = ignore.
 
         Raises ``InputError`` for empty scans, non-finite values, mismatched lengths or out-of-range labels.
@@ -81,7 +107,7 @@ class SequenceWriter:
                     raise InputError(f"{where}: labels must be integer class ids 0..255")
                 labels = labels.astype(np.uint8)
             counts = np.bincount(labels, minlength=256)
-            bad = counts[self._labelset.num_classes:255].sum()
+            bad = counts[self._labelset.num_classes : 255].sum()
             if bad:
                 raise InputError(f"{where}: {bad} labels outside 0..{self._labelset.num_classes - 1} and 255")
         if ring is not None:
@@ -163,8 +189,10 @@ class DatasetWriter:
         return self.path(split, sequence).is_file()
 
     def _schema(self, split: str, sequence: str) -> pa.Schema:
-        return scan_schema(labelset=self.labelset.name, extra_metadata={
-            META_DATASET: self.dataset, META_SPLIT: split, META_SEQUENCE: sequence})
+        return scan_schema(
+            labelset=self.labelset.name,
+            extra_metadata={META_DATASET: self.dataset, META_SPLIT: split, META_SEQUENCE: sequence},
+        )
 
     @contextmanager
     def sequence(self, split: str, sequence: str) -> Iterator[SequenceWriter]:
@@ -178,13 +206,22 @@ class DatasetWriter:
             old.unlink(missing_ok=True)
         schema = self._schema(split, sequence)
         with atomic_target(target) as tmp:
-            writer = pq.ParquetWriter(tmp, schema, compression=self.compression,
-                                      use_dictionary=_DICTIONARY_COLUMNS, write_statistics=_STAT_COLUMNS)
+            writer = pq.ParquetWriter(
+                tmp,
+                schema,
+                compression=self.compression,
+                use_dictionary=_DICTIONARY_COLUMNS,
+                write_statistics=_STAT_COLUMNS,
+            )
             seq = SequenceWriter(writer, schema, self.labelset, self.dataset, sequence)
             try:
                 yield seq
-                writer.add_key_value_metadata({**{str(k): str(v) for k, v in seq.metadata.items()},
-                                               META_STATS: seq.stats.to_json()})
+                writer.add_key_value_metadata(
+                    {
+                        **{str(k): str(v) for k, v in seq.metadata.items()},
+                        META_STATS: seq.stats.to_json(),
+                    }
+                )
             finally:
                 writer.close()
 
@@ -217,7 +254,9 @@ def read_file_stats(path: Path, labelset: LabelSet) -> tuple[SequenceStats, int]
         raise InputError(f"{path}: no {META_STATS} footer metadata; not written by DatasetWriter")
     stats = SequenceStats.from_json(raw, labelset.num_classes)
     if stats.scans != meta.num_row_groups:
-        raise InputError(f"{path}: footer says {stats.scans} scans but the file has {meta.num_row_groups} row groups")
+        raise InputError(
+            f"{path}: footer says {stats.scans} scans but the file has {meta.num_row_groups} row groups"
+        )
     return stats, meta.num_row_groups
 
 
@@ -225,8 +264,11 @@ def build_manifest(root: Path, labelset: LabelSet, dataset: str) -> dict[str, An
     """The manifest of every ``root/<split>/*.parquet`` file (footers only, no point data read)."""
     splits: dict[str, Any] = {}
     total = SequenceStats(labelset.num_classes)
-    for split_dir in sorted(p for p in Path(root).iterdir() if p.is_dir() and not p.name.startswith(".")) \
-            if Path(root).is_dir() else []:
+    for split_dir in (
+        sorted(p for p in Path(root).iterdir() if p.is_dir() and not p.name.startswith("."))
+        if Path(root).is_dir()
+        else []
+    ):
         files = sorted(split_dir.glob("*.parquet"))
         if not files:
             continue
@@ -237,13 +279,24 @@ def build_manifest(root: Path, labelset: LabelSet, dataset: str) -> dict[str, An
                 continue
             stats, _ = read_file_stats(path, labelset)
             split_stats.merge(stats)
-            entries.append({"path": f"{split_dir.name}/{path.name}", "sequence": path.stem, "scans": stats.scans,
-                            "points": stats.points, "labelled_scans": stats.labelled_scans})
+            entries.append(
+                {
+                    "path": f"{split_dir.name}/{path.name}",
+                    "sequence": path.stem,
+                    "scans": stats.scans,
+                    "points": stats.points,
+                    "labelled_scans": stats.labelled_scans,
+                }
+            )
         total.merge(split_stats)
         splits[split_dir.name] = {
-            "scans": split_stats.scans, "points": split_stats.points, "labelled_scans": split_stats.labelled_scans,
-            "sequences": len(entries), "files": entries,
-            "histogram": split_stats.histogram_dict(labelset.class_names), "ignored": split_stats.ignored,
+            "scans": split_stats.scans,
+            "points": split_stats.points,
+            "labelled_scans": split_stats.labelled_scans,
+            "sequences": len(entries),
+            "files": entries,
+            "histogram": split_stats.histogram_dict(labelset.class_names),
+            "ignored": split_stats.ignored,
         }
     return {
         "format": DATASET_FORMAT,
@@ -263,4 +316,4 @@ def build_manifest(root: Path, labelset: LabelSet, dataset: str) -> dict[str, An
     }
 
 
-__all__ = ["DatasetWriter", "SequenceWriter", "build_manifest", "read_file_stats", "check_name"]
+__all__ = ["DatasetWriter", "SequenceWriter", "build_manifest", "check_name", "read_file_stats"]

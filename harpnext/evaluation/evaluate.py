@@ -5,16 +5,17 @@ so no interpolated point exists to be counted (the official code counts them, an
 first 1/batch_size of the split). Points the network cannot take (non-finite, zero depth) get no
 prediction; they are left out of the score and counted in ``unscored_points``.
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
 
 import numpy as np
 
-from harpnext.errors import InputError
 from harpnext.data.labelsets import get_labelset
+from harpnext.errors import InputError
 from harpnext.evaluation.metrics import ConfusionMeter, SegmentationScores
 
 
@@ -31,8 +32,13 @@ class EvaluationReport:
 
     def to_dict(self) -> dict:
         out = self.scores.to_dict()
-        out.update(scans=self.scans, unscored_points=self.unscored_points, seconds=round(self.seconds, 3),
-                   source=self.source, **self.extra)
+        out.update(
+            scans=self.scans,
+            unscored_points=self.unscored_points,
+            seconds=round(self.seconds, 3),
+            source=self.source,
+            **self.extra,
+        )
         return out
 
 
@@ -53,20 +59,28 @@ class ScoreAccumulator:
             raise InputError(f"scan {self.scans}: {truth.size} truth labels for {pred.size} points")
         known = truth[truth != self.ignore_index]
         if known.size and int(known.max()) >= self.meter.num_classes:
-            raise InputError(f"scan {self.scans}: truth label {int(known.max())} is not a class of "
-                             f"{', '.join(self.class_names[:3])}... ({self.meter.num_classes} classes, 255 = ignore)")
+            raise InputError(
+                f"scan {self.scans}: truth label {int(known.max())} is not a class of "
+                f"{', '.join(self.class_names[:3])}... ({self.meter.num_classes} classes, 255 = ignore)"
+            )
         predicted = pred != self.ignore_index
         self.unscored += int(np.count_nonzero(~predicted & (truth != self.ignore_index)))
         self.meter.update(truth.astype(np.int64), np.where(predicted, pred, 0).astype(np.int64), predicted)
         self.scans += 1
 
     def report(self, source: str, seconds: float, **extra) -> EvaluationReport:
-        return EvaluationReport(self.meter.scores(self.class_names), self.scans, self.unscored, seconds,
-                                source, extra)
+        return EvaluationReport(
+            self.meter.scores(self.class_names), self.scans, self.unscored, seconds, source, extra
+        )
 
 
-def evaluate_pairs(segmenter, pairs: Iterable[tuple[np.ndarray, np.ndarray]], batch_size: int = 4,
-                   source: str = "", on_scan: Callable[[int], None] | None = None) -> EvaluationReport:
+def evaluate_pairs(
+    segmenter,
+    pairs: Iterable[tuple[np.ndarray, np.ndarray]],
+    batch_size: int = 4,
+    source: str = "",
+    on_scan: Callable[[int], None] | None = None,
+) -> EvaluationReport:
     """Score ``segmenter`` on (points (N,4), truth (N,) uint8) pairs, ``batch_size`` scans per call."""
     acc = ScoreAccumulator(segmenter.preset.num_classes, segmenter.class_names, segmenter.preset.ignore_index)
     t0 = time.perf_counter()
@@ -74,7 +88,7 @@ def evaluate_pairs(segmenter, pairs: Iterable[tuple[np.ndarray, np.ndarray]], ba
 
     def flush() -> None:
         preds = segmenter.predict([p for p, _ in pending])
-        for (_, truth), pred in zip(pending, preds):
+        for (_, truth), pred in zip(pending, preds, strict=False):
             acc.add(truth, pred.labels)
             if on_scan is not None:
                 on_scan(acc.scans)
@@ -89,8 +103,12 @@ def evaluate_pairs(segmenter, pairs: Iterable[tuple[np.ndarray, np.ndarray]], ba
     return acc.report(source, time.perf_counter() - t0)
 
 
-def evaluate_labels(pairs: Iterable[tuple[np.ndarray, np.ndarray]], class_names, ignore_index: int = 255,
-                    source: str = "") -> EvaluationReport:
+def evaluate_labels(
+    pairs: Iterable[tuple[np.ndarray, np.ndarray]],
+    class_names,
+    ignore_index: int = 255,
+    source: str = "",
+) -> EvaluationReport:
     """Score labels already predicted (e.g. a labelled log) against truth; no network runs."""
     acc = ScoreAccumulator(len(class_names), class_names, ignore_index)
     t0 = time.perf_counter()
@@ -103,9 +121,15 @@ def _first(batch):
     return batch[0]
 
 
-def evaluate_dataset(segmenter, root, split: str = "val", batch_size: int = 4, workers: int = 0,
-                     max_scans: int | None = None, on_scan: Callable[[int, int], None] | None = None
-                     ) -> EvaluationReport:
+def evaluate_dataset(
+    segmenter,
+    root,
+    split: str = "val",
+    batch_size: int = 4,
+    workers: int = 0,
+    max_scans: int | None = None,
+    on_scan: Callable[[int, int], None] | None = None,
+) -> EvaluationReport:
     """Score ``segmenter`` on every scan of ``split`` of a dataset folder (``harpnext.data``)."""
     from torch.utils.data import DataLoader
 
@@ -113,21 +137,28 @@ def evaluate_dataset(segmenter, root, split: str = "val", batch_size: int = 4, w
 
     ds = ScanDataset(root, split)
     if ds.labelset.name != get_labelset(segmenter.preset.labelset).name:
-        raise InputError(f"{root}: dataset label set {ds.labelset.name} does not match the weights' "
-                         f"({segmenter.preset.labelset}, preset {segmenter.preset.name})")
+        raise InputError(
+            f"{root}: dataset label set {ds.labelset.name} does not match the weights' "
+            f"({segmenter.preset.labelset}, preset {segmenter.preset.name})"
+        )
     n = len(ds) if max_scans is None else min(len(ds), max_scans)
     if n == 0:
         raise InputError(f"{root}: split {split!r} has no scans")
     labelled = ds.manifest["splits"][split].get("labelled_scans", None)
     if labelled == 0:
         raise InputError(f"{root}: split {split!r} has no labels to score against")
-    if workers > 0:   # read Parquet in worker processes, in order
+    if workers > 0:  # read Parquet in worker processes, in order
         reader = DataLoader(_IndexedScans(ds, n), batch_size=1, num_workers=workers, collate_fn=_first)
         pairs = iter(reader)
     else:
         pairs = (ds[i] for i in range(n))
-    report = evaluate_pairs(segmenter, pairs, batch_size, source=f"{root} [{split}]",
-                            on_scan=(lambda k: on_scan(k, n)) if on_scan else None)
+    report = evaluate_pairs(
+        segmenter,
+        pairs,
+        batch_size,
+        source=f"{root} [{split}]",
+        on_scan=(lambda k: on_scan(k, n)) if on_scan else None,
+    )
     report.extra["split"] = split
     return report
 

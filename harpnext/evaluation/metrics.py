@@ -5,10 +5,11 @@ it is exact, order independent and cheap on any device. Rows are truth, columns 
 A class absent from both truth and prediction has no IoU (``None``); the mIoU averages the classes
 that have one, which is what the benchmarks' evaluation scripts do on a whole split.
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -16,9 +17,13 @@ import torch
 IGNORE_INDEX = 255
 
 
-def confusion_matrix(truth: torch.Tensor | np.ndarray, pred: torch.Tensor | np.ndarray, num_classes: int,
-                     ignore_index: int = IGNORE_INDEX, mask: torch.Tensor | np.ndarray | None = None
-                     ) -> torch.Tensor:
+def confusion_matrix(
+    truth: torch.Tensor | np.ndarray,
+    pred: torch.Tensor | np.ndarray,
+    num_classes: int,
+    ignore_index: int = IGNORE_INDEX,
+    mask: torch.Tensor | np.ndarray | None = None,
+) -> torch.Tensor:
     """(C, C) int64 counts ``m[t, p]`` over the points whose truth is a class (not ``ignore_index``).
 
     ``mask`` (bool, same length) keeps only the points where it is true (e.g. original, not
@@ -53,12 +58,17 @@ class SegmentationScores:
 
     def to_dict(self) -> dict:
         """JSON-ready: ``miou``, ``oacc``, ``iou`` as {class name: IoU or None}, ``points``."""
-        return {"miou": self.miou, "oacc": self.oacc,
-                "iou": dict(zip(self.class_names, self.iou)), "points": self.points}
+        return {
+            "miou": self.miou,
+            "oacc": self.oacc,
+            "iou": dict(zip(self.class_names, self.iou, strict=False)),
+            "points": self.points,
+        }
 
 
-def scores_from_confusion(matrix: torch.Tensor | np.ndarray, class_names: Sequence[str] | None = None
-                          ) -> SegmentationScores:
+def scores_from_confusion(
+    matrix: torch.Tensor | np.ndarray, class_names: Sequence[str] | None = None
+) -> SegmentationScores:
     """IoU per class, mIoU over classes present in truth or prediction, overall accuracy."""
     m = torch.as_tensor(matrix).double()
     c = m.shape[0]
@@ -73,7 +83,10 @@ def scores_from_confusion(matrix: torch.Tensor | np.ndarray, class_names: Sequen
     return SegmentationScores(
         miou=float(np.mean(present)) if present else None,
         oacc=float(tp.sum() / total) if total > 0 else None,
-        iou=iou, class_names=names, points=int(total))
+        iou=iou,
+        class_names=names,
+        points=int(total),
+    )
 
 
 class ConfusionMeter:
@@ -102,11 +115,11 @@ ABBREVIATIONS = {"construction_vehicle": "const. veh.", "driveable_surface": "dr
 def format_iou_table(scores: SegmentationScores, title: str = "HARP-NeXt") -> str:
     """The paper's Table II layout (method | mIoU % | one column per class), as fixed-width text."""
     names = ["mIoU"] + [ABBREVIATIONS.get(n, n.replace("_", " ")) for n in scores.class_names]
-    values = [scores.miou] + list(scores.iou)
+    values = [scores.miou, *list(scores.iou)]
     cells = ["-" if v is None else f"{100 * v:.1f}" for v in values]
-    width = [max(len(n), len(v)) for n, v in zip(names, cells)]
+    width = [max(len(n), len(v)) for n, v in zip(names, cells, strict=False)]
     first = max(len("Method"), len(title))
-    head = "Method".ljust(first) + " | " + " | ".join(n.rjust(w) for n, w in zip(names, width))
+    head = "Method".ljust(first) + " | " + " | ".join(n.rjust(w) for n, w in zip(names, width, strict=False))
     rule = "-" * first + "-+-" + "-+-".join("-" * w for w in width)
-    row = title.ljust(first) + " | " + " | ".join(v.rjust(w) for v, w in zip(cells, width))
+    row = title.ljust(first) + " | " + " | ".join(v.rjust(w) for v, w in zip(cells, width, strict=False))
     return "\n".join([head, rule, row])

@@ -3,6 +3,7 @@
 The official key scheme is described in shared/reference/README.md; each rule below maps one
 family of official keys onto our modules. A checkpoint must map completely, both ways.
 """
+
 from __future__ import annotations
 
 import re
@@ -25,7 +26,10 @@ _RULES: list[tuple[str, str]] = [
     (r"backbone\.point_stem\.1\.(\w+)", "backbone.point_stem.norm.{0}"),
     (r"backbone\.fusion_stem\.0\.(\w+)", "backbone.fusion_stem.conv.{0}"),
     (r"backbone\.fusion_stem\.1\.(\w+)", "backbone.fusion_stem.norm.{0}"),
-    (r"backbone\.point_fusion_layers\.(\d)\.0\.(\w+)", "backbone.stages.{0}.point_update.linear.{1}"),
+    (
+        r"backbone\.point_fusion_layers\.(\d)\.0\.(\w+)",
+        "backbone.stages.{0}.point_update.linear.{1}",
+    ),
     (r"backbone\.point_fusion_layers\.(\d)\.1\.(\w+)", "backbone.stages.{0}.point_update.norm.{1}"),
     (r"backbone\.pixel_fusion_layers\.(\d)\.0\.(\w+)", "backbone.stages.{0}.fusion.conv.{1}"),
     (r"backbone\.pixel_fusion_layers\.(\d)\.1\.(\w+)", "backbone.stages.{0}.fusion.norm.{1}"),
@@ -39,7 +43,10 @@ _RULES: list[tuple[str, str]] = [
     (r"backbone\.layer(\d)\.0\.norm2\.(\w+)", "backbone.stages.{s}.block.pw_norm.{1}"),
     (r"backbone\.layer(\d)\.0\.se\.1\.(\w+)", "backbone.stages.{s}.block.se.reduce.{1}"),
     (r"backbone\.layer(\d)\.0\.se\.3\.(\w+)", "backbone.stages.{s}.block.se.expand.{1}"),
-    (r"backbone\.layer(\d)\.0\.downsample\.([01])\.(\w+)", "backbone.stages.{s}.block.skip.{1}.{2}"),
+    (
+        r"backbone\.layer(\d)\.0\.downsample\.([01])\.(\w+)",
+        "backbone.stages.{s}.block.skip.{1}.{2}",
+    ),
     (r"backbone\.fuse_layer([12])\.0\.(\w+)", "backbone.pixel_fuse.{n}.conv.{1}"),
     (r"backbone\.fuse_layer([12])\.1\.(\w+)", "backbone.pixel_fuse.{n}.norm.{1}"),
     (r"backbone\.point_fuse_layer([12])\.0\.(\w+)", "backbone.point_fuse.{n}.linear.{1}"),
@@ -70,18 +77,21 @@ def read_official_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
     except FileNotFoundError:
         raise WeightsError(f"{path}: no such file") from None
     except Exception as exc:  # corrupt file or forbidden pickle content
-        raise WeightsError(f"{path}: not a readable PyTorch checkpoint ({' '.join(str(exc).split())[:200]})") from None
+        raise WeightsError(
+            f"{path}: not a readable PyTorch checkpoint ({' '.join(str(exc).split())[:200]})"
+        ) from None
     if isinstance(obj, dict) and isinstance(obj.get("net"), dict):
         obj = obj["net"]
     elif isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
         obj = obj["state_dict"]
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
         raise WeightsError(f"{path}: no network state found (expected a dict with 'net' or a state dict)")
-    return {(k[len("module."):] if k.startswith("module.") else k): v for k, v in obj.items()}
+    return {(k[len("module.") :] if k.startswith("module.") else k): v for k, v in obj.items()}
 
 
-def convert_official_state(official: dict[str, torch.Tensor], expected: dict[str, torch.Tensor]
-                           ) -> dict[str, torch.Tensor]:
+def convert_official_state(
+    official: dict[str, torch.Tensor], expected: dict[str, torch.Tensor]
+) -> dict[str, torch.Tensor]:
     """Rename an official state dict to ours; refuse anything that does not map completely."""
     ours: dict[str, torch.Tensor] = {}
     unmapped = []
@@ -94,11 +104,19 @@ def convert_official_state(official: dict[str, torch.Tensor], expected: dict[str
     missing = sorted(k for k in expected if k not in ours)
     problems = []
     if unmapped:
-        problems.append(f"{len(unmapped)} left over: {', '.join(sorted(unmapped)[:6])}" + (" ..." if len(unmapped) > 6 else ""))
+        problems.append(
+            f"{len(unmapped)} left over: {', '.join(sorted(unmapped)[:6])}"
+            + (" ..." if len(unmapped) > 6 else "")
+        )
     if missing:
-        problems.append(f"{len(missing)} missing: {', '.join(missing[:6])}" + (" ..." if len(missing) > 6 else ""))
-    bad_shapes = [f"{k} {tuple(v.shape)} vs {tuple(expected[k].shape)}" for k, v in ours.items()
-                  if tuple(v.shape) != tuple(expected[k].shape)]
+        problems.append(
+            f"{len(missing)} missing: {', '.join(missing[:6])}" + (" ..." if len(missing) > 6 else "")
+        )
+    bad_shapes = [
+        f"{k} {tuple(v.shape)} vs {tuple(expected[k].shape)}"
+        for k, v in ours.items()
+        if tuple(v.shape) != tuple(expected[k].shape)
+    ]
     if bad_shapes:
         problems.append(f"{len(bad_shapes)} of another shape: {', '.join(bad_shapes[:4])}")
     if problems:

@@ -3,23 +3,24 @@
 The whole batch goes to the device once as one concatenated tensor; filtering, projection,
 network and softmax run there; one copy brings labels and scores back.
 """
+
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
 
-from harpnext.presets import Preset, get_preset
-from harpnext.errors import InputError
-from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.data.labelsets import IGNORE_INDEX, get_labelset
+from harpnext.errors import InputError
+from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
+from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt
 from harpnext.model.preprocess import preprocess
-from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
+from harpnext.presets import Preset, get_preset
 
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 
@@ -46,15 +47,23 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
 def _as_points(scan, index: int) -> torch.Tensor:
     t = torch.as_tensor(scan)
     if t.ndim != 2 or t.shape[1] < 4:
-        raise InputError(f"scan {index}: expected an (N, 4) array of x, y, z, intensity; got shape {tuple(t.shape)}")
+        raise InputError(
+            f"scan {index}: expected an (N, 4) array of x, y, z, intensity; got shape {tuple(t.shape)}"
+        )
     return t[:, :4].float()
 
 
 class Segmenter:
     """HARP-NeXt in eval mode on one device, with a selectable inference precision."""
 
-    def __init__(self, preset: Preset | str = "nuscenes", device: str | torch.device = "auto",
-                 precision: str = "fp32", model: HARPNeXt | None = None, weights_sha256: str | None = None):
+    def __init__(
+        self,
+        preset: Preset | str = "nuscenes",
+        device: str | torch.device = "auto",
+        precision: str = "fp32",
+        model: HARPNeXt | None = None,
+        weights_sha256: str | None = None,
+    ):
         if precision not in PRECISIONS:
             raise InputError(f"unknown precision {precision!r}; choose fp32, bf16 or fp16")
         self.preset = get_preset(preset)
@@ -66,8 +75,13 @@ class Segmenter:
         self.class_names = get_labelset(self.preset.labelset).class_names
 
     @classmethod
-    def from_weights(cls, path: str | Path, device: str | torch.device = "auto", precision: str = "fp32",
-                     preset: Preset | str | None = None) -> "Segmenter":
+    def from_weights(
+        cls,
+        path: str | Path,
+        device: str | torch.device = "auto",
+        precision: str = "fp32",
+        preset: Preset | str | None = None,
+    ) -> Segmenter:
         """Load our safetensors weights file (see ``harpnext.inference.weights_file``)."""
         state, meta = load_weights(path, preset)
         model = HARPNeXt(meta["preset"])
@@ -126,7 +140,10 @@ class Segmenter:
             scores[valid] = best
         labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
         cuts = np.cumsum(sizes.numpy())[:-1]
-        return [Prediction(l, s) for l, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts))]
+        return [
+            Prediction(l, s)
+            for l, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
+        ]
 
     @torch.inference_mode()
     def logits(self, points: np.ndarray | torch.Tensor) -> np.ndarray:

@@ -3,6 +3,7 @@
 Loading never unpickles anything. A file of another preset, of other shapes, or not ours at all is
 refused with a message that says what is wrong.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -13,9 +14,9 @@ import torch
 from torch import nn
 
 from harpnext.atomic import atomic_target
-from harpnext.presets import Preset, get_preset
-from harpnext.errors import WeightsError
 from harpnext.data.labelsets import get_labelset
+from harpnext.errors import WeightsError
+from harpnext.presets import Preset, get_preset
 from harpnext.version import __version__
 
 FORMAT = "harpnext-weights"
@@ -32,8 +33,13 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def save_weights(model: nn.Module | dict[str, torch.Tensor], path: str | Path, preset: Preset | str,
-                 extra_metadata: dict[str, str] | None = None, dtype: torch.dtype = torch.float32) -> Path:
+def save_weights(
+    model: nn.Module | dict[str, torch.Tensor],
+    path: str | Path,
+    preset: Preset | str,
+    extra_metadata: dict[str, str] | None = None,
+    dtype: torch.dtype = torch.float32,
+) -> Path:
     """Write a state dict (or a model's) as our safetensors file, atomically.
 
     ``dtype=torch.float16`` halves the file; loading casts back to float32.
@@ -78,26 +84,37 @@ def read_metadata(path: str | Path) -> dict[str, str]:
         with safe_open(str(path), framework="pt") as fh:
             meta = dict(fh.metadata() or {})
     except Exception as exc:
-        hint = " (an official .pth checkpoint? convert it with `harpnext weights import`)" if path.suffix in (".pth", ".pt") else ""
-        raise WeightsError(f"{path}: not a safetensors weights file{hint}: {' '.join(str(exc).split())[:160]}") from None
+        hint = (
+            " (an official .pth checkpoint? convert it with `harpnext weights import`)"
+            if path.suffix in (".pth", ".pt")
+            else ""
+        )
+        raise WeightsError(
+            f"{path}: not a safetensors weights file{hint}: {' '.join(str(exc).split())[:160]}"
+        ) from None
     if meta.get("format") != FORMAT:
         raise WeightsError(f"{path}: a safetensors file, but not harpnext weights (no '{FORMAT}' metadata)")
     if int(meta.get("format_version", "0")) > FORMAT_VERSION:
-        raise WeightsError(f"{path}: weights format version {meta.get('format_version')} is newer than this "
-                           f"harpnext understands ({FORMAT_VERSION}); upgrade harpnext")
+        raise WeightsError(
+            f"{path}: weights format version {meta.get('format_version')} is newer than this "
+            f"harpnext understands ({FORMAT_VERSION}); upgrade harpnext"
+        )
     if meta.get("preset") not in ("nuscenes", "semantickitti"):
         raise WeightsError(f"{path}: unknown preset {meta.get('preset')!r} in metadata")
     return meta
 
 
-def load_weights(path: str | Path, preset: Preset | str | None = None
-                 ) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+def load_weights(
+    path: str | Path, preset: Preset | str | None = None
+) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
     """Read our weights file -> (float32 state dict, metadata); refuse a preset mismatch."""
     from safetensors.torch import load_file
 
     meta = read_metadata(path)
     if preset is not None and get_preset(preset).name != meta["preset"]:
-        raise WeightsError(f"{path}: weights are for preset '{meta['preset']}', not '{get_preset(preset).name}'")
+        raise WeightsError(
+            f"{path}: weights are for preset '{meta['preset']}', not '{get_preset(preset).name}'"
+        )
     try:
         state = load_file(str(path), device="cpu")
     except Exception as exc:
@@ -111,8 +128,11 @@ def check_state_fits(state: dict[str, torch.Tensor], model: nn.Module, source: s
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
     extra = sorted(set(state) - set(expected))
-    shapes = [f"{k} {tuple(state[k].shape)} != {tuple(v.shape)}" for k, v in expected.items()
-              if k in state and tuple(state[k].shape) != tuple(v.shape)]
+    shapes = [
+        f"{k} {tuple(state[k].shape)} != {tuple(v.shape)}"
+        for k, v in expected.items()
+        if k in state and tuple(state[k].shape) != tuple(v.shape)
+    ]
     problems = []
     if missing:
         problems.append(f"{len(missing)} missing ({', '.join(missing[:4])})")

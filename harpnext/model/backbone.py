@@ -3,6 +3,7 @@
 Stems embed pixels and points, four stages of one Conv-SE-NeXt block each refine the pixel map
 and the point features together, and the final fusion concatenates every scale.
 """
+
 from __future__ import annotations
 
 import torch
@@ -10,10 +11,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from harpnext.model.blocks import ConvSENeXt
-from harpnext.presets import Preset
 from harpnext.model.layers import ConvBNAct, LinearBNReLU
 from harpnext.model.mapping import pixels_to_points, points_to_pixels
 from harpnext.model.preprocess import PointBatch
+from harpnext.presets import Preset
 
 
 class FusionStage(nn.Module):
@@ -22,20 +23,24 @@ class FusionStage(nn.Module):
     def __init__(self, preset: Preset, stride: int):
         super().__init__()
         c = preset.channels
-        self.block = ConvSENeXt(c, preset.dw_kernel, preset.dw_padding, stride, preset.block_bias,
-                                preset.se_reduction)
+        self.block = ConvSENeXt(
+            c, preset.dw_kernel, preset.dw_padding, stride, preset.block_bias, preset.se_reduction
+        )
         self.point_update = LinearBNReLU(2 * c, c)
         self.fusion = ConvBNAct(2 * c, c)
         self.attention = nn.Sequential(ConvBNAct(c, c), ConvBNAct(c, c, act=nn.Sigmoid()))
         self.align_corners = preset.fusion_align_corners
 
-    def forward(self, x: torch.Tensor, points: torch.Tensor, previous: torch.Tensor, pixel: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, x: torch.Tensor, points: torch.Tensor, previous: torch.Tensor, pixel: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """x: pixel map, points: point features, previous: point-derived map of the previous scale,
         pixel: each point's linear index at this stage's resolution."""
         x = self.block(x)
         points = self.point_update(torch.cat([pixels_to_points(x, pixel), points], dim=1))
-        previous = F.interpolate(previous, size=x.shape[2:], mode="bilinear", align_corners=self.align_corners)
+        previous = F.interpolate(
+            previous, size=x.shape[2:], mode="bilinear", align_corners=self.align_corners
+        )
         fused = self.fusion(torch.cat([previous, x], dim=1))
         x = x + self.attention(fused) * fused
         return x, points
@@ -48,7 +53,7 @@ class FusionBackbone(nn.Module):
         super().__init__()
         c = preset.channels
         stem = (preset.pixel_channels, *preset.stem_channels)
-        self.pixel_stem = nn.Sequential(*(ConvBNAct(a, b) for a, b in zip(stem[:-1], stem[1:])))
+        self.pixel_stem = nn.Sequential(*(ConvBNAct(a, b) for a, b in zip(stem[:-1], stem[1:], strict=False)))
         self.point_stem = LinearBNReLU(stem[-1] + preset.encoder_channels[-1], c)
         self.fusion_stem = ConvBNAct(2 * c, c)
         self.strides = tuple(preset.strides)
@@ -57,8 +62,9 @@ class FusionBackbone(nn.Module):
         self.pixel_fuse = nn.Sequential(ConvBNAct(n * c, 2 * c), ConvBNAct(2 * c, c))
         self.point_fuse = nn.Sequential(LinearBNReLU(n * c, 2 * c), LinearBNReLU(2 * c, c))
 
-    def forward(self, batch: PointBatch, pixels: torch.Tensor, point_feats: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    def forward(
+        self, batch: PointBatch, pixels: torch.Tensor, point_feats: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """Returns the fused full-resolution pixel map, the fused point features, and the stage maps
         upsampled to full resolution (for the auxiliary heads)."""
         b, h, w = batch.batch_size, batch.height, batch.width
@@ -76,8 +82,10 @@ class FusionBackbone(nn.Module):
                 previous = points_to_pixels(points, pixel, b, h // scale, w // scale)
             maps.append(x)
             point_list.append(points)
-        full = [maps[0]] + [m if m.shape[2:] == (h, w) else
-                            F.interpolate(m, size=(h, w), mode="bilinear", align_corners=True) for m in maps[1:]]
+        full = [maps[0]] + [
+            m if m.shape[2:] == (h, w) else F.interpolate(m, size=(h, w), mode="bilinear", align_corners=True)
+            for m in maps[1:]
+        ]
         fused_pixels = self.pixel_fuse(torch.cat(full, dim=1))
         fused_points = self.point_fuse(torch.cat(point_list, dim=1))
         return fused_pixels, fused_points, full

@@ -1,4 +1,5 @@
 """The Conv-SE-NeXt block: depthwise-separable conv, squeeze-and-excitation, residual."""
+
 from __future__ import annotations
 
 from torch import nn
@@ -29,18 +30,34 @@ class ConvSENeXt(nn.Module):
     The skip is the identity at stride 1, else a strided 1x1 conv + BN.
     """
 
-    def __init__(self, channels: int, kernel_size: int, padding: int, stride: int, bias: bool,
-                 se_reduction: int = 16):
+    def __init__(
+        self,
+        channels: int,
+        kernel_size: int,
+        padding: int,
+        stride: int,
+        bias: bool,
+        se_reduction: int = 16,
+    ):
         super().__init__()
-        self.dw = nn.Conv2d(channels, channels, kernel_size, stride=stride, padding=padding, groups=channels,
-                            bias=bias)
+        self.dw = nn.Conv2d(
+            channels,
+            channels,
+            kernel_size,
+            stride=stride,
+            padding=padding,
+            groups=channels,
+            bias=bias,
+        )
         self.dw_norm = bn2d(channels)
         self.dw_act = nn.Hardswish(inplace=True)
         self.pw = nn.Conv2d(channels, channels, 1, bias=bias)
         self.pw_norm = bn2d(channels)
         self.se = SqueezeExcite(channels, se_reduction)
         if stride != 1:
-            self.skip = nn.Sequential(nn.Conv2d(channels, channels, 1, stride=stride, bias=False), bn2d(channels))
+            self.skip = nn.Sequential(
+                nn.Conv2d(channels, channels, 1, stride=stride, bias=False), bn2d(channels)
+            )
         else:
             self.skip = nn.Identity()
         self.out_act = nn.Hardswish(inplace=True)

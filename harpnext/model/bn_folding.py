@@ -4,6 +4,7 @@ In eval mode a BatchNorm is an affine map per channel, so it can be merged into 
 linear or conv layer before it (and the features encoder's pre-norm into the first linear layer after
 it). The folded copy computes the same function with fewer memory passes; training never uses it.
 """
+
 from __future__ import annotations
 
 import copy

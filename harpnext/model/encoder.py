@@ -1,4 +1,5 @@
 """Features encoder: per-point MLP on (x, y, z, i, d, xyz - pixel mean), per-pixel max, compression."""
+
 from __future__ import annotations
 
 import torch
@@ -16,12 +17,16 @@ class FeaturesEncoder(nn.Module):
     three) and a (B, 16, H, W) pixel map, zero at empty pixels.
     """
 
-    def __init__(self, in_channels: int = 8, channels: tuple[int, ...] = (64, 128, 256, 256),
-                 pixel_channels: int = 16):
+    def __init__(
+        self,
+        in_channels: int = 8,
+        channels: tuple[int, ...] = (64, 128, 256, 256),
+        pixel_channels: int = 16,
+    ):
         super().__init__()
         self.prenorm = bn1d(in_channels)
         widths = (in_channels, *channels[:-1])
-        self.mlp = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.mlp = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:], strict=False))
         self.out = nn.Linear(channels[-2], channels[-1], bias=True)
         self.compress = nn.Linear(channels[-1], pixel_channels, bias=True)
 

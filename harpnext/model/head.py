@@ -1,4 +1,5 @@
 """Fusion head (per-point classifier) and the auxiliary range-image heads."""
+
 from __future__ import annotations
 
 import torch
@@ -18,13 +19,14 @@ class FusionHead(nn.Module):
     def __init__(self, in_channels: int, channels: tuple[int, ...], num_classes: int):
         super().__init__()
         widths = (in_channels, *channels)
-        self.mlps = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.mlps = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:], strict=False))
         self.classifier = nn.Linear(channels[-1], num_classes)
 
-    def forward(self, fused_pixels: torch.Tensor, pixel: torch.Tensor, residuals: list[torch.Tensor]
-                ) -> torch.Tensor:
+    def forward(
+        self, fused_pixels: torch.Tensor, pixel: torch.Tensor, residuals: list[torch.Tensor]
+    ) -> torch.Tensor:
         x = pixels_to_points(fused_pixels, pixel)
-        for layer, residual in zip(self.mlps, residuals):
+        for layer, residual in zip(self.mlps, residuals, strict=False):
             x = layer(x) + residual
         return self.classifier(x)
 
@@ -37,4 +39,4 @@ class AuxiliaryHeads(nn.Module):
         self.heads = nn.ModuleList(nn.Conv2d(channels, num_classes, 1) for _ in range(count))
 
     def forward(self, maps: list[torch.Tensor]) -> list[torch.Tensor]:
-        return [head(m) for head, m in zip(self.heads, maps)]
+        return [head(m) for head, m in zip(self.heads, maps, strict=False)]

@@ -1,4 +1,5 @@
 """Small building layers shared by the encoder, backbone and head."""
+
 from __future__ import annotations
 
 from torch import nn
@@ -31,7 +32,13 @@ class LinearBNReLU(nn.Module):
 class ConvBNAct(nn.Module):
     """``Conv2d`` (no bias) + BatchNorm2d + an activation (Hardswish unless told otherwise)."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, act: nn.Module | None = None):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        act: nn.Module | None = None,
+    ):
         super().__init__()
         self.conv = nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False)
         self.norm = bn2d(out_channels)

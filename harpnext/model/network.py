@@ -1,14 +1,15 @@
 """HARP-NeXt: features encoder + multi-scale range-point fusion backbone + fusion head."""
+
 from __future__ import annotations
 
 import torch
 from torch import nn
 
 from harpnext.model.backbone import FusionBackbone
-from harpnext.presets import Preset, get_preset
 from harpnext.model.encoder import FeaturesEncoder
 from harpnext.model.head import AuxiliaryHeads, FusionHead
 from harpnext.model.preprocess import PointBatch
+from harpnext.presets import Preset, get_preset
 
 
 class HARPNeXt(nn.Module):
@@ -23,7 +24,9 @@ class HARPNeXt(nn.Module):
         self.head = FusionHead(p.channels, p.head_channels, p.num_classes)
         self.aux_heads = AuxiliaryHeads(p.channels, p.num_classes)
 
-    def forward(self, batch: PointBatch, with_aux: bool = True) -> dict[str, torch.Tensor | list[torch.Tensor]]:
+    def forward(
+        self, batch: PointBatch, with_aux: bool = True
+    ) -> dict[str, torch.Tensor | list[torch.Tensor]]:
         """``logits`` (N, C) per point; ``aux`` four (B, C, H, W) maps when ``with_aux``."""
         point_feats, pixels = self.encoder(batch)
         fused_pixels, fused_points, maps = self.backbone(batch, pixels, point_feats[-1])

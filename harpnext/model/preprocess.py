@@ -4,27 +4,28 @@ Raw (x, y, z, intensity) of a whole batch travel to the device once, concatenate
 sizes (offset batching, no padding). Depth, projection, pixel index and per-pixel cluster means are
 computed there with torch only: no numpy and no host round trip.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import torch
 
-from harpnext.presets import Preset
 from harpnext.model.projection import point_depth, spherical_projection
+from harpnext.presets import Preset
 
 
 @dataclass
 class PointBatch:
     """Points of several scans concatenated, with the pixel of each and the encoder's input features."""
 
-    points: torch.Tensor       # (N, 4) float32: x, y, z, intensity
-    batch: torch.Tensor        # (N,) int64 scan index
-    rows: torch.Tensor         # (N,) int64
-    cols: torch.Tensor         # (N,) int64
-    pixel: torch.Tensor        # (N,) int64 = (batch * H + row) * W + col
+    points: torch.Tensor  # (N, 4) float32: x, y, z, intensity
+    batch: torch.Tensor  # (N,) int64 scan index
+    rows: torch.Tensor  # (N,) int64
+    cols: torch.Tensor  # (N,) int64
+    pixel: torch.Tensor  # (N,) int64 = (batch * H + row) * W + col
     pixel_count: torch.Tensor  # (B*H*W,) int64 number of points in each pixel
-    features: torch.Tensor     # (N, 8): x, y, z, intensity, depth, xyz - pixel mean xyz
+    features: torch.Tensor  # (N, 8): x, y, z, intensity, depth, xyz - pixel mean xyz
     batch_size: int
     height: int
     width: int
@@ -65,5 +66,15 @@ def preprocess(points: torch.Tensor, sizes: torch.Tensor | list[int], preset: Pr
     sums = torch.zeros(num_pixels, 3, dtype=xyz.dtype, device=device).index_add_(0, pixel, xyz)
     mean = sums[pixel] / count[pixel].unsqueeze(1).to(xyz.dtype)
     features = torch.cat([points, depth.unsqueeze(1), xyz - mean], dim=1)
-    return PointBatch(points=points, batch=batch, rows=rows, cols=cols, pixel=pixel, pixel_count=count,
-                      features=features, batch_size=batch_size, height=h, width=w)
+    return PointBatch(
+        points=points,
+        batch=batch,
+        rows=rows,
+        cols=cols,
+        pixel=pixel,
+        pixel_count=count,
+        features=features,
+        batch_size=batch_size,
+        height=h,
+        width=w,
+    )

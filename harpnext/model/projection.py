@@ -6,6 +6,7 @@ The formula is the paper's Eq. 1 written as the official code evaluates it, in f
     row   = floor((1 - (pitch + |fov_down|) / fov) * H)
 both clamped into the image. Index arithmetic stays in float32/int64 whatever the network precision.
 """
+
 from __future__ import annotations
 
 import math
@@ -18,8 +19,14 @@ def point_depth(xyz: torch.Tensor) -> torch.Tensor:
     return torch.linalg.norm(xyz.float(), ord=2, dim=1)
 
 
-def spherical_projection(xyz: torch.Tensor, height: int, width: int, fov_up: float, fov_down: float,
-                         depth: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def spherical_projection(
+    xyz: torch.Tensor,
+    height: int,
+    width: int,
+    fov_up: float,
+    fov_down: float,
+    depth: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(row, col) int64 pixel of every point; angles in radians, fov_down negative.
 
     Points above or below the field of view are clamped to the first or last row. Callers must

@@ -5,6 +5,7 @@ Every function returns new arrays and keeps ``labels[i]`` the label of ``points[
 live in ``harpnext.train.mixing``; ``AugmentConfig`` + ``augment_scan`` apply all of them, each with its own
 probability (the official code returns after the first configured augmentation).
 """
+
 from __future__ import annotations
 
 import math
@@ -12,16 +13,17 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from harpnext.train import mixing
-from harpnext.presets import Preset, get_preset
 from harpnext.data.labelsets import get_labelset
+from harpnext.presets import Preset, get_preset
+from harpnext.train import mixing
 
 IGNORE = 255
 
 
 # ----------------------------------------------------------------------------- geometry of one scan
-def rotate_z(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator,
-             max_angle: float = math.pi) -> tuple[np.ndarray, np.ndarray]:
+def rotate_z(
+    points: np.ndarray, labels: np.ndarray, rng: np.random.Generator, max_angle: float = math.pi
+) -> tuple[np.ndarray, np.ndarray]:
     """Rotate about the sensor's z axis by a uniform angle in [-max_angle, max_angle]."""
     a = rng.uniform(-max_angle, max_angle)
     c, s = math.cos(a), math.sin(a)
@@ -31,50 +33,64 @@ def rotate_z(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator,
     return out, labels.copy()
 
 
-def flip_x(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator | None = None
-           ) -> tuple[np.ndarray, np.ndarray]:
+def flip_x(
+    points: np.ndarray, labels: np.ndarray, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Mirror along the x axis (x -> -x)."""
     out = points.copy()
     out[:, 0] = -out[:, 0]
     return out, labels.copy()
 
 
-def flip_y(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator | None = None
-           ) -> tuple[np.ndarray, np.ndarray]:
+def flip_y(
+    points: np.ndarray, labels: np.ndarray, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Mirror along the y axis (y -> -y)."""
     out = points.copy()
     out[:, 1] = -out[:, 1]
     return out, labels.copy()
 
 
-def random_scale(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator,
-                 low: float = 0.95, high: float = 1.05) -> tuple[np.ndarray, np.ndarray]:
+def random_scale(
+    points: np.ndarray,
+    labels: np.ndarray,
+    rng: np.random.Generator,
+    low: float = 0.95,
+    high: float = 1.05,
+) -> tuple[np.ndarray, np.ndarray]:
     """Scale x, y, z by one factor drawn uniformly in [low, high]."""
     out = points.copy()
     out[:, :3] *= np.float32(rng.uniform(low, high))
     return out, labels.copy()
 
 
-def translate_jitter(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator,
-                     std: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def translate_jitter(
+    points: np.ndarray, labels: np.ndarray, rng: np.random.Generator, std: float = 0.1
+) -> tuple[np.ndarray, np.ndarray]:
     """Shift the whole scan by a normal offset (metres, per axis)."""
     out = points.copy()
     out[:, :3] += rng.normal(0.0, std, 3).astype(np.float32)
     return out, labels.copy()
 
 
-def random_keep(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator,
-                low: float = 0.9, high: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def random_keep(
+    points: np.ndarray,
+    labels: np.ndarray,
+    rng: np.random.Generator,
+    low: float = 0.9,
+    high: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Keep a random fraction in [low, high] of the points, in their original order."""
     n = len(points)
-    k = int(round(rng.uniform(low, high) * n))
+    k = round(rng.uniform(low, high) * n)
     keep = np.sort(rng.choice(n, size=k, replace=False)) if k < n else np.arange(n)
     return points[keep], labels[keep]
 
 
 # ----------------------------------------------------------------------------- range interpolation
-def project(points: np.ndarray, height: int, width: int, fov_up: float, fov_down: float
-            ) -> tuple[np.ndarray, np.ndarray]:
+def project(
+    points: np.ndarray, height: int, width: int, fov_up: float, fov_down: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(row, col) int64 of each point in an H x W range image (the model's projection, in numpy)."""
     xyz = points[:, :3].astype(np.float64)
     depth = np.maximum(np.linalg.norm(xyz, axis=1), 1e-9)
@@ -86,9 +102,16 @@ def project(points: np.ndarray, height: int, width: int, fov_up: float, fov_down
     return rows, cols
 
 
-def range_interpolation(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator | None = None, *,
-                        height: int = 32, width: int = 1920, fov_up: float = math.radians(10.0),
-                        fov_down: float = math.radians(-30.0)) -> tuple[np.ndarray, np.ndarray]:
+def range_interpolation(
+    points: np.ndarray,
+    labels: np.ndarray,
+    rng: np.random.Generator | None = None,
+    *,
+    height: int = 32,
+    width: int = 1920,
+    fov_up: float = math.radians(10.0),
+    fov_down: float = math.radians(-30.0),
+) -> tuple[np.ndarray, np.ndarray]:
     """Fill empty range-image pixels whose left and right neighbours are both occupied.
 
     On an H x ``width`` grid (the preset's interpolation width), each pixel keeps its nearest point.
@@ -103,7 +126,7 @@ def range_interpolation(points: np.ndarray, labels: np.ndarray, rng: np.random.G
     rows, cols = project(points, height, width, fov_up, fov_down)
     pix = rows * width + cols
     depth = np.linalg.norm(points[:, :3], axis=1)
-    order = np.lexsort((np.arange(n), depth, pix))          # by pixel, then depth, then index
+    order = np.lexsort((np.arange(n), depth, pix))  # by pixel, then depth, then index
     first = np.ones(n, dtype=bool)
     first[1:] = pix[order][1:] != pix[order][:-1]
     grid = np.full(height * width, -1, dtype=np.int64)
@@ -118,11 +141,27 @@ def range_interpolation(points: np.ndarray, labels: np.ndarray, rng: np.random.G
 
 
 # ----------------------------------------------------------------------------- the configured pipeline
-NUSCENES_RARE = ("bicycle", "bus", "construction_vehicle", "motorcycle", "pedestrian", "traffic_cone",
-                 "trailer", "truck")
+NUSCENES_RARE = (
+    "bicycle",
+    "bus",
+    "construction_vehicle",
+    "motorcycle",
+    "pedestrian",
+    "traffic_cone",
+    "trailer",
+    "truck",
+)
 KITTI_RARE = ("bicycle", "motorcycle", "person", "bicyclist")
-KITTI_INSTANCE = ("car", "bicycle", "motorcycle", "truck", "other-vehicle", "person", "bicyclist",
-                  "motorcyclist")
+KITTI_INSTANCE = (
+    "car",
+    "bicycle",
+    "motorcycle",
+    "truck",
+    "other-vehicle",
+    "person",
+    "bicyclist",
+    "motorcyclist",
+)
 KITTI_SURFACE = ("road", "parking", "sidewalk")
 
 
@@ -157,7 +196,7 @@ class AugmentConfig:
     extra: dict = field(default_factory=dict)
 
     @classmethod
-    def for_preset(cls, preset: str | Preset) -> "AugmentConfig":
+    def for_preset(cls, preset: str | Preset) -> AugmentConfig:
         """The paper's augmentations for a preset (PolarMix and instance CutMix on SemanticKITTI only)."""
         p = get_preset(preset)
         if p.name == "semantickitti":
@@ -165,10 +204,21 @@ class AugmentConfig:
         return cls()
 
     @classmethod
-    def none(cls) -> "AugmentConfig":
+    def none(cls) -> AugmentConfig:
         """Every probability 0 (evaluation, or tests)."""
-        return cls(rotate=0, flip_x=0, flip_y=0, scale=0, translate=0, keep=0, frustum_mix=0,
-                   instance_copy=0, range_interp=0, polarmix=0, cutmix=0)
+        return cls(
+            rotate=0,
+            flip_x=0,
+            flip_y=0,
+            scale=0,
+            translate=0,
+            keep=0,
+            frustum_mix=0,
+            instance_copy=0,
+            range_interp=0,
+            polarmix=0,
+            cutmix=0,
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -181,9 +231,14 @@ def _ids(names: tuple[str, ...], class_names: tuple[str, ...]) -> np.ndarray:
     return np.array([class_names.index(n) for n in names], dtype=np.int64)
 
 
-def augment_scan(points: np.ndarray, labels: np.ndarray, rng: np.random.Generator, config: AugmentConfig,
-                 preset: str | Preset, other: tuple[np.ndarray, np.ndarray] | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def augment_scan(
+    points: np.ndarray,
+    labels: np.ndarray,
+    rng: np.random.Generator,
+    config: AugmentConfig,
+    preset: str | Preset,
+    other: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Apply every configured augmentation with its own probability, in a fixed order.
 
     Order: mixes with ``other`` (FrustumMix, PolarMix, instance CutMix, instance copy), then rotation,
@@ -201,17 +256,33 @@ def augment_scan(points: np.ndarray, labels: np.ndarray, rng: np.random.Generato
     if other is not None and len(other[0]):
         op, ol = other[0].astype(np.float32, copy=False), other[1].astype(np.uint8, copy=False)
         if hit(config.frustum_mix):
-            pts, lab = mixing.frustum_mix(pts, lab, op, ol, rng, areas=config.frustum_areas,
-                                          fov_up=p.fov_up, fov_down=p.fov_down)
+            pts, lab = mixing.frustum_mix(
+                pts,
+                lab,
+                op,
+                ol,
+                rng,
+                areas=config.frustum_areas,
+                fov_up=p.fov_up,
+                fov_down=p.fov_down,
+            )
         if hit(config.polarmix):
             pts, lab = mixing.polarmix(pts, lab, op, ol, rng, classes=_ids(config.polarmix_classes, names))
         if hit(config.cutmix):
-            pts, lab = mixing.instance_cutmix(pts, lab, op, ol, rng, classes=_ids(config.cutmix_classes, names),
-                                              surface=_ids(config.cutmix_surface, names),
-                                              max_instances=config.cutmix_max_instances)
+            pts, lab = mixing.instance_cutmix(
+                pts,
+                lab,
+                op,
+                ol,
+                rng,
+                classes=_ids(config.cutmix_classes, names),
+                surface=_ids(config.cutmix_surface, names),
+                max_instances=config.cutmix_max_instances,
+            )
         if hit(config.instance_copy):
-            pts, lab = mixing.instance_copy(pts, lab, op, ol, rng,
-                                            classes=_ids(config.instance_copy_classes, names))
+            pts, lab = mixing.instance_copy(
+                pts, lab, op, ol, rng, classes=_ids(config.instance_copy_classes, names)
+            )
     if hit(config.rotate):
         pts, lab = rotate_z(pts, lab, rng)
     if hit(config.flip_x):
@@ -226,8 +297,15 @@ def augment_scan(points: np.ndarray, labels: np.ndarray, rng: np.random.Generato
         pts, lab = random_keep(pts, lab, rng, *config.keep_range)
     n_original = len(pts)
     if hit(config.range_interp):
-        pts, lab = range_interpolation(pts, lab, rng, height=p.height, width=p.interp_width,
-                                       fov_up=p.fov_up, fov_down=p.fov_down)
+        pts, lab = range_interpolation(
+            pts,
+            lab,
+            rng,
+            height=p.height,
+            width=p.interp_width,
+            fov_up=p.fov_up,
+            fov_down=p.fov_down,
+        )
     original = np.arange(len(pts)) < n_original
     good = np.isfinite(pts).all(axis=1) & (np.linalg.norm(pts[:, :3], axis=1) > 1e-6)
     if not good.all():

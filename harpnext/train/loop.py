@@ -14,6 +14,7 @@ Resuming loads checkpoint.pt and continues at the next epoch; since every random
 of (seed, epoch, sample) and the learning rate a function of the step, the resumed run is the one
 that would have run uninterrupted.
 """
+
 from __future__ import annotations
 
 import json
@@ -22,20 +23,20 @@ import os
 import random
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
-from harpnext.train.augment import AugmentConfig
-from harpnext.presets import Preset, get_preset
 from harpnext.errors import InputError
-from harpnext.train.losses import LossWeights, harpnext_loss
 from harpnext.evaluation.metrics import ConfusionMeter
+from harpnext.presets import Preset, get_preset
+from harpnext.train.augment import AugmentConfig
+from harpnext.train.losses import LossWeights, harpnext_loss
 from harpnext.train.schedule import WarmupCosine
 from harpnext.train.trainset import EpochSampler, TrainScans, collate
 
@@ -51,7 +52,7 @@ class TrainConfig:
 
     dataset: str
     output: str
-    preset: str | Preset = "nuscenes"   # a name, or a Preset (e.g. a smaller range image in tests)
+    preset: str | Preset = "nuscenes"  # a name, or a Preset (e.g. a smaller range image in tests)
     epochs: int = 80
     batch_size: int = 4
     workers: int = 2
@@ -61,22 +62,22 @@ class TrainConfig:
     warmup_epochs: float = 4.0
     accum: int = 1
     device: str = "auto"
-    precision: str = "auto"          # auto (fp16 autocast on CUDA, fp32 on CPU), fp32, fp16, bf16
+    precision: str = "auto"  # auto (fp16 autocast on CUDA, fp32 on CPU), fp32, fp16, bf16
     seed: int = 0
     train_split: str = "train"
-    val_split: str | None = "val"    # None or a missing split: no validation, best = last
-    max_scans: int | None = None     # train on a seeded random subset of this many scans
+    val_split: str | None = "val"  # None or a missing split: no validation, best = last
+    max_scans: int | None = None  # train on a seeded random subset of this many scans
     max_val_scans: int | None = None
-    scans_per_epoch: int | None = None   # an epoch = this many scans, a new seeded draw each epoch
-    max_points: int | None = None    # random subset of points per training scan (speed on CPU)
-    augment: dict = field(default_factory=dict)   # AugmentConfig fields overriding the preset's
+    scans_per_epoch: int | None = None  # an epoch = this many scans, a new seeded draw each epoch
+    max_points: int | None = None  # random subset of points per training scan (speed on CPU)
+    augment: dict = field(default_factory=dict)  # AugmentConfig fields overriding the preset's
     no_augment: bool = False
-    loss: dict = field(default_factory=dict)      # LossWeights fields
+    loss: dict = field(default_factory=dict)  # LossWeights fields
     grad_clip: float | None = None
-    init_weights: str | None = None   # start from these weights (fine-tuning) instead of a fresh network
+    init_weights: str | None = None  # start from these weights (fine-tuning) instead of a fresh network
     bn_momentum: float | None = None  # override the network's BatchNorm momentum (0.01) for short runs
-    deterministic: bool = True        # deterministic kernels (CPU index_put backward is not, by default)
-    log_every: int = 0               # a plain log line every N iterations (0: only with no bar)
+    deterministic: bool = True  # deterministic kernels (CPU index_put backward is not, by default)
+    log_every: int = 0  # a plain log line every N iterations (0: only with no bar)
     quiet: bool = False
 
     def augment_config(self) -> AugmentConfig | None:
@@ -92,12 +93,13 @@ class TrainConfig:
     def to_dict(self) -> dict:
         out = asdict(self)
         if isinstance(self.preset, Preset):
-            out["preset"] = self.preset.name if self.preset == get_preset(self.preset.name) \
-                else self.preset.to_dict()
+            out["preset"] = (
+                self.preset.name if self.preset == get_preset(self.preset.name) else self.preset.to_dict()
+            )
         return out
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TrainConfig":
+    def from_dict(cls, data: dict) -> TrainConfig:
         names = {f.name for f in fields(cls)}
         kw = {k: v for k, v in data.items() if k in names}
         if isinstance(kw.get("preset"), dict):
@@ -139,7 +141,7 @@ def init_distributed(device: str) -> Dist:
     if world <= 1:
         return Dist()
     rank, local = int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
-    use_cuda = torch.cuda.is_available() and device in ("auto", "cuda") or device.startswith("cuda")
+    use_cuda = (torch.cuda.is_available() and device in ("auto", "cuda")) or device.startswith("cuda")
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if use_cuda else "gloo")
     if use_cuda:
@@ -184,7 +186,11 @@ def _atomic_save(obj, path: Path) -> None:
 
 
 def _rng_state() -> dict:
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -200,22 +206,37 @@ def _set_rng_state(state: dict) -> None:
 
 def seed_everything(seed: int) -> None:
     random.seed(seed)
-    np.random.seed(seed % (2 ** 32))
+    np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
 
 
-def export_weights(model: torch.nn.Module, path: Path, preset: Preset, metadata: dict,
-                   dtype: torch.dtype | None = None) -> Path:
+def export_weights(
+    model: torch.nn.Module,
+    path: Path,
+    preset: Preset,
+    metadata: dict,
+    dtype: torch.dtype | None = None,
+) -> Path:
     """Write ``model`` in our safetensors format (``harpnext.inference.weights_file``), optionally cast (fp16)."""
     from harpnext.inference.weights_file import save_weights
 
-    save_weights(model, path, preset, extra_metadata={k: str(v) for k, v in metadata.items()},
-                 dtype=dtype or torch.float32)
+    save_weights(
+        model,
+        path,
+        preset,
+        extra_metadata={k: str(v) for k, v in metadata.items()},
+        dtype=dtype or torch.float32,
+    )
     return path
 
 
-def export_run_weights(run: str | Path, path: str | Path, fp16: bool = False,
-                       metadata: dict | None = None, which: str = BEST) -> Path:
+def export_run_weights(
+    run: str | Path,
+    path: str | Path,
+    fp16: bool = False,
+    metadata: dict | None = None,
+    which: str = BEST,
+) -> Path:
     """Copy a run's best (or last) weights to ``path``, in fp16 if asked, adding training facts
     (epochs, steps, scans, best validation mIoU, the run's config) to the file's metadata."""
     from harpnext.inference.weights_file import load_weights, save_weights
@@ -227,16 +248,38 @@ def export_run_weights(run: str | Path, path: str | Path, fp16: bool = False,
     history = []
     if (run / METRICS).is_file():
         history = [json.loads(line) for line in (run / METRICS).read_text().splitlines() if line.strip()]
-    extra = {k: v for k, v in meta.items() if k not in ("format", "format_version", "preset", "preset_config",
-                                                        "labelset", "class_names", "num_classes",
-                                                        "harpnext_version", "dtype")}
-    extra.update({"train_config": json.dumps(config, sort_keys=True),
-                  "train_epochs_done": str(len(history)),
-                  "train_steps": str(history[-1]["step"]) if history else "0",
-                  "train_scans_seen": str(sum(h.get("train_scans", 0) for h in history))})
+    extra = {
+        k: v
+        for k, v in meta.items()
+        if k
+        not in (
+            "format",
+            "format_version",
+            "preset",
+            "preset_config",
+            "labelset",
+            "class_names",
+            "num_classes",
+            "harpnext_version",
+            "dtype",
+        )
+    }
+    extra.update(
+        {
+            "train_config": json.dumps(config, sort_keys=True),
+            "train_epochs_done": str(len(history)),
+            "train_steps": str(history[-1]["step"]) if history else "0",
+            "train_scans_seen": str(sum(h.get("train_scans", 0) for h in history)),
+        }
+    )
     extra.update({str(k): str(v) for k, v in (metadata or {}).items()})
-    return save_weights(state, path, meta["preset"], extra_metadata=extra,
-                        dtype=torch.float16 if fp16 else torch.float32)
+    return save_weights(
+        state,
+        path,
+        meta["preset"],
+        extra_metadata=extra,
+        dtype=torch.float16 if fp16 else torch.float32,
+    )
 
 
 def _subset(n: int, limit: int | None, seed: int) -> np.ndarray | None:
@@ -251,8 +294,10 @@ def open_split(root: str, split: str, preset: Preset):
 
     ds = ScanDataset(root, split)
     if ds.labelset.name != preset.labelset:
-        raise InputError(f"{root}: dataset label set {ds.labelset.name} does not match preset {preset.name} "
-                         f"({preset.labelset})")
+        raise InputError(
+            f"{root}: dataset label set {ds.labelset.name} does not match preset {preset.name} "
+            f"({preset.labelset})"
+        )
     return ds
 
 
@@ -265,9 +310,22 @@ class _Progress:
         self.log_every = log_every
         self.enabled = enabled
         if enabled and sys.stderr.isatty():
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                TimeRemainingColumn(), TextColumn("{task.fields[info]}"), transient=False)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
+                transient=False,
+            )
             self.bar.start()
         self.task = None
 
@@ -298,8 +356,14 @@ class _Progress:
 
 # ----------------------------------------------------------------------------- evaluation helper
 @torch.no_grad()
-def evaluate_model(model: torch.nn.Module, loader: DataLoader, preset: Preset, device: torch.device,
-                   amp: torch.dtype | None, d: Dist | None = None) -> ConfusionMeter:
+def evaluate_model(
+    model: torch.nn.Module,
+    loader: DataLoader,
+    preset: Preset,
+    device: torch.device,
+    amp: torch.dtype | None,
+    d: Dist | None = None,
+) -> ConfusionMeter:
     """Confusion matrix of ``model`` over every batch of ``loader`` (original points only).
 
     Under DDP each rank scores its own shard (no padding) and the matrices are summed.
@@ -324,8 +388,9 @@ def evaluate_model(model: torch.nn.Module, loader: DataLoader, preset: Preset, d
 
 
 # ----------------------------------------------------------------------------- the loop
-def train(config: TrainConfig, resume: bool = False,
-          on_epoch: Callable[[dict], None] | None = None) -> TrainResult:
+def train(
+    config: TrainConfig, resume: bool = False, on_epoch: Callable[[dict], None] | None = None
+) -> TrainResult:
     """Run (or resume) a training run into ``config.output``; returns where the weights are."""
     from harpnext.model.network import HARPNeXt
     from harpnext.model.preprocess import preprocess
@@ -346,16 +411,29 @@ def train(config: TrainConfig, resume: bool = False,
         except (OSError, ValueError, TypeError) as exc:
             raise InputError(f"{run}: unreadable config.json ({exc})") from None
         if saved.epochs != config.epochs and not config.quiet:
-            print(f"note: --epochs {config.epochs} differs from the run's {saved.epochs}: the learning-rate "
-                  "schedule is recomputed, so the run is no longer the uninterrupted one", file=sys.stderr)
-        for key in ("preset", "batch_size", "accum", "seed", "max_scans", "scans_per_epoch", "train_split",
-                    "dataset"):
+            print(
+                f"note: --epochs {config.epochs} differs from the run's {saved.epochs}: the learning-rate "
+                "schedule is recomputed, so the run is no longer the uninterrupted one",
+                file=sys.stderr,
+            )
+        for key in (
+            "preset",
+            "batch_size",
+            "accum",
+            "seed",
+            "max_scans",
+            "scans_per_epoch",
+            "train_split",
+            "dataset",
+        ):
             mine, theirs = getattr(config, key), getattr(saved, key)
             if key == "preset":
                 mine, theirs = get_preset(mine), get_preset(theirs)
             if mine != theirs:
-                raise InputError(f"--resume: {key} differs from the run's ({getattr(saved, key)!r}); "
-                                 "resume with the same settings")
+                raise InputError(
+                    f"--resume: {key} differs from the run's ({getattr(saved, key)!r}); "
+                    "resume with the same settings"
+                )
     elif ckpt_path.exists() or (run / METRICS).exists():
         raise InputError(f"{run}: already holds a run; use --resume to continue it or choose another folder")
 
@@ -363,30 +441,57 @@ def train(config: TrainConfig, resume: bool = False,
     if len(train_scans) == 0:
         raise InputError(f"{config.dataset}: split {config.train_split!r} has no scans")
     val_scans = None
-    if config.val_split and config.val_split in train_scans.manifest["splits"] \
-            and config.val_split != config.train_split:
+    if (
+        config.val_split
+        and config.val_split in train_scans.manifest["splits"]
+        and config.val_split != config.train_split
+    ):
         val_scans = open_split(config.dataset, config.val_split, preset)
         if len(val_scans) == 0:
             val_scans = None
 
     elif config.val_split and config.val_split != "val" and not config.quiet:
-        print(f"note: no split {config.val_split!r} in {config.dataset}; best weights = last epoch's",
-              file=sys.stderr)
+        print(
+            f"note: no split {config.val_split!r} in {config.dataset}; best weights = last epoch's",
+            file=sys.stderr,
+        )
 
     seed_everything(config.seed)
-    train_set = TrainScans(train_scans, preset, config.augment_config(), config.seed,
-                           _subset(len(train_scans), config.max_scans, config.seed), config.max_points)
-    sampler = EpochSampler(len(train_set), config.seed, shuffle=True, rank=d.rank, world=d.world, pad=True,
-                           per_epoch=config.scans_per_epoch)
-    loader_kw = dict(num_workers=config.workers, collate_fn=collate, pin_memory=device.type == "cuda",
-                     persistent_workers=config.workers > 0)
+    train_set = TrainScans(
+        train_scans,
+        preset,
+        config.augment_config(),
+        config.seed,
+        _subset(len(train_scans), config.max_scans, config.seed),
+        config.max_points,
+    )
+    sampler = EpochSampler(
+        len(train_set),
+        config.seed,
+        shuffle=True,
+        rank=d.rank,
+        world=d.world,
+        pad=True,
+        per_epoch=config.scans_per_epoch,
+    )
+    loader_kw = {
+        "num_workers": config.workers,
+        "collate_fn": collate,
+        "pin_memory": device.type == "cuda",
+        "persistent_workers": config.workers > 0,
+    }
     if config.workers > 0:
         loader_kw["prefetch_factor"] = 2
     loader = DataLoader(train_set, batch_size=config.batch_size, sampler=sampler, **loader_kw)
     val_loader = None
     if val_scans is not None:
-        val_set = TrainScans(val_scans, preset, None, config.seed,
-                             _subset(len(val_scans), config.max_val_scans, config.seed + 1))
+        val_set = TrainScans(
+            val_scans,
+            preset,
+            None,
+            config.seed,
+            _subset(len(val_scans), config.max_val_scans, config.seed + 1),
+        )
         val_sampler = EpochSampler(len(val_set), shuffle=False, rank=d.rank, world=d.world, pad=False)
         val_loader = DataLoader(val_set, batch_size=config.batch_size, sampler=val_sampler, **loader_kw)
 
@@ -404,8 +509,9 @@ def train(config: TrainConfig, resume: bool = False,
     scaler = torch.amp.GradScaler("cuda", enabled=amp is torch.float16)
     batches = len(loader)
     steps_per_epoch = math.ceil(batches / config.accum)
-    schedule = WarmupCosine.for_epochs(config.lr, config.min_lr, config.warmup_epochs, config.epochs,
-                                       steps_per_epoch)
+    schedule = WarmupCosine.for_epochs(
+        config.lr, config.min_lr, config.warmup_epochs, config.epochs, steps_per_epoch
+    )
     weights = LossWeights(**config.loss)
 
     start_epoch, step, best, history = 0, 0, None, []
@@ -414,22 +520,25 @@ def train(config: TrainConfig, resume: bool = False,
             state = torch.load(ckpt_path, map_location=device, weights_only=False)
             model.load_state_dict(state["model"])
         except Exception as exc:  # noqa: BLE001 - a truncated or foreign checkpoint
-            raise InputError(f"{ckpt_path}: cannot resume from it ({' '.join(str(exc).split())[:160]})") from None
+            raise InputError(
+                f"{ckpt_path}: cannot resume from it ({' '.join(str(exc).split())[:160]})"
+            ) from None
         optimizer.load_state_dict(state["optimizer"])
         scaler.load_state_dict(state["scaler"])
         start_epoch, step, best = state["epoch"], state["step"], state["best_miou"]
         history = state.get("history", [])
         _set_rng_state(state["rng"])
     if d.enabled:
-        if device.type == "cuda":   # SyncBatchNorm runs on GPUs only; CPU ranks keep per-rank statistics
+        if device.type == "cuda":  # SyncBatchNorm runs on GPUs only; CPU ranks keep per-rank statistics
             model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
         model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
     core = model.module if d.enabled else model
     if d.main:
         run.mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-        if resume:   # the metrics of the checkpointed epochs only (a crash may have left one more line)
+        if resume:  # the metrics of the checkpointed epochs only (a crash may have left one more line)
             (run / METRICS).write_text("".join(json.dumps(h) + "\n" for h in history))
     progress = _Progress(d.main and not config.quiet, config.log_every or (0 if sys.stderr.isatty() else 10))
     meta = {"preset": preset.name, "dataset": config.dataset, "seed": config.seed}
@@ -460,10 +569,13 @@ def train(config: TrainConfig, resume: bool = False,
                     pb = preprocess(pts, batch["sizes"], preset)
                     with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
                         out = model(pb, with_aux=True)
-                    loss, parts = harpnext_loss(out["logits"], out["aux"], labels, pb.pixel, weights,
-                                                preset.ignore_index)
+                    loss, parts = harpnext_loss(
+                        out["logits"], out["aux"], labels, pb.pixel, weights, preset.ignore_index
+                    )
                     if not math.isfinite(parts["total"]):
-                        raise FloatingPointError(f"loss is {parts['total']} at epoch {epoch + 1} iteration {i + 1}")
+                        raise FloatingPointError(
+                            f"loss is {parts['total']} at epoch {epoch + 1} iteration {i + 1}"
+                        )
                     scaler.scale(loss / config.accum).backward()
                 if last_micro:
                     if config.grad_clip:
@@ -482,15 +594,27 @@ def train(config: TrainConfig, resume: bool = False,
                 dist.all_reduce(m := meter.matrix.to(device))
                 meter.matrix = m.cpu()
             train_scores = meter.scores(train_scans.labelset.class_names)
-            record = {"epoch": epoch + 1, "step": step, "lr": lr,
-                      "loss": {k: v / batches for k, v in sums.items()},
-                      "train_miou": train_scores.miou, "train_oacc": train_scores.oacc,
-                      "train_scans": scans * d.world, "time_s": None}
+            record = {
+                "epoch": epoch + 1,
+                "step": step,
+                "lr": lr,
+                "loss": {k: v / batches for k, v in sums.items()},
+                "train_miou": train_scores.miou,
+                "train_oacc": train_scores.oacc,
+                "train_scans": scans * d.world,
+                "time_s": None,
+            }
             if val_loader is not None:
-                vm = evaluate_model(core, val_loader, preset, device, amp, d)   # not through DDP: no collectives
+                vm = evaluate_model(
+                    core, val_loader, preset, device, amp, d
+                )  # not through DDP: no collectives
                 vs = vm.scores(train_scans.labelset.class_names)
-                record.update(val_miou=vs.miou, val_oacc=vs.oacc, val_iou=dict(zip(vs.class_names, vs.iou)),
-                              val_points=vs.points)
+                record.update(
+                    val_miou=vs.miou,
+                    val_oacc=vs.oacc,
+                    val_iou=dict(zip(vs.class_names, vs.iou, strict=False)),
+                    val_points=vs.points,
+                )
                 score = vs.miou
             else:
                 score = train_scores.miou
@@ -500,20 +624,42 @@ def train(config: TrainConfig, resume: bool = False,
                 improved = score is not None and (best is None or score > best)
                 if improved:
                     best = score
-                    export_weights(core, best_path, preset, {**meta, "epoch": epoch + 1,
-                                   "selected_by": "val_miou" if val_loader is not None else "train_miou",
-                                   "miou": score})
+                    export_weights(
+                        core,
+                        best_path,
+                        preset,
+                        {
+                            **meta,
+                            "epoch": epoch + 1,
+                            "selected_by": "val_miou" if val_loader is not None else "train_miou",
+                            "miou": score,
+                        },
+                    )
                 record["best"] = improved
                 with open(run / METRICS, "a") as fh:
                     fh.write(json.dumps(record) + "\n")
-                _atomic_save({"model": core.state_dict(), "optimizer": optimizer.state_dict(),
-                              "scaler": scaler.state_dict(), "epoch": epoch + 1, "step": step,
-                              "best_miou": best, "rng": _rng_state(), "history": history,
-                              "config": config.to_dict()}, ckpt_path)
-                val_text = f" val mIoU {100 * record['val_miou']:.1f}" if record.get("val_miou") is not None else ""
+                _atomic_save(
+                    {
+                        "model": core.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "scaler": scaler.state_dict(),
+                        "epoch": epoch + 1,
+                        "step": step,
+                        "best_miou": best,
+                        "rng": _rng_state(),
+                        "history": history,
+                        "config": config.to_dict(),
+                    },
+                    ckpt_path,
+                )
+                val_text = (
+                    f" val mIoU {100 * record['val_miou']:.1f}" if record.get("val_miou") is not None else ""
+                )
                 train_text = f"{100 * train_scores.miou:.1f}" if train_scores.miou is not None else "-"
-                progress.line(f"epoch {epoch + 1}/{config.epochs}: loss {record['loss'].get('total', 0):.3f} "
-                              f"train mIoU {train_text}{val_text} ({record['time_s']:.0f} s)")
+                progress.line(
+                    f"epoch {epoch + 1}/{config.epochs}: loss {record['loss'].get('total', 0):.3f} "
+                    f"train mIoU {train_text}{val_text} ({record['time_s']:.0f} s)"
+                )
                 if on_epoch is not None:
                     on_epoch(record)
         last_path = None

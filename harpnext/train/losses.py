@@ -7,6 +7,7 @@ and the boundary loss (Bokhovkin et al., 2019) are written here from their paper
 both take softmax probabilities (the official code passes raw logits). Pixel targets are the most
 frequent class among each pixel's labelled points.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,8 +18,13 @@ import torch.nn.functional as F
 IGNORE_INDEX = 255
 
 
-def pixel_pseudo_labels(pixel: torch.Tensor, labels: torch.Tensor, num_pixels: int, num_classes: int,
-                        ignore_index: int = IGNORE_INDEX) -> torch.Tensor:
+def pixel_pseudo_labels(
+    pixel: torch.Tensor,
+    labels: torch.Tensor,
+    num_pixels: int,
+    num_classes: int,
+    ignore_index: int = IGNORE_INDEX,
+) -> torch.Tensor:
     """(num_pixels,) int64: the most frequent class among each pixel's labelled points.
 
     ``pixel`` is the flat pixel index of every point, ``labels`` its class (``ignore_index`` skipped).
@@ -32,7 +38,9 @@ def pixel_pseudo_labels(pixel: torch.Tensor, labels: torch.Tensor, num_pixels: i
     return torch.where(counts.sum(dim=1) > 0, best, torch.full_like(best, ignore_index))
 
 
-def lovasz_softmax(probs: torch.Tensor, target: torch.Tensor, ignore_index: int = IGNORE_INDEX) -> torch.Tensor:
+def lovasz_softmax(
+    probs: torch.Tensor, target: torch.Tensor, ignore_index: int = IGNORE_INDEX
+) -> torch.Tensor:
     """Lovasz-softmax loss, averaged over the classes present in ``target``.
 
     probs (P, C) softmax probabilities, or (B, C, H, W); target (P,) or (B, H, W) with ``ignore_index``.
@@ -47,7 +55,7 @@ def lovasz_softmax(probs: torch.Tensor, target: torch.Tensor, ignore_index: int 
     if target.numel() == 0:
         return probs.sum() * 0.0
     num_classes = probs.shape[1]
-    fg = F.one_hot(target, num_classes).to(probs.dtype)             # (P, C)
+    fg = F.one_hot(target, num_classes).to(probs.dtype)  # (P, C)
     errors = (fg - probs).abs()
     errors_sorted, order = torch.sort(errors, dim=0, descending=True)
     fg_sorted = torch.gather(fg, 0, order)
@@ -56,7 +64,7 @@ def lovasz_softmax(probs: torch.Tensor, target: torch.Tensor, ignore_index: int 
     union = gts + (1.0 - fg_sorted).cumsum(dim=0)
     jaccard = 1.0 - intersection / union
     grad = torch.cat([jaccard[:1], jaccard[1:] - jaccard[:-1]], dim=0)
-    per_class = (errors_sorted * grad).sum(dim=0)                     # (C,)
+    per_class = (errors_sorted * grad).sum(dim=0)  # (C,)
     present = fg.sum(dim=0) > 0
     return per_class[present].mean()
 
@@ -67,8 +75,14 @@ def _boundary(mask: torch.Tensor, size: int) -> torch.Tensor:
     return F.max_pool2d(inverse, size, stride=1, padding=size // 2) - inverse
 
 
-def boundary_loss(probs: torch.Tensor, target: torch.Tensor, ignore_index: int = IGNORE_INDEX,
-                  theta0: int = 3, theta: int = 5, eps: float = 1e-7) -> torch.Tensor:
+def boundary_loss(
+    probs: torch.Tensor,
+    target: torch.Tensor,
+    ignore_index: int = IGNORE_INDEX,
+    theta0: int = 3,
+    theta: int = 5,
+    eps: float = 1e-7,
+) -> torch.Tensor:
     """Boundary loss 1 - BF1 (Bokhovkin et al. 2019), averaged over images and classes.
 
     probs (B, C, H, W) softmax probabilities, target (B, H, W). Boundaries come from a theta0 max-pool
@@ -101,9 +115,14 @@ class LossWeights:
     boundary: float = 1.0
 
 
-def harpnext_loss(logits: torch.Tensor, aux: list[torch.Tensor], labels: torch.Tensor, pixel: torch.Tensor,
-                  weights: LossWeights | None = None, ignore_index: int = IGNORE_INDEX
-                  ) -> tuple[torch.Tensor, dict[str, float]]:
+def harpnext_loss(
+    logits: torch.Tensor,
+    aux: list[torch.Tensor],
+    labels: torch.Tensor,
+    pixel: torch.Tensor,
+    weights: LossWeights | None = None,
+    ignore_index: int = IGNORE_INDEX,
+) -> tuple[torch.Tensor, dict[str, float]]:
     """Total loss and its parts (as floats, for logging).
 
     logits (N, C) per point, aux list of (B, C, H, W) auxiliary head logits at full resolution,
@@ -111,8 +130,11 @@ def harpnext_loss(logits: torch.Tensor, aux: list[torch.Tensor], labels: torch.T
     """
     weights = weights or LossWeights()
     labels = labels.long()
-    point_ce = F.cross_entropy(logits.float(), labels, ignore_index=ignore_index) \
-        if bool((labels != ignore_index).any()) else logits.sum() * 0.0
+    point_ce = (
+        F.cross_entropy(logits.float(), labels, ignore_index=ignore_index)
+        if bool((labels != ignore_index).any())
+        else logits.sum() * 0.0
+    )
     parts = {"point_ce": point_ce.detach()}
     total = point_ce
     if aux:

@@ -6,6 +6,7 @@ class ids of the label set (mapped ids, 255 = ignore). The schema has no instanc
 "instance" of a class is approximated by the points of that class falling in one cell of a 2 m
 ground grid.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,19 +27,33 @@ def _in_sector(yaw: np.ndarray, start: float, span: float) -> np.ndarray:
     return np.mod(yaw - start, 2 * math.pi) < span
 
 
-def yaw_swap(points: np.ndarray, labels: np.ndarray, other: np.ndarray, other_labels: np.ndarray,
-             start: float, span: float = math.pi) -> tuple[np.ndarray, np.ndarray]:
+def yaw_swap(
+    points: np.ndarray,
+    labels: np.ndarray,
+    other: np.ndarray,
+    other_labels: np.ndarray,
+    start: float,
+    span: float = math.pi,
+) -> tuple[np.ndarray, np.ndarray]:
     """Replace the points of the azimuth sector [start, start + span) by the other scan's."""
     mine = ~_in_sector(_yaw(points), start, span)
     theirs = _in_sector(_yaw(other), start, span)
-    return (np.concatenate([points[mine], other[theirs]]),
-            np.concatenate([labels[mine], other_labels[theirs]]))
+    return (
+        np.concatenate([points[mine], other[theirs]]),
+        np.concatenate([labels[mine], other_labels[theirs]]),
+    )
 
 
-def frustum_mix(points: np.ndarray, labels: np.ndarray, other: np.ndarray, other_labels: np.ndarray,
-                rng: np.random.Generator, areas: tuple[int, ...] = (3, 4, 5, 6),
-                fov_up: float = math.radians(10.0), fov_down: float = math.radians(-30.0)
-                ) -> tuple[np.ndarray, np.ndarray]:
+def frustum_mix(
+    points: np.ndarray,
+    labels: np.ndarray,
+    other: np.ndarray,
+    other_labels: np.ndarray,
+    rng: np.random.Generator,
+    areas: tuple[int, ...] = (3, 4, 5, 6),
+    fov_up: float = math.radians(10.0),
+    fov_down: float = math.radians(-30.0),
+) -> tuple[np.ndarray, np.ndarray]:
     """FrustumMix (FRNet): with probability 1/2 swap alternate pitch bands (rows of the range image),
     else swap a 180 degree block of columns (azimuth), with the other scan.
 
@@ -51,8 +66,10 @@ def frustum_mix(points: np.ndarray, labels: np.ndarray, other: np.ndarray, other
         band_mine = np.searchsorted(edges, _pitch(points))
         band_theirs = np.searchsorted(edges, _pitch(other))
         mine, theirs = band_mine % 2 == 0, band_theirs % 2 == 1
-        return (np.concatenate([points[mine], other[theirs]]),
-                np.concatenate([labels[mine], other_labels[theirs]]))
+        return (
+            np.concatenate([points[mine], other[theirs]]),
+            np.concatenate([labels[mine], other_labels[theirs]]),
+        )
     return yaw_swap(points, labels, other, other_labels, rng.uniform(-math.pi, math.pi), math.pi)
 
 
@@ -64,16 +81,28 @@ def _rotate_z(points: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
     return out
 
 
-def instance_copy(points: np.ndarray, labels: np.ndarray, other: np.ndarray, other_labels: np.ndarray,
-                  rng: np.random.Generator, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def instance_copy(
+    points: np.ndarray,
+    labels: np.ndarray,
+    other: np.ndarray,
+    other_labels: np.ndarray,
+    rng: np.random.Generator,
+    classes: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Instance copy (FRNet): add the other scan's points of the given (rare) classes, in place."""
     take = np.isin(other_labels, classes)
     return np.concatenate([points, other[take]]), np.concatenate([labels, other_labels[take]])
 
 
-def polarmix(points: np.ndarray, labels: np.ndarray, other: np.ndarray, other_labels: np.ndarray,
-             rng: np.random.Generator, classes: np.ndarray, swap_prob: float = 0.5
-             ) -> tuple[np.ndarray, np.ndarray]:
+def polarmix(
+    points: np.ndarray,
+    labels: np.ndarray,
+    other: np.ndarray,
+    other_labels: np.ndarray,
+    rng: np.random.Generator,
+    classes: np.ndarray,
+    swap_prob: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
     """PolarMix (Xiao et al., 2022): scene-level swap of a random azimuth sector (with ``swap_prob``),
     then instance-level rotate-pasting: the other scan's points of ``classes`` pasted as they are and
     as two copies rotated about z by random angles in (0, 2pi/3) and (4pi/3, 2pi)."""
@@ -88,12 +117,15 @@ def polarmix(points: np.ndarray, labels: np.ndarray, other: np.ndarray, other_la
         return pts, lab
     angles = (rng.random() * math.pi * 2 / 3, (rng.random() + 2) * math.pi * 2 / 3)
     copies = [inst] + [_rotate_z(inst, a) for a in angles]
-    return (np.concatenate([pts] + copies).astype(points.dtype, copy=False),
-            np.concatenate([lab] + [inst_lab] * len(copies)))
+    return (
+        np.concatenate([pts, *copies]).astype(points.dtype, copy=False),
+        np.concatenate([lab] + [inst_lab] * len(copies)),
+    )
 
 
-def grid_instances(points: np.ndarray, labels: np.ndarray, classes: np.ndarray, cell: float = 2.0
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def grid_instances(
+    points: np.ndarray, labels: np.ndarray, classes: np.ndarray, cell: float = 2.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Group the points of ``classes`` into pseudo-instances (one per class and ground-grid cell).
 
     Returns the indices of those points, their instance id (0..K-1) and each instance's class.
@@ -107,10 +139,17 @@ def grid_instances(points: np.ndarray, labels: np.ndarray, classes: np.ndarray, 
     return idx, inverse.reshape(-1), uniq[:, 0]
 
 
-def instance_cutmix(points: np.ndarray, labels: np.ndarray, other: np.ndarray, other_labels: np.ndarray,
-                    rng: np.random.Generator, classes: np.ndarray, surface: np.ndarray,
-                    max_instances: int = 40, scale: tuple[float, float] = (0.9, 1.1)
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def instance_cutmix(
+    points: np.ndarray,
+    labels: np.ndarray,
+    other: np.ndarray,
+    other_labels: np.ndarray,
+    rng: np.random.Generator,
+    classes: np.ndarray,
+    surface: np.ndarray,
+    max_instances: int = 40,
+    scale: tuple[float, float] = (0.9, 1.1),
+) -> tuple[np.ndarray, np.ndarray]:
     """Instance CutMix of rare classes (WaffleIron / 2DPASS style), placed on road, parking, sidewalk.
 
     Up to ``max_instances`` instances per class are drawn from the other scan, each rotated about its
@@ -122,7 +161,7 @@ def instance_cutmix(points: np.ndarray, labels: np.ndarray, other: np.ndarray, o
     if len(ground) == 0 or len(idx) == 0:
         return points, labels
     chosen = []
-    for c in np.unique(inst_class):                       # at most a handful of classes
+    for c in np.unique(inst_class):  # at most a handful of classes
         ids = np.flatnonzero(inst_class == c)
         chosen.append(rng.permutation(ids)[:max_instances])
     chosen = np.concatenate(chosen)
@@ -135,8 +174,10 @@ def instance_cutmix(points: np.ndarray, labels: np.ndarray, other: np.ndarray, o
     lab = other_labels[idx]
     # per-instance centre, transform and target, gathered to the points
     count = np.bincount(inst, minlength=k).astype(np.float64)
-    centre = np.stack([np.bincount(inst, pts[:, d], minlength=k) for d in range(2)], axis=1) / \
-        np.maximum(count, 1)[:, None]
+    centre = (
+        np.stack([np.bincount(inst, pts[:, d], minlength=k) for d in range(2)], axis=1)
+        / np.maximum(count, 1)[:, None]
+    )
     zmin = np.full(k, np.inf)
     np.minimum.at(zmin, inst, pts[:, 2])
     angle = rng.uniform(-math.pi, math.pi, k)

@@ -3,6 +3,7 @@
 The rate is a pure function of the optimiser step, so a resumed run (which restores the step)
 continues on exactly the same curve.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,9 +27,10 @@ class WarmupCosine:
         return self.final + 0.5 * (self.peak - self.final) * (1.0 + math.cos(math.pi * t))
 
     @classmethod
-    def for_epochs(cls, peak: float, final: float, warmup_epochs: float, epochs: int,
-                   steps_per_epoch: int) -> "WarmupCosine":
+    def for_epochs(
+        cls, peak: float, final: float, warmup_epochs: float, epochs: int, steps_per_epoch: int
+    ) -> WarmupCosine:
         """The schedule in epochs; warm-up is capped below the whole run."""
         total = max(epochs * steps_per_epoch, 1)
-        warm = min(int(round(warmup_epochs * steps_per_epoch)), max(total - 1, 0))
+        warm = min(round(warmup_epochs * steps_per_epoch), max(total - 1, 0))
         return cls(peak, final, warm, total)

@@ -6,17 +6,18 @@ Results therefore depend neither on the number of workers nor on a resume point.
 Pre-processing (projection, features) is NOT done here: it runs on the device, in the model
 library's ``preprocess``, exactly as at inference.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from harpnext.train.augment import AugmentConfig, augment_scan
 from harpnext.presets import Preset, get_preset
+from harpnext.train.augment import AugmentConfig, augment_scan
 
 
 def clean_scan(points: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -35,8 +36,15 @@ class TrainScans(Dataset):
     mixes is drawn from the same split with the sample's own generator.
     """
 
-    def __init__(self, scans, preset: str | Preset, augment: AugmentConfig | None = None, seed: int = 0,
-                 indices: np.ndarray | None = None, max_points: int | None = None):
+    def __init__(
+        self,
+        scans,
+        preset: str | Preset,
+        augment: AugmentConfig | None = None,
+        seed: int = 0,
+        indices: np.ndarray | None = None,
+        max_points: int | None = None,
+    ):
         self.scans = scans
         self.preset = get_preset(preset)
         self.augment = augment
@@ -62,19 +70,23 @@ class TrainScans(Dataset):
         if self.max_points is not None and len(points) > self.max_points:
             keep = np.sort(rng.choice(len(points), self.max_points, replace=False))
             points, labels, original = points[keep], labels[keep], original[keep]
-        return {"points": torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32)),
-                "labels": torch.from_numpy(labels.astype(np.int64)),
-                "original": torch.from_numpy(original),
-                "index": int(self.indices[k])}
+        return {
+            "points": torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32)),
+            "labels": torch.from_numpy(labels.astype(np.int64)),
+            "original": torch.from_numpy(original),
+            "index": int(self.indices[k]),
+        }
 
 
 def collate(samples: list[dict]) -> dict:
     """Offset batching: concatenate the points of the batch's scans and keep their sizes."""
-    return {"points": torch.cat([s["points"] for s in samples]),
-            "labels": torch.cat([s["labels"] for s in samples]),
-            "original": torch.cat([s["original"] for s in samples]),
-            "sizes": torch.tensor([len(s["points"]) for s in samples], dtype=torch.long),
-            "index": torch.tensor([s["index"] for s in samples], dtype=torch.long)}
+    return {
+        "points": torch.cat([s["points"] for s in samples]),
+        "labels": torch.cat([s["labels"] for s in samples]),
+        "original": torch.cat([s["original"] for s in samples]),
+        "sizes": torch.tensor([len(s["points"]) for s in samples], dtype=torch.long),
+        "index": torch.tensor([s["index"] for s in samples], dtype=torch.long),
+    }
 
 
 class EpochSampler(Sampler):
@@ -85,8 +97,16 @@ class EpochSampler(Sampler):
     ``pad=False`` (evaluation) gives each sample to exactly one rank, so the whole split is scored once.
     """
 
-    def __init__(self, size: int, seed: int = 0, shuffle: bool = True, rank: int = 0, world: int = 1,
-                 pad: bool = True, per_epoch: int | None = None):
+    def __init__(
+        self,
+        size: int,
+        seed: int = 0,
+        shuffle: bool = True,
+        rank: int = 0,
+        world: int = 1,
+        pad: bool = True,
+        per_epoch: int | None = None,
+    ):
         self.size, self.seed, self.shuffle = size, int(seed), shuffle
         self.rank, self.world, self.pad = rank, world, pad
         self.per_epoch = size if per_epoch is None else max(1, min(int(per_epoch), size))
@@ -111,5 +131,5 @@ class EpochSampler(Sampler):
         n = len(order)
         if self.pad and n and n % self.world:
             order = np.concatenate([order, order[: self.world - n % self.world]])
-        for k in order[self.rank::self.world]:
+        for k in order[self.rank :: self.world]:
             yield self.epoch, int(k)

@@ -1,25 +1,31 @@
 """``harpnext bench``: pre-processing and inference timings in the paper's Table I form."""
+
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
-from harpnext.presets import get_preset
 from harpnext.errors import InputError
+from harpnext.presets import get_preset
 
 
 def bench(
-    preset: List[str] = typer.Option(["nuscenes", "semantickitti"], "--preset", help="Preset(s) to time."),
+    preset: list[str] = typer.Option(["nuscenes", "semantickitti"], "--preset", help="Preset(s) to time."),
     device: str = typer.Option("auto", help="auto, cpu or cuda."),
     precision: str = typer.Option("fp32", help="fp32, bf16 or fp16 (projection and indices stay fp32/int)."),
     scans: int = typer.Option(20, help="Timed scans per preset (after warm-up)."),
     warmup: int = typer.Option(3, help="Untimed warm-up scans."),
-    input_file: Optional[Path] = typer.Option(None, "--input", help="Scan file (.bin, .npy, .npz with 'points') instead of generated scans."),
-    weights: Optional[Path] = typer.Option(None, help="Weights file (default: a fresh network; timing does not depend on weights)."),
-    threads: Optional[int] = typer.Option(None, help="torch CPU threads (default: torch's choice)."),
+    input_file: Path | None = typer.Option(
+        None,
+        "--input",
+        help="Scan file (.bin, .npy, .npz with 'points') instead of generated scans.",
+    ),
+    weights: Path | None = typer.Option(
+        None, help="Weights file (default: a fresh network; timing does not depend on weights)."
+    ),
+    threads: int | None = typer.Option(None, help="torch CPU threads (default: torch's choice)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON (a list, one object per preset)."),
 ) -> None:
     """Time HARP-NeXt per scan: device pre-processing, inference, total (median and p90), with params,
@@ -28,8 +34,8 @@ def bench(
     import torch
 
     from harpnext.bench.timing import format_table, load_scans, run_benchmark
-    from harpnext.model.network import HARPNeXt
     from harpnext.inference.weights_file import load_into
+    from harpnext.model.network import HARPNeXt
 
     if scans < 1 or warmup < 0:
         raise InputError("--scans must be >= 1 and --warmup >= 0")

@@ -1,27 +1,40 @@
 """``harpnext convert nuscenes|semantickitti ROOT -o OUT``: public datasets -> the harpnext dataset format."""
+
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from harpnext.data import DatasetWriter
-from harpnext.errors import InputError
 from harpnext.data.labelsets import get_labelset
-
+from harpnext.errors import InputError
 from pipeline.convert import nuscenes, semantickitti
 from pipeline.convert.common import format_summary, parse_names, run_jobs, skipped_entries
 
-Root = Annotated[Path, typer.Argument(help="dataset root folder (read only, never modified)", show_default=False)]
-Out = Annotated[Path, typer.Option("-o", "--output", help="output dataset folder (created; re-running resumes)",
-                                   show_default=False)]
+Root = Annotated[
+    Path, typer.Argument(help="dataset root folder (read only, never modified)", show_default=False)
+]
+Out = Annotated[
+    Path,
+    typer.Option(
+        "-o",
+        "--output",
+        help="output dataset folder (created; re-running resumes)",
+        show_default=False,
+    ),
+]
 Workers = Annotated[int, typer.Option("--workers", "-j", min=1, help="processes, one sequence per task")]
-Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="no progress output (warnings and summary remain)")]
+Quiet = Annotated[
+    bool, typer.Option("--quiet", "-q", help="no progress output (warnings and summary remain)")
+]
 
 
-def _finish(out: Path, labelset: str, dataset: str, results, source: dict, started: float, title: str) -> None:
+def _finish(
+    out: Path, labelset: str, dataset: str, results, source: dict, started: float, title: str
+) -> None:
     if not results:
         raise InputError("nothing to convert: no scans found")
     writer = DatasetWriter(out, labelset=labelset, dataset=dataset)
@@ -38,10 +51,17 @@ def _check_out(root: Path, out: Path) -> None:
 def convert_nuscenes(
     root: Root,
     output: Out,
-    version: Annotated[Optional[str], typer.Option(
-        "--version", help="table folder: v1.0-mini, v1.0-trainval, v1.0-test (default: the only v1.0-* folder)")] = None,
-    scenes: Annotated[Optional[list[str]], typer.Option(
-        "--scenes", help="convert only these scenes (names, comma-separated or repeated)")] = None,
+    version: Annotated[
+        str | None,
+        typer.Option(
+            "--version",
+            help="table folder: v1.0-mini, v1.0-trainval, v1.0-test (default: the only v1.0-* folder)",
+        ),
+    ] = None,
+    scenes: Annotated[
+        list[str] | None,
+        typer.Option("--scenes", help="convert only these scenes (names, comma-separated or repeated)"),
+    ] = None,
     workers: Workers = 1,
     quiet: Quiet = False,
 ) -> None:
@@ -50,18 +70,36 @@ def convert_nuscenes(
     _check_out(root, output)
     plan = nuscenes.plan(root, version=version, scenes=parse_names(scenes))
     labelset = get_labelset(nuscenes.LABELSET)
-    results = run_jobs(plan.jobs, output, labelset, "nuscenes", nuscenes.FRAME_ID, nuscenes.loader(plan.label_table),
-                       workers=workers, quiet=quiet)
-    source = {"converter": "nuscenes", "root": str(root.resolve()), "version": plan.version,
-              "splits_from": plan.split_source, "labels": plan.has_labels}
+    results = run_jobs(
+        plan.jobs,
+        output,
+        labelset,
+        "nuscenes",
+        nuscenes.FRAME_ID,
+        nuscenes.loader(plan.label_table),
+        workers=workers,
+        quiet=quiet,
+    )
+    source = {
+        "converter": "nuscenes",
+        "root": str(root.resolve()),
+        "version": plan.version,
+        "splits_from": plan.split_source,
+        "labels": plan.has_labels,
+    }
     _finish(output, labelset.name, "nuscenes", results, source, started, f"nuScenes {plan.version}")
 
 
 def convert_semantickitti(
     root: Root,
     output: Out,
-    sequences: Annotated[Optional[list[str]], typer.Option(
-        "--sequences", help="convert only these sequences (e.g. 00,08; comma-separated or repeated)")] = None,
+    sequences: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--sequences",
+            help="convert only these sequences (e.g. 00,08; comma-separated or repeated)",
+        ),
+    ] = None,
     workers: Workers = 1,
     quiet: Quiet = False,
 ) -> None:
@@ -70,16 +108,29 @@ def convert_semantickitti(
     _check_out(root, output)
     plan = semantickitti.plan(root, sequences=parse_names(sequences))
     labelset = get_labelset(semantickitti.LABELSET)
-    results = run_jobs(plan.jobs, output, labelset, "semantickitti", semantickitti.FRAME_ID, semantickitti.loader(),
-                       workers=workers, quiet=quiet)
-    source = {"converter": "semantickitti", "root": str(root.resolve()),
-              "labelled_sequences": plan.labelled_sequences}
+    results = run_jobs(
+        plan.jobs,
+        output,
+        labelset,
+        "semantickitti",
+        semantickitti.FRAME_ID,
+        semantickitti.loader(),
+        workers=workers,
+        quiet=quiet,
+    )
+    source = {
+        "converter": "semantickitti",
+        "root": str(root.resolve()),
+        "labelled_sequences": plan.labelled_sequences,
+    }
     _finish(output, labelset.name, "semantickitti", results, source, started, "SemanticKITTI")
 
 
 def register(app: typer.Typer) -> None:
-    convert = typer.Typer(help="Convert public LiDAR datasets into the harpnext dataset format (Parquet + manifest).",
-                          no_args_is_help=True)
+    convert = typer.Typer(
+        help="Convert public LiDAR datasets into the harpnext dataset format (Parquet + manifest).",
+        no_args_is_help=True,
+    )
     convert.command("nuscenes")(convert_nuscenes)
     convert.command("semantickitti")(convert_semantickitti)
     app.add_typer(convert, name="convert")

@@ -3,12 +3,12 @@
 PATH is a dataset folder (scored on a whole split) or a log with a ``<topic>/ground_truth`` topic
 (labelled on the fly, scored against the truth).
 """
+
 from __future__ import annotations
 
 import json
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -20,30 +20,69 @@ def _bar(enabled: bool, total: int | None, label: str):
     if not enabled or not sys.stderr.isatty():
         return None
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
 
-    bar = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn() if total else TextColumn(""),
-                   TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+    bar = Progress(
+        TextColumn(label),
+        BarColumn(),
+        MofNCompleteColumn() if total else TextColumn(""),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    )
     bar.start()
     bar.add_task(label, total=total or 1.0)
     return bar
 
 
 def evaluate(
-    path: Path = typer.Argument(..., help="Dataset folder (manifest.json) or log (MCAP, ROS bag) with a <topic>/ground_truth topic."),
-    weights: Optional[Path] = typer.Option(None, "--weights", "-w", help="harpnext safetensors weights [default: the bundled demo weights]."),
+    path: Path = typer.Argument(
+        ...,
+        help="Dataset folder (manifest.json) or log (MCAP, ROS bag) with a <topic>/ground_truth topic.",
+    ),
+    weights: Path | None = typer.Option(
+        None,
+        "--weights",
+        "-w",
+        help="harpnext safetensors weights [default: the bundled demo weights].",
+    ),
     split: str = typer.Option("val", "--split", help="Dataset split to score (all of it)."),
-    topic: Optional[str] = typer.Option(None, "--topic", "-t", help="Log topic to score (default: every topic with a <topic>/ground_truth)."),
+    topic: str | None = typer.Option(
+        None,
+        "--topic",
+        "-t",
+        help="Log topic to score (default: every topic with a <topic>/ground_truth).",
+    ),
     device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
     precision: str = typer.Option("fp32", "--precision", help="fp32, bf16 or fp16 inference."),
     batch_size: int = typer.Option(4, "--batch-size", "-b", min=1, help="Scans per network call."),
     workers: int = typer.Option(0, "--workers", min=0, help="Processes reading dataset scans."),
-    max_scans: Optional[int] = typer.Option(None, "--max-scans", min=1, help="Score only the first N scans of the split."),
-    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch CPU threads."),
-    labels: bool = typer.Option(False, "--labels", help="Score the labels already in a log written by `harpnext label` (<topic>/labelled vs <topic>/ground_truth); runs no network."),
-    labelled_suffix: str = typer.Option("/labelled", "--labelled-suffix", help="With --labels: suffix of the labelled topics."),
-    preset: str = typer.Option("nuscenes", "--preset", help="With --labels: the label set's preset (class names)."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object: miou, oacc, iou (class -> IoU or null), fractions 0..1."),
+    max_scans: int | None = typer.Option(
+        None, "--max-scans", min=1, help="Score only the first N scans of the split."
+    ),
+    threads: int | None = typer.Option(None, "--threads", min=1, help="torch CPU threads."),
+    labels: bool = typer.Option(
+        False,
+        "--labels",
+        help="Score the labels already in a log written by `harpnext label` (<topic>/labelled vs <topic>/ground_truth); runs no network.",
+    ),
+    labelled_suffix: str = typer.Option(
+        "/labelled", "--labelled-suffix", help="With --labels: suffix of the labelled topics."
+    ),
+    preset: str = typer.Option(
+        "nuscenes", "--preset", help="With --labels: the label set's preset (class names)."
+    ),
+    as_json: bool = typer.Option(
+        False,
+        "--json",
+        help="Print one JSON object: miou, oacc, iou (class -> IoU or null), fractions 0..1.",
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress and no notes on stderr."),
 ) -> None:
     """Score weights on every scan of a dataset split, or on a simulated drive against its truth;
@@ -60,12 +99,18 @@ def evaluate(
         torch.set_num_threads(threads)
     say = (lambda text: None) if quiet else (lambda text: typer.echo(text, err=True))
     if labels:
-        _print(_score_labelled_log(path, labelled_suffix, topic, preset, max_scans, quiet), as_json, None)
+        _print(
+            _score_labelled_log(path, labelled_suffix, topic, preset, max_scans, quiet),
+            as_json,
+            None,
+        )
         return
     weights_path, is_demo = resolve_weights(weights)
     if is_demo:
-        say(f"note: no --weights given; using the bundled demo weights ({weights_path.name}), trained on "
-            "simulated drives only")
+        say(
+            f"note: no --weights given; using the bundled demo weights ({weights_path.name}), trained on "
+            "simulated drives only"
+        )
     seg = Segmenter.from_weights(weights_path, device=device, precision=precision)
     is_dataset = path.is_dir() and (path / "manifest.json").is_file()
     if is_dataset:
@@ -96,8 +141,11 @@ def evaluate(
                 bar.stop()
         for note in pairing.notes:
             say(note)
-        report.extra.update(topics=pairing.topics, unpaired_scans=pairing.unpaired_scans,
-                            unpaired_truth=pairing.unpaired_truth)
+        report.extra.update(
+            topics=pairing.topics,
+            unpaired_scans=pairing.unpaired_scans,
+            unpaired_truth=pairing.unpaired_truth,
+        )
         if report.scans == 0:
             raise InputError(f"{path}: no scan could be paired with its ground truth (by header stamp)")
     report.extra.update(weights=str(weights_path), weights_sha256=seg.weights_sha256, preset=seg.preset.name)
@@ -105,9 +153,9 @@ def evaluate(
 
 
 def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, quiet: bool):
-    from harpnext.presets import get_preset
-    from harpnext.evaluation.evaluate import evaluate_labels
     from harpnext.data.labelsets import get_labelset
+    from harpnext.evaluation.evaluate import evaluate_labels
+    from harpnext.presets import get_preset
     from pipeline.evaluate_log import LogPairing, log_label_pairs
 
     try:
@@ -121,8 +169,13 @@ def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, 
     if max_scans:
         pairs = _take(pairs, max_scans)
     report = evaluate_labels(pairs, names, source=str(path))
-    report.extra.update(topics=pairing.topics, unpaired_scans=pairing.unpaired_scans,
-                        unpaired_truth=pairing.unpaired_truth, labels_from=f"<topic>{suffix}", preset=preset)
+    report.extra.update(
+        topics=pairing.topics,
+        unpaired_scans=pairing.unpaired_scans,
+        unpaired_truth=pairing.unpaired_truth,
+        labels_from=f"<topic>{suffix}",
+        preset=preset,
+    )
     if report.scans == 0:
         raise InputError(f"{path}: no labelled scan could be paired with its ground truth (by header stamp)")
     return report
@@ -136,9 +189,11 @@ def _print(report, as_json: bool, weights_name: str | None) -> None:
         return
     s = report.scores
     what = f"weights {weights_name}" if weights_name else f"labels of {report.extra.get('labels_from')}"
-    typer.echo(f"{report.scans} scans, {s.points:,} points scored"
-               + (f" ({report.unscored_points:,} non-finite points left out)" if report.unscored_points else "")
-               + f"; {report.source}; {what}")
+    typer.echo(
+        f"{report.scans} scans, {s.points:,} points scored"
+        + (f" ({report.unscored_points:,} non-finite points left out)" if report.unscored_points else "")
+        + f"; {report.source}; {what}"
+    )
     typer.echo(format_iou_table(s, title="HARP-NeXt"))
     miou = "-" if s.miou is None else f"{100 * s.miou:.1f} %"
     oacc = "-" if s.oacc is None else f"{100 * s.oacc:.1f} %"

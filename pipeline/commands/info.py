@@ -1,4 +1,5 @@
 """``harpnext info LOG``: container, profile, duration, topics, and LiDAR cloud details."""
+
 from __future__ import annotations
 
 import json
@@ -10,7 +11,9 @@ import typer
 def info(
     log: Path = typer.Argument(..., help="MCAP file, ROS 1 .bag file or ROS 2 bag folder."),
     as_json: bool = typer.Option(False, "--json", help="Print the same as JSON."),
-    salvage: bool = typer.Option(False, "--salvage", help="Describe a truncated/corrupt log up to the damage."),
+    salvage: bool = typer.Option(
+        False, "--salvage", help="Describe a truncated/corrupt log up to the damage."
+    ),
 ) -> None:
     """Show what LOG holds: topics with type, encoding and count; LiDAR points, fields, beams, FOV, preset."""
     from pipeline.info import format_info, inspect_log

@@ -1,32 +1,52 @@
 """``harpnext synth``: simulate a labelled LiDAR drive through a procedural street and write it as MCAP."""
+
 from __future__ import annotations
 
 import sys
 import time
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from harpnext.errors import InputError
-
 from pipeline.errors import OutputExistsError
 
 
 def synth(
-    scans: Annotated[int, typer.Option("--scans", "-n", help="number of revolutions (10 per second of driving)")] = 50,
-    output: Annotated[Optional[Path], typer.Option(
-        "-o", "--output", help="MCAP log to write (ROS 2: PointCloud2, ground truth, /tf, IMU)",
-        show_default=False)] = None,
+    scans: Annotated[
+        int, typer.Option("--scans", "-n", help="number of revolutions (10 per second of driving)")
+    ] = 50,
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            "-o",
+            "--output",
+            help="MCAP log to write (ROS 2: PointCloud2, ground truth, /tf, IMU)",
+            show_default=False,
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option("--seed", help="world and noise seed; same seed, same drive")] = 0,
-    sensor: Annotated[str, typer.Option("--sensor", help="hdl32 (32 beams, nuScenes-like), hdl64 (64 beams, "
-                                                         "SemanticKITTI-like) or vlp16 (16 beams)")] = "hdl32",
-    dataset: Annotated[Optional[Path], typer.Option(
-        "--dataset", help="also write the scans into this harpnext dataset folder (sequence synth-<seed>)",
-        show_default=False)] = None,
+    sensor: Annotated[
+        str,
+        typer.Option(
+            "--sensor",
+            help="hdl32 (32 beams, nuScenes-like), hdl64 (64 beams, SemanticKITTI-like) or vlp16 (16 beams)",
+        ),
+    ] = "hdl32",
+    dataset: Annotated[
+        Path | None,
+        typer.Option(
+            "--dataset",
+            help="also write the scans into this harpnext dataset folder (sequence synth-<seed>)",
+            show_default=False,
+        ),
+    ] = None,
     split: Annotated[str, typer.Option("--split", help="dataset split of the written sequence")] = "train",
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an existing output log / sequence")] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="replace an existing output log / sequence")
+    ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress or summary output")] = False,
 ) -> None:
     """Simulate a drive: a rotating LiDAR ray-cast against a street world, every point labelled (nuScenes-16)."""
@@ -63,11 +83,13 @@ def synth(
             ds_writer = DatasetWriter(dataset, labelset="nuscenes16", dataset="synth")
             if ds_writer.has_sequence(split, sequence) and not overwrite:
                 if not quiet:
-                    typer.echo(f"{dataset}: {split}/{sequence} already written; skipping it (--overwrite replaces it)",
-                               err=True)
-            else:   # the sequence file appears only if the whole drive was written
+                    typer.echo(
+                        f"{dataset}: {split}/{sequence} already written; skipping it (--overwrite replaces it)",
+                        err=True,
+                    )
+            else:  # the sequence file appears only if the whole drive was written
                 seq_writer = stack.enter_context(ds_writer.sequence(split=split, sequence=sequence))
-            if seq_writer is None and output is None:   # nothing left to write
+            if seq_writer is None and output is None:  # nothing left to write
                 ds_writer.finish()
                 return
         progress = stack.enter_context(_progress(scans, quiet))
@@ -76,9 +98,16 @@ def synth(
             nonlocal total_points
             total_points += len(scan.points)
             if seq_writer is not None:
-                seq_writer.add(frame_index=scan.index, timestamp_ns=scan.stamp_ns, frame_id="lidar",
-                               points=scan.points, labels=scan.label, ring=scan.ring, time=scan.time,
-                               pose=scan.sensor_pose)
+                seq_writer.add(
+                    frame_index=scan.index,
+                    timestamp_ns=scan.stamp_ns,
+                    frame_id="lidar",
+                    points=scan.points,
+                    labels=scan.label,
+                    ring=scan.ring,
+                    time=scan.time,
+                    pose=scan.sensor_pose,
+                )
             progress()
 
         if output is not None:
@@ -91,8 +120,11 @@ def synth(
     elapsed = time.monotonic() - started
     if not quiet:
         where = " and ".join(str(p) for p in (output, dataset and f"{dataset} ({split}/{sequence})") if p)
-        typer.echo(f"synth: {scans} scans, {total_points:,} points ({total_points / scans:,.0f}/scan, {sensor}, "
-                   f"seed {seed}) -> {where} in {elapsed:.1f} s ({elapsed / scans:.3f} s/scan)", err=True)
+        typer.echo(
+            f"synth: {scans} scans, {total_points:,} points ({total_points / scans:,.0f}/scan, {sensor}, "
+            f"seed {seed}) -> {where} in {elapsed:.1f} s ({elapsed / scans:.3f} s/scan)",
+            err=True,
+        )
 
 
 @contextmanager
@@ -104,8 +136,14 @@ def _progress(total: int, quiet: bool):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), console=Console(stderr=True), transient=True) as bar:
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
         task = bar.add_task("simulating", total=total)
         yield lambda: bar.advance(task)
 

@@ -1,14 +1,14 @@
 """``harpnext weights import|info``: bring official checkpoints into our format, inspect weights files."""
+
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
 
 import typer
 
-from harpnext.presets import PRESETS, get_preset
 from harpnext.errors import InputError, WeightsError
+from harpnext.presets import PRESETS, get_preset
 
 weights_app = typer.Typer(help="Import official checkpoints and inspect weights files.", no_args_is_help=True)
 
@@ -28,7 +28,9 @@ def _guess_preset(state: dict) -> str:
 def import_official(
     checkpoint: Path = typer.Argument(..., help="Official HARP-NeXt training checkpoint (.pth)."),
     output: Path = typer.Option(..., "-o", "--output", help="Our safetensors weights file to write."),
-    preset: Optional[str] = typer.Option(None, help="nuscenes or semantickitti (default: from the classifier width)."),
+    preset: str | None = typer.Option(
+        None, help="nuscenes or semantickitti (default: from the classifier width)."
+    ),
     fp16: bool = typer.Option(False, "--fp16", help="Store tensors as float16 (half the size)."),
     overwrite: bool = typer.Option(False, help="Replace an existing output file."),
 ) -> None:
@@ -39,9 +41,9 @@ def import_official(
     """
     import torch
 
-    from harpnext.model.network import HARPNeXt, count_parameters
     from harpnext.inference.official_import import convert_official_state, read_official_checkpoint
     from harpnext.inference.weights_file import file_sha256, read_metadata, save_weights
+    from harpnext.model.network import HARPNeXt, count_parameters
 
     if output.exists() and not overwrite:
         raise InputError(f"{output} exists; pass --overwrite to replace it")
@@ -56,9 +58,16 @@ def import_official(
     model = HARPNeXt(name)
     state = convert_official_state(official, model.state_dict())
     model.load_state_dict(state)
-    save_weights(model, output, name, {"source": f"official checkpoint {checkpoint.name}",
-                                       "source_sha256": file_sha256(checkpoint)},
-                 dtype=torch.float16 if fp16 else torch.float32)
+    save_weights(
+        model,
+        output,
+        name,
+        {
+            "source": f"official checkpoint {checkpoint.name}",
+            "source_sha256": file_sha256(checkpoint),
+        },
+        dtype=torch.float16 if fp16 else torch.float32,
+    )
     typer.echo(f"wrote {output} (preset {name}, {count_parameters(model):,} parameters)")
 
 
@@ -68,8 +77,13 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """Print a weights file's preset, classes, format version, size and sha256, after checking it loads."""
+    from harpnext.inference.weights_file import (
+        check_state_fits,
+        file_sha256,
+        load_weights,
+        read_metadata,
+    )
     from harpnext.model.network import HARPNeXt, count_parameters
-    from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights, read_metadata
 
     meta = read_metadata(path)
     state, _ = load_weights(path)
@@ -93,7 +107,16 @@ def info(
         typer.echo(json.dumps(summary, indent=2))
         return
     typer.echo(f"{path}")
-    for key in ("preset", "labelset", "format_version", "harpnext_version", "dtype", "params", "size_bytes", "sha256"):
+    for key in (
+        "preset",
+        "labelset",
+        "format_version",
+        "harpnext_version",
+        "dtype",
+        "params",
+        "size_bytes",
+        "sha256",
+    ):
         typer.echo(f"  {key:<17} {summary[key]}")
     typer.echo(f"  {'classes':<17} {', '.join(summary['class_names'])}")
     for key, value in summary["metadata"].items():

@@ -5,24 +5,25 @@ pose of every frame) in the main process; workers then read one frame at a time 
 write one sequence file each through ``harpnext.data.DatasetWriter``. A finished sequence file is never
 rewritten, so re-running a conversion resumes it.
 """
+
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
 import queue
 import sys
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harpnext.data import DatasetWriter
-from harpnext.errors import InputError
 from harpnext.data.labelsets import LabelSet
+from harpnext.errors import InputError
 
 META_SKIPPED = "harpnext.convert.skipped"
 
@@ -71,6 +72,7 @@ class SequenceResult:
 
 # --- file readers ---------------------------------------------------------------------------------
 
+
 def read_float_records(path: str | Path, width: int) -> np.ndarray:
     """A binary file of float32 records, ``width`` values each, as (N, width); ``BadScan`` if it is not."""
     path = Path(path)
@@ -117,8 +119,15 @@ def _init_worker(q) -> None:  # pragma: no cover - runs in worker processes
     _progress_queue = q
 
 
-def run_sequence(job: SequenceJob, out: str, labelset: str, dataset: str, frame_id: str,
-                 load: Callable[[Frame], LoadedScan], tick: Callable[[], None] | None = None) -> SequenceResult:
+def run_sequence(
+    job: SequenceJob,
+    out: str,
+    labelset: str,
+    dataset: str,
+    frame_id: str,
+    load: Callable[[Frame], LoadedScan],
+    tick: Callable[[], None] | None = None,
+) -> SequenceResult:
     """Convert one sequence into ``out/<split>/<sequence>.parquet`` (atomic), skipping bad frames."""
     writer = DatasetWriter(out, labelset=labelset, dataset=dataset)
     skipped = list(job.skipped)
@@ -127,8 +136,15 @@ def run_sequence(job: SequenceJob, out: str, labelset: str, dataset: str, frame_
         for frame in job.frames:
             try:
                 scan = load(frame)
-                seq.add(frame_index=frame.index, timestamp_ns=frame.timestamp_ns, frame_id=frame_id,
-                        points=scan.points, labels=scan.labels, ring=scan.ring, pose=frame.pose)
+                seq.add(
+                    frame_index=frame.index,
+                    timestamp_ns=frame.timestamp_ns,
+                    frame_id=frame_id,
+                    points=scan.points,
+                    labels=scan.labels,
+                    ring=scan.ring,
+                    pose=frame.pose,
+                )
             except (BadScan, InputError) as exc:
                 skipped.append((frame.index, str(exc)))
             tick()
@@ -141,13 +157,20 @@ def _resumed(writer: DatasetWriter, job: SequenceJob) -> SequenceResult:
     try:
         meta = pq.read_metadata(path)
     except (OSError, pa.ArrowException) as exc:
-        raise InputError(f"{path}: existing sequence file is unreadable ({exc}); delete it to convert it again") \
-            from None
+        raise InputError(
+            f"{path}: existing sequence file is unreadable ({exc}); delete it to convert it again"
+        ) from None
     kv = meta.metadata or {}
     skipped = [tuple(s) for s in json.loads(kv.get(META_SKIPPED.encode(), b"[]"))]
     stats = json.loads(kv.get(b"harpnext.stats", b'{"points": 0}'))
-    return SequenceResult(job.split, job.sequence, meta.num_row_groups, int(stats.get("points", 0)),
-                          skipped, resumed=True)
+    return SequenceResult(
+        job.split,
+        job.sequence,
+        meta.num_row_groups,
+        int(stats.get("points", 0)),
+        skipped,
+        resumed=True,
+    )
 
 
 class Progress:
@@ -158,11 +181,22 @@ class Progress:
         self._bar = None
         if not quiet and sys.stderr.isatty():
             from rich.console import Console
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress as RichProgress, TextColumn,
-                                       TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                TextColumn,
+                TimeRemainingColumn,
+            )
+            from rich.progress import Progress as RichProgress
 
-            self._bar = RichProgress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                     TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+            self._bar = RichProgress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                console=Console(stderr=True),
+                transient=True,
+            )
             self._bar.start()
             self._task = self._bar.add_task("converting scans", total=total)
 
@@ -194,8 +228,16 @@ def warn(text: str) -> None:
     print(f"warning: {text}", file=sys.stderr, flush=True)
 
 
-def run_jobs(jobs: list[SequenceJob], out: Path, labelset: LabelSet, dataset: str, frame_id: str,
-             load: Callable[[Frame], LoadedScan], workers: int = 1, quiet: bool = False) -> list[SequenceResult]:
+def run_jobs(
+    jobs: list[SequenceJob],
+    out: Path,
+    labelset: LabelSet,
+    dataset: str,
+    frame_id: str,
+    load: Callable[[Frame], LoadedScan],
+    workers: int = 1,
+    quiet: bool = False,
+) -> list[SequenceResult]:
     """Run every job not already finished under ``out``, on ``workers`` processes; report bad frames."""
     writer = DatasetWriter(out, labelset=labelset.name, dataset=dataset)  # checks out before any work
     results: list[SequenceResult] = []
@@ -213,8 +255,10 @@ def run_jobs(jobs: list[SequenceJob], out: Path, labelset: LabelSet, dataset: st
         results.append(result)
         for frame, reason in result.skipped:
             progress.warn(f"{result.sequence} frame {frame} skipped: {reason}")
-        progress.say(f"{result.split}/{result.sequence}: {result.scans} scans"
-                     + (f", {len(result.skipped)} skipped" if result.skipped else ""))
+        progress.say(
+            f"{result.split}/{result.sequence}: {result.scans} scans"
+            + (f", {len(result.skipped)} skipped" if result.skipped else "")
+        )
 
     try:
         _run(todo, out, labelset, dataset, frame_id, load, workers, progress, finished)
@@ -238,11 +282,13 @@ def _run_pool(todo, out, labelset, dataset, frame_id, load, workers, progress, f
     # forkserver (spawn off Linux): workers never inherit the parent's threads or open files
     ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
     q = ctx.Queue()
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker,
-                               initargs=(q,))
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker, initargs=(q,)
+    )
     try:
-        pending = {pool.submit(run_sequence, job, str(out), labelset.name, dataset, frame_id, load)
-                   for job in todo}
+        pending = {
+            pool.submit(run_sequence, job, str(out), labelset.name, dataset, frame_id, load) for job in todo
+        }
         while pending:
             done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             _drain(q, progress)
@@ -265,6 +311,7 @@ def _drain(q, progress: Progress) -> None:
 
 # --- summary --------------------------------------------------------------------------------------
 
+
 def format_summary(title: str, results: list[SequenceResult], manifest: dict) -> str:
     """The end-of-run report: scans per split, skipped frames, and the class histogram of the dataset."""
     lines = [title]
@@ -278,13 +325,15 @@ def format_summary(title: str, results: list[SequenceResult], manifest: dict) ->
         lines.append(f"  {split:<8} {nseq:>5} sequences {nscan:>8} scans {nskip:>6} skipped")
     skipped = sum(len(r.skipped) for r in results)
     resumed = sum(r.resumed for r in results)
-    lines.append(f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans {skipped:>6} skipped"
-                 + (f" ({resumed} sequences from an earlier run)" if resumed else ""))
+    lines.append(
+        f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans {skipped:>6} skipped"
+        + (f" ({resumed} sequences from an earlier run)" if resumed else "")
+    )
     hist = manifest.get("histogram", {})
     labelled = sum(hist.values()) + manifest.get("ignored", 0)
     lines.append(f"class histogram of {manifest.get('labelset')} over the whole dataset (labelled points):")
     width = max([len(n) for n in hist] + [7])
-    for name, count in list(hist.items()) + [("ignored", manifest.get("ignored", 0))]:
+    for name, count in [*list(hist.items()), ("ignored", manifest.get("ignored", 0))]:
         share = 100.0 * count / labelled if labelled else 0.0
         lines.append(f"  {name:<{width}} {count:>14,} {share:6.2f}%")
     return "\n".join(lines)
@@ -355,5 +404,3 @@ def iter_json_array(path: Path, chunk_size: int = 1 << 20) -> Iterator[dict]:
                 raise InputError(f"{path}: table rows must be JSON objects")
             pos = end
             yield obj
-
-

@@ -7,6 +7,7 @@ Reads the real layout without nuscenes-devkit:
 The big tables (sample_data, ego_pose: millions of rows in v1.0-trainval) are streamed and filtered to
 the LIDAR_TOP keyframes. Pose of a scan = ego_pose ∘ calibrated_sensor (LiDAR -> world).
 """
+
 from __future__ import annotations
 
 import functools
@@ -17,10 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.errors import InputError
 from harpnext.data.labelsets import get_labelset
-
-from pipeline.convert.common import BadScan, Frame, LoadedScan, SequenceJob, iter_json_array, read_float_records, read_int_records, warn
+from harpnext.errors import InputError
+from pipeline.convert.common import (
+    BadScan,
+    Frame,
+    LoadedScan,
+    SequenceJob,
+    iter_json_array,
+    read_float_records,
+    read_int_records,
+    warn,
+)
 
 LABELSET = "nuscenes16"
 FRAME_ID = "LIDAR_TOP"
@@ -29,13 +38,37 @@ CHANNEL = "LIDAR_TOP"
 # Category index -> name of the nuScenes lidarseg release; the nuscenes16 raw ids use these indices.
 # category.json of a root is matched against it by name, so a root with other indices still maps right.
 CATEGORY_NAMES = (
-    "noise", "animal", "human.pedestrian.adult", "human.pedestrian.child",
-    "human.pedestrian.construction_worker", "human.pedestrian.personal_mobility", "human.pedestrian.police_officer",
-    "human.pedestrian.stroller", "human.pedestrian.wheelchair", "movable_object.barrier", "movable_object.debris",
-    "movable_object.pushable_pullable", "movable_object.trafficcone", "static_object.bicycle_rack", "vehicle.bicycle",
-    "vehicle.bus.bendy", "vehicle.bus.rigid", "vehicle.car", "vehicle.construction", "vehicle.emergency.ambulance",
-    "vehicle.emergency.police", "vehicle.motorcycle", "vehicle.trailer", "vehicle.truck", "flat.driveable_surface",
-    "flat.other", "flat.sidewalk", "flat.terrain", "static.manmade", "static.other", "static.vegetation",
+    "noise",
+    "animal",
+    "human.pedestrian.adult",
+    "human.pedestrian.child",
+    "human.pedestrian.construction_worker",
+    "human.pedestrian.personal_mobility",
+    "human.pedestrian.police_officer",
+    "human.pedestrian.stroller",
+    "human.pedestrian.wheelchair",
+    "movable_object.barrier",
+    "movable_object.debris",
+    "movable_object.pushable_pullable",
+    "movable_object.trafficcone",
+    "static_object.bicycle_rack",
+    "vehicle.bicycle",
+    "vehicle.bus.bendy",
+    "vehicle.bus.rigid",
+    "vehicle.car",
+    "vehicle.construction",
+    "vehicle.emergency.ambulance",
+    "vehicle.emergency.police",
+    "vehicle.motorcycle",
+    "vehicle.trailer",
+    "vehicle.truck",
+    "flat.driveable_surface",
+    "flat.other",
+    "flat.sidewalk",
+    "flat.terrain",
+    "static.manmade",
+    "static.other",
+    "static.vegetation",
     "vehicle.ego",
 )
 
@@ -57,11 +90,13 @@ def official_splits() -> dict[str, list[str]]:
 def quaternion_matrix(wxyz) -> np.ndarray:
     """3x3 rotation of a unit quaternion given as (w, x, y, z), nuScenes' order."""
     w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def transform(translation, rotation_wxyz) -> np.ndarray:
@@ -148,30 +183,47 @@ def plan(root: Path, version: str | None = None, scenes: list[str] | None = None
     root = Path(root)
     version = find_version(root, version)
     folder = root / version
-    sensor_p, cs_p, sd_p, ego_p, scene_p, sample_p = (_table(folder, n) for n in (
-        "sensor", "calibrated_sensor", "sample_data", "ego_pose", "scene", "sample"))
+    sensor_p, cs_p, sd_p, ego_p, scene_p, sample_p = (
+        _table(folder, n)
+        for n in ("sensor", "calibrated_sensor", "sample_data", "ego_pose", "scene", "sample")
+    )
     lidarseg_p = _table(folder, "lidarseg", required=False)
     category_p = _table(folder, "category", required=False)
 
     lidar_sensors = {_field(r, "token", sensor_p) for r in _rows(sensor_p) if r.get("channel") == CHANNEL}
     if not lidar_sensors:
         raise InputError(f"{sensor_p}: no {CHANNEL} sensor")
-    calib = {r["token"]: transform(_field(r, "translation", cs_p), _field(r, "rotation", cs_p))
-             for r in _rows(cs_p) if r.get("sensor_token") in lidar_sensors}
+    calib = {
+        r["token"]: transform(_field(r, "translation", cs_p), _field(r, "rotation", cs_p))
+        for r in _rows(cs_p)
+        if r.get("sensor_token") in lidar_sensors
+    }
     keyframes: dict[str, dict] = {}  # sample token -> its LIDAR_TOP keyframe sample_data row
     for r in _rows(sd_p):  # streamed: millions of rows in trainval, a few thousand kept
         if r.get("calibrated_sensor_token") in calib and r.get("is_key_frame", False):
             keyframes[_field(r, "sample_token", sd_p)] = {
-                k: _field(r, k, sd_p) for k in ("token", "ego_pose_token", "calibrated_sensor_token", "timestamp",
-                                                "filename")}
+                k: _field(r, k, sd_p)
+                for k in (
+                    "token",
+                    "ego_pose_token",
+                    "calibrated_sensor_token",
+                    "timestamp",
+                    "filename",
+                )
+            }
     needed = {r["ego_pose_token"] for r in keyframes.values()}
-    ego = {r["token"]: transform(_field(r, "translation", ego_p), _field(r, "rotation", ego_p))
-           for r in _rows(ego_p) if r.get("token") in needed}
+    ego = {
+        r["token"]: transform(_field(r, "translation", ego_p), _field(r, "rotation", ego_p))
+        for r in _rows(ego_p)
+        if r.get("token") in needed
+    }
     samples = {_field(r, "token", sample_p): r for r in _rows(sample_p)}
     lidarseg = {}
     if lidarseg_p is not None:
-        lidarseg = {_field(r, "sample_data_token", lidarseg_p): _field(r, "filename", lidarseg_p)
-                    for r in _rows(lidarseg_p)}
+        lidarseg = {
+            _field(r, "sample_data_token", lidarseg_p): _field(r, "filename", lidarseg_p)
+            for r in _rows(lidarseg_p)
+        }
     has_labels = bool(lidarseg)
     if not has_labels:
         warn(f"{folder}: no lidarseg annotations; scans are converted without labels")
@@ -185,12 +237,15 @@ def plan(root: Path, version: str | None = None, scenes: list[str] | None = None
         scene_rows = [r for r in scene_rows if r["name"] in set(scenes)]
 
     lists = official_splits()
-    split_of = {name: split for split, list_name in VERSION_SPLITS.get(version, {}).items()
-                for name in lists[list_name]}
+    split_of = {
+        name: split
+        for split, list_name in VERSION_SPLITS.get(version, {}).items()
+        for name in lists[list_name]
+    }
     split_source = f"official nuScenes scene lists of {version}" if version in VERSION_SPLITS else ""
     if not split_source:  # an unknown version: use every official list
         for split in ("train", "val", "test"):
-            split_of.update({name: split for name in lists[split]})
+            split_of.update(dict.fromkeys(lists[split], split))
         split_source = "official nuScenes train/val/test scene lists"
     jobs = []
     for scene in scene_rows:
@@ -219,15 +274,25 @@ def plan(root: Path, version: str | None = None, scenes: list[str] | None = None
                 if has_labels and label_file is None:
                     skipped.append((index, f"sample_data {sd['token']} has no lidarseg annotation"))
                 else:
-                    frames.append(Frame(index=index, timestamp_ns=int(sd["timestamp"]) * 1000,
-                                        points_path=str(root / sd["filename"]),
-                                        labels_path=None if label_file is None else str(root / label_file),
-                                        pose=pose))
+                    frames.append(
+                        Frame(
+                            index=index,
+                            timestamp_ns=int(sd["timestamp"]) * 1000,
+                            points_path=str(root / sd["filename"]),
+                            labels_path=None if label_file is None else str(root / label_file),
+                            pose=pose,
+                        )
+                    )
             token = samples[token].get("next", "")
             index += 1
         jobs.append(SequenceJob(split=split, sequence=name, frames=frames, skipped=skipped))
-    return Plan(version=version, jobs=jobs, has_labels=has_labels, label_table=category_table(category_p),
-                split_source=split_source)
+    return Plan(
+        version=version,
+        jobs=jobs,
+        has_labels=has_labels,
+        label_table=category_table(category_p),
+        split_source=split_source,
+    )
 
 
 def load_frame(frame: Frame, label_table: np.ndarray) -> LoadedScan:

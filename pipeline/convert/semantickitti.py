@@ -5,6 +5,7 @@ Layout: ``ROOT/sequences/NN/velodyne/NNNNNN.bin`` (float32 x, y, z, remission),
 (3x4 camera poses, one line per scan), ``calib.txt`` (``Tr:`` velodyne -> camera) and ``times.txt``.
 The LiDAR pose is inv(Tr)·pose·Tr. Test sequences (11-21) have no labels and are converted without.
 """
+
 from __future__ import annotations
 
 import functools
@@ -13,15 +14,24 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.errors import InputError
 from harpnext.data.labelsets import get_labelset
-
-from pipeline.convert.common import Frame, LoadedScan, SequenceJob, read_float_records, read_int_records, warn
+from harpnext.errors import InputError
+from pipeline.convert.common import (
+    Frame,
+    LoadedScan,
+    SequenceJob,
+    read_float_records,
+    read_int_records,
+    warn,
+)
 
 LABELSET = "semantickitti19"
 FRAME_ID = "velodyne"
-SPLITS = {**{f"{i:02d}": "train" for i in (0, 1, 2, 3, 4, 5, 6, 7, 9, 10)}, "08": "val",
-          **{f"{i:02d}": "test" for i in range(11, 22)}}
+SPLITS = {
+    **{f"{i:02d}": "train" for i in (0, 1, 2, 3, 4, 5, 6, 7, 9, 10)},
+    "08": "val",
+    **{f"{i:02d}": "test" for i in range(11, 22)},
+}
 SCAN_PERIOD_NS = 100_000_000  # 10 Hz, used only where times.txt is missing
 
 
@@ -118,8 +128,10 @@ def plan(root: Path, sequences: list[str] | None = None) -> Plan:
         if (folder / "poses.txt").is_file() and (folder / "calib.txt").is_file():
             poses = lidar_poses(folder / "poses.txt", folder / "calib.txt")
             if len(poses) != len(scans):
-                warn(f"{folder / 'poses.txt'}: {len(poses)} poses for {len(scans)} scans; "
-                     "scans without a pose get a null pose")
+                warn(
+                    f"{folder / 'poses.txt'}: {len(poses)} poses for {len(scans)} scans; "
+                    "scans without a pose get a null pose"
+                )
         else:
             warn(f"{folder}: no poses.txt and calib.txt; poses are null")
         times = None
@@ -143,12 +155,15 @@ def plan(root: Path, sequences: list[str] | None = None) -> Plan:
             if times is not None and index >= len(times):
                 skipped.append((index, f"{folder / 'times.txt'} has no time for frame {index}"))
                 continue
-            frames.append(Frame(
-                index=index,
-                timestamp_ns=int(times[index]) if times is not None else index * SCAN_PERIOD_NS,
-                points_path=str(scan),
-                labels_path=str(folder / "labels" / f"{scan.stem}.label") if has_labels else None,
-                pose=poses[index] if poses is not None and index < len(poses) else None))
+            frames.append(
+                Frame(
+                    index=index,
+                    timestamp_ns=int(times[index]) if times is not None else index * SCAN_PERIOD_NS,
+                    points_path=str(scan),
+                    labels_path=str(folder / "labels" / f"{scan.stem}.label") if has_labels else None,
+                    pose=poses[index] if poses is not None and index < len(poses) else None,
+                )
+            )
         jobs.append(SequenceJob(split=split, sequence=name, frames=frames, skipped=skipped))
     return Plan(jobs=jobs, labelled_sequences=labelled)
 

@@ -1,4 +1,5 @@
 """Atomic output files: write a temporary file beside the target, fsync, rename into place."""
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
-"""The sink interface, the labelled scan it receives, and ``open_sink`` (picked by file suffix)."""
+"""The sink interface, the labelled scan it receives, and the output format picked by file suffix."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,16 +22,18 @@ class LabelledScan:
     record: MessageRecord
     cloud: Cloud
     codec: Codec
-    points: np.ndarray        # (N,4) float32 x, y, z, intensity in the preset's scale
-    labels: np.ndarray        # (N,) uint8, 255 = ignore
-    scores: np.ndarray        # (N,) float32
-    frame_index: int          # index of the scan within its topic
+    points: np.ndarray  # (N,4) float32 x, y, z, intensity in the preset's scale
+    labels: np.ndarray  # (N,) uint8, 255 = ignore
+    scores: np.ndarray  # (N,) float32
+    frame_index: int  # index of the scan within its topic
 
 
 class Sink(Protocol):
     """Receives every record (``copy``) and every labelled scan (``add_scan``) in log order."""
 
     path: Path
+    messages: int  # messages (MCAP) or rows (Parquet) written so far
+    labelled_topics: dict[str, str]  # input topic -> the topic its labelled clouds went to ({} if none)
 
     def copy(self, record: Record) -> None: ...
 

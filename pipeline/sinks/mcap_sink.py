@@ -4,21 +4,31 @@ Schemas and channels are registered in the order they first appear, so their ids
 their names, encodings, metadata and bytes are kept. Messages keep their log time, publish time,
 sequence and bytes. Each labelled message follows its source message with the same times.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from mcap.writer import CompressionType, Writer
 
 from harpnext.errors import InputError
 from pipeline.errors import LogError
-from pipeline.sources.records import AttachmentRecord, ChannelInfo, MessageRecord, MetadataRecord, Record
-
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
+from pipeline.sources.records import (
+    AttachmentRecord,
+    ChannelInfo,
+    MessageRecord,
+    MetadataRecord,
+    Record,
+)
 
-COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
 
 
 def labelled_suffix(suffix: str) -> Callable[[str], str]:
@@ -29,9 +39,17 @@ def labelled_suffix(suffix: str) -> Callable[[str], str]:
 class McapSink:
     """Writes an MCAP at ``path`` atomically; nothing appears there unless :meth:`commit` runs."""
 
-    def __init__(self, path: str | Path, *, profile: str, library: str, compression: str = "zstd",
-                 overwrite: bool = False, topic_name: Callable[[str], str] = labelled_suffix("/labelled"),
-                 chunk_size: int = 4 * 1024 * 1024):
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        profile: str,
+        library: str,
+        compression: str = "zstd",
+        overwrite: bool = False,
+        topic_name: Callable[[str], str] = labelled_suffix("/labelled"),
+        chunk_size: int = 4 * 1024 * 1024,
+    ):
         if compression not in COMPRESSION:
             raise InputError(f"unknown compression {compression!r}; choose zstd, lz4 or none")
         self.path = Path(path)
@@ -60,23 +78,37 @@ class McapSink:
         cid = self._channels.get(ch.id)
         if cid is None:
             if ch.topic in self._labelled_topics:
-                raise LogError(f"input topic {ch.topic} has the name of a labelled output topic; "
-                               "choose another --labelled-suffix")
-            cid = self._writer.register_channel(ch.topic, ch.message_encoding, self._schema_id(ch), dict(ch.metadata))
+                raise LogError(
+                    f"input topic {ch.topic} has the name of a labelled output topic; "
+                    "choose another --labelled-suffix"
+                )
+            cid = self._writer.register_channel(
+                ch.topic, ch.message_encoding, self._schema_id(ch), dict(ch.metadata)
+            )
             self._channels[ch.id] = cid
             self._topics.add(ch.topic)
         return cid
 
     def copy(self, record: Record) -> None:
         if isinstance(record, MessageRecord):
-            self._writer.add_message(self._channel_id(record.channel), record.log_time, record.data,
-                                     record.publish_time, record.sequence)
+            self._writer.add_message(
+                self._channel_id(record.channel),
+                record.log_time,
+                record.data,
+                record.publish_time,
+                record.sequence,
+            )
             self.messages += 1
         elif isinstance(record, MetadataRecord):
             self._writer.add_metadata(record.name, dict(record.metadata))
         elif isinstance(record, AttachmentRecord):
-            self._writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
-                                        bytes(record.data))
+            self._writer.add_attachment(
+                record.create_time,
+                record.log_time,
+                record.name,
+                record.media_type,
+                bytes(record.data),
+            )
 
     def add_scan(self, scan: LabelledScan) -> None:
         ch = scan.record.channel
@@ -84,14 +116,19 @@ class McapSink:
         if cid is None:
             topic = self.topic_name(ch.topic)
             if topic in self._topics:
-                raise LogError(f"labelled topic {topic} already exists in the input; "
-                               "choose another --labelled-suffix")
-            cid = self._writer.register_channel(topic, ch.message_encoding, self._schema_id(ch), dict(ch.metadata))
+                raise LogError(
+                    f"labelled topic {topic} already exists in the input; choose another --labelled-suffix"
+                )
+            cid = self._writer.register_channel(
+                topic, ch.message_encoding, self._schema_id(ch), dict(ch.metadata)
+            )
             self._labelled[ch.id] = cid
             self._labelled_topics.add(topic)
             self.labelled_topics[ch.topic] = topic
         data = scan.codec.encode(scan.cloud, scan.labels, scan.scores)
-        self._writer.add_message(cid, scan.record.log_time, data, scan.record.publish_time, scan.record.sequence)
+        self._writer.add_message(
+            cid, scan.record.log_time, data, scan.record.publish_time, scan.record.sequence
+        )
         self.messages += 1
 
     def commit(self, metadata: dict[str, str]) -> None:

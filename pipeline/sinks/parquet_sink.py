@@ -6,6 +6,7 @@ converters use too); its metadata and the ``label`` field's metadata carry the c
 filled when the cloud has them (``time`` in seconds: a float ``time`` field as is, an integer
 nanosecond ``t`` field divided by 1e9).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -15,10 +16,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harpnext.data.scan_schema import scan_schema
-from pipeline.sources.records import Record
-
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
+from pipeline.sources.records import Record
 
 
 def _list(values: np.ndarray, type_: pa.DataType) -> pa.Array:
@@ -40,15 +40,33 @@ def _optional_column(scan: LabelledScan, kind: str) -> np.ndarray | None:
 class ParquetSink:
     """Writes ``path`` atomically; ``copy`` ignores the non-LiDAR records."""
 
-    def __init__(self, path: str | Path, *, dataset: str, labelset: str, class_names: list[str] | tuple[str, ...],
-                 extra_metadata: dict[str, str] | None = None, overwrite: bool = False, compression: str = "zstd"):
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        dataset: str,
+        labelset: str,
+        class_names: list[str] | tuple[str, ...],
+        extra_metadata: dict[str, str] | None = None,
+        overwrite: bool = False,
+        compression: str = "zstd",
+    ):
         self.path = Path(path)
         self.dataset = dataset
-        self.schema = scan_schema(labelset=labelset, class_names=tuple(class_names), extra_metadata=extra_metadata)
+        self.schema = scan_schema(
+            labelset=labelset, class_names=tuple(class_names), extra_metadata=extra_metadata
+        )
         self._file = AtomicFile(self.path, overwrite)
-        self._writer = pq.ParquetWriter(self._file.file, self.schema,
-                                        compression=None if compression == "none" else compression)
+        self._writer = pq.ParquetWriter(
+            self._file.file, self.schema, compression=None if compression == "none" else compression
+        )
         self.rows = 0
+        self.labelled_topics: dict[str, str] = {}  # rows, not topics: nothing is renamed
+
+    @property
+    def messages(self) -> int:
+        """Rows written (one per labelled scan)."""
+        return self.rows
 
     def copy(self, record: Record) -> None:
         pass
@@ -57,17 +75,22 @@ class ParquetSink:
         pts = scan.points
         ring, time = _optional_column(scan, "ring"), _optional_column(scan, "time")
         cols = {
-            "dataset": pa.array([self.dataset]), "sequence": pa.array([scan.record.channel.topic]),
+            "dataset": pa.array([self.dataset]),
+            "sequence": pa.array([scan.record.channel.topic]),
             "frame_index": pa.array([scan.frame_index], pa.int64()),
             "timestamp_ns": pa.array([scan.cloud.stamp_ns], pa.int64()),
-            "frame_id": pa.array([scan.cloud.frame_id]), "topic": pa.array([scan.record.channel.topic]),
+            "frame_id": pa.array([scan.cloud.frame_id]),
+            "topic": pa.array([scan.record.channel.topic]),
             "log_time_ns": pa.array([scan.record.log_time], pa.int64()),
             "pose": pa.nulls(1, self.schema.field("pose").type),
-            "x": _list(pts[:, 0], pa.float32()), "y": _list(pts[:, 1], pa.float32()),
-            "z": _list(pts[:, 2], pa.float32()), "intensity": _list(pts[:, 3], pa.float32()),
+            "x": _list(pts[:, 0], pa.float32()),
+            "y": _list(pts[:, 1], pa.float32()),
+            "z": _list(pts[:, 2], pa.float32()),
+            "intensity": _list(pts[:, 3], pa.float32()),
             "ring": _list(ring, pa.uint16()) if ring is not None else pa.nulls(1, pa.list_(pa.uint16())),
             "time": _list(time, pa.float32()) if time is not None else pa.nulls(1, pa.list_(pa.float32())),
-            "label": _list(scan.labels, pa.uint8()), "score": _list(scan.scores, pa.float32()),
+            "label": _list(scan.labels, pa.uint8()),
+            "score": _list(scan.scores, pa.float32()),
         }
         table = pa.Table.from_arrays([cols[f.name] for f in self.schema], schema=self.schema)
         self._writer.write_table(table)  # one call, one row group: random access to one scan

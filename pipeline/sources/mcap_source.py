@@ -4,14 +4,15 @@ The summary section (after Data End) is not read, so unindexed and summary-less 
 truncated or corrupt file raises :class:`CorruptLogError` naming the byte offset and the record
 where reading broke; everything yielded before that point is complete and intact.
 """
+
 from __future__ import annotations
 
 import os
 import struct
 import zlib
+from collections.abc import Iterator
 from io import BytesIO
 from pathlib import Path
-from typing import Iterator
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -19,11 +20,16 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
 
 from pipeline.errors import CorruptLogError, LogError
+from pipeline.sources.containers import MCAP_MAGIC, SALVAGE_HINT
+from pipeline.sources.records import (
+    AttachmentRecord,
+    ChannelInfo,
+    MessageRecord,
+    MetadataRecord,
+    Record,
+    SchemaInfo,
+)
 
-from pipeline.sources.base import MCAP_MAGIC
-from pipeline.sources.records import AttachmentRecord, ChannelInfo, MessageRecord, MetadataRecord, Record, SchemaInfo
-
-SALVAGE_HINT = "rerun with --salvage to keep every complete message before the damage"
 _OPNAMES = {int(op): op.name.lower() for op in Opcode}
 
 
@@ -57,8 +63,10 @@ class McapSource:
         op, body, start = self._next_record()
         if op != Opcode.HEADER:
             self._f.close()
-            raise CorruptLogError(f"{self.path}: first record at byte {start} is {_opname(op)}, not a header",
-                                  where=f"byte {start}")
+            raise CorruptLogError(
+                f"{self.path}: first record at byte {start} is {_opname(op)}, not a header",
+                where=f"byte {start}",
+            )
         header = _parse(Header, body)
         self.profile, self.library = header.profile, header.library
         self._done = False
@@ -66,19 +74,26 @@ class McapSource:
     # ----------------------------------------------------------------------------------------- helpers
     def _broken(self, what: str, offset: int) -> CorruptLogError:
         where = f"byte {offset} of {self._size}"
-        return CorruptLogError(f"{self.path}: {what} at {where}, after {self._messages} complete messages; "
-                               f"{SALVAGE_HINT}", where=where)
+        return CorruptLogError(
+            f"{self.path}: {what} at {where}, after {self._messages} complete messages",
+            where=where,
+            hint=SALVAGE_HINT,
+        )
 
     def _next_record(self) -> tuple[int, memoryview, int]:
         start = self._f.tell()
         head = self._f.read(9)
         if len(head) < 9:
-            what = "file ends without a data-end record (truncated)" if not head else "truncated record header"
+            what = (
+                "file ends without a data-end record (truncated)" if not head else "truncated record header"
+            )
             raise self._broken(what, start)
         op, length = struct.unpack("<BQ", head)
         if start + 9 + length > self._size:
-            raise self._broken(f"truncated {_opname(op)} record ({length} bytes declared, "
-                               f"{self._size - start - 9} left)", start)
+            raise self._broken(
+                f"truncated {_opname(op)} record ({length} bytes declared, {self._size - start - 9} left)",
+                start,
+            )
         body = self._f.read(length)
         if len(body) != length:
             raise self._broken(f"short read in {_opname(op)} record", start)
@@ -93,7 +108,7 @@ class McapSource:
     def close(self) -> None:
         self._f.close()
 
-    def __enter__(self) -> "McapSource":
+    def __enter__(self) -> McapSource:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -131,8 +146,9 @@ class McapSource:
             except CorruptLogError:
                 raise
             except (McapError, struct.error, UnicodeDecodeError, ValueError) as exc:
-                raise self._broken(f"unreadable {_opname(op)} record ({exc.__class__.__name__}: {exc})",
-                                   start) from exc
+                raise self._broken(
+                    f"unreadable {_opname(op)} record ({exc.__class__.__name__}: {exc})", start
+                ) from exc
 
     def _schema(self, s: Schema) -> None:
         self._schemas[s.id] = SchemaInfo(s.id, s.name, s.encoding, bytes(s.data))
@@ -164,9 +180,9 @@ class McapSource:
     def _chunk(self, body: memoryview, start: int) -> Iterator[Record]:
         _, _, usize, ucrc = struct.unpack_from("<QQQI", body, 0)
         (clen,) = struct.unpack_from("<I", body, 28)
-        compression = bytes(body[32:32 + clen]).decode()
+        compression = bytes(body[32 : 32 + clen]).decode()
         (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
-        payload = body[40 + clen:40 + clen + rlen]
+        payload = body[40 + clen : 40 + clen + rlen]
         if len(payload) != rlen:
             raise self._broken("chunk records run past the chunk", start)
         try:
@@ -181,10 +197,12 @@ class McapSource:
             elif compression == "":
                 data = payload
             else:
-                raise LogError(f"{self.path}: chunk at byte {start} uses unsupported compression {compression!r}")
+                raise LogError(
+                    f"{self.path}: chunk at byte {start} uses unsupported compression {compression!r}"
+                )
         except LogError:
             raise
-        except Exception as exc:  # noqa: BLE001 - any decompressor failure means damaged data
+        except Exception as exc:
             raise self._broken(f"chunk does not decompress ({exc})", start) from exc
         if len(data) != usize:
             raise self._broken(f"chunk decompresses to {len(data)} bytes, {usize} declared", start)
@@ -196,7 +214,7 @@ class McapSource:
             if pos + 9 > len(mv):
                 raise self._broken("truncated record inside chunk", start)
             op, length = struct.unpack_from("<BQ", mv, pos)
-            body_ = mv[pos + 9:pos + 9 + length]
+            body_ = mv[pos + 9 : pos + 9 + length]
             if len(body_) != length:
                 raise self._broken(f"{_opname(op)} record runs past the end of its chunk", start)
             pos += 9 + length

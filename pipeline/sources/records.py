@@ -1,4 +1,5 @@
 """What every source yields, in log order: messages, metadata records and attachments."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -5,16 +5,16 @@ walks the records from the start (bag header, chunks holding connection and mess
 yields messages in file order, and raises :class:`CorruptLogError` at the first incomplete or
 undecodable record, after every complete message before it.
 """
+
 from __future__ import annotations
 
 import bz2
 import struct
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from pipeline.errors import CorruptLogError, LogError
-
-from pipeline.sources.base import ROS1_MAGIC
+from pipeline.sources.containers import ROS1_MAGIC, SALVAGE_HINT
 from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 from pipeline.sources.rosbag_source import ros1_type_name
 
@@ -30,7 +30,7 @@ def _fields(blob: memoryview) -> dict[str, bytes]:
         pos += 4
         if pos + size > len(blob):
             raise ValueError("header field runs past its header")
-        name, sep, value = bytes(blob[pos:pos + size]).partition(b"=")
+        name, sep, value = bytes(blob[pos : pos + size]).partition(b"=")
         if not sep:
             raise ValueError("header field without '='")
         out[name.decode()] = value
@@ -49,7 +49,7 @@ def _records(buf: memoryview) -> Iterator[tuple[int, dict[str, bytes], memoryvie
         pos += 4
         if pos + hlen + 4 > len(buf):
             raise EOFError(start)
-        header = _fields(buf[pos:pos + hlen])
+        header = _fields(buf[pos : pos + hlen])
         pos += hlen
         (dlen,) = struct.unpack_from("<I", buf, pos)
         pos += 4
@@ -57,7 +57,7 @@ def _records(buf: memoryview) -> Iterator[tuple[int, dict[str, bytes], memoryvie
             raise EOFError(start)
         if "op" not in header:
             raise ValueError("record without an op field")
-        yield header["op"][0], header, buf[pos:pos + dlen], start
+        yield header["op"][0], header, buf[pos : pos + dlen], start
         pos += dlen
 
 
@@ -71,7 +71,7 @@ class Ros1BagStreamSource:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         try:
-            with open(self.path, "rb") as f:   # read-only; bags this reader sees are small enough
+            with open(self.path, "rb") as f:  # read-only; bags this reader sees are small enough
                 self._data = f.read()
         except OSError as exc:
             raise LogError(f"{self.path}: cannot open: {exc.strerror or exc}") from exc
@@ -85,8 +85,11 @@ class Ros1BagStreamSource:
 
     def _broken(self, what: str, offset: int) -> CorruptLogError:
         where = f"byte {offset} of {self._size}"
-        return CorruptLogError(f"{self.path}: {what} at {where}, after {self._messages} complete messages; "
-                               "rerun with --salvage to keep every complete message before the damage", where=where)
+        return CorruptLogError(
+            f"{self.path}: {what} at {where}, after {self._messages} complete messages",
+            where=where,
+            hint=SALVAGE_HINT,
+        )
 
     def progress(self) -> float | None:
         return self._pos / max(self._size, 1)
@@ -116,8 +119,9 @@ class Ros1BagStreamSource:
         if info.get("latching") not in (None, b""):
             meta["latching"] = "true" if info["latching"] not in (b"0", b"false") else "false"
         topic = header["topic"].decode()
-        self._channels[conn] = ChannelInfo(conn, topic if topic.startswith("/") else "/" + topic, "ros1",
-                                           self._schemas[key], meta)
+        self._channels[conn] = ChannelInfo(
+            conn, topic if topic.startswith("/") else "/" + topic, "ros1", self._schemas[key], meta
+        )
 
     def _chunk_payload(self, header: dict[str, bytes], data: memoryview, offset: int) -> memoryview:
         comp = header.get("compression", b"none").decode()
@@ -135,7 +139,7 @@ class Ros1BagStreamSource:
                 raise LogError(f"{self.path}: chunk at byte {offset} uses unsupported compression {comp!r}")
         except LogError:
             raise
-        except Exception as exc:  # noqa: BLE001 - any decompressor failure means damaged data
+        except Exception as exc:
             raise self._broken(f"chunk does not decompress ({exc})", offset) from exc
         if len(raw) != size:
             raise self._broken(f"chunk holds {len(raw)} bytes, {size} declared", offset)
@@ -164,7 +168,7 @@ class Ros1BagStreamSource:
                             sec, nsec = struct.unpack("<II", ih["time"])
                             t = sec * 1_000_000_000 + nsec
                             batch.append(MessageRecord(self._channels[conn], t, t, 0, bytes(idata)))
-                    for rec in batch:    # a chunk is yielded only once it parsed whole
+                    for rec in batch:  # a chunk is yielded only once it parsed whole
                         self._messages += 1
                         yield rec
                 elif op == OP_CONNECTION:

@@ -5,13 +5,14 @@ schemas (the bag's own message definitions), a ROS 2 bag ``cdr`` channels with `
 schemas (embedded definitions, else generated from rosbags' type store for known types).
 Messages come in time order, with log time = publish time = the bag's receive time.
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from pipeline.errors import CorruptLogError, LogError
-
+from pipeline.sources.containers import SALVAGE_HINT
 from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 
 
@@ -37,16 +38,25 @@ class _BagSource:
         msg = " ".join(str(exc).split()) or exc.__class__.__name__
         if when == "open":
             if self.container == "ros1-bag":
-                return CorruptLogError(f"{self.path}: cannot open ros1-bag: {msg}; its index is damaged or missing "
-                                       "(a truncated bag?): rerun with --salvage to read its chunks in file order "
-                                       "up to the damage", where="bag index")
+                return CorruptLogError(
+                    f"{self.path}: cannot open ros1-bag: {msg}; its index is damaged or missing "
+                    "(a truncated bag?)",
+                    where="bag index",
+                    hint="rerun with --salvage to read its chunks in file order up to the damage",
+                )
             if any(self.path.glob("*.mcap")):
-                return CorruptLogError(f"{self.path}: cannot open ros2-bag: {msg}; rerun with --salvage to stream "
-                                       "its MCAP storage file up to the damage", where="bag storage")
+                return CorruptLogError(
+                    f"{self.path}: cannot open ros2-bag: {msg}",
+                    where="bag storage",
+                    hint="rerun with --salvage to stream its MCAP storage file up to the damage",
+                )
             return LogError(f"{self.path}: cannot open {self.container}: {msg}")
         where = f"message {self._count + 1} of {self._total}"
-        return CorruptLogError(f"{self.path}: {self.container} breaks at {where}: {msg}; rerun with --salvage "
-                               "to keep every complete message before the damage", where=where)
+        return CorruptLogError(
+            f"{self.path}: {self.container} breaks at {where}: {msg}",
+            where=where,
+            hint=SALVAGE_HINT,
+        )
 
     def progress(self) -> float | None:
         return self._count / self._total if self._total else None
@@ -70,7 +80,7 @@ class _BagSource:
         try:
             self._reader = reader_class(self.path)
             self._reader.open()
-        except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds
+        except Exception as exc:
             self.close()
             raise self._wrap(exc, "open") from exc
         self._total = self._reader.message_count
@@ -83,7 +93,7 @@ class _BagSource:
                 conn, timestamp, data = next(it)
             except StopIteration:
                 return
-            except Exception as exc:  # noqa: BLE001 - rosbags raises ReaderError, zstd/lz4/sqlite errors
+            except Exception as exc:
                 raise self._wrap(exc, "read") from exc
             self._count += 1
             yield MessageRecord(self._channels[conn.id], int(timestamp), int(timestamp), 0, data)

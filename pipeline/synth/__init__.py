@@ -5,8 +5,18 @@
 ``primitives`` (geometry), ``objects`` and ``world`` (what stands where), ``ground``, ``raycast``, ``drive``
 (ego motion, noise, intensity), ``rosmsgs`` and ``mcap_log`` (the log).
 """
+
 from pipeline.synth.drive import Drive, SimScan
 from pipeline.synth.mcap_log import GT_TOPIC, LIDAR_TOPIC, write_drive_mcap
 from pipeline.synth.sensor import SENSORS, SensorModel, get_sensor
 
-__all__ = ["Drive", "SimScan", "write_drive_mcap", "LIDAR_TOPIC", "GT_TOPIC", "SENSORS", "SensorModel", "get_sensor"]
+__all__ = [
+    "GT_TOPIC",
+    "LIDAR_TOPIC",
+    "SENSORS",
+    "Drive",
+    "SensorModel",
+    "SimScan",
+    "get_sensor",
+    "write_drive_mcap",
+]

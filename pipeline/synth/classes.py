@@ -1,4 +1,5 @@
 """nuScenes-16 class ids used by the simulator, looked up by name in the label set file."""
+
 from __future__ import annotations
 
 from harpnext.data.labelsets import get_labelset

@@ -5,12 +5,13 @@ Topics: ``/lidar/points`` (sensor_msgs/PointCloud2: x, y, z, intensity, ring, ti
 scan), ``/tf_static`` (base_link -> lidar), ``/imu/data`` at 100 Hz, ``/rosout`` and ``/driver/status``.
 Messages are written in log-time order; a cloud is logged when its revolution has completed.
 """
+
 from __future__ import annotations
 
 import heapq
 import os
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Callable, Iterable
 
 import numpy as np
 from mcap_ros2.writer import Writer
@@ -65,50 +66,104 @@ class DriveLogWriter:
             log_ns, _, topic, schema, message = heapq.heappop(self._pending)
             seq = self._seq.get(topic, 0)
             self._seq[topic] = seq + 1
-            self._w.write_message(topic, self._schemas[schema], message, log_time=log_ns, publish_time=log_ns,
-                                  sequence=seq)
+            self._w.write_message(
+                topic,
+                self._schemas[schema],
+                message,
+                log_time=log_ns,
+                publish_time=log_ns,
+                sequence=seq,
+            )
 
     def add(self, scan: SimScan) -> None:
         sensor = self._sensor
         t0 = scan.stamp_ns
-        period_ns = int(round(sensor.period * 1e9))
+        period_ns = round(sensor.period * 1e9)
         if self._last_scan is None:
             static = np.eye(4)
             static[:3, 3] = (LIDAR_OFFSET[0], 0.0, sensor.mount_height)
             imu_pose = np.eye(4)
             imu_pose[:3, 3] = (0.2, 0.0, 0.5)
-            self._queue(t0, "/tf_static", "tf", {"transforms": [
-                rosmsgs.transform(t0, BASE_FRAME, LIDAR_FRAME, static),
-                rosmsgs.transform(t0, BASE_FRAME, IMU_FRAME, imu_pose)]})
-            text = (f"{sensor.name}: {sensor.beams} beams, {sensor.columns} columns, {sensor.rate_hz:g} Hz "
-                    f"(simulated, seed {self._seed})")
+            self._queue(
+                t0,
+                "/tf_static",
+                "tf",
+                {
+                    "transforms": [
+                        rosmsgs.transform(t0, BASE_FRAME, LIDAR_FRAME, static),
+                        rosmsgs.transform(t0, BASE_FRAME, IMU_FRAME, imu_pose),
+                    ]
+                },
+            )
+            text = (
+                f"{sensor.name}: {sensor.beams} beams, {sensor.columns} columns, {sensor.rate_hz:g} Hz "
+                f"(simulated, seed {self._seed})"
+            )
             self._queue(t0, "/rosout", "log", rosmsgs.log(t0, 20, "synth_driver", text))
-        self._queue(t0, "/tf", "tf", {"transforms": [rosmsgs.transform(t0, MAP_FRAME, BASE_FRAME, scan.ego_pose)]})
-        for j in range(10):   # 100 Hz IMU: gravity plus centripetal acceleration and a little noise
+        self._queue(
+            t0,
+            "/tf",
+            "tf",
+            {"transforms": [rosmsgs.transform(t0, MAP_FRAME, BASE_FRAME, scan.ego_pose)]},
+        )
+        for j in range(10):  # 100 Hz IMU: gravity plus centripetal acceleration and a little noise
             ns = t0 + j * period_ns // 10
             acc = np.array([0.0, scan.speed * scan.yaw_rate, 9.80665]) + self._rng.normal(0, 0.03, 3)
-            self._queue(ns, "/imu/data", "imu", rosmsgs.imu(ns, IMU_FRAME, scan.ego_pose[:3, :3], scan.yaw_rate, acc))
+            self._queue(
+                ns,
+                "/imu/data",
+                "imu",
+                rosmsgs.imu(ns, IMU_FRAME, scan.ego_pose[:3, :3], scan.yaw_rate, acc),
+            )
         log_ns = t0 + period_ns + _LATENCY_NS
-        self._queue(log_ns, LIDAR_TOPIC, "cloud", rosmsgs.pointcloud2(t0, LIDAR_FRAME, cloud_records(scan, False)))
-        self._queue(log_ns, GT_TOPIC, "cloud", rosmsgs.pointcloud2(t0, LIDAR_FRAME, cloud_records(scan, True)))
+        self._queue(
+            log_ns,
+            LIDAR_TOPIC,
+            "cloud",
+            rosmsgs.pointcloud2(t0, LIDAR_FRAME, cloud_records(scan, False)),
+        )
+        self._queue(
+            log_ns,
+            GT_TOPIC,
+            "cloud",
+            rosmsgs.pointcloud2(t0, LIDAR_FRAME, cloud_records(scan, True)),
+        )
         if scan.index % 10 == 0:
-            self._queue(t0 + 1000, "/driver/status", "str",
-                        {"data": f"OK rpm={sensor.rate_hz * 60:.0f} points={len(scan.points)}"})
+            self._queue(
+                t0 + 1000,
+                "/driver/status",
+                "str",
+                {"data": f"OK rpm={sensor.rate_hz * 60:.0f} points={len(scan.points)}"},
+            )
         self._last_scan = scan
         self._flush(t0 + period_ns)
 
     def finish(self) -> None:
         self._flush(None)
         s = self._sensor
-        self._w.add_metadata("harpnext.synth", {
-            "seed": str(self._seed), "sensor": s.name, "beams": str(s.beams), "columns": str(s.columns),
-            "rate_hz": f"{s.rate_hz:g}", "labelset": "nuscenes16", "lidar_topic": LIDAR_TOPIC,
-            "ground_truth_topic": GT_TOPIC, "ignore_label": "255 (ego vehicle roof)"})
+        self._w.add_metadata(
+            "harpnext.synth",
+            {
+                "seed": str(self._seed),
+                "sensor": s.name,
+                "beams": str(s.beams),
+                "columns": str(s.columns),
+                "rate_hz": f"{s.rate_hz:g}",
+                "labelset": "nuscenes16",
+                "lidar_topic": LIDAR_TOPIC,
+                "ground_truth_topic": GT_TOPIC,
+                "ignore_label": "255 (ego vehicle roof)",
+            },
+        )
         self._w.finish()
 
 
-def write_drive_mcap(path: Path, drive: Drive, scans: Iterable[SimScan] | None = None,
-                     on_scan: Callable[[SimScan], None] | None = None) -> int:
+def write_drive_mcap(
+    path: Path,
+    drive: Drive,
+    scans: Iterable[SimScan] | None = None,
+    on_scan: Callable[[SimScan], None] | None = None,
+) -> int:
     """Write ``drive`` (or the given scans of it) to ``path`` atomically; returns the number of scans written.
 
     The log goes to a temporary file beside ``path``, is fsynced and renamed into place; on any error the
@@ -120,7 +175,7 @@ def write_drive_mcap(path: Path, drive: Drive, scans: Iterable[SimScan] | None =
     try:
         with open(tmp, "wb") as f:
             w = DriveLogWriter(f, drive.sensor, drive.seed)
-            for scan in (drive.scans() if scans is None else scans):
+            for scan in drive.scans() if scans is None else scans:
                 w.add(scan)
                 n += 1
                 if on_scan is not None:

@@ -5,6 +5,7 @@ primitive parameters (already gathered per pair), and returns the distance to th
 (P,) (``inf`` where the ray misses or starts inside) plus the outward surface normal (P, 3). Everything is
 vectorised over pairs; there is no loop over rays or primitives.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -32,8 +33,9 @@ def _to_world_normal(n: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     return np.stack([nx, ny, n[:, 2]], 1)
 
 
-def hit_boxes(o: np.ndarray, d: np.ndarray, center: np.ndarray, half: np.ndarray,
-              yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def hit_boxes(
+    o: np.ndarray, d: np.ndarray, center: np.ndarray, half: np.ndarray, yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Boxes rotated about z by ``yaw``: ``center`` (P,3), ``half`` extents (P,3). Slab method."""
     lo, ld, c, s = _to_local(o, d, center, yaw)
     safe = np.where(np.abs(ld) < _EPS, np.where(ld < 0, -_EPS, _EPS), ld)
@@ -53,8 +55,9 @@ def hit_boxes(o: np.ndarray, d: np.ndarray, center: np.ndarray, half: np.ndarray
     return t, _to_world_normal(n, c, s)
 
 
-def hit_ellipsoids(o: np.ndarray, d: np.ndarray, center: np.ndarray, radii: np.ndarray,
-                   yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def hit_ellipsoids(
+    o: np.ndarray, d: np.ndarray, center: np.ndarray, radii: np.ndarray, yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Ellipsoids with semi-axes ``radii`` (P,3) rotated about z by ``yaw``."""
     lo, ld, c, s = _to_local(o, d, center, yaw)
     lo = lo / radii
@@ -73,8 +76,14 @@ def hit_ellipsoids(o: np.ndarray, d: np.ndarray, center: np.ndarray, radii: np.n
     return t, _to_world_normal(n, c, s)
 
 
-def hit_frustums(o: np.ndarray, d: np.ndarray, base: np.ndarray, height: np.ndarray, r0: np.ndarray,
-                 r1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def hit_frustums(
+    o: np.ndarray,
+    d: np.ndarray,
+    base: np.ndarray,
+    height: np.ndarray,
+    r0: np.ndarray,
+    r1: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Vertical truncated cones (cylinders when r0 == r1, cones when r1 == 0), side surface only.
 
     ``base`` (P,3) is the centre of the bottom circle, ``height`` (P,), radius ``r0`` at the bottom and ``r1``

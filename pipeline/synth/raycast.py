@@ -6,6 +6,7 @@ and rings (elevation) it can cover as seen from the sensor, and expand those win
 (:mod:`.primitives`) and the nearest hit per ray is kept by one lexsort. The ground is intersected
 analytically for every ray. No Python loop runs over rays or over primitives.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -23,11 +24,11 @@ from pipeline.synth.world import Street
 class Hits:
     """The first surface along each ray of a revolution (R = beams * columns rays)."""
 
-    t: np.ndarray        # (R,) distance, inf where nothing was hit
-    label: np.ndarray    # (R,) uint8 class id (255 where nothing was hit)
-    refl: np.ndarray     # (R,) float32 reflectivity
-    cos: np.ndarray      # (R,) float32 |cos| of the incidence angle
-    jitter: np.ndarray   # (R,) float32 extra range noise sigma of the surface
+    t: np.ndarray  # (R,) distance, inf where nothing was hit
+    label: np.ndarray  # (R,) uint8 class id (255 where nothing was hit)
+    refl: np.ndarray  # (R,) float32 reflectivity
+    cos: np.ndarray  # (R,) float32 |cos| of the incidence angle
+    jitter: np.ndarray  # (R,) float32 extra range noise sigma of the surface
 
 
 def _footprint(p: Primitives, centers: np.ndarray, margin: float):
@@ -38,8 +39,13 @@ def _footprint(p: Primitives, centers: np.ndarray, margin: float):
         sx = np.array([1, 1, -1, -1])[None, :]
         sy = np.array([1, -1, -1, 1])[None, :]
         dx, dy = sx * hx[:, None], sy * hy[:, None]
-        corners = np.stack([centers[:, :1] + c[:, None] * dx - s[:, None] * dy,
-                            centers[:, 1:2] + s[:, None] * dx + c[:, None] * dy], -1)
+        corners = np.stack(
+            [
+                centers[:, :1] + c[:, None] * dx - s[:, None] * dy,
+                centers[:, 1:2] + s[:, None] * dx + c[:, None] * dy,
+            ],
+            -1,
+        )
         z = np.stack([centers[:, 2] - p.size[:, 2], centers[:, 2] + p.size[:, 2]], 1)
         return corners, None, z
     if p.kind == ELLIPSOID:
@@ -51,8 +57,15 @@ def _footprint(p: Primitives, centers: np.ndarray, margin: float):
     return None, radius, z
 
 
-def _windows(p: Primitives, centers: np.ndarray, origin: np.ndarray, yaw: float, sensor: SensorModel,
-             margin: float, tilt: float = 0.0):
+def _windows(
+    p: Primitives,
+    centers: np.ndarray,
+    origin: np.ndarray,
+    yaw: float,
+    sensor: SensorModel,
+    margin: float,
+    tilt: float = 0.0,
+):
     """Column start, column count, ring start and ring count of every primitive's angular window."""
     corners, radius, z = _footprint(p, centers, margin)
     rel = centers[:, :2] - origin[None, :2]
@@ -113,12 +126,16 @@ def _pairs(c_from, n_col, r_from, n_ring, columns: int) -> tuple[np.ndarray, np.
     return ring * columns + col, prim
 
 
-def passes_through(ray: np.ndarray, prim: np.ndarray, kind: int, porosity: np.ndarray, salt: int) -> np.ndarray:
+def passes_through(
+    ray: np.ndarray, prim: np.ndarray, kind: int, porosity: np.ndarray, salt: int
+) -> np.ndarray:
     """Which (ray, primitive) hits a porous surface lets through: a hash of ray, primitive uid and ``salt`` (the
     revolution), compared with the porosity, so it is deterministic and independent of the pair order."""
-    h = (ray.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-         ^ (prim.astype(np.uint64) + np.uint64(kind << 40)) * np.uint64(0xC2B2AE3D27D4EB4F)
-         ^ np.uint64(((salt & 0xFFFFFFFF) * 0x165667B19E3779F9) & 0xFFFFFFFFFFFFFFFF))
+    h = (
+        ray.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+        ^ (prim.astype(np.uint64) + np.uint64(kind << 40)) * np.uint64(0xC2B2AE3D27D4EB4F)
+        ^ np.uint64(((salt & 0xFFFFFFFF) * 0x165667B19E3779F9) & 0xFFFFFFFFFFFFFFFF)
+    )
     h ^= h >> np.uint64(29)
     h *= np.uint64(0xBF58476D1CE4E5B9)
     h ^= h >> np.uint64(32)
@@ -126,8 +143,15 @@ def passes_through(ray: np.ndarray, prim: np.ndarray, kind: int, porosity: np.nd
     return u < porosity
 
 
-def cast(street: Street, sensor: SensorModel, origins: np.ndarray, yaw: float, t_world: float,
-         salt: int = 0, rotation: np.ndarray | None = None) -> Hits:
+def cast(
+    street: Street,
+    sensor: SensorModel,
+    origins: np.ndarray,
+    yaw: float,
+    t_world: float,
+    salt: int = 0,
+    rotation: np.ndarray | None = None,
+) -> Hits:
     """Cast one revolution. ``origins`` (R,3) per-ray sensor positions (the ego moves during a turn), ``yaw`` the
     sensor heading, ``t_world`` the time at which moving objects are frozen for this revolution, ``salt`` picks
     which rays slip through porous surfaces (foliage, glass). ``rotation`` (3x3 sensor -> world, default: the
@@ -189,14 +213,17 @@ def cast(street: Street, sensor: SensorModel, origins: np.ndarray, yaw: float, t
         jitter[r1] = np.concatenate(all_jit)[first]
         on_ground[r1] = False
     obj_hit = np.flatnonzero(np.isfinite(t_best) & ~on_ground)
-    if len(obj_hit):   # surface texture: reflectivity varies a little across every object (paint, grime, tiles)
+    if len(
+        obj_hit
+    ):  # surface texture: reflectivity varies a little across every object (paint, grime, tiles)
         p = origins[obj_hit] + t_best[obj_hit, None] * dirs[obj_hit]
-        refl[obj_hit] *= (1.0 + 0.12 * np.sin(2.1 * p[:, 0] + 0.7 * p[:, 2]) * np.cos(1.7 * p[:, 1] - 1.3 * p[:, 2])
-                          ).astype(np.float32)
+        refl[obj_hit] *= (
+            1.0 + 0.12 * np.sin(2.1 * p[:, 0] + 0.7 * p[:, 2]) * np.cos(1.7 * p[:, 1] - 1.3 * p[:, 2])
+        ).astype(np.float32)
     g = np.flatnonzero(on_ground)
     if len(g):
         hx = origins[g, 0] + t_best[g] * dirs[g, 0]
         hy = origins[g, 1] + t_best[g] * dirs[g, 1]
         label[g], refl[g] = street.ground.shade(hx, hy)
-        jitter[g] = np.where(label[g] == TERRAIN, 0.03, 0.0)   # grass and soil are not flat to the centimetre
+        jitter[g] = np.where(label[g] == TERRAIN, 0.03, 0.0)  # grass and soil are not flat to the centimetre
     return Hits(t=t_best, label=label, refl=refl, cos=cos, jitter=jitter)

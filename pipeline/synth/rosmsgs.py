@@ -1,4 +1,5 @@
 """ROS 2 message definitions (ros2msg text, as ``ros2 bag record`` stores them) and builders for the drive log."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,7 +23,8 @@ POINTCLOUD2 = _join(
     "bool is_bigendian\nuint32 point_step\nuint32 row_step\n"
     "uint8[] data\n"
     "bool is_dense\n",
-    _HEADER, _TIME,
+    _HEADER,
+    _TIME,
     "MSG: sensor_msgs/PointField\n"
     "uint8 INT8 = 1\nuint8 UINT8 = 2\nuint8 INT16 = 3\nuint8 UINT16 = 4\n"
     "uint8 INT32 = 5\nuint8 UINT32 = 6\nuint8 FLOAT32 = 7\nuint8 FLOAT64 = 8\n"
@@ -33,9 +35,11 @@ TFMESSAGE = _join(
     "geometry_msgs/TransformStamped[] transforms\n",
     "MSG: geometry_msgs/TransformStamped\nstd_msgs/Header header\nstring child_frame_id\n"
     "geometry_msgs/Transform transform\n",
-    _HEADER, _TIME,
+    _HEADER,
+    _TIME,
     "MSG: geometry_msgs/Transform\nVector3 translation\nQuaternion rotation\n",
-    _VECTOR3, _QUATERNION,
+    _VECTOR3,
+    _QUATERNION,
 )
 
 IMU = _join(
@@ -43,7 +47,10 @@ IMU = _join(
     "geometry_msgs/Quaternion orientation\nfloat64[9] orientation_covariance\n"
     "geometry_msgs/Vector3 angular_velocity\nfloat64[9] angular_velocity_covariance\n"
     "geometry_msgs/Vector3 linear_acceleration\nfloat64[9] linear_acceleration_covariance\n",
-    _HEADER, _TIME, _QUATERNION, _VECTOR3,
+    _HEADER,
+    _TIME,
+    _QUATERNION,
+    _VECTOR3,
 )
 
 LOG = _join(
@@ -59,13 +66,23 @@ STRING = "string data\n"
 UINT8, UINT16, FLOAT32 = 2, 4, 7
 
 # Velodyne driver layout (x, y, z, intensity float32, ring uint16, time float32; packed, 22 bytes)
-CLOUD_DTYPE = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
-                        "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
-                        "offsets": [0, 4, 8, 12, 16, 18], "itemsize": 22})
+CLOUD_DTYPE = np.dtype(
+    {
+        "names": ["x", "y", "z", "intensity", "ring", "time"],
+        "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+        "offsets": [0, 4, 8, 12, 16, 18],
+        "itemsize": 22,
+    }
+)
 # ... plus the ground-truth class id
-LABELLED_DTYPE = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time", "label"],
-                           "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4", "u1"],
-                           "offsets": [0, 4, 8, 12, 16, 18, 22], "itemsize": 23})
+LABELLED_DTYPE = np.dtype(
+    {
+        "names": ["x", "y", "z", "intensity", "ring", "time", "label"],
+        "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4", "u1"],
+        "offsets": [0, 4, 8, 12, 16, 18, 22],
+        "itemsize": 23,
+    }
+)
 _DATATYPE = {"<f4": FLOAT32, "<u2": UINT16, "|u1": UINT8}
 
 
@@ -80,11 +97,26 @@ def header(ns: int, frame_id: str) -> dict:
 def pointcloud2(ns: int, frame_id: str, records: np.ndarray) -> dict:
     """A PointCloud2 message dict for a structured point array (an unorganised cloud, height 1)."""
     dt = records.dtype
-    fields = [{"name": name, "offset": int(dt.fields[name][1]), "datatype": _DATATYPE[dt.fields[name][0].str],
-               "count": 1} for name in dt.names]
-    return {"header": header(ns, frame_id), "height": 1, "width": int(len(records)), "fields": fields,
-            "is_bigendian": False, "point_step": int(dt.itemsize), "row_step": int(dt.itemsize * len(records)),
-            "data": records.tobytes(), "is_dense": True}
+    fields = [
+        {
+            "name": name,
+            "offset": int(dt.fields[name][1]),
+            "datatype": _DATATYPE[dt.fields[name][0].str],
+            "count": 1,
+        }
+        for name in dt.names
+    ]
+    return {
+        "header": header(ns, frame_id),
+        "height": 1,
+        "width": len(records),
+        "fields": fields,
+        "is_bigendian": False,
+        "point_step": int(dt.itemsize),
+        "row_step": int(dt.itemsize * len(records)),
+        "data": records.tobytes(),
+        "is_dense": True,
+    }
 
 
 def quaternion_yaw(yaw: float) -> dict:
@@ -110,20 +142,36 @@ def quaternion(r: np.ndarray) -> dict:
 def transform(ns: int, parent: str, child: str, matrix: np.ndarray) -> dict:
     """A TransformStamped for a 4x4 pose."""
     t = matrix[:3, 3]
-    return {"header": header(ns, parent), "child_frame_id": child,
-            "transform": {"translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
-                          "rotation": quaternion(matrix[:3, :3])}}
+    return {
+        "header": header(ns, parent),
+        "child_frame_id": child,
+        "transform": {
+            "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+            "rotation": quaternion(matrix[:3, :3]),
+        },
+    }
 
 
 def imu(ns: int, frame_id: str, orientation: np.ndarray, yaw_rate: float, accel: np.ndarray) -> dict:
     cov = [0.0] * 9
-    return {"header": header(ns, frame_id), "orientation": quaternion(orientation),
-            "orientation_covariance": [1e-4, 0, 0, 0, 1e-4, 0, 0, 0, 1e-4],
-            "angular_velocity": {"x": 0.0, "y": 0.0, "z": float(yaw_rate)}, "angular_velocity_covariance": cov,
-            "linear_acceleration": {"x": float(accel[0]), "y": float(accel[1]), "z": float(accel[2])},
-            "linear_acceleration_covariance": cov}
+    return {
+        "header": header(ns, frame_id),
+        "orientation": quaternion(orientation),
+        "orientation_covariance": [1e-4, 0, 0, 0, 1e-4, 0, 0, 0, 1e-4],
+        "angular_velocity": {"x": 0.0, "y": 0.0, "z": float(yaw_rate)},
+        "angular_velocity_covariance": cov,
+        "linear_acceleration": {"x": float(accel[0]), "y": float(accel[1]), "z": float(accel[2])},
+        "linear_acceleration_covariance": cov,
+    }
 
 
 def log(ns: int, level: int, name: str, msg: str) -> dict:
-    return {"stamp": stamp(ns), "level": level, "name": name, "msg": msg, "file": "synth_driver.cpp",
-            "function": "publish", "line": 212}
+    return {
+        "stamp": stamp(ns),
+        "level": level,
+        "name": name,
+        "msg": msg,
+        "file": "synth_driver.cpp",
+        "function": "publish",
+        "line": 212,
+    }

@@ -5,6 +5,7 @@ clockwise seen from above, starting behind the vehicle, so a scan's seam lies at
 revolution fires at ``c / columns`` of the revolution period; that fraction times the period is the point's
 ``time`` field.
 """
+
 from __future__ import annotations
 
 import zlib
@@ -19,14 +20,14 @@ class SensorModel:
     """One spinning LiDAR: what it sees and how it errs."""
 
     name: str
-    elevations_deg: tuple[float, ...]   # per ring, ascending (ring 0 = lowest)
-    columns: int                        # firings per revolution
-    rate_hz: float = 10.0               # revolutions per second
-    min_range: float = 1.0              # returns closer than this are discarded (sensor housing, rack)
-    max_range: float = 80.0             # beyond this nothing comes back
-    range_sigma: float = 0.02           # 1-sigma range noise in metres
-    dropout: float = 0.02               # base probability that a return is lost
-    mount_height: float = 1.84          # sensor origin above the road, metres
+    elevations_deg: tuple[float, ...]  # per ring, ascending (ring 0 = lowest)
+    columns: int  # firings per revolution
+    rate_hz: float = 10.0  # revolutions per second
+    min_range: float = 1.0  # returns closer than this are discarded (sensor housing, rack)
+    max_range: float = 80.0  # beyond this nothing comes back
+    range_sigma: float = 0.02  # 1-sigma range noise in metres
+    dropout: float = 0.02  # base probability that a return is lost
+    mount_height: float = 1.84  # sensor origin above the road, metres
 
     @property
     def beams(self) -> int:
@@ -60,8 +61,12 @@ class SensorModel:
         """Unit ray directions in the sensor frame, (beams * columns, 3), index = ring * columns + column."""
         el = self.elevations[:, None]
         az = self.azimuths[None, :]
-        d = np.stack(np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
-                                         np.sin(el) * np.ones_like(az)), axis=-1)
+        d = np.stack(
+            np.broadcast_arrays(
+                np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) * np.ones_like(az)
+            ),
+            axis=-1,
+        )
         return d.reshape(-1, 3)
 
     @cached_property
@@ -101,14 +106,32 @@ def _hdl64_elevations() -> tuple[float, ...]:
 
 SENSORS: dict[str, SensorModel] = {
     # Velodyne HDL-32E as mounted on the nuScenes car: 32 beams, +10 .. -30 deg, ~1,084 firings per turn.
-    "hdl32": SensorModel("hdl32", tuple(float(v) for v in np.linspace(-30.0, 10.0, 32)), columns=1084,
-                         max_range=80.0, range_sigma=0.02, mount_height=1.84),
+    "hdl32": SensorModel(
+        "hdl32",
+        tuple(float(v) for v in np.linspace(-30.0, 10.0, 32)),
+        columns=1084,
+        max_range=80.0,
+        range_sigma=0.02,
+        mount_height=1.84,
+    ),
     # Velodyne HDL-64E as on the KITTI car: 64 beams, +2 .. -24.3 deg (SemanticKITTI-like), 2,083 columns.
-    "hdl64": SensorModel("hdl64", _hdl64_elevations(), columns=2083, max_range=100.0, range_sigma=0.02,
-                         mount_height=1.73),
+    "hdl64": SensorModel(
+        "hdl64",
+        _hdl64_elevations(),
+        columns=2083,
+        max_range=100.0,
+        range_sigma=0.02,
+        mount_height=1.73,
+    ),
     # Velodyne VLP-16 (Puck): 16 beams, +15 .. -15 deg at 2 deg spacing, 1,800 columns at 10 Hz.
-    "vlp16": SensorModel("vlp16", tuple(float(v) for v in np.linspace(-15.0, 15.0, 16)), columns=1800,
-                         max_range=100.0, range_sigma=0.03, mount_height=1.9),
+    "vlp16": SensorModel(
+        "vlp16",
+        tuple(float(v) for v in np.linspace(-15.0, 15.0, 16)),
+        columns=1800,
+        max_range=100.0,
+        range_sigma=0.03,
+        mount_height=1.9,
+    ),
 }
 
 

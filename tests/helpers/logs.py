@@ -3,6 +3,7 @@
 Every log is written with the library a user would use (mcap, mcap_ros1, mcap_ros2, mcap_protobuf,
 rosbags), never by our own encoder, so reading it back tests our decoder against theirs.
 """
+
 from __future__ import annotations
 
 import base64
@@ -24,21 +25,51 @@ class Layout:
     point_step: int
     bigendian: bool = False
     height: int = 1
-    row_pad: int = 0          # extra bytes at the end of each row (row_step padding)
+    row_pad: int = 0  # extra bytes at the end of each row (row_step padding)
 
 
 LAYOUTS: dict[str, Layout] = {
     # the common Velodyne-like layout
-    "plain": Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "f4", 12, 1)], 16),
+    "plain": Layout(
+        [("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "f4", 12, 1)], 16
+    ),
     # padding inside the point, ring and time fields, point_step larger than the fields
-    "padded": Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "f4", 16, 1),
-                      ("ring", "u2", 20, 1), ("time", "f4", 24, 1)], 32),
+    "padded": Layout(
+        [
+            ("x", "f4", 0, 1),
+            ("y", "f4", 4, 1),
+            ("z", "f4", 8, 1),
+            ("intensity", "f4", 16, 1),
+            ("ring", "u2", 20, 1),
+            ("time", "f4", 24, 1),
+        ],
+        32,
+    ),
     # other field order, float64 coordinates, uint8 intensity, big-endian
-    "reordered_be": Layout([("intensity", "u1", 0, 1), ("ring", "u2", 2, 1), ("z", "f8", 8, 1),
-                            ("y", "f8", 16, 1), ("x", "f8", 24, 1)], 40, bigendian=True),
+    "reordered_be": Layout(
+        [
+            ("intensity", "u1", 0, 1),
+            ("ring", "u2", 2, 1),
+            ("z", "f8", 8, 1),
+            ("y", "f8", 16, 1),
+            ("x", "f8", 24, 1),
+        ],
+        40,
+        bigendian=True,
+    ),
     # organised (height 4) with row_step padding and a count=3 field
-    "organised": Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1),
-                         ("normal", "f4", 12, 3), ("reflectivity", "u2", 24, 1)], 28, height=4, row_pad=12),
+    "organised": Layout(
+        [
+            ("x", "f4", 0, 1),
+            ("y", "f4", 4, 1),
+            ("z", "f4", 8, 1),
+            ("normal", "f4", 12, 3),
+            ("reflectivity", "u2", 24, 1),
+        ],
+        28,
+        height=4,
+        row_pad=12,
+    ),
     # no intensity at all
     "noint": Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1)], 12),
 }
@@ -51,7 +82,7 @@ class SampleCloud:
     layout: Layout
     data: bytes
     width: int
-    xyz: np.ndarray            # (N,3) float64, NaN rows where the point is a NaN return
+    xyz: np.ndarray  # (N,3) float64, NaN rows where the point is a NaN return
     intensity: np.ndarray | None
     stamp_ns: int
     frame_id: str = "lidar"
@@ -70,8 +101,14 @@ class SampleCloud:
         return self.height * self.width
 
 
-def make_cloud(layout: str | Layout, n: int, seed: int = 0, stamp_ns: int = 1_700_000_000_123_456_789,
-               nan_every: int = 7, frame_id: str = "lidar") -> SampleCloud:
+def make_cloud(
+    layout: str | Layout,
+    n: int,
+    seed: int = 0,
+    stamp_ns: int = 1_700_000_000_123_456_789,
+    nan_every: int = 7,
+    frame_id: str = "lidar",
+) -> SampleCloud:
     """A cloud of ``n`` points (rounded to the layout's height) around a sensor at the origin.
 
     Every ``nan_every``-th point is a NaN return; one point is +inf. Padding bytes hold random
@@ -84,9 +121,14 @@ def make_cloud(layout: str | Layout, n: int, seed: int = 0, stamp_ns: int = 1_70
     row_step = width * lay.point_step + lay.row_pad
     buf = rng.integers(0, 256, size=lay.height * row_step, dtype=np.uint8)
     order = ">" if lay.bigendian else "<"
-    dt = np.dtype({"names": [f[0] for f in lay.fields],
-                   "formats": [(order + f[1]) if f[3] == 1 else (order + f[1], (f[3],)) for f in lay.fields],
-                   "offsets": [f[2] for f in lay.fields], "itemsize": lay.point_step})
+    dt = np.dtype(
+        {
+            "names": [f[0] for f in lay.fields],
+            "formats": [(order + f[1]) if f[3] == 1 else (order + f[1], (f[3],)) for f in lay.fields],
+            "offsets": [f[2] for f in lay.fields],
+            "itemsize": lay.point_step,
+        }
+    )
     grid = np.ndarray((lay.height, width), dtype=dt, buffer=buf, strides=(row_step, lay.point_step))
     r = rng.uniform(2.0, 40.0, total)
     az = rng.uniform(-np.pi, np.pi, total)
@@ -103,7 +145,7 @@ def make_cloud(layout: str | Layout, n: int, seed: int = 0, stamp_ns: int = 1_70
     intensity = None
     for name in ("intensity", "reflectivity"):
         if name in names:
-            kind = dict((f[0], f[1]) for f in lay.fields)[name]
+            kind = {f[0]: f[1] for f in lay.fields}[name]
             vals = rng.integers(0, 256, total) if kind[0] in "ui" else rng.uniform(0.0, 1.0, total)
             grid[name] = vals.reshape(lay.height, width)
             intensity = grid[name].reshape(-1).astype(np.float64)
@@ -119,7 +161,9 @@ def grid_values(grid: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
 
 
 def ros_fields(cloud: SampleCloud) -> list[dict]:
-    return [{"name": n, "offset": o, "datatype": ROS_CODES[t], "count": c} for n, t, o, c in cloud.layout.fields]
+    return [
+        {"name": n, "offset": o, "datatype": ROS_CODES[t], "count": c} for n, t, o, c in cloud.layout.fields
+    ]
 
 
 # ------------------------------------------------------------------------------------------ MCAP writers
@@ -130,18 +174,37 @@ def ros2_msgdef() -> str:
 
 
 def _ros2_dict(c: SampleCloud) -> dict:
-    return {"header": {"stamp": {"sec": c.stamp_ns // 10**9, "nanosec": c.stamp_ns % 10**9}, "frame_id": c.frame_id},
-            "height": c.height, "width": c.width, "fields": ros_fields(c), "is_bigendian": c.layout.bigendian,
-            "point_step": c.layout.point_step, "row_step": c.row_step, "data": c.data, "is_dense": False}
+    return {
+        "header": {
+            "stamp": {"sec": c.stamp_ns // 10**9, "nanosec": c.stamp_ns % 10**9},
+            "frame_id": c.frame_id,
+        },
+        "height": c.height,
+        "width": c.width,
+        "fields": ros_fields(c),
+        "is_bigendian": c.layout.bigendian,
+        "point_step": c.layout.point_step,
+        "row_step": c.row_step,
+        "data": c.data,
+        "is_dense": False,
+    }
 
 
 STRING_MSGDEF = "string data\n"
 
 
-def write_ros2_mcap(path: Path, clouds: dict[str, list[SampleCloud]], *, chatter: int = 3,
-                    start_ns: int = 1_000_000_000, period_ns: int = 100_000_000,
-                    metadata: bool = True, attachment: bool = True, chunk_size: int = 1024 * 1024,
-                    compression=None) -> dict:
+def write_ros2_mcap(
+    path: Path,
+    clouds: dict[str, list[SampleCloud]],
+    *,
+    chatter: int = 3,
+    start_ns: int = 1_000_000_000,
+    period_ns: int = 100_000_000,
+    metadata: bool = True,
+    attachment: bool = True,
+    chunk_size: int = 1024 * 1024,
+    compression=None,
+) -> dict:
     """A ROS 2 MCAP: PointCloud2 topics interleaved with a /chatter String topic, metadata, attachment.
 
     Returns {"lidar": [(topic, log_time)], "chatter": [(log_time, data bytes)]}.
@@ -156,14 +219,28 @@ def write_ros2_mcap(path: Path, clouds: dict[str, list[SampleCloud]], *, chatter
         if metadata:
             w.add_metadata("recording", {"vehicle": "test-car", "driver": "pytest"})
         if attachment:
-            w.add_attachment(create_time=5, log_time=start_ns, name="calib.yaml", media_type="text/yaml",
-                             data=b"lidar: {x: 1.0}\n")
+            w.add_attachment(
+                create_time=5,
+                log_time=start_ns,
+                name="calib.yaml",
+                media_type="text/yaml",
+                data=b"lidar: {x: 1.0}\n",
+            )
         out = _interleave(clouds, chatter, start_ns, period_ns)
         for kind, topic, t, item, seq in out:
             if kind == "cloud":
-                w.write_message(topic, pc_schema, _ros2_dict(item), log_time=t, publish_time=t + 7, sequence=seq)
+                w.write_message(
+                    topic, pc_schema, _ros2_dict(item), log_time=t, publish_time=t + 7, sequence=seq
+                )
             else:
-                w.write_message("/chatter", str_schema, {"data": item}, log_time=t, publish_time=t + 3, sequence=seq)
+                w.write_message(
+                    "/chatter",
+                    str_schema,
+                    {"data": item},
+                    log_time=t,
+                    publish_time=t + 3,
+                    sequence=seq,
+                )
         w.finish()
     return _summary(out)
 
@@ -187,8 +264,10 @@ def _interleave(clouds, chatter, start_ns, period_ns):
 
 
 def _summary(items):
-    return {"lidar": [(topic, t) for kind, topic, t, _, _ in items if kind == "cloud"],
-            "chatter": [t for kind, _, t, _, _ in items if kind == "chatter"]}
+    return {
+        "lidar": [(topic, t) for kind, topic, t, _, _ in items if kind == "cloud"],
+        "chatter": [t for kind, _, t, _, _ in items if kind == "chatter"],
+    }
 
 
 def write_ros1_mcap(path: Path, clouds: dict[str, list[SampleCloud]], chatter: int = 2) -> dict:
@@ -199,25 +278,46 @@ def write_ros1_mcap(path: Path, clouds: dict[str, list[SampleCloud]], chatter: i
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC)
-    classes = generate_dynamic("sensor_msgs/PointCloud2",
-                               ts.generate_msgdef("sensor_msgs/msg/PointCloud2", ros_version=1)[0])
+    classes = generate_dynamic(
+        "sensor_msgs/PointCloud2",
+        ts.generate_msgdef("sensor_msgs/msg/PointCloud2", ros_version=1)[0],
+    )
     strings = generate_dynamic("std_msgs/String", "string data\n")
-    PC2, PF, Header = classes["sensor_msgs/PointCloud2"], classes["sensor_msgs/PointField"], classes["std_msgs/Header"]
+    PC2, PF, Header = (
+        classes["sensor_msgs/PointCloud2"],
+        classes["sensor_msgs/PointField"],
+        classes["std_msgs/Header"],
+    )
     items = _interleave(clouds, chatter, 2_000_000_000, 100_000_000)
     with open(path, "wb") as f:
         w = Writer(f)
         for kind, topic, t, item, seq in items:
             if kind == "cloud":
                 c = item
-                msg = PC2(header=Header(seq=seq, stamp=Time(c.stamp_ns // 10**9, c.stamp_ns % 10**9),
-                                        frame_id=c.frame_id),
-                          height=c.height, width=c.width,
-                          fields=[PF(**d) for d in ros_fields(c)], is_bigendian=c.layout.bigendian,
-                          point_step=c.layout.point_step, row_step=c.row_step, data=c.data, is_dense=False)
+                msg = PC2(
+                    header=Header(
+                        seq=seq,
+                        stamp=Time(c.stamp_ns // 10**9, c.stamp_ns % 10**9),
+                        frame_id=c.frame_id,
+                    ),
+                    height=c.height,
+                    width=c.width,
+                    fields=[PF(**d) for d in ros_fields(c)],
+                    is_bigendian=c.layout.bigendian,
+                    point_step=c.layout.point_step,
+                    row_step=c.row_step,
+                    data=c.data,
+                    is_dense=False,
+                )
                 w.write_message(topic, msg, log_time=t, publish_time=t, sequence=seq)
             else:
-                w.write_message("/chatter", strings["std_msgs/String"](data=item), log_time=t, publish_time=t,
-                                sequence=seq)
+                w.write_message(
+                    "/chatter",
+                    strings["std_msgs/String"](data=item),
+                    log_time=t,
+                    publish_time=t,
+                    sequence=seq,
+                )
         w.finish()
     return _summary(items)
 
@@ -238,8 +338,12 @@ def _foxglove_classes_from_descriptor():
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
 
     F = descriptor_pb2.FieldDescriptorProto
-    fd = descriptor_pb2.FileDescriptorProto(name="foxglove/PointCloud.proto", package="foxglove", syntax="proto3",
-                                            dependency=["google/protobuf/timestamp.proto"])
+    fd = descriptor_pb2.FileDescriptorProto(
+        name="foxglove/PointCloud.proto",
+        package="foxglove",
+        syntax="proto3",
+        dependency=["google/protobuf/timestamp.proto"],
+    )
 
     def msg(name, fields):
         m = fd.message_type.add(name=name)
@@ -252,26 +356,46 @@ def _foxglove_classes_from_descriptor():
     d = F.TYPE_DOUBLE
     msg("Vector3", [("x", d, None, 0), ("y", d, None, 0), ("z", d, None, 0)])
     msg("Quaternion", [("x", d, None, 0), ("y", d, None, 0), ("z", d, None, 0), ("w", d, None, 0)])
-    msg("Pose", [("position", F.TYPE_MESSAGE, ".foxglove.Vector3", 0),
-                 ("orientation", F.TYPE_MESSAGE, ".foxglove.Quaternion", 0)])
-    pef = msg("PackedElementField", [("name", F.TYPE_STRING, None, 0), ("offset", F.TYPE_FIXED32, None, 0),
-                                     ("type", F.TYPE_ENUM, ".foxglove.PackedElementField.NumericType", 0)])
+    msg(
+        "Pose",
+        [
+            ("position", F.TYPE_MESSAGE, ".foxglove.Vector3", 0),
+            ("orientation", F.TYPE_MESSAGE, ".foxglove.Quaternion", 0),
+        ],
+    )
+    pef = msg(
+        "PackedElementField",
+        [
+            ("name", F.TYPE_STRING, None, 0),
+            ("offset", F.TYPE_FIXED32, None, 0),
+            ("type", F.TYPE_ENUM, ".foxglove.PackedElementField.NumericType", 0),
+        ],
+    )
     enum = pef.enum_type.add(name="NumericType")
-    for i, n in enumerate(["UNKNOWN", "UINT8", "INT8", "UINT16", "INT16", "UINT32", "INT32", "FLOAT32", "FLOAT64"]):
+    for i, n in enumerate(
+        ["UNKNOWN", "UINT8", "INT8", "UINT16", "INT16", "UINT32", "INT32", "FLOAT32", "FLOAT64"]
+    ):
         enum.value.add(name=n, number=i)
-    msg("PointCloud", [("timestamp", F.TYPE_MESSAGE, ".google.protobuf.Timestamp", 0),
-                       ("frame_id", F.TYPE_STRING, None, 0), ("pose", F.TYPE_MESSAGE, ".foxglove.Pose", 0),
-                       ("point_stride", F.TYPE_FIXED32, None, 0),
-                       ("fields", F.TYPE_MESSAGE, ".foxglove.PackedElementField", F.LABEL_REPEATED),
-                       ("data", F.TYPE_BYTES, None, 0)])
+    msg(
+        "PointCloud",
+        [
+            ("timestamp", F.TYPE_MESSAGE, ".google.protobuf.Timestamp", 0),
+            ("frame_id", F.TYPE_STRING, None, 0),
+            ("pose", F.TYPE_MESSAGE, ".foxglove.Pose", 0),
+            ("point_stride", F.TYPE_FIXED32, None, 0),
+            ("fields", F.TYPE_MESSAGE, ".foxglove.PackedElementField", F.LABEL_REPEATED),
+            ("data", F.TYPE_BYTES, None, 0),
+        ],
+    )
     pool = descriptor_pool.DescriptorPool()
     ts = descriptor_pb2.FileDescriptorProto()
     timestamp_pb2.DESCRIPTOR.CopyToProto(ts)
     pool.Add(ts)
     pool.Add(fd)
     get = message_factory.GetMessageClass
-    return get(pool.FindMessageTypeByName("foxglove.PointCloud")), get(pool.FindMessageTypeByName(
-        "foxglove.PackedElementField"))
+    return get(pool.FindMessageTypeByName("foxglove.PointCloud")), get(
+        pool.FindMessageTypeByName("foxglove.PackedElementField")
+    )
 
 
 def _foxglove_fields(c: SampleCloud) -> list[tuple[str, int, int]]:
@@ -299,33 +423,68 @@ def write_foxglove_protobuf_mcap(path: Path, clouds: dict[str, list[SampleCloud]
 
 
 FOXGLOVE_JSON_SCHEMA = {
-    "title": "foxglove.PointCloud", "type": "object",
-    "properties": {"timestamp": {"type": "object"}, "frame_id": {"type": "string"}, "pose": {"type": "object"},
-                   "point_stride": {"type": "integer"}, "fields": {"type": "array"},
-                   "data": {"type": "string", "contentEncoding": "base64"}},
+    "title": "foxglove.PointCloud",
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object"},
+        "frame_id": {"type": "string"},
+        "pose": {"type": "object"},
+        "point_stride": {"type": "integer"},
+        "fields": {"type": "array"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+    },
 }
 
 
-def write_foxglove_json_mcap(path: Path, clouds: dict[str, list[SampleCloud]], type_names: bool = False) -> dict:
+def write_foxglove_json_mcap(
+    path: Path, clouds: dict[str, list[SampleCloud]], type_names: bool = False
+) -> dict:
     """foxglove.PointCloud as JSON through the plain mcap writer (jsonschema schema)."""
     from mcap.writer import Writer
 
-    names = {v: k for k, v in {"UINT8": 1, "INT8": 2, "UINT16": 3, "INT16": 4, "UINT32": 5, "INT32": 6,
-                               "FLOAT32": 7, "FLOAT64": 8}.items()}
+    names = {
+        v: k
+        for k, v in {
+            "UINT8": 1,
+            "INT8": 2,
+            "UINT16": 3,
+            "INT16": 4,
+            "UINT32": 5,
+            "INT32": 6,
+            "FLOAT32": 7,
+            "FLOAT64": 8,
+        }.items()
+    }
     items = _interleave(clouds, 0, 4_000_000_000, 100_000_000)
     with open(path, "wb") as f:
         w = Writer(f)
         w.start(profile="", library="pytest")
-        sid = w.register_schema("foxglove.PointCloud", "jsonschema", json.dumps(FOXGLOVE_JSON_SCHEMA).encode())
+        sid = w.register_schema(
+            "foxglove.PointCloud", "jsonschema", json.dumps(FOXGLOVE_JSON_SCHEMA).encode()
+        )
         chans = {topic: w.register_channel(topic, "json", sid) for topic in clouds}
         for _, topic, t, c, seq in items:
-            msg = {"timestamp": {"sec": c.stamp_ns // 10**9, "nsec": c.stamp_ns % 10**9}, "frame_id": c.frame_id,
-                   "pose": {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
-                   "point_stride": c.layout.point_step,
-                   "fields": [{"name": n, "offset": o, "type": names[t_] if type_names else t_}
-                              for n, o, t_ in _foxglove_fields(c)],
-                   "data": base64.b64encode(c.data).decode()}
-            w.add_message(chans[topic], log_time=t, data=json.dumps(msg).encode(), publish_time=t, sequence=seq)
+            msg = {
+                "timestamp": {"sec": c.stamp_ns // 10**9, "nsec": c.stamp_ns % 10**9},
+                "frame_id": c.frame_id,
+                "pose": {
+                    "position": {"x": 0, "y": 0, "z": 0},
+                    "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+                },
+                "point_stride": c.layout.point_step,
+                "fields": [
+                    {"name": n, "offset": o, "type": names[t_] if type_names else t_}
+                    for n, o, t_ in _foxglove_fields(c)
+                ],
+                "data": base64.b64encode(c.data).decode(),
+            }
+            w.add_message(
+                chans[topic],
+                log_time=t,
+                data=json.dumps(msg).encode(),
+                publish_time=t,
+                sequence=seq,
+            )
         w.finish()
     return _summary(items)
 
@@ -334,19 +493,37 @@ def write_foxglove_json_mcap(path: Path, clouds: dict[str, list[SampleCloud]], t
 def _rosbags_cloud(ts, c: SampleCloud, seq: int, ros1: bool):
     T = ts.types
     Time = T["builtin_interfaces/msg/Time"]
-    hdr = (T["std_msgs/msg/Header"](seq=seq, stamp=Time(sec=c.stamp_ns // 10**9, nanosec=c.stamp_ns % 10**9),
-                                    frame_id=c.frame_id) if ros1 else
-           T["std_msgs/msg/Header"](stamp=Time(sec=c.stamp_ns // 10**9, nanosec=c.stamp_ns % 10**9),
-                                    frame_id=c.frame_id))
+    hdr = (
+        T["std_msgs/msg/Header"](
+            seq=seq,
+            stamp=Time(sec=c.stamp_ns // 10**9, nanosec=c.stamp_ns % 10**9),
+            frame_id=c.frame_id,
+        )
+        if ros1
+        else T["std_msgs/msg/Header"](
+            stamp=Time(sec=c.stamp_ns // 10**9, nanosec=c.stamp_ns % 10**9), frame_id=c.frame_id
+        )
+    )
     PF = T["sensor_msgs/msg/PointField"]
     return T["sensor_msgs/msg/PointCloud2"](
-        header=hdr, height=c.height, width=c.width, fields=[PF(**d) for d in ros_fields(c)],
-        is_bigendian=c.layout.bigendian, point_step=c.layout.point_step, row_step=c.row_step,
-        data=np.frombuffer(c.data, dtype=np.uint8), is_dense=False)
+        header=hdr,
+        height=c.height,
+        width=c.width,
+        fields=[PF(**d) for d in ros_fields(c)],
+        is_bigendian=c.layout.bigendian,
+        point_step=c.layout.point_step,
+        row_step=c.row_step,
+        data=np.frombuffer(c.data, dtype=np.uint8),
+        is_dense=False,
+    )
 
 
-def write_ros1_bag(path: Path, clouds: dict[str, list[SampleCloud]], chatter: int = 2,
-                   chunk_threshold: int | None = None) -> dict:
+def write_ros1_bag(
+    path: Path,
+    clouds: dict[str, list[SampleCloud]],
+    chatter: int = 2,
+    chunk_threshold: int | None = None,
+) -> dict:
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -356,7 +533,9 @@ def write_ros1_bag(path: Path, clouds: dict[str, list[SampleCloud]], chatter: in
     if chunk_threshold is not None:
         w.chunk_threshold = chunk_threshold
     with w:
-        conns = {topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds}
+        conns = {
+            topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds
+        }
         conns["/chatter"] = w.add_connection("/chatter", "std_msgs/msg/String", typestore=ts)
         for kind, topic, t, item, seq in items:
             if kind == "cloud":
@@ -367,8 +546,9 @@ def write_ros1_bag(path: Path, clouds: dict[str, list[SampleCloud]], chatter: in
     return _summary(items)
 
 
-def write_ros2_bag(path: Path, clouds: dict[str, list[SampleCloud]], storage: str = "sqlite3",
-                   chatter: int = 2) -> dict:
+def write_ros2_bag(
+    path: Path, clouds: dict[str, list[SampleCloud]], storage: str = "sqlite3", chatter: int = 2
+) -> dict:
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -376,7 +556,9 @@ def write_ros2_bag(path: Path, clouds: dict[str, list[SampleCloud]], storage: st
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     items = _interleave(clouds, chatter, 6_000_000_000, 100_000_000)
     with Writer(path, version=9, storage_plugin=plugin) as w:
-        conns = {topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds}
+        conns = {
+            topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds
+        }
         conns["/chatter"] = w.add_connection("/chatter", "std_msgs/msg/String", typestore=ts)
         for kind, topic, t, item, seq in items:
             if kind == "cloud":
@@ -395,12 +577,29 @@ def read_mcap(path: Path) -> dict:
     with open(path, "rb") as f:
         r = make_reader(f)
         header = r.get_header()
-        msgs = [(ch.topic, sch.name if sch else None, ch.message_encoding, m.log_time, m.publish_time,
-                 m.sequence, bytes(m.data)) for sch, ch, m in r.iter_messages(log_time_order=False)]
+        msgs = [
+            (
+                ch.topic,
+                sch.name if sch else None,
+                ch.message_encoding,
+                m.log_time,
+                m.publish_time,
+                m.sequence,
+                bytes(m.data),
+            )
+            for sch, ch, m in r.iter_messages(log_time_order=False)
+        ]
         metadata = {m.name: dict(m.metadata) for m in r.iter_metadata()}
-        attachments = [(a.name, a.media_type, a.log_time, a.create_time, bytes(a.data)) for a in r.iter_attachments()]
-    return {"profile": header.profile, "library": header.library, "messages": msgs, "metadata": metadata,
-            "attachments": attachments}
+        attachments = [
+            (a.name, a.media_type, a.log_time, a.create_time, bytes(a.data)) for a in r.iter_attachments()
+        ]
+    return {
+        "profile": header.profile,
+        "library": header.library,
+        "messages": msgs,
+        "metadata": metadata,
+        "attachments": attachments,
+    }
 
 
 def make_weights(path: Path, preset: str = "nuscenes", seed: int = 0) -> Path:

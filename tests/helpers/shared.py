@@ -2,6 +2,7 @@
 
 A user's clone has no ../shared: tests that need it skip cleanly.
 """
+
 from __future__ import annotations
 
 import os

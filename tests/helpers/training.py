@@ -1,4 +1,5 @@
 """Small synthetic scans and datasets for the training tests (made here, nothing downloaded)."""
+
 from __future__ import annotations
 
 import math
@@ -7,19 +8,27 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.presets import NUSCENES
 from harpnext.data.labelsets import get_labelset
+from harpnext.presets import NUSCENES
 
 NAMES = get_labelset("nuscenes16").class_names
-CAR, DRIVEABLE, SIDEWALK, MANMADE, VEGETATION = (NAMES.index(n) for n in
-                                                 ("car", "driveable_surface", "sidewalk", "manmade", "vegetation"))
+CAR, DRIVEABLE, SIDEWALK, MANMADE, VEGETATION = (
+    NAMES.index(n) for n in ("car", "driveable_surface", "sidewalk", "manmade", "vegetation")
+)
 
 #: the nuScenes network on a small range image, so a CPU test trains in seconds
 TINY_PRESET = replace(NUSCENES, height=16, width=96, interp_width=192)
 
 
-def ring_scan(rng: np.random.Generator, beams: int = 32, columns: int = 360, num_classes: int = 16,
-              fov_up: float = 10.0, fov_down: float = -30.0, radius: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+def ring_scan(
+    rng: np.random.Generator,
+    beams: int = 32,
+    columns: int = 360,
+    num_classes: int = 16,
+    fov_up: float = 10.0,
+    fov_down: float = -30.0,
+    radius: float = 10.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """A spinning-LiDAR-like scan: points on a cylinder, label by azimuth sector; intensity = label.
 
     Encoding the label in the intensity lets a test check that labels stay with their points.
@@ -28,7 +37,9 @@ def ring_scan(rng: np.random.Generator, beams: int = 32, columns: int = 360, num
     yaw = np.linspace(-math.pi, math.pi, columns, endpoint=False) + 1e-3
     p, y = np.meshgrid(pitch, yaw, indexing="ij")
     r = radius * (1 + 0.1 * rng.random(p.shape))
-    xyz = np.stack([r * np.cos(p) * np.cos(y), r * np.cos(p) * np.sin(y), r * np.sin(p)], axis=-1).reshape(-1, 3)
+    xyz = np.stack([r * np.cos(p) * np.cos(y), r * np.cos(p) * np.sin(y), r * np.sin(p)], axis=-1).reshape(
+        -1, 3
+    )
     sector = np.floor((y.reshape(-1) + math.pi) / (2 * math.pi) * num_classes).astype(np.int64) % num_classes
     labels = sector.astype(np.uint8)
     points = np.concatenate([xyz, labels[:, None].astype(np.float64)], axis=1).astype(np.float32)
@@ -41,7 +52,9 @@ def aligned(points: np.ndarray, labels: np.ndarray) -> bool:
     return bool(np.all(np.rint(points[known, 3]).astype(np.int64) == labels[known]))
 
 
-def street_scan(rng: np.random.Generator, beams: int = 16, columns: int = 240) -> tuple[np.ndarray, np.ndarray]:
+def street_scan(
+    rng: np.random.Generator, beams: int = 16, columns: int = 240
+) -> tuple[np.ndarray, np.ndarray]:
     """A labelled street by ray casting: road, sidewalk, building walls, trees above them, cars.
 
     Classes follow from geometry (height, horizontal distance, what the ray hits first), so a
@@ -56,7 +69,7 @@ def street_scan(rng: np.random.Generator, beams: int = 16, columns: int = 240) -
     wall_r = 11.0 + 4.0 * np.sin(2 * yaw + rng.uniform(0, 6.28)) + rng.uniform(-1, 1)
     r_wall = wall_r / cp
     r_car = np.full(pitch.shape, np.inf)
-    for _ in range(4):                                   # a few cars: angular boxes at a distance
+    for _ in range(4):  # a few cars: angular boxes at a distance
         a, dist = rng.uniform(-math.pi, math.pi), rng.uniform(4.0, 8.0)
         half = math.atan2(2.0, dist)
         inside = np.abs(np.angle(np.exp(1j * (yaw - a)))) < half
@@ -67,9 +80,15 @@ def street_scan(rng: np.random.Generator, beams: int = 16, columns: int = 240) -
     keep = np.isfinite(r) & (r < 60)
     x, y, z = r * cp * np.cos(yaw), r * cp * np.sin(yaw), r * sp
     horizontal = r * cp
-    labels = np.where(r == r_car, CAR,
-                      np.where(r == r_wall, np.where(z > 2.0, VEGETATION, MANMADE),
-                               np.where(horizontal < 7.0, DRIVEABLE, SIDEWALK)))
+    labels = np.where(
+        r == r_car,
+        CAR,
+        np.where(
+            r == r_wall,
+            np.where(z > 2.0, VEGETATION, MANMADE),
+            np.where(horizontal < 7.0, DRIVEABLE, SIDEWALK),
+        ),
+    )
     intensity = np.select([labels == CAR, labels == MANMADE, labels == VEGETATION], [180.0, 60.0, 30.0], 10.0)
     intensity = intensity + rng.normal(0, 5, intensity.shape)
     pts = np.stack([x, y, z, np.clip(intensity, 0, 255)], axis=-1)[keep].astype(np.float32)
@@ -89,6 +108,12 @@ def write_street_dataset(root: Path, train: int = 4, val: int = 2, seed: int = 0
         with w.sequence(split=split, sequence=f"{split}-000") as seq:
             for i in range(n):
                 pts, lab = street_scan(rng, **kw)
-                seq.add(frame_index=i, timestamp_ns=i * 100_000_000, frame_id="lidar", points=pts, labels=lab)
+                seq.add(
+                    frame_index=i,
+                    timestamp_ns=i * 100_000_000,
+                    frame_id="lidar",
+                    points=pts,
+                    labels=lab,
+                )
     w.finish()
     return root

@@ -3,6 +3,7 @@
 The network is a fresh random one saved as a valid weights file: these tests check structure and
 bytes, never label quality.
 """
+
 from __future__ import annotations
 
 import base64
@@ -12,19 +13,29 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from tests.helpers.logs import (Layout, foxglove_classes, make_cloud, make_weights, read_mcap,
-                           write_foxglove_json_mcap, write_foxglove_protobuf_mcap, write_ros1_bag, write_ros1_mcap,
-                           write_ros2_bag, write_ros2_mcap)
 from rosbags.typesys import Stores, get_typestore
 
 from harpnext.data.scan_schema import scan_schema
 from harpnext.inference.weights_file import file_sha256
 from pipeline.cli import main
+from tests.helpers.logs import (
+    Layout,
+    foxglove_classes,
+    make_cloud,
+    make_weights,
+    read_mcap,
+    write_foxglove_json_mcap,
+    write_foxglove_protobuf_mcap,
+    write_ros1_bag,
+    write_ros1_mcap,
+    write_ros2_bag,
+    write_ros2_mcap,
+)
 from tests.helpers.shared import shared_dir
 
 TS1, TS2 = get_typestore(Stores.ROS1_NOETIC), get_typestore(Stores.ROS2_HUMBLE)
 PC2 = "sensor_msgs/msg/PointCloud2"
-N = 600   # points per test scan: small, the network's cost is per range image anyway
+N = 600  # points per test scan: small, the network's cost is per range image anyway
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -50,7 +61,20 @@ def _sha(path):
 
 
 def _label(inp, out, weights, *extra):
-    return main(["label", str(inp), "-o", str(out), "--weights", str(weights), "--device", "cpu", "-q", *extra])
+    return main(
+        [
+            "label",
+            str(inp),
+            "-o",
+            str(out),
+            "--weights",
+            str(weights),
+            "--device",
+            "cpu",
+            "-q",
+            *extra,
+        ]
+    )
 
 
 def _no_leftovers(folder, keep):
@@ -63,7 +87,12 @@ def _decode_labelled(kind, data):
     if kind in ("ros2", "ros1"):
         msg = TS2.deserialize_cdr(data, PC2) if kind == "ros2" else TS1.deserialize_ros1(data, PC2)
         fields = [(f.name, f.offset) for f in msg.fields]
-        return fields, msg.point_step, np.asarray(msg.data, np.uint8).reshape(-1, msg.point_step), msg.width
+        return (
+            fields,
+            msg.point_step,
+            np.asarray(msg.data, np.uint8).reshape(-1, msg.point_step),
+            msg.width,
+        )
     if kind == "protobuf":
         PointCloud, _ = foxglove_classes()
         msg = PointCloud.FromString(data)
@@ -82,10 +111,10 @@ def _check_output(inp_msgs, out, clouds, kind, weights):
     assert originals == inp_msgs
     labelled = [(i, m) for i, m in enumerate(msgs) if m[0].endswith("/labelled")]
     assert len(labelled) == sum(len(v) for v in clouds.values())
-    seen = {t: 0 for t in clouds}
+    seen = dict.fromkeys(clouds, 0)
     for i, m in labelled:
         src = msgs[i - 1]
-        assert m[0] == src[0] + "/labelled" and m[1:6] == src[1:6]   # schema, encoding, log/publish time, seq
+        assert m[0] == src[0] + "/labelled" and m[1:6] == src[1:6]  # schema, encoding, log/publish time, seq
         c = clouds[src[0]][seen[src[0]]]
         seen[src[0]] += 1
         fields, step, raw, width = _decode_labelled(kind, m[6])
@@ -93,11 +122,13 @@ def _check_output(inp_msgs, out, clouds, kind, weights):
         assert [f for f, _ in fields] == [f[0] for f in c.layout.fields] + ["label", "score"]
         label_off, score_off = fields[-2][1], fields[-1][1]
         if c.n:
-            src_bytes = np.frombuffer(c.data, np.uint8).reshape(c.height, c.row_step)[:, :c.width * c.layout.point_step]
-            np.testing.assert_array_equal(raw[:, :c.layout.point_step], src_bytes.reshape(c.n, -1))
+            src_bytes = np.frombuffer(c.data, np.uint8).reshape(c.height, c.row_step)[
+                :, : c.width * c.layout.point_step
+            ]
+            np.testing.assert_array_equal(raw[:, : c.layout.point_step], src_bytes.reshape(c.n, -1))
         labels = raw[:, label_off]
         order = ">" if c.layout.bigendian else "<"
-        scores = raw[:, score_off:score_off + 4].copy().view(order + "f4").ravel()
+        scores = raw[:, score_off : score_off + 4].copy().view(order + "f4").ravel()
         bad = ~np.isfinite(c.xyz).all(1)
         assert (labels[bad] == 255).all() and (scores[bad] == 0).all()
         assert (labels[~bad] < 16).all() and ((scores[~bad] > 0) & (scores[~bad] <= 1)).all()
@@ -112,17 +143,27 @@ def _input_messages(path):
     return read_mcap(path)["messages"]
 
 
-WRITERS = {"ros2": write_ros2_mcap, "ros1": write_ros1_mcap, "protobuf": write_foxglove_protobuf_mcap,
-           "json": write_foxglove_json_mcap}
+WRITERS = {
+    "ros2": write_ros2_mcap,
+    "ros1": write_ros1_mcap,
+    "protobuf": write_foxglove_protobuf_mcap,
+    "json": write_foxglove_json_mcap,
+}
 
 
 @pytest.mark.parametrize("kind", ["ros2", "ros1", "protobuf", "json"])
 def test_label_mcap_in_every_encoding(tmp_path, weights, kind):
     if kind == "ros2":
-        clouds = {"/points": [make_cloud("padded", N, seed=1)], "/org": [make_cloud("organised", N // 2, seed=2)],
-                  "/be": [make_cloud("reordered_be", N // 3, seed=3)]}
+        clouds = {
+            "/points": [make_cloud("padded", N, seed=1)],
+            "/org": [make_cloud("organised", N // 2, seed=2)],
+            "/be": [make_cloud("reordered_be", N // 3, seed=3)],
+        }
     elif kind == "ros1":
-        clouds = {"/org": [make_cloud("organised", N // 2, seed=2)], "/be": [make_cloud("reordered_be", N // 3, seed=3)]}
+        clouds = {
+            "/org": [make_cloud("organised", N // 2, seed=2)],
+            "/be": [make_cloud("reordered_be", N // 3, seed=3)],
+        }
     elif kind == "protobuf":
         clouds = {"/fox": [make_cloud("plain", N, seed=4), make_cloud("padded", N // 2, seed=5)]}
     else:
@@ -147,7 +188,9 @@ def test_label_bags_into_mcap_in_the_ros_profile(tmp_path, weights, form):
     if form == "ros1":
         clouds["/points"] = [make_cloud("padded", N, seed=6)]
     inp = tmp_path / ("drive.bag" if form == "ros1" else "drive")
-    written = write_ros1_bag(inp, clouds) if form == "ros1" else write_ros2_bag(inp, clouds, form.split("-")[1])
+    written = (
+        write_ros1_bag(inp, clouds) if form == "ros1" else write_ros2_bag(inp, clouds, form.split("-")[1])
+    )
     before = _sha(inp)
     out = tmp_path / "out.mcap"
     assert _label(inp, out, weights, "--compression", "lz4") == 0
@@ -155,7 +198,9 @@ def test_label_bags_into_mcap_in_the_ros_profile(tmp_path, weights, form):
     ros1 = form == "ros1"
     assert res["profile"] == ("ros1" if ros1 else "ros2")
     msgs = res["messages"]
-    assert len([m for m in msgs if not m[0].endswith("/labelled")]) == len(written["lidar"]) + len(written["chatter"])
+    assert len([m for m in msgs if not m[0].endswith("/labelled")]) == len(written["lidar"]) + len(
+        written["chatter"]
+    )
     chatter = [m for m in msgs if m[0] == "/chatter"]
     assert [m[3] for m in chatter] == written["chatter"]
     assert chatter[0][1] == ("std_msgs/String" if ros1 else "std_msgs/msg/String")
@@ -163,20 +208,27 @@ def test_label_bags_into_mcap_in_the_ros_profile(tmp_path, weights, form):
     # the copied bytes are the bag's own bytes: rosbags reads them back
     first = (TS1.deserialize_ros1 if ros1 else TS2.deserialize_cdr)(chatter[0][6], "std_msgs/msg/String")
     assert first.data == "hello 0"
-    _check_output([m for m in msgs if not m[0].endswith("/labelled")], out, clouds, "ros1" if ros1 else "ros2",
-                  weights)
+    _check_output(
+        [m for m in msgs if not m[0].endswith("/labelled")],
+        out,
+        clouds,
+        "ros1" if ros1 else "ros2",
+        weights,
+    )
     assert _sha(inp) == before
 
 
 def test_parquet_output_follows_the_scan_schema(tmp_path, weights):
-    clouds = {"/points": [make_cloud("padded", N, seed=8), make_cloud("padded", N, seed=9)],
-              "/be": [make_cloud("reordered_be", N // 2, seed=10)]}
+    clouds = {
+        "/points": [make_cloud("padded", N, seed=8), make_cloud("padded", N, seed=9)],
+        "/be": [make_cloud("reordered_be", N // 2, seed=10)],
+    }
     inp = tmp_path / "drive.mcap"
     write_ros2_mcap(inp, clouds)
     out = tmp_path / "scans.parquet"
     assert _label(inp, out, weights, "-b", "3") == 0
     f = pq.ParquetFile(out)
-    assert f.metadata.num_row_groups == 3 and f.metadata.num_rows == 3   # one row group per scan
+    assert f.metadata.num_row_groups == 3 and f.metadata.num_rows == 3  # one row group per scan
     schema = scan_schema("nuscenes16")
     assert f.schema_arrow.names == schema.names
     assert [fl.type for fl in f.schema_arrow] == [fl.type for fl in schema]
@@ -188,7 +240,7 @@ def test_parquet_output_follows_the_scan_schema(tmp_path, weights):
     assert [r["frame_index"] for r in rows] == [0, 0, 1]
     written = write_ros2_mcap(tmp_path / "again.mcap", clouds)
     assert [r["log_time_ns"] for r in rows] == [t for _, t in written["lidar"]]
-    for r, c in zip(rows, [clouds["/points"][0], clouds["/be"][0], clouds["/points"][1]]):
+    for r, c in zip(rows, [clouds["/points"][0], clouds["/be"][0], clouds["/points"][1]], strict=False):
         assert r["timestamp_ns"] == c.stamp_ns and r["frame_id"] == "lidar" and r["dataset"] == "drive"
         xyz = np.stack([np.array(r[k], np.float32) for k in "xyz"], 1)
         np.testing.assert_array_equal(xyz, c.xyz.astype(np.float32))
@@ -197,9 +249,9 @@ def test_parquet_output_follows_the_scan_schema(tmp_path, weights):
         assert (labels[bad] == 255).all() and (labels[~bad] < 16).all()
         assert len(r["score"]) == c.n and r["ring"] is not None and len(r["ring"]) == c.n
         inten = np.array(r["intensity"], np.float32)
-        if c.layout.fields[0][1] == "u1":    # uint8 intensity: already 0..255
+        if c.layout.fields[0][1] == "u1":  # uint8 intensity: already 0..255
             np.testing.assert_array_equal(inten, c.intensity.astype(np.float32))
-        else:                                # 0..1 floats: scaled to nuScenes' 0..255
+        else:  # 0..1 floats: scaled to nuScenes' 0..255
             np.testing.assert_allclose(inten, c.intensity * 255, rtol=1e-5)
     assert rows[0]["time"] is not None and rows[1]["time"] is None
     # random access to one scan reads one row group
@@ -216,17 +268,17 @@ def test_labels_do_not_depend_on_the_batch(tmp_path, weights):
         out = tmp_path / f"b{b}.mcap"
         assert _label(inp, out, weights, "--batch-size", b) == 0
         outs.append([m for m in read_mcap(out)["messages"] if m[0].endswith("/labelled")])
-    for a, b in zip(*outs):
+    for a, b in zip(*outs, strict=False):
         fa, step, ra, _ = _decode_labelled("ros2", a[6])
         _, _, rb, _ = _decode_labelled("ros2", b[6])
-        np.testing.assert_array_equal(ra[:, :fa[-2][1] + 1], rb[:, :fa[-2][1] + 1])   # points and labels
+        np.testing.assert_array_equal(ra[:, : fa[-2][1] + 1], rb[:, : fa[-2][1] + 1])  # points and labels
         np.testing.assert_allclose(ra[:, -4:].copy().view("<f4"), rb[:, -4:].copy().view("<f4"), atol=1e-5)
 
 
 def test_truncated_log_fails_cleanly_then_salvages(tmp_path, weights, capsys):
     clouds = {"/points": [make_cloud("plain", N, seed=s) for s in (14, 15, 16)]}
     full = tmp_path / "full.mcap"
-    write_ros2_mcap(full, clouds, chatter=3, chunk_size=512)   # small chunks: each cloud in its own
+    write_ros2_mcap(full, clouds, chatter=3, chunk_size=512)  # small chunks: each cloud in its own
     data = full.read_bytes()
     inp = tmp_path / "cut.mcap"
     inp.write_bytes(data[: int(len(data) * 0.75)])
@@ -238,10 +290,10 @@ def test_truncated_log_fails_cleanly_then_salvages(tmp_path, weights, capsys):
     assert "Traceback" not in err[0]
     _no_leftovers(tmp_path, {"full.mcap", "cut.mcap"})
     assert _label(inp, out, weights, "--salvage") == 0
-    res = read_mcap(out)                                       # a valid, indexed MCAP
-    ref = [m for m in read_mcap(full)["messages"]]
+    res = read_mcap(out)  # a valid, indexed MCAP
+    ref = list(read_mcap(full)["messages"])
     got = [m for m in res["messages"] if not m[0].endswith("/labelled")]
-    assert 0 < len(got) < len(ref) and got == ref[:len(got)]
+    assert 0 < len(got) < len(ref) and got == ref[: len(got)]
     n_clouds = sum(1 for m in got if m[0] == "/points")
     assert len([m for m in res["messages"] if m[0] == "/points/labelled"]) == n_clouds >= 1
     assert res["metadata"]["harpnext"]["salvaged_at"].startswith("byte")
@@ -260,9 +312,20 @@ def test_empty_and_all_nan_scans(tmp_path, weights):
 
 
 def test_ground_truth_topics_are_skipped_unless_named(tmp_path, weights, capsys):
-    gt = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "f4", 12, 1),
-                 ("label", "u1", 16, 1)], 20)
-    clouds = {"/lidar": [make_cloud("plain", N, seed=17)], "/lidar/ground_truth": [make_cloud(gt, N, seed=17)]}
+    gt = Layout(
+        [
+            ("x", "f4", 0, 1),
+            ("y", "f4", 4, 1),
+            ("z", "f4", 8, 1),
+            ("intensity", "f4", 12, 1),
+            ("label", "u1", 16, 1),
+        ],
+        20,
+    )
+    clouds = {
+        "/lidar": [make_cloud("plain", N, seed=17)],
+        "/lidar/ground_truth": [make_cloud(gt, N, seed=17)],
+    }
     inp = tmp_path / "sim.mcap"
     write_ros2_mcap(inp, clouds, chatter=0)
     out = tmp_path / "out.mcap"
@@ -281,8 +344,21 @@ def _chatter_only(path):
     write_ros2_mcap(path, {}, chatter=2)
 
 
-@pytest.mark.parametrize("case", ["empty", "text", "no_lidar", "topic_not_cloud", "topic_missing", "exists",
-                                  "bad_weights", "missing_input", "corrupt_bag", "topic_collision"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "empty",
+        "text",
+        "no_lidar",
+        "topic_not_cloud",
+        "topic_missing",
+        "exists",
+        "bad_weights",
+        "missing_input",
+        "corrupt_bag",
+        "topic_collision",
+    ],
+)
 def test_bad_input_exits_1_with_one_line_and_no_output(tmp_path, weights, capsys, case):
     inp = tmp_path / "in.mcap"
     out = tmp_path / "out.mcap"
@@ -305,10 +381,16 @@ def test_bad_input_exits_1_with_one_line_and_no_output(tmp_path, weights, capsys
         else:
             w = tmp_path / "bad.safetensors"
             w.write_bytes(b"\x00" * 64)
-    elif case == "topic_collision":     # the input already has a /points/labelled topic
+    elif case == "topic_collision":  # the input already has a /points/labelled topic
         gt = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("label", "u1", 12, 1)], 16)
-        write_ros2_mcap(inp, {"/points/labelled": [make_cloud(gt, 20, seed=2)],
-                              "/points": [make_cloud("plain", 50, seed=1)]}, chatter=0)
+        write_ros2_mcap(
+            inp,
+            {
+                "/points/labelled": [make_cloud(gt, 20, seed=2)],
+                "/points": [make_cloud("plain", 50, seed=1)],
+            },
+            chatter=0,
+        )
     elif case == "missing_input":
         inp = tmp_path / "missing.mcap"
     elif case == "corrupt_bag":
@@ -325,28 +407,69 @@ def test_bad_input_exits_1_with_one_line_and_no_output(tmp_path, weights, capsys
     _no_leftovers(tmp_path, keep)
 
 
-@pytest.mark.parametrize("args", [["-o", "out.txt"], ["-o", "o.mcap", "--batch-size", "0"],
-                                  ["-o", "o.mcap", "--compression", "brotli"], ["-o", "o.mcap", "--device", "tpu"],
-                                  []])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["-o", "out.txt"],
+        ["-o", "o.mcap", "--batch-size", "0"],
+        ["-o", "o.mcap", "--compression", "brotli"],
+        ["-o", "o.mcap", "--device", "tpu"],
+        [],
+    ],
+)
 def test_usage_errors_exit_2(tmp_path, args):
     inp = tmp_path / "in.mcap"
     _chatter_only(inp)
-    assert main(["label", str(inp), *[str(tmp_path / a) if a.startswith("o") and "." in a else a for a in args]]) == 2
+    assert (
+        main(
+            [
+                "label",
+                str(inp),
+                *[str(tmp_path / a) if a.startswith("o") and "." in a else a for a in args],
+            ]
+        )
+        == 2
+    )
 
 
 def test_real_nuscenes_sweep_through_the_pipeline(tmp_path, weights):
     shared = shared_dir()
-    sweep = (shared / "samples" / "nuscenes" / "samples" / "LIDAR_TOP" /
-             "n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin") if shared else None
+    sweep = (
+        (
+            shared
+            / "samples"
+            / "nuscenes"
+            / "samples"
+            / "LIDAR_TOP"
+            / "n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin"
+        )
+        if shared
+        else None
+    )
     if sweep is None or not sweep.is_file():
         pytest.skip("shared samples not present")
     pts = np.fromfile(sweep, dtype=np.float32).reshape(-1, 5)
     from tests.helpers.logs import SampleCloud
 
-    lay = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "f4", 12, 1),
-                  ("ring", "f4", 16, 1)], 20)
-    c = SampleCloud(lay, pts.tobytes(), pts.shape[0], pts[:, :3].astype(np.float64), pts[:, 3].astype(np.float64),
-                    1_532_402_927_647_951_000, "LIDAR_TOP")
+    lay = Layout(
+        [
+            ("x", "f4", 0, 1),
+            ("y", "f4", 4, 1),
+            ("z", "f4", 8, 1),
+            ("intensity", "f4", 12, 1),
+            ("ring", "f4", 16, 1),
+        ],
+        20,
+    )
+    c = SampleCloud(
+        lay,
+        pts.tobytes(),
+        pts.shape[0],
+        pts[:, :3].astype(np.float64),
+        pts[:, 3].astype(np.float64),
+        1_532_402_927_647_951_000,
+        "LIDAR_TOP",
+    )
     inp = tmp_path / "nuscenes.mcap"
     write_ros2_mcap(inp, {"/LIDAR_TOP": [c]}, chatter=0)
     out = tmp_path / "out.mcap"
@@ -355,14 +478,16 @@ def test_real_nuscenes_sweep_through_the_pipeline(tmp_path, weights):
     res = read_mcap(out)
     fields, _, raw, width = _decode_labelled("ros2", res["messages"][-1][6])
     assert width == 34_688
-    assert (raw[:, dict(fields)["label"]] < 16).mean() > 0.99      # every real return is labelled
-    assert json.loads(res["metadata"]["harpnext"]["intensity"]) == {"/LIDAR_TOP": "intensity 0..255 x 1 -> 0..255"}
+    assert (raw[:, dict(fields)["label"]] < 16).mean() > 0.99  # every real return is labelled
+    assert json.loads(res["metadata"]["harpnext"]["intensity"]) == {
+        "/LIDAR_TOP": "intensity 0..255 x 1 -> 0..255"
+    }
 
 
 def test_truncated_ros1_bag_salvages_into_a_valid_mcap(tmp_path, weights):
     clouds = {"/points": [make_cloud("plain", N, seed=s) for s in (18, 19)]}
     full = tmp_path / "full.bag"
-    write_ros1_bag(full, clouds, chatter=2, chunk_threshold=2000)     # one cloud per chunk
+    write_ros1_bag(full, clouds, chatter=2, chunk_threshold=2000)  # one cloud per chunk
     data = full.read_bytes()
     inp = tmp_path / "cut.bag"
     inp.write_bytes(data[: int(len(data) * 0.6)])
@@ -395,7 +520,15 @@ def test_cloud_without_z_is_refused_cleanly(tmp_path, weights, capsys):
     from tests.helpers.logs import Layout
 
     plain = make_cloud("plain", N, seed=21)
-    no_z = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("elevation", "f4", 8, 1), ("intensity", "f4", 12, 1)], 16)
+    no_z = Layout(
+        [
+            ("x", "f4", 0, 1),
+            ("y", "f4", 4, 1),
+            ("elevation", "f4", 8, 1),
+            ("intensity", "f4", 12, 1),
+        ],
+        16,
+    )
     inp = tmp_path / "noz.mcap"
     write_ros2_mcap(inp, {"/points": [dataclasses.replace(plain, layout=no_z)]}, chatter=1)
     before = inp.read_bytes()

@@ -1,17 +1,24 @@
 """Topic selection, the intensity rule, the progress bar and ``harpnext info`` (no network needed)."""
+
 from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
-from tests.helpers.logs import Layout, make_cloud, write_foxglove_json_mcap, write_ros1_bag, write_ros2_mcap
 
 from pipeline.cli import main
 from pipeline.errors import LogError
 from pipeline.info import best_preset, estimate_beams, inspect_log
 from pipeline.label import TopicPlan, _Progress
 from pipeline.sources import MessageRecord, open_source
+from tests.helpers.logs import (
+    Layout,
+    make_cloud,
+    write_foxglove_json_mcap,
+    write_ros1_bag,
+    write_ros2_mcap,
+)
 
 
 def _records(path):
@@ -36,9 +43,16 @@ def log(tmp_path_factory):
     grid = big_data.view(np.dtype({"names": ["i"], "formats": ["<f4"], "offsets": [12], "itemsize": 16}))
     grid["i"] = np.linspace(0, 200, 40, dtype=np.float32)
     big.data = big_data.tobytes()
-    write_ros2_mcap(path, {"/unit": [make_cloud("plain", 40, seed=1), make_cloud("plain", 40, seed=2)],
-                           "/u8": [make_cloud(U8, 40, seed=2)], "/big": [big],
-                           "/none": [make_cloud("noint", 40, seed=4), make_cloud("noint", 40, seed=5)]}, chatter=1)
+    write_ros2_mcap(
+        path,
+        {
+            "/unit": [make_cloud("plain", 40, seed=1), make_cloud("plain", 40, seed=2)],
+            "/u8": [make_cloud(U8, 40, seed=2)],
+            "/big": [big],
+            "/none": [make_cloud("noint", 40, seed=4), make_cloud("noint", 40, seed=5)],
+        },
+        chatter=1,
+    )
     return path
 
 
@@ -49,14 +63,16 @@ def test_intensity_rule_per_topic(log):
     for it in items:
         if it.points is not None:
             by_topic.setdefault(it.record.channel.topic, []).append(it)
-    assert set(by_topic) == {"/unit", "/u8", "/big", "/none"}        # /chatter is no cloud
+    assert set(by_topic) == {"/unit", "/u8", "/big", "/none"}  # /chatter is no cloud
     unit = by_topic["/unit"][0]
     np.testing.assert_allclose(unit.points[:, 3], unit.cloud.column("intensity") * 255, rtol=1e-6)
-    np.testing.assert_array_equal(by_topic["/u8"][0].points[:, 3], by_topic["/u8"][0].cloud.column("intensity"))
+    np.testing.assert_array_equal(
+        by_topic["/u8"][0].points[:, 3], by_topic["/u8"][0].cloud.column("intensity")
+    )
     np.testing.assert_array_equal(by_topic["/big"][0].points[:, 3], np.linspace(0, 200, 40, dtype=np.float32))
     assert not by_topic["/none"][0].points[:, 3].any() and not by_topic["/none"][1].points[:, 3].any()
     warnings = [n for n in notes if "no intensity" in n]
-    assert len(warnings) == 1 and "/none" in warnings[0]             # once per topic, not per scan
+    assert len(warnings) == 1 and "/none" in warnings[0]  # once per topic, not per scan
     assert [it.frame_index for it in by_topic["/unit"]] == [0, 1]
     assert plan.rules["/unit"] == "intensity 0..1 x 255 -> 0..255"
 
@@ -103,9 +119,13 @@ def test_info_text_and_json(log, capsys):
     info = json.loads(capsys.readouterr().out)
     topics = {t["topic"]: t for t in info["topics"]}
     assert topics["/unit"]["count"] == 2 and topics["/chatter"]["lidar"] is False
-    assert topics["/chatter"]["type"] == "std_msgs/msg/String" and topics["/unit"]["message_encoding"] == "cdr"
+    assert (
+        topics["/chatter"]["type"] == "std_msgs/msg/String" and topics["/unit"]["message_encoding"] == "cdr"
+    )
     cloud = topics["/unit"]["cloud"]
-    assert [f["name"] for f in cloud["fields"]] == ["x", "y", "z", "intensity"] and cloud["organised"] is False
+    assert [f["name"] for f in cloud["fields"]] == ["x", "y", "z", "intensity"] and cloud[
+        "organised"
+    ] is False
     assert info["metadata"] == ["recording"] and info["attachments"] == ["calib.yaml"]
     assert info["duration_s"] == pytest.approx((info["end_ns"] - info["start_ns"]) / 1e9)
 
@@ -120,12 +140,12 @@ def test_info_on_a_ros1_bag_and_foxglove_json(tmp_path):
     fox = tmp_path / "f.mcap"
     write_foxglove_json_mcap(fox, {"/fox": [make_cloud("padded", 300, seed=2)]}, type_names=True)
     t = inspect_log(fox)["topics"][0]
-    assert t["type"] == "foxglove.PointCloud" and t["cloud"]["beams"] == 32   # from the ring field
+    assert t["type"] == "foxglove.PointCloud" and t["cloud"]["beams"] == 32  # from the ring field
 
 
 def test_beam_estimate_and_preset_choice():
     rng = np.random.default_rng(0)
-    rings = np.linspace(-30, 10, 32)                       # an HDL-32E-like fan
+    rings = np.linspace(-30, 10, 32)  # an HDL-32E-like fan
     elev = np.repeat(rings, 500) + rng.normal(0, 0.01, 32 * 500)
     assert estimate_beams(elev) == 32
     assert best_preset(32, 10.0, -30.0) == "nuscenes"
@@ -135,7 +155,9 @@ def test_beam_estimate_and_preset_choice():
 
 def test_info_on_a_truncated_log(tmp_path, capsys):
     full, cut = tmp_path / "full.mcap", tmp_path / "cut.mcap"
-    write_ros2_mcap(full, {"/p": [make_cloud("plain", 40, seed=i) for i in range(4)]}, chatter=4, chunk_size=256)
+    write_ros2_mcap(
+        full, {"/p": [make_cloud("plain", 40, seed=i) for i in range(4)]}, chatter=4, chunk_size=256
+    )
     data = full.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
     capsys.readouterr()
@@ -150,26 +172,59 @@ def test_info_on_the_real_nuscenes_sweep(tmp_path):
     from tests.helpers.shared import shared_dir
 
     shared = shared_dir()
-    sweep = (shared / "samples" / "nuscenes" / "samples" / "LIDAR_TOP" /
-             "n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin") if shared else None
+    sweep = (
+        (
+            shared
+            / "samples"
+            / "nuscenes"
+            / "samples"
+            / "LIDAR_TOP"
+            / "n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin"
+        )
+        if shared
+        else None
+    )
     if sweep is None or not sweep.is_file():
         pytest.skip("shared samples not present")
     pts = np.fromfile(sweep, dtype=np.float32).reshape(-1, 5)
     ring = pts[:, 4].astype(np.uint16)
-    rec = np.zeros(len(pts), np.dtype({"names": ["x", "y", "z", "intensity", "ring"],
-                                       "formats": ["<f4"] * 4 + ["<u2"], "offsets": [0, 4, 8, 12, 16],
-                                       "itemsize": 20}))
+    rec = np.zeros(
+        len(pts),
+        np.dtype(
+            {
+                "names": ["x", "y", "z", "intensity", "ring"],
+                "formats": ["<f4"] * 4 + ["<u2"],
+                "offsets": [0, 4, 8, 12, 16],
+                "itemsize": 20,
+            }
+        ),
+    )
     for i, n in enumerate(("x", "y", "z", "intensity")):
         rec[n] = pts[:, i]
     rec["ring"] = ring
-    lay = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "f4", 12, 1),
-                  ("ring", "u2", 16, 1)], 20)
-    c = SampleCloud(lay, rec.tobytes(), len(pts), pts[:, :3].astype(np.float64), pts[:, 3].astype(np.float64),
-                    1_532_402_927_647_951_000, "LIDAR_TOP")
+    lay = Layout(
+        [
+            ("x", "f4", 0, 1),
+            ("y", "f4", 4, 1),
+            ("z", "f4", 8, 1),
+            ("intensity", "f4", 12, 1),
+            ("ring", "u2", 16, 1),
+        ],
+        20,
+    )
+    c = SampleCloud(
+        lay,
+        rec.tobytes(),
+        len(pts),
+        pts[:, :3].astype(np.float64),
+        pts[:, 3].astype(np.float64),
+        1_532_402_927_647_951_000,
+        "LIDAR_TOP",
+    )
     path = tmp_path / "nuscenes.mcap"
     write_ros2_mcap(path, {"/LIDAR_TOP": [c]}, chatter=0)
     cloud = inspect_log(path)["topics"][0]["cloud"]
-    assert cloud["beams"] == 32 and cloud["beams_from"] == "ring field"      # an HDL-32E
+    assert cloud["beams"] == 32 and cloud["beams_from"] == "ring field"  # an HDL-32E
     assert cloud["vertical_fov_deg"]["up"] == pytest.approx(10.7, abs=0.5)
     assert cloud["vertical_fov_deg"]["down"] == pytest.approx(-30.7, abs=0.5)
     assert cloud["best_preset"] == "nuscenes"

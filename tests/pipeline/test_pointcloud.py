@@ -1,4 +1,5 @@
 """The point-cloud codec against messages serialised by rosbags, genpy, protobuf and json."""
+
 from __future__ import annotations
 
 import base64
@@ -6,11 +7,19 @@ import json
 
 import numpy as np
 import pytest
-from tests.helpers.logs import LAYOUTS, Layout, _rosbags_cloud, foxglove_classes, make_cloud
 from rosbags.typesys import Stores, get_typestore
 
-from pipeline.pointcloud import (CloudDecodeError, FoxgloveJsonCodec, FoxgloveProtobufCodec, PointCloud2Codec,
-                                 codec_for, find_intensity, labelled_layout, xyz_intensity)
+from pipeline.pointcloud import (
+    CloudDecodeError,
+    FoxgloveJsonCodec,
+    FoxgloveProtobufCodec,
+    PointCloud2Codec,
+    codec_for,
+    find_intensity,
+    labelled_layout,
+    xyz_intensity,
+)
+from tests.helpers.logs import LAYOUTS, Layout, _rosbags_cloud, foxglove_classes, make_cloud
 
 TS2 = get_typestore(Stores.ROS2_HUMBLE)
 TS1 = get_typestore(Stores.ROS1_NOETIC)
@@ -36,11 +45,15 @@ def _check_encoded_ros(decoded_msg, c, labels, scores):
     assert (lf.offset, lf.datatype, lf.count) == (label_off, 2, 1)
     assert (sf.offset, sf.datatype, sf.count) == (score_off, 7, 1)
     data = np.asarray(decoded_msg.data, dtype=np.uint8).reshape(c.n, new_step)
-    src = np.frombuffer(c.data, np.uint8).reshape(c.height, c.row_step)[:, :c.width * step].reshape(c.n, step)
-    np.testing.assert_array_equal(data[:, :step], src)          # every original byte, padding included
+    src = (
+        np.frombuffer(c.data, np.uint8).reshape(c.height, c.row_step)[:, : c.width * step].reshape(c.n, step)
+    )
+    np.testing.assert_array_equal(data[:, :step], src)  # every original byte, padding included
     np.testing.assert_array_equal(data[:, label_off], labels)
     order = ">" if c.layout.bigendian else "<"
-    np.testing.assert_array_equal(data[:, score_off:score_off + 4].copy().view(order + "f4").ravel(), scores)
+    np.testing.assert_array_equal(
+        data[:, score_off : score_off + 4].copy().view(order + "f4").ravel(), scores
+    )
 
 
 @pytest.mark.parametrize("layout", sorted(LAYOUTS))
@@ -85,7 +98,7 @@ def test_organised_cloud_keeps_row_major_order_despite_row_padding():
     cloud = PointCloud2Codec(cdr=True).decode(_ros_message(c, "cdr-le"))
     assert cloud.organised and cloud.row_step == c.width * 28 + 12
     np.testing.assert_array_equal(cloud.column("x"), c.xyz[:, 0].astype(np.float32))
-    assert cloud.grid["normal"].shape == (4, 10, 3)          # count=3 field kept as a sub-array
+    assert cloud.grid["normal"].shape == (4, 10, 3)  # count=3 field kept as a sub-array
 
 
 def test_foxglove_protobuf_round_trip():
@@ -118,7 +131,10 @@ def test_foxglove_protobuf_round_trip():
     labels = np.full(50, 7, np.uint8)
     out = PointCloud.FromString(codec.encode(cloud, labels, np.full(50, 0.5, np.float32)))
     assert out.point_stride == 40 and out.pose.position.x == 1.5 and out.frame_id == "lidar"
-    assert [(f.name, f.offset, f.type) for f in out.fields][-2:] == [("label", 32, 1), ("score", 36, 7)]
+    assert [(f.name, f.offset, f.type) for f in out.fields][-2:] == [
+        ("label", 32, 1),
+        ("score", 36, 7),
+    ]
     data = np.frombuffer(out.data, np.uint8).reshape(50, 40)
     np.testing.assert_array_equal(data[:, :32], np.frombuffer(c.data, np.uint8).reshape(50, 32))
     assert (data[:, 32] == 7).all() and (data[:, 36:40].copy().view("<f4") == 0.5).all()
@@ -128,17 +144,29 @@ def test_foxglove_protobuf_round_trip():
 def test_foxglove_json_round_trip(type_names):
     c = make_cloud("plain", 30, seed=6)
     names = {7: "FLOAT32"}
-    msg = {"timestamp": {"sec": 1, "nsec": 2}, "frame_id": "lidar", "point_stride": 16,
-           "pose": {"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
-           "fields": [{"name": n, "offset": o, "type": names[7] if type_names else 7} for n, _, o, _ in c.layout.fields],
-           "data": base64.b64encode(c.data).decode()}
+    msg = {
+        "timestamp": {"sec": 1, "nsec": 2},
+        "frame_id": "lidar",
+        "point_stride": 16,
+        "pose": {
+            "position": {"x": 0, "y": 0, "z": 0},
+            "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+        },
+        "fields": [
+            {"name": n, "offset": o, "type": names[7] if type_names else 7} for n, _, o, _ in c.layout.fields
+        ],
+        "data": base64.b64encode(c.data).decode(),
+    }
     codec = FoxgloveJsonCodec()
     cloud = codec.decode(json.dumps(msg).encode())
     assert cloud.stamp_ns == 1_000_000_002
     np.testing.assert_array_equal(cloud.column("intensity"), c.intensity.astype(np.float32))
     out = json.loads(codec.encode(cloud, np.zeros(30, np.uint8), np.ones(30, np.float32)))
     assert out["point_stride"] == 24 and out["pose"] == msg["pose"]
-    assert out["fields"][-2:] == [{"name": "label", "offset": 16, "type": 1}, {"name": "score", "offset": 20, "type": 7}]
+    assert out["fields"][-2:] == [
+        {"name": "label", "offset": 16, "type": 1},
+        {"name": "score", "offset": 20, "type": 7},
+    ]
     data = np.frombuffer(base64.b64decode(out["data"]), np.uint8).reshape(30, 24)
     np.testing.assert_array_equal(data[:, :16], np.frombuffer(c.data, np.uint8).reshape(30, 16))
 
@@ -170,7 +198,7 @@ def test_bad_clouds_raise_decode_error(problem):
     if problem == "no_x":
         msg.fields[0].name = "u"
     if problem == "outside_step":
-        msg.fields[2].datatype = 8          # float64 at offset 8 does not fit in 12 bytes
+        msg.fields[2].datatype = 8  # float64 at offset 8 does not fit in 12 bytes
     if problem == "short_data":
         msg.width = 20
     if problem == "bad_datatype":

@@ -1,12 +1,13 @@
 """`harpnext bench`: the JSON figures exist, are consistent, and come from real measurements."""
+
 import json
 
 import numpy as np
 
 from harpnext import get_preset
 from harpnext.bench.classical import classical_preprocess
-from harpnext.model.preprocess import preprocess
 from harpnext.bench.scangen import generate_scan
+from harpnext.model.preprocess import preprocess
 from pipeline.cli import main
 
 
@@ -14,11 +15,38 @@ def test_bench_json_keys_and_consistency(capsys, tmp_path):
     scan = generate_scan(get_preset("nuscenes"), 4000, seed=0)
     path = tmp_path / "scan.npy"
     np.save(path, scan)
-    assert main(["bench", "--preset", "nuscenes", "--scans", "2", "--warmup", "1", "--input", str(path),
-                 "--precision", "bf16", "--json"]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "--preset",
+                "nuscenes",
+                "--scans",
+                "2",
+                "--warmup",
+                "1",
+                "--input",
+                str(path),
+                "--precision",
+                "bf16",
+                "--json",
+            ]
+        )
+        == 0
+    )
     [r] = json.loads(capsys.readouterr().out)
-    for key in ("preset", "device", "params", "macs", "preprocess_ms", "inference_ms", "total_ms",
-                "peak_memory_mb", "classical_preprocess_ms", "preprocess_speedup"):
+    for key in (
+        "preset",
+        "device",
+        "params",
+        "macs",
+        "preprocess_ms",
+        "inference_ms",
+        "total_ms",
+        "peak_memory_mb",
+        "classical_preprocess_ms",
+        "preprocess_speedup",
+    ):
         assert key in r, key
     assert r["preset"] == "nuscenes" and r["device"] == "cpu" and r["params"] == 5_381_392
     assert r["points_per_scan"] == 4000

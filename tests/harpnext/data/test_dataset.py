@@ -1,4 +1,5 @@
 """The dataset on disk: DatasetWriter -> Parquet + manifest -> ScanDataset, read back with pyarrow."""
+
 from __future__ import annotations
 
 import json
@@ -9,8 +10,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from harpnext.data import DatasetWriter, ScanDataset, read_manifest
-from harpnext.errors import InputError
 from harpnext.data.scan_schema import scan_schema
+from harpnext.errors import InputError
 
 
 def _scan(rng: np.random.Generator, n: int, num_classes: int = 16):
@@ -33,16 +34,37 @@ def dataset(tmp_path):
     rng = np.random.default_rng(7)
     w = DatasetWriter(tmp_path / "ds", labelset="nuscenes16", dataset="synth")
     truth = {"train": [], "val": []}
-    for split, seq_name, sizes in [("train", "a", [50, 70, 30]), ("train", "b", [40]), ("val", "c", [60, 20])]:
+    for split, seq_name, sizes in [
+        ("train", "a", [50, 70, 30]),
+        ("train", "b", [40]),
+        ("val", "c", [60, 20]),
+    ]:
         with w.sequence(split=split, sequence=seq_name) as seq:
             for k, n in enumerate(sizes):
                 pts, lab = _scan(rng, n)
                 ring = rng.integers(0, 32, n).astype(np.uint16)
                 tm = rng.random(n).astype(np.float32)
-                seq.add(frame_index=k, timestamp_ns=1_000 + k, frame_id="lidar", points=pts, labels=lab,
-                        ring=ring, time=tm, pose=_pose(k))
-                truth[split].append(dict(points=pts, labels=lab, ring=ring, time=tm, pose=_pose(k),
-                                         sequence=seq_name, frame_index=k))
+                seq.add(
+                    frame_index=k,
+                    timestamp_ns=1_000 + k,
+                    frame_id="lidar",
+                    points=pts,
+                    labels=lab,
+                    ring=ring,
+                    time=tm,
+                    pose=_pose(k),
+                )
+                truth[split].append(
+                    {
+                        "points": pts,
+                        "labels": lab,
+                        "ring": ring,
+                        "time": tm,
+                        "pose": _pose(k),
+                        "sequence": seq_name,
+                        "frame_index": k,
+                    }
+                )
     manifest = w.finish(extra={"note": "test"})
     return tmp_path / "ds", truth, manifest
 
@@ -77,7 +99,10 @@ def test_manifest_counts_files_and_histogram(dataset, tmp_path):
     assert manifest["labelset"] == "nuscenes16" and len(manifest["class_names"]) == 16
     assert manifest["schema_version"] == 1 and manifest["extra"] == {"note": "test"}
     assert manifest["splits"]["train"]["scans"] == 4 and manifest["splits"]["val"]["scans"] == 2
-    assert [f["path"] for f in manifest["splits"]["train"]["files"]] == ["train/a.parquet", "train/b.parquet"]
+    assert [f["path"] for f in manifest["splits"]["train"]["files"]] == [
+        "train/a.parquet",
+        "train/b.parquet",
+    ]
     assert [f["scans"] for f in manifest["splits"]["train"]["files"]] == [3, 1]
     all_labels = np.concatenate([t["labels"] for s in truth.values() for t in s])
     counts = np.bincount(all_labels, minlength=256)
@@ -127,17 +152,16 @@ def test_pickles_and_works_with_dataloader_workers(dataset):
     loader = torch.utils.data.DataLoader(ds, batch_size=2, num_workers=2, collate_fn=_collate)
     got = [labels for batch in loader for _, labels in batch]
     assert len(got) == 4
-    for labels, t in zip(got, truth["train"]):
+    for labels, t in zip(got, truth["train"], strict=False):
         np.testing.assert_array_equal(labels, t["labels"])
 
 
 def test_failed_sequence_leaves_nothing_and_resume(tmp_path):
     rng = np.random.default_rng(0)
     w = DatasetWriter(tmp_path, labelset="semantickitti19", dataset="x")
-    with pytest.raises(RuntimeError):
-        with w.sequence(split="train", sequence="00") as seq:
-            seq.add(frame_index=0, timestamp_ns=0, frame_id="velodyne", points=_scan(rng, 10, 19)[0])
-            raise RuntimeError("crash")
+    with pytest.raises(RuntimeError), w.sequence(split="train", sequence="00") as seq:
+        seq.add(frame_index=0, timestamp_ns=0, frame_id="velodyne", points=_scan(rng, 10, 19)[0])
+        raise RuntimeError("crash")
     assert not w.has_sequence("train", "00")
     assert list((tmp_path / "train").iterdir()) == []  # no temp left behind
     with w.sequence(split="train", sequence="00") as seq:
@@ -159,21 +183,23 @@ def test_failed_sequence_leaves_nothing_and_resume(tmp_path):
         DatasetWriter(tmp_path, labelset="nuscenes16", dataset="x")
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(points=np.zeros((5, 3), np.float32)), "shape"),
-    (dict(points=np.zeros((0, 4), np.float32)), "empty"),
-    (dict(points=np.full((5, 4), np.nan, np.float32)), "NaN"),
-    (dict(points=np.ones((5, 4), np.float32), labels=np.zeros(4, np.uint8)), "labels"),
-    (dict(points=np.ones((5, 4), np.float32), labels=np.full(5, 16, np.uint8)), "outside"),
-    (dict(points=np.ones((5, 4), np.float32), labels=np.full(5, -1)), "class ids"),
-    (dict(points=np.ones((5, 4), np.float32), ring=np.zeros(6)), "ring"),
-    (dict(points=np.ones((5, 4), np.float32), pose=np.eye(3)), "pose"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"points": np.zeros((5, 3), np.float32)}, "shape"),
+        ({"points": np.zeros((0, 4), np.float32)}, "empty"),
+        ({"points": np.full((5, 4), np.nan, np.float32)}, "NaN"),
+        ({"points": np.ones((5, 4), np.float32), "labels": np.zeros(4, np.uint8)}, "labels"),
+        ({"points": np.ones((5, 4), np.float32), "labels": np.full(5, 16, np.uint8)}, "outside"),
+        ({"points": np.ones((5, 4), np.float32), "labels": np.full(5, -1)}, "class ids"),
+        ({"points": np.ones((5, 4), np.float32), "ring": np.zeros(6)}, "ring"),
+        ({"points": np.ones((5, 4), np.float32), "pose": np.eye(3)}, "pose"),
+    ],
+)
 def test_add_rejects_bad_scans(tmp_path, kwargs, match):
     w = DatasetWriter(tmp_path, labelset="nuscenes16", dataset="x")
-    with pytest.raises(InputError, match=match):
-        with w.sequence(split="train", sequence="s") as seq:
-            seq.add(frame_index=0, timestamp_ns=0, frame_id="f", **kwargs)
+    with pytest.raises(InputError, match=match), w.sequence(split="train", sequence="s") as seq:
+        seq.add(frame_index=0, timestamp_ns=0, frame_id="f", **kwargs)
     assert not w.has_sequence("train", "s")
 
 

@@ -1,12 +1,13 @@
 """`harpnext evaluate` on a simulated drive: the MCAP log (scored against its ground-truth topic) and
 the same scans as a dataset give the same figures."""
+
 import json
 
 import pytest
 import torch
 
-from harpnext.model.network import HARPNeXt
 from harpnext.inference.weights_file import save_weights
+from harpnext.model.network import HARPNeXt
 from pipeline.cli import main
 
 
@@ -15,8 +16,25 @@ def drive(tmp_path_factory):
     torch.set_num_threads(2)
     root = tmp_path_factory.mktemp("eval")
     log, ds = root / "drive.mcap", root / "ds"
-    assert main(["synth", "--scans", "2", "-o", str(log), "--dataset", str(ds), "--split", "val",
-                 "--seed", "5", "-q"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--scans",
+                "2",
+                "-o",
+                str(log),
+                "--dataset",
+                str(ds),
+                "--split",
+                "val",
+                "--seed",
+                "5",
+                "-q",
+            ]
+        )
+        == 0
+    )
     torch.manual_seed(0)
     weights = save_weights(HARPNeXt("nuscenes").eval(), root / "w.safetensors", "nuscenes")
     return log, ds, weights
@@ -41,16 +59,44 @@ def test_log_and_dataset_scores_agree(drive, capsys):
     for name, value in from_ds["iou"].items():
         assert (from_log["iou"][name] is None) == (value is None)
         assert value is None or from_log["iou"][name] == pytest.approx(value, abs=1e-9)
-    assert set(from_log["iou"]) == {"barrier", "bicycle", "bus", "car", "construction_vehicle", "motorcycle",
-                                    "pedestrian", "traffic_cone", "trailer", "truck", "driveable_surface",
-                                    "other_flat", "sidewalk", "terrain", "manmade", "vegetation"}
+    assert set(from_log["iou"]) == {
+        "barrier",
+        "bicycle",
+        "bus",
+        "car",
+        "construction_vehicle",
+        "motorcycle",
+        "pedestrian",
+        "traffic_cone",
+        "trailer",
+        "truck",
+        "driveable_surface",
+        "other_flat",
+        "sidewalk",
+        "terrain",
+        "manmade",
+        "vegetation",
+    }
     assert all(v is None or 0.0 <= v <= 1.0 for v in from_log["iou"].values())
 
 
 def test_topic_option_and_errors(drive, tmp_path, capsys):
     log, ds, weights = drive
-    one = _json(capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q", "--topic", "/lidar/points",
-                         "--max-scans", "1"])
+    one = _json(
+        capsys,
+        [
+            "evaluate",
+            str(log),
+            "-w",
+            str(weights),
+            "--json",
+            "-q",
+            "--topic",
+            "/lidar/points",
+            "--max-scans",
+            "1",
+        ],
+    )
     assert one["scans"] == 1
     assert main(["evaluate", str(log), "-w", str(weights), "--topic", "/imu/data"]) == 1
     err = capsys.readouterr().err
@@ -72,5 +118,5 @@ def test_labelled_log_scores_like_labelling_on_the_fly(drive, tmp_path, capsys):
     assert stored["scans"] == 2 and stored["points"] == on_the_fly["points"]
     assert stored["miou"] == pytest.approx(on_the_fly["miou"], abs=1e-9)
     assert stored["oacc"] == pytest.approx(on_the_fly["oacc"], abs=1e-9)
-    assert main(["evaluate", str(log), "--labels"]) == 1        # nothing labelled in the original drive
+    assert main(["evaluate", str(log), "--labels"]) == 1  # nothing labelled in the original drive
     assert "harpnext label" in capsys.readouterr().err

@@ -1,21 +1,24 @@
 """Confusion matrix and IoU figures against cases computed by hand."""
+
 import math
 
 import numpy as np
 import pytest
 import torch
 
-from harpnext.evaluation.metrics import (ConfusionMeter, confusion_matrix, format_iou_table, scores_from_confusion)
+from harpnext.evaluation.metrics import (
+    ConfusionMeter,
+    confusion_matrix,
+    format_iou_table,
+    scores_from_confusion,
+)
 
 
 def test_confusion_matrix_hand_case():
     truth = torch.tensor([0, 0, 1, 1, 1, 2, 255, 2])
     pred = torch.tensor([0, 1, 1, 1, 0, 2, 0, 1])
     m = confusion_matrix(truth, pred, 4)
-    expected = torch.tensor([[1, 1, 0, 0],
-                             [1, 2, 0, 0],
-                             [0, 1, 1, 0],
-                             [0, 0, 0, 0]])
+    expected = torch.tensor([[1, 1, 0, 0], [1, 2, 0, 0], [0, 1, 1, 0], [0, 0, 0, 0]])
     assert torch.equal(m, expected)
     s = scores_from_confusion(m, ["a", "b", "c", "d"])
     # IoU a = 1/(1+1+1) ; b = 2/(2+2+1) ; c = 1/(1+0+1) ; d absent everywhere -> None
@@ -51,7 +54,7 @@ def test_matches_loop_reference_on_random_labels():
     truth[g.random(1000) < 0.1] = 255
     pred = g.integers(0, 5, 1000)
     ref = np.zeros((5, 5), np.int64)
-    for t, p in zip(truth, pred):
+    for t, p in zip(truth, pred, strict=False):
         if t != 255:
             ref[t, p] += 1
     assert np.array_equal(confusion_matrix(truth, pred, 5).numpy(), ref)

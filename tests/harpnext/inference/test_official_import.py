@@ -2,12 +2,17 @@
 
 Uses ../shared/reference (skipped cleanly where it is absent).
 """
+
 import numpy as np
 import pytest
 import torch
 
 from harpnext import HARPNeXt, Segmenter, get_preset
-from harpnext.inference.official_import import convert_official_state, map_official_key, read_official_checkpoint
+from harpnext.inference.official_import import (
+    convert_official_state,
+    map_official_key,
+    read_official_checkpoint,
+)
 from harpnext.model.preprocess import preprocess
 from harpnext.model.projection import spherical_projection
 from pipeline.cli import main
@@ -27,9 +32,17 @@ def test_projection_gives_official_pixels(shared, name):
     _, data = case(shared, name)
     preset = get_preset(name)
     assert (int(data["H"]), int(data["W"])) == (preset.height, preset.width)
-    assert (float(data["fov_up"]), float(data["fov_down"])) == (preset.fov_up_deg, preset.fov_down_deg)
-    rows, cols = spherical_projection(torch.from_numpy(data["points"][:, :3]), preset.height, preset.width,
-                                      preset.fov_up, preset.fov_down)
+    assert (float(data["fov_up"]), float(data["fov_down"])) == (
+        preset.fov_up_deg,
+        preset.fov_down_deg,
+    )
+    rows, cols = spherical_projection(
+        torch.from_numpy(data["points"][:, :3]),
+        preset.height,
+        preset.width,
+        preset.fov_up,
+        preset.fov_down,
+    )
     ours = np.stack([rows.numpy(), cols.numpy()], axis=1)
     assert (ours != data["coords"]).any(axis=1).sum() == 0
 

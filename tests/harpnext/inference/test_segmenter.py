@@ -1,11 +1,12 @@
 """The inference API: input order, ignore label for bad points, batch invariance, precisions."""
+
 import numpy as np
 import pytest
 import torch
 
 from harpnext import Segmenter, get_preset
-from harpnext.errors import InputError
 from harpnext.bench.scangen import generate_scan
+from harpnext.errors import InputError
 
 
 @pytest.fixture(scope="module")
@@ -16,6 +17,7 @@ def seg():
     s.model.train()
     with torch.no_grad():
         from harpnext.model.preprocess import preprocess
+
         for i in range(3):
             scan = torch.from_numpy(generate_scan(s.preset, 6000, seed=10 + i))
             s.model(preprocess(scan, [len(scan)], s.preset))
@@ -25,7 +27,11 @@ def seg():
 
 def scans():
     p = get_preset("nuscenes")
-    return [generate_scan(p, 5000, seed=1), generate_scan(p, 3000, seed=2), generate_scan(p, 4000, seed=3)]
+    return [
+        generate_scan(p, 5000, seed=1),
+        generate_scan(p, 3000, seed=2),
+        generate_scan(p, 4000, seed=3),
+    ]
 
 
 def test_predict_types_and_order(seg):
@@ -46,7 +52,7 @@ def test_batch_invariance(seg):
     alone = [seg.logits(s) for s in (a, b, c)]
     together = seg.predict([a, b, c])
     pairs = seg.predict([c, a])
-    for logits, pred in zip(alone, together):
+    for logits, pred in zip(alone, together, strict=False):
         top = np.sort(logits, axis=1)
         clear = top[:, -1] - top[:, -2] > 1e-3  # ties may fall either way
         np.testing.assert_array_equal(pred.labels[clear], logits.argmax(1)[clear].astype(np.uint8))
@@ -118,4 +124,6 @@ def test_refresh_picks_up_new_weights(seg):
         other.model.head.classifier.bias.add_(torch.arange(16, dtype=torch.float32))
     other.refresh()
     after = other.logits(a)
-    np.testing.assert_allclose(after - before, np.broadcast_to(np.arange(16, dtype=np.float32), after.shape), atol=1e-3)
+    np.testing.assert_allclose(
+        after - before, np.broadcast_to(np.arange(16, dtype=np.float32), after.shape), atol=1e-3
+    )

@@ -1,4 +1,5 @@
 """Our weights format: round trip, preset and shape checks, corrupt files, the CLI."""
+
 import json
 
 import numpy as np
@@ -6,8 +7,8 @@ import pytest
 import torch
 
 from harpnext import HARPNeXt, Segmenter
-from harpnext.errors import WeightsError
 from harpnext.bench.scangen import generate_scan
+from harpnext.errors import WeightsError
 from harpnext.inference.weights_file import load_into, load_weights, read_metadata, save_weights
 from pipeline.cli import main
 
@@ -46,7 +47,9 @@ def test_fp16_file_is_half_size_and_close(weights_file, tmp_path):
     assert half.stat().st_size < 0.55 * path.stat().st_size
     state, meta = load_weights(half)
     assert meta["dtype"] == "float16" and state["head.classifier.weight"].dtype == torch.float32
-    torch.testing.assert_close(state["head.classifier.weight"], model.head.classifier.weight, atol=1e-3, rtol=1e-3)
+    torch.testing.assert_close(
+        state["head.classifier.weight"], model.head.classifier.weight, atol=1e-3, rtol=1e-3
+    )
 
 
 def test_preset_mismatch_is_refused(weights_file):
@@ -67,7 +70,9 @@ def test_shape_mismatch_is_refused(tmp_path):
         Segmenter.from_weights(path, device="cpu")
 
 
-@pytest.mark.parametrize("content", [b"", b"not a weights file at all", b"\x08\x00\x00\x00\x00\x00\x00\x00{}"])
+@pytest.mark.parametrize(
+    "content", [b"", b"not a weights file at all", b"\x08\x00\x00\x00\x00\x00\x00\x00{}"]
+)
 def test_corrupt_files(tmp_path, content):
     path = tmp_path / "x.safetensors"
     path.write_bytes(content)

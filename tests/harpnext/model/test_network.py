@@ -1,11 +1,12 @@
 """The network: parameter counts, output shapes, gradients reaching every parameter."""
+
 import numpy as np
 import pytest
 import torch
 
 from harpnext import HARPNeXt, count_parameters, get_preset
-from harpnext.model.preprocess import preprocess
 from harpnext.bench.scangen import generate_scan
+from harpnext.model.preprocess import preprocess
 
 
 @pytest.mark.parametrize("name, expected", [("nuscenes", 5_381_392), ("semantickitti", 5_404_639)])

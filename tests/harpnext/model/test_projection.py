@@ -1,4 +1,5 @@
 """Spherical projection against the paper's formula, seam and FOV edge cases, nearest-point winner."""
+
 import math
 
 import numpy as np
@@ -19,12 +20,22 @@ def formula(xyz: np.ndarray, h: int, w: int, up_deg: float, down_deg: float):
     d = np.linalg.norm(xyz, axis=1)
     u = 0.5 * (1 - np.arctan2(xyz[:, 1], xyz[:, 0]) / math.pi) * w
     v = (1 - (np.arcsin(xyz[:, 2] / d) + abs(down)) / fov) * h
-    return np.clip(np.floor(v), 0, h - 1).astype(int), np.clip(np.floor(u), 0, w - 1).astype(int), u, v
+    return (
+        np.clip(np.floor(v), 0, h - 1).astype(int),
+        np.clip(np.floor(u), 0, w - 1).astype(int),
+        u,
+        v,
+    )
 
 
 def project(xyz: np.ndarray, preset=P):
-    rows, cols = spherical_projection(torch.from_numpy(xyz.astype(np.float32)), preset.height, preset.width,
-                                      preset.fov_up, preset.fov_down)
+    rows, cols = spherical_projection(
+        torch.from_numpy(xyz.astype(np.float32)),
+        preset.height,
+        preset.width,
+        preset.fov_up,
+        preset.fov_down,
+    )
     return rows.numpy(), cols.numpy()
 
 
@@ -36,8 +47,9 @@ def test_random_points_match_formula(name):
     xyz[:, 2] *= 0.2
     xyz = xyz.astype(np.float32)
     rows, cols = project(xyz, preset)
-    ref_r, ref_c, u, v = formula(xyz.astype(np.float64), preset.height, preset.width, preset.fov_up_deg,
-                                 preset.fov_down_deg)
+    ref_r, ref_c, u, v = formula(
+        xyz.astype(np.float64), preset.height, preset.width, preset.fov_up_deg, preset.fov_down_deg
+    )
     # float32 vs float64 may disagree only for points within rounding of a pixel border
     near_border_u = np.abs(u - np.round(u)) < 1e-3
     near_border_v = np.abs(v - np.round(v)) < 1e-3
@@ -47,13 +59,17 @@ def test_random_points_match_formula(name):
 
 
 def test_azimuth_seam_and_axes():
-    xyz = np.array([[-10.0, 0.0, 0.0],    # yaw = -pi -> u = 0
-                    [-10.0, -0.0, 0.0],   # atan2(-0, -10) = -pi -> yaw = +pi -> u = W, clamped
-                    [-10.0, 1e-4, 0.0],   # just left of the seam
-                    [-10.0, -1e-4, 0.0],  # just right of the seam
-                    [10.0, 0.0, 0.0],     # straight ahead -> centre column
-                    [0.0, 10.0, 0.0]],    # left (+y) -> yaw = -pi/2 -> quarter width
-                   dtype=np.float32)
+    xyz = np.array(
+        [
+            [-10.0, 0.0, 0.0],  # yaw = -pi -> u = 0
+            [-10.0, -0.0, 0.0],  # atan2(-0, -10) = -pi -> yaw = +pi -> u = W, clamped
+            [-10.0, 1e-4, 0.0],  # just left of the seam
+            [-10.0, -1e-4, 0.0],  # just right of the seam
+            [10.0, 0.0, 0.0],  # straight ahead -> centre column
+            [0.0, 10.0, 0.0],
+        ],  # left (+y) -> yaw = -pi/2 -> quarter width
+        dtype=np.float32,
+    )
     rows, cols = project(xyz)
     assert list(cols) == [0, P.width - 1, 0, P.width - 1, P.width // 2, P.width // 4]
     # z = 0: pitch 0 -> v = (1 - |fov_down| / fov) * H = 8, exactly on the border of rows 7 and 8;

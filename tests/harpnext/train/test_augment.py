@@ -1,13 +1,23 @@
 """Each augmentation changes a scan as specified and keeps labels with their points."""
+
 import math
 
 import numpy as np
 import pytest
 
 from harpnext.train import mixing
-from harpnext.train.augment import (AugmentConfig, augment_scan, flip_x, flip_y, project, random_keep, random_scale,
-                              range_interpolation, rotate_z, translate_jitter)
-
+from harpnext.train.augment import (
+    AugmentConfig,
+    augment_scan,
+    flip_x,
+    flip_y,
+    project,
+    random_keep,
+    random_scale,
+    range_interpolation,
+    rotate_z,
+    translate_jitter,
+)
 from tests.helpers.training import aligned, ring_scan
 
 
@@ -67,29 +77,34 @@ def test_random_keep_fraction_and_order(scan):
 
 
 def test_range_interpolation_fills_gaps_between_neighbours():
-    pts, lab = ring_scan(np.random.default_rng(0), columns=960)    # every other column of 1920 empty
+    pts, lab = ring_scan(np.random.default_rng(0), columns=960)  # every other column of 1920 empty
     out, ol = range_interpolation(pts, lab, height=32, width=1920)
-    assert np.array_equal(out[:len(pts)], pts) and np.array_equal(ol[:len(pts)], lab)
-    new, new_lab = out[len(pts):], ol[len(pts):]
+    assert np.array_equal(out[: len(pts)], pts) and np.array_equal(ol[: len(pts)], lab)
+    new, new_lab = out[len(pts) :], ol[len(pts) :]
     assert len(new) > 0.8 * len(pts)
     rows, cols = project(new, 32, 1920, math.radians(10), math.radians(-30))
     prow, pcol = project(pts, 32, 1920, math.radians(10), math.radians(-30))
-    occupied = set(zip(prow.tolist(), pcol.tolist()))
+    occupied = set(zip(prow.tolist(), pcol.tolist(), strict=False))
     # every new point lands in a pixel that was empty (nearly all; rounding at the pixel edge aside)
-    assert np.mean([(r, c) not in occupied for r, c in zip(rows, cols)]) > 0.95
+    assert np.mean([(r, c) not in occupied for r, c in zip(rows, cols, strict=False)]) > 0.95
     # labels: kept where neighbours agree (intensity is their mean = label), 255 on class borders
     assert aligned(new, new_lab)
     mixed = new_lab == 255
     assert 0 < mixed.sum() < 0.1 * len(new)
-    assert np.all(np.rint(new[mixed, 3]) != new[mixed, 3])   # mean of two different labels
+    assert np.all(np.rint(new[mixed, 3]) != new[mixed, 3])  # mean of two different labels
 
 
 def test_range_interpolation_hand_case():
     # three points on one ring at columns c, c+2 and far away: one new point between the first two
     w = 1920
     col_yaw = lambda c: -((c + 0.5) / w * 2 - 1) * math.pi
-    pts = np.array([[10 * math.cos(col_yaw(c)), 10 * math.sin(col_yaw(c)), 0.0, i] for i, c in
-                    enumerate([100, 102, 500])], np.float32)
+    pts = np.array(
+        [
+            [10 * math.cos(col_yaw(c)), 10 * math.sin(col_yaw(c)), 0.0, i]
+            for i, c in enumerate([100, 102, 500])
+        ],
+        np.float32,
+    )
     out, ol = range_interpolation(pts, np.array([3, 3, 4], np.uint8), height=32, width=w)
     assert len(out) == 4 and ol[3] == 3
     assert np.allclose(out[3], (pts[0] + pts[1]) / 2)
@@ -110,8 +125,10 @@ def test_frustum_mix_rows_or_columns():
         pitch = np.arcsin(out[:, 2] / np.linalg.norm(out[:, :3], axis=1))
         yaw = np.arctan2(out[:, 1], out[:, 0])
         # either the source is a function of pitch band (rows) or of a half-plane of azimuth (columns)
-        by_yaw = np.mod(yaw[from_b] - yaw[from_b].min(), 2 * math.pi).max() <= math.pi + 0.05 \
+        by_yaw = (
+            np.mod(yaw[from_b] - yaw[from_b].min(), 2 * math.pi).max() <= math.pi + 0.05
             or np.ptp(np.mod(yaw[from_b], 2 * math.pi)) <= math.pi + 0.05
+        )
         seen.add("columns" if by_yaw and np.ptp(pitch[from_b]) > 0.6 else "rows")
     assert seen == {"rows", "columns"}
 
@@ -120,8 +137,8 @@ def test_instance_copy_adds_only_rare_classes():
     a, la = ring_scan(rng(1))
     b, lb = ring_scan(rng(2), radius=20.0)
     out, ol = mixing.instance_copy(a, la, b, lb, rng(), classes=np.array([1, 6]))
-    assert np.array_equal(out[:len(a)], a)
-    assert set(np.unique(ol[len(a):]).tolist()) == {1, 6}
+    assert np.array_equal(out[: len(a)], a)
+    assert set(np.unique(ol[len(a) :]).tolist()) == {1, 6}
     assert len(out) - len(a) == np.isin(lb, [1, 6]).sum() and aligned(out, ol)
 
 
@@ -139,14 +156,15 @@ def test_polarmix_swaps_sector_and_pastes_rotated_instances():
 
 def test_instance_cutmix_places_instances_on_surface():
     a, la = ring_scan(rng(1))
-    a[:, 2] = -1.5                      # a flat ground ring
-    la[:] = np.where(np.arange(len(la)) % 2 == 0, 8, 12)   # road / building
+    a[:, 2] = -1.5  # a flat ground ring
+    la[:] = np.where(np.arange(len(la)) % 2 == 0, 8, 12)  # road / building
     a[:, 3] = la
     b, lb = ring_scan(rng(2), radius=20.0)
-    out, ol = mixing.instance_cutmix(a, la, b, lb, rng(0), classes=np.array([1, 5]), surface=np.array([8]),
-                                     max_instances=3)
+    out, ol = mixing.instance_cutmix(
+        a, la, b, lb, rng(0), classes=np.array([1, 5]), surface=np.array([8]), max_instances=3
+    )
     assert aligned(out, ol)
-    added, added_lab = out[len(a):], ol[len(a):]
+    added, added_lab = out[len(a) :], ol[len(a) :]
     assert set(np.unique(added_lab).tolist()) <= {1, 5} and len(added) > 0
     # instances rest on the road: lowest point of the pasted points at road height, near the ring
     assert added[:, 2].min() == pytest.approx(-1.5, abs=0.3)
@@ -161,9 +179,13 @@ def test_pipeline_applies_every_augmentation_with_its_probability():
     a, la = ring_scan(rng(1))
     b, lb = ring_scan(rng(2), radius=20.0)
     cfg = AugmentConfig.for_preset("semantickitti")
-    cfg = AugmentConfig(**{**cfg.to_dict(), **{k: 1.0 for k in
-                        ("frustum_mix", "polarmix", "cutmix", "instance_copy", "range_interp", "keep")}})
-    la2 = np.where(la < 3, 8, la).astype(np.uint8)   # some road for cutmix
+    cfg = AugmentConfig(
+        **{
+            **cfg.to_dict(),
+            **dict.fromkeys(("frustum_mix", "polarmix", "cutmix", "instance_copy", "range_interp", "keep"), 1.0),
+        }
+    )
+    la2 = np.where(la < 3, 8, la).astype(np.uint8)  # some road for cutmix
     a[:, 3] = la2
     out, ol, original = augment_scan(a, la2, rng(0), cfg, "semantickitti", other=(b, lb))
     assert aligned(out[original], ol[original])
@@ -182,6 +204,12 @@ def test_pipeline_probability_is_respected():
 
 def test_unknown_class_name_is_an_error():
     a, la = ring_scan(rng(1), columns=90)
-    cfg = AugmentConfig(**{**AugmentConfig.none().to_dict(), "instance_copy": 1.0, "instance_copy_classes": ("unicorn",)})
+    cfg = AugmentConfig(
+        **{
+            **AugmentConfig.none().to_dict(),
+            "instance_copy": 1.0,
+            "instance_copy_classes": ("unicorn",),
+        }
+    )
     with pytest.raises(ValueError):
         augment_scan(a, la, rng(0), cfg, "nuscenes", other=(a, la))

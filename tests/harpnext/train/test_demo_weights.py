@@ -1,4 +1,5 @@
 """The bundled demonstration weights: small, fp16, labelled as such, and useful on a simulated drive."""
+
 import json
 
 import pytest
@@ -23,7 +24,7 @@ def test_demo_weights_beat_chance_on_a_new_drive(tmp_path, capsys):
     log = tmp_path / "drive.mcap"
     assert main(["synth", "--scans", "1", "--seed", "4242", "-o", str(log), "-q"]) == 0
     capsys.readouterr()
-    assert main(["evaluate", str(log), "--json"]) == 0       # no --weights: the demo weights
+    assert main(["evaluate", str(log), "--json"]) == 0  # no --weights: the demo weights
     captured = capsys.readouterr()
     assert "demo weights" in captured.err
     out = json.loads(captured.out)

@@ -1,4 +1,5 @@
 """End-to-end training: a short deterministic run learns, resume is bit-for-bit, the CLI works."""
+
 import json
 from pathlib import Path
 
@@ -8,13 +9,12 @@ import torch
 
 from harpnext.data import ScanDataset
 from harpnext.evaluation.evaluate import ScoreAccumulator
+from harpnext.inference.weights_file import load_weights
 from harpnext.model.network import HARPNeXt
 from harpnext.model.preprocess import preprocess
-from harpnext.train.schedule import WarmupCosine
 from harpnext.train.loop import TrainConfig, train
-from harpnext.inference.weights_file import load_weights
+from harpnext.train.schedule import WarmupCosine
 from pipeline.cli import main
-
 from tests.helpers.training import TINY_PRESET, write_street_dataset
 
 
@@ -47,7 +47,7 @@ def _chance_miou(truth: np.ndarray, num_classes: int = 16) -> float:
     truth = truth[truth != 255].astype(np.int64)
     present = np.unique(truth)
     counts = np.bincount(truth, minlength=num_classes)
-    majority = counts.max() / len(truth) / len(present)          # IoU of the majority class = its share
+    majority = counts.max() / len(truth) / len(present)  # IoU of the majority class = its share
     # uniform random over C classes: E[TP_c] = n_c / C, E[FP_c] = (N - n_c) / C, E[FN_c] = n_c (C - 1) / C
     n, c = len(truth), num_classes
     iou_random = [(counts[k] / c) / (counts[k] + (n - counts[k]) / c) for k in range(c)]
@@ -56,9 +56,21 @@ def _chance_miou(truth: np.ndarray, num_classes: int = 16) -> float:
 
 
 def test_short_run_learns(tiny, tmp_path):
-    cfg = TrainConfig(dataset=str(tiny), output=str(tmp_path / "run"), preset=TINY_PRESET, epochs=10,
-                      batch_size=2, workers=0, lr=2e-3, warmup_epochs=1, seed=0, no_augment=True,
-                      bn_momentum=0.1, val_split=None, quiet=True)
+    cfg = TrainConfig(
+        dataset=str(tiny),
+        output=str(tmp_path / "run"),
+        preset=TINY_PRESET,
+        epochs=10,
+        batch_size=2,
+        workers=0,
+        lr=2e-3,
+        warmup_epochs=1,
+        seed=0,
+        no_augment=True,
+        bn_momentum=0.1,
+        val_split=None,
+        quiet=True,
+    )
     result = train(cfg)
     losses = [h["loss"]["total"] for h in result.history]
     assert len(losses) == 10 and result.steps == 20
@@ -73,8 +85,18 @@ def test_short_run_learns(tiny, tmp_path):
 
 
 def test_resume_is_bit_for_bit(tiny, tmp_path):
-    base = dict(dataset=str(tiny), preset=TINY_PRESET, epochs=2, batch_size=2, workers=0, warmup_epochs=1,
-                seed=3, max_scans=2, val_split=None, quiet=True)
+    base = {
+        "dataset": str(tiny),
+        "preset": TINY_PRESET,
+        "epochs": 2,
+        "batch_size": 2,
+        "workers": 0,
+        "warmup_epochs": 1,
+        "seed": 3,
+        "max_scans": 2,
+        "val_split": None,
+        "quiet": True,
+    }
     straight = train(TrainConfig(output=str(tmp_path / "a"), **base))
 
     class Crash(Exception):
@@ -99,10 +121,19 @@ def test_resume_is_bit_for_bit(tiny, tmp_path):
     assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
     assert [h["loss"] for h in ca["history"]] == [h["loss"] for h in cb["history"]]
     # fine-tuning starts from given weights: at a vanishing learning rate they barely move
-    tuned = train(TrainConfig(output=str(tmp_path / "c"), init_weights=str(tmp_path / "a" / "last.safetensors"),
-                              **{**base, "epochs": 1, "lr": 1e-12, "min_lr": 1e-12, "max_scans": 1}))
+    tuned = train(
+        TrainConfig(
+            output=str(tmp_path / "c"),
+            init_weights=str(tmp_path / "a" / "last.safetensors"),
+            **{**base, "epochs": 1, "lr": 1e-12, "min_lr": 1e-12, "max_scans": 1},
+        )
+    )
     c, _ = load_weights(tuned.last_weights)
-    key = "head.classifier.weight" if "head.classifier.weight" in a else next(k for k in a if k.endswith("weight"))
+    key = (
+        "head.classifier.weight"
+        if "head.classifier.weight" in a
+        else next(k for k in a if k.endswith("weight"))
+    )
     assert torch.allclose(a[key], c[key], atol=1e-6)
 
 
@@ -114,16 +145,38 @@ def test_schedule_warmup_then_cosine():
     mid = 40 + (799 - 40) / 2
     assert s(int(mid)) == pytest.approx((1e-3 + 1e-5) / 2, rel=0.01)
     values = [s(i) for i in range(40, 800)]
-    assert all(x >= y for x, y in zip(values, values[1:]))
+    assert all(x >= y for x, y in zip(values, values[1:], strict=False))
 
 
 def test_cli_train_and_evaluate(tiny, tmp_path, capsys):
     run = tmp_path / "cli"
-    code = main(["train", str(tiny), "-o", str(run), "--epochs", "1", "--batch-size", "2", "--workers", "0",
-                 "--max-scans", "2", "--threads", "2", "--quiet", "--augment", "frustum_mix=1.0",
-                 "--export", str(tmp_path / "small.safetensors"), "--export-fp16"])
+    code = main(
+        [
+            "train",
+            str(tiny),
+            "-o",
+            str(run),
+            "--epochs",
+            "1",
+            "--batch-size",
+            "2",
+            "--workers",
+            "0",
+            "--max-scans",
+            "2",
+            "--threads",
+            "2",
+            "--quiet",
+            "--augment",
+            "frustum_mix=1.0",
+            "--export",
+            str(tmp_path / "small.safetensors"),
+            "--export-fp16",
+        ]
+    )
     assert code == 0
     from harpnext.inference.weights_file import read_metadata
+
     meta = read_metadata(tmp_path / "small.safetensors")
     assert meta["dtype"] == "float16" and meta["train_steps"] == "1" and meta["train_scans_seen"] == "2"
     assert (tmp_path / "small.safetensors").stat().st_size < 0.6 * (run / "best.safetensors").stat().st_size
@@ -136,7 +189,7 @@ def test_cli_train_and_evaluate(tiny, tmp_path, capsys):
     assert 0 <= out["miou"] <= 1 and 0 <= out["oacc"] <= 1
     assert out["iou"]["bus"] is None or out["iou"]["bus"] == 0.0
     ds = ScanDataset(tiny, "val")
-    assert out["points"] == sum(len(ds[i][0]) for i in range(len(ds)))   # the whole split, every point
+    assert out["points"] == sum(len(ds[i][0]) for i in range(len(ds)))  # the whole split, every point
     assert main(["evaluate", str(tiny), "-w", str(run / "best.safetensors"), "-q"]) == 0
     text = capsys.readouterr().out
     assert "mIoU" in text and "driv. surf." in text and "traffic cone" in text and "HARP-NeXt" in text
@@ -148,11 +201,25 @@ def test_cli_errors(tiny, tmp_path, capsys):
     assert main(["train", str(tiny), "-o", str(tmp_path / "r"), "--preset", "nope"]) == 1
     assert main(["train", str(tiny), "-o", str(tmp_path / "r"), "--augment", "bogus=1", "--epochs", "1"]) == 1
     assert main(["evaluate", str(tiny), "-w", str(tmp_path / "none.safetensors")]) == 1
-    assert main(["train", str(tiny), "-o", str(tmp_path / "r2"), "--init", str(tmp_path / "none.safetensors")]) == 1
+    assert (
+        main(
+            [
+                "train",
+                str(tiny),
+                "-o",
+                str(tmp_path / "r2"),
+                "--init",
+                str(tmp_path / "none.safetensors"),
+            ]
+        )
+        == 1
+    )
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "checkpoint.pt").write_bytes(b"\x80truncated")
-    (broken / "config.json").write_text(json.dumps(TrainConfig(dataset=str(tiny), output=str(broken)).to_dict()))
+    (broken / "config.json").write_text(
+        json.dumps(TrainConfig(dataset=str(tiny), output=str(broken)).to_dict())
+    )
     assert main(["train", str(tiny), "-o", str(broken), "--resume", "--quiet"]) == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.count("error:") == 7 and "cannot resume" in err
@@ -168,6 +235,6 @@ def test_sampler_shards_and_draws_per_epoch():
     e1 = [k for _, k in s]
     assert len(e0) == len(e1) == len(s) == 4 and e0 != e1 and len(set(e0)) == 4
     ranks = [list(EpochSampler(7, seed=2, rank=r, world=3, pad=False, shuffle=False)) for r in range(3)]
-    assert sorted(k for r in ranks for _, k in r) == list(range(7))       # evaluation: each scan once
+    assert sorted(k for r in ranks for _, k in r) == list(range(7))  # evaluation: each scan once
     padded = [list(EpochSampler(7, seed=2, rank=r, world=3)) for r in range(3)]
     assert {len(p) for p in padded} == {3} and {k for p in padded for _, k in p} == set(range(7))

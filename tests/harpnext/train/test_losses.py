@@ -1,4 +1,5 @@
 """Loss terms against their definitions."""
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -24,7 +25,11 @@ def test_lovasz_equals_jaccard_loss_on_hard_predictions():
     g = torch.Generator().manual_seed(0)
     target = torch.randint(0, 4, (200,), generator=g)
     target[:10] = 255
-    pred = torch.where(torch.rand(200, generator=g) < 0.7, target.clamp(max=3), torch.randint(0, 4, (200,), generator=g))
+    pred = torch.where(
+        torch.rand(200, generator=g) < 0.7,
+        target.clamp(max=3),
+        torch.randint(0, 4, (200,), generator=g),
+    )
     probs = F.one_hot(pred, 4).float()
     valid = target != 255
     t, p = target[valid], pred[valid]

@@ -1,4 +1,5 @@
 """``harpnext convert nuscenes``: tiny real-format trees converted through the CLI, read back with ScanDataset."""
+
 from __future__ import annotations
 
 import json
@@ -9,12 +10,20 @@ import pytest
 from harpnext.data import ScanDataset
 from pipeline.cli import main
 from pipeline.convert.nuscenes import category_table, official_splits, quaternion_matrix
-
-from tests.helpers.datasets import (NUSCENES_CATEGORIES, NUSCENES_EXPECTED, make_nuscenes, rot_z,
-                             tree_state)
+from tests.helpers.datasets import (
+    NUSCENES_CATEGORIES,
+    NUSCENES_EXPECTED,
+    make_nuscenes,
+    rot_z,
+    tree_state,
+)
 from tests.helpers.shared import shared_samples
 
-MINI = {"scene-0061": 3, "scene-0103": 2, "scene-0553": 2}  # official mini_train, mini_val, mini_train
+MINI = {
+    "scene-0061": 3,
+    "scene-0103": 2,
+    "scene-0553": 2,
+}  # official mini_train, mini_val, mini_train
 
 
 def _expected_labels(raw: np.ndarray) -> np.ndarray:
@@ -37,7 +46,10 @@ def test_mini_tree_converts_with_splits_labels_poses(tmp_path, capsys):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["labelset"] == "nuscenes16" and manifest["dataset"] == "nuscenes"
     assert manifest["splits"]["train"]["scans"] == 5 and manifest["splits"]["val"]["scans"] == 2
-    assert [f["sequence"] for f in manifest["splits"]["train"]["files"]] == ["scene-0061", "scene-0553"]
+    assert [f["sequence"] for f in manifest["splits"]["train"]["files"]] == [
+        "scene-0061",
+        "scene-0553",
+    ]
     assert manifest["extra"]["source"]["version"] == "v1.0-mini"
 
     seen = 0
@@ -98,7 +110,21 @@ def test_bad_files_are_reported_skipped_and_counted(tmp_path, capsys):
 def test_resume_skips_finished_scenes_and_workers(tmp_path, capsys):
     root, out = tmp_path / "nuscenes", tmp_path / "out"
     make_nuscenes(root, MINI)
-    assert main(["convert", "nuscenes", str(root), "-o", str(out), "--scenes", "scene-0061,scene-0103", "-q"]) == 0
+    assert (
+        main(
+            [
+                "convert",
+                "nuscenes",
+                str(root),
+                "-o",
+                str(out),
+                "--scenes",
+                "scene-0061,scene-0103",
+                "-q",
+            ]
+        )
+        == 0
+    )
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["scans"] == 5 and "scene-0553" not in json.dumps(manifest["splits"])
     first = (out / "train" / "scene-0061.parquet").stat().st_mtime_ns
@@ -123,11 +149,14 @@ def test_no_lidarseg_converts_unlabelled(tmp_path, capsys):
     assert ds.manifest["splits"]["train"]["labelled_scans"] == 0
 
 
-@pytest.mark.parametrize("make_bad, message", [
-    (lambda root: None, "not a folder"),
-    (lambda root: root.mkdir(), "no v1.0-"),
-    (lambda root: (root / "v1.0-mini").mkdir(parents=True), "sensor.json is missing"),
-])
+@pytest.mark.parametrize(
+    "make_bad, message",
+    [
+        (lambda root: None, "not a folder"),
+        (lambda root: root.mkdir(), "no v1.0-"),
+        (lambda root: (root / "v1.0-mini").mkdir(parents=True), "sensor.json is missing"),
+    ],
+)
 def test_bad_root_is_one_line_error(tmp_path, capsys, make_bad, message):
     root = tmp_path / "nuscenes"
     make_bad(root)
@@ -153,8 +182,16 @@ def test_official_split_lists():
     s = official_splits()
     assert (len(s["train"]), len(s["val"]), len(s["test"])) == (700, 150, 150)
     assert len(set(s["train"]) | set(s["val"]) | set(s["test"])) == 1000
-    assert s["mini_train"] == ["scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-0796",
-                               "scene-1077", "scene-1094", "scene-1100"]
+    assert s["mini_train"] == [
+        "scene-0061",
+        "scene-0553",
+        "scene-0655",
+        "scene-0757",
+        "scene-0796",
+        "scene-1077",
+        "scene-1094",
+        "scene-1100",
+    ]
     assert s["mini_val"] == ["scene-0103", "scene-0916"]
     assert "scene-0001" in s["train"] and "scene-0003" in s["val"] and "scene-0077" in s["test"]
 
@@ -163,12 +200,15 @@ def test_category_indices_are_matched_by_name(tmp_path):
     # a root whose category.json numbers classes differently still maps by name
     order = list(reversed(NUSCENES_CATEGORIES))
     path = tmp_path / "category.json"
-    path.write_text(json.dumps([{"token": str(i), "name": n, "description": "", "index": i}
-                                for i, n in enumerate(order)]))
+    path.write_text(
+        json.dumps([{"token": str(i), "name": n, "description": "", "index": i} for i, n in enumerate(order)])
+    )
     table = category_table(path)
     assert table[order.index("vehicle.car")] == 3 and table[order.index("static.vegetation")] == 15
     assert table[order.index("noise")] == 255
-    np.testing.assert_allclose(quaternion_matrix([0.0, 0.0, 0.0, 1.0]), np.diag([-1.0, -1.0, 1.0]), atol=1e-12)
+    np.testing.assert_allclose(
+        quaternion_matrix([0.0, 0.0, 0.0, 1.0]), np.diag([-1.0, -1.0, 1.0]), atol=1e-12
+    )
 
 
 def test_real_nuscenes_sweep_in_built_tables(tmp_path):
@@ -185,14 +225,16 @@ def test_real_nuscenes_sweep_in_built_tables(tmp_path):
     assert points.shape == (34688, 4)
     np.testing.assert_array_equal(points, data[:, :4])
     scan = ds.read_scan(0)
-    assert scan["ring"].max() == 31 and 0 <= scan["intensity"].min() and scan["intensity"].max() <= 255
+    assert scan["ring"].max() == 31 and scan["intensity"].min() >= 0 and scan["intensity"].max() <= 255
 
 
 def test_json_tables_stream_across_chunk_boundaries(tmp_path):
     from harpnext.errors import InputError
     from pipeline.convert.common import iter_json_array
 
-    rows = [{"token": f"t{i}", "translation": [i * 0.5, -1e-3, 2.0], "name": "é" * (i % 7)} for i in range(300)]
+    rows = [
+        {"token": f"t{i}", "translation": [i * 0.5, -1e-3, 2.0], "name": "é" * (i % 7)} for i in range(300)
+    ]
     path = tmp_path / "t.json"
     for indent in (None, 2):
         path.write_text(json.dumps(rows, indent=indent))

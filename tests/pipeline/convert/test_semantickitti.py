@@ -1,4 +1,5 @@
 """``harpnext convert semantickitti``: tiny real-format trees converted through the CLI, read back with ScanDataset."""
+
 from __future__ import annotations
 
 import json
@@ -9,7 +10,6 @@ import pytest
 
 from harpnext.data import ScanDataset
 from pipeline.cli import main
-
 from tests.helpers.datasets import KITTI_EXPECTED, make_semantickitti, tree_state
 from tests.helpers.shared import shared_samples
 
@@ -32,8 +32,15 @@ def test_tree_converts_with_splits_labels_poses_times(tmp_path, capsys):
     assert tree_state(root) == before
     assert "class histogram of semantickitti19" in capsys.readouterr().out
     manifest = json.loads((out / "manifest.json").read_text())
-    assert {k: v["scans"] for k, v in manifest["splits"].items()} == {"train": 3, "val": 2, "test": 2}
-    assert manifest["splits"]["test"]["labelled_scans"] == 0 and manifest["splits"]["train"]["labelled_scans"] == 3
+    assert {k: v["scans"] for k, v in manifest["splits"].items()} == {
+        "train": 3,
+        "val": 2,
+        "test": 2,
+    }
+    assert (
+        manifest["splits"]["test"]["labelled_scans"] == 0
+        and manifest["splits"]["train"]["labelled_scans"] == 3
+    )
     labels = []
     for split in ("train", "val", "test"):
         ds = ScanDataset(out, split)
@@ -46,7 +53,9 @@ def test_tree_converts_with_splits_labels_poses_times(tmp_path, capsys):
             if t["semantic"] is None:
                 assert scan["label"] is None
             else:
-                np.testing.assert_array_equal(scan["label"], _expected(t["semantic"]))  # instance bits dropped
+                np.testing.assert_array_equal(
+                    scan["label"], _expected(t["semantic"])
+                )  # instance bits dropped
                 labels.append(scan["label"])
     counts = np.bincount(np.concatenate(labels), minlength=256)
     assert list(manifest["histogram"].values()) == [int(c) for c in counts[:19]]
@@ -94,7 +103,21 @@ def test_bad_files_skipped_counted_and_resume(tmp_path, capsys):
 def test_sequences_option_and_errors(tmp_path, capsys):
     root, out = tmp_path / "kitti", tmp_path / "out"
     make_semantickitti(root, SEQS)
-    assert main(["convert", "semantickitti", str(root / "sequences"), "-o", str(out), "--sequences", "8", "-q"]) == 0
+    assert (
+        main(
+            [
+                "convert",
+                "semantickitti",
+                str(root / "sequences"),
+                "-o",
+                str(out),
+                "--sequences",
+                "8",
+                "-q",
+            ]
+        )
+        == 0
+    )
     assert list(json.loads((out / "manifest.json").read_text())["splits"]) == ["val"]
     assert main(["convert", "semantickitti", str(root), "-o", str(out), "--sequences", "05"]) == 1
     assert "05" in capsys.readouterr().err

@@ -1,16 +1,17 @@
 """Sinks without the network: atomic files, MCAP copy fidelity and compression, Parquet rows."""
+
 from __future__ import annotations
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from tests.helpers.logs import make_cloud, read_mcap, write_ros2_mcap
 
 from harpnext.errors import InputError
 from pipeline.errors import OutputExistsError
 from pipeline.pointcloud import codec_for, xyz_intensity
 from pipeline.sinks import AtomicFile, LabelledScan, McapSink, ParquetSink, output_format
 from pipeline.sources import MessageRecord, open_source
+from tests.helpers.logs import make_cloud, read_mcap, write_ros2_mcap
 
 
 def test_atomic_file_appears_only_on_commit(tmp_path):
@@ -42,8 +43,20 @@ def _scans(path):
                 cloud = codec.decode(rec.data)
                 pts = xyz_intensity(cloud, "intensity", 255.0)
                 n = cloud.num_points
-                out.append((rec, LabelledScan(rec, cloud, codec, pts, np.full(n, 3, np.uint8),
-                                              np.full(n, 0.25, np.float32), sum(s is not None for _, s in out))))
+                out.append(
+                    (
+                        rec,
+                        LabelledScan(
+                            rec,
+                            cloud,
+                            codec,
+                            pts,
+                            np.full(n, 3, np.uint8),
+                            np.full(n, 0.25, np.float32),
+                            sum(s is not None for _, s in out),
+                        ),
+                    )
+                )
             else:
                 out.append((rec, None))
         return src.profile, out
@@ -86,8 +99,13 @@ def test_parquet_sink_one_row_group_per_scan(tmp_path):
     clouds = [make_cloud("padded", 64, seed=i) for i in range(3)]
     write_ros2_mcap(inp, {"/points": clouds}, chatter=0)
     _, items = _scans(inp)
-    sink = ParquetSink(tmp_path / "s.parquet", dataset="in", labelset="nuscenes16",
-                       class_names=[f"c{i}" for i in range(16)], extra_metadata={"harpnext.preset": "nuscenes"})
+    sink = ParquetSink(
+        tmp_path / "s.parquet",
+        dataset="in",
+        labelset="nuscenes16",
+        class_names=[f"c{i}" for i in range(16)],
+        extra_metadata={"harpnext.preset": "nuscenes"},
+    )
     for rec, scan in items:
         sink.copy(rec)
         if scan is not None:
@@ -97,5 +115,7 @@ def test_parquet_sink_one_row_group_per_scan(tmp_path):
     assert f.metadata.num_row_groups == 3
     row = f.read_row_group(1).to_pylist()[0]
     assert row["frame_index"] == 1 and row["label"] == [3] * 64 and row["score"] == [0.25] * 64
-    np.testing.assert_array_equal(np.array(row["time"], np.float32), np.linspace(0, 0.1, 64, dtype=np.float32))
+    np.testing.assert_array_equal(
+        np.array(row["time"], np.float32), np.linspace(0, 0.1, 64, dtype=np.float32)
+    )
     assert row["ring"] == list(np.arange(64) % 32)

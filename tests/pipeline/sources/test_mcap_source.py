@@ -1,12 +1,13 @@
 """The streaming MCAP source: every layout the mcap writer makes, and damaged files."""
+
 from __future__ import annotations
 
 import pytest
-from tests.helpers.logs import make_cloud, read_mcap, write_ros2_mcap
 from mcap.writer import CompressionType, IndexType, Writer
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source
+from tests.helpers.logs import make_cloud, read_mcap, write_ros2_mcap
 
 
 def _records(path):
@@ -15,8 +16,11 @@ def _records(path):
 
 
 def _messages(records):
-    return [(r.channel.topic, r.log_time, r.publish_time, r.sequence, bytes(r.data))
-            for r in records if isinstance(r, MessageRecord)]
+    return [
+        (r.channel.topic, r.log_time, r.publish_time, r.sequence, bytes(r.data))
+        for r in records
+        if isinstance(r, MessageRecord)
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -32,18 +36,29 @@ def test_stream_matches_the_mcap_reader(ros2_log):
     ref = read_mcap(ros2_log)
     assert _messages(recs) == [(t, lt, pt, s, d) for t, _, _, lt, pt, s, d in ref["messages"]]
     assert [r for r in recs if isinstance(r, MetadataRecord)] == [
-        MetadataRecord("recording", {"vehicle": "test-car", "driver": "pytest"})]
+        MetadataRecord("recording", {"vehicle": "test-car", "driver": "pytest"})
+    ]
     att = [r for r in recs if isinstance(r, AttachmentRecord)]
-    assert [(a.name, a.media_type, a.log_time, a.create_time, bytes(a.data)) for a in att] == ref["attachments"]
+    assert [(a.name, a.media_type, a.log_time, a.create_time, bytes(a.data)) for a in att] == ref[
+        "attachments"
+    ]
     src = open_source(ros2_log)
     assert (src.container, src.profile) == ("mcap", "ros2")
     src.close()
 
 
 def _write_plain(path, *, chunked: bool, compression=CompressionType.ZSTD, indexed: bool = True):
-    w = Writer(str(path), chunk_size=512, compression=compression, use_chunking=chunked,
-               index_types=IndexType.ALL if indexed else IndexType.NONE, repeat_channels=indexed,
-               repeat_schemas=indexed, use_statistics=indexed, use_summary_offsets=indexed)
+    w = Writer(
+        str(path),
+        chunk_size=512,
+        compression=compression,
+        use_chunking=chunked,
+        index_types=IndexType.ALL if indexed else IndexType.NONE,
+        repeat_channels=indexed,
+        repeat_schemas=indexed,
+        use_statistics=indexed,
+        use_summary_offsets=indexed,
+    )
     w.start(profile="", library="pytest")
     sid = w.register_schema("demo", "jsonschema", b"{}")
     cid = w.register_channel("/demo", "json", sid, {"k": "v"})
@@ -52,9 +67,16 @@ def _write_plain(path, *, chunked: bool, compression=CompressionType.ZSTD, index
     w.finish()
 
 
-@pytest.mark.parametrize("chunked,compression,indexed", [
-    (True, CompressionType.ZSTD, False), (True, CompressionType.LZ4, True), (True, CompressionType.NONE, False),
-    (False, CompressionType.NONE, False), (False, CompressionType.NONE, True)])
+@pytest.mark.parametrize(
+    "chunked,compression,indexed",
+    [
+        (True, CompressionType.ZSTD, False),
+        (True, CompressionType.LZ4, True),
+        (True, CompressionType.NONE, False),
+        (False, CompressionType.NONE, False),
+        (False, CompressionType.NONE, True),
+    ],
+)
 def test_unindexed_unchunked_and_compressed_files(tmp_path, chunked, compression, indexed):
     path = tmp_path / "x.mcap"
     _write_plain(path, chunked=chunked, compression=compression, indexed=indexed)
@@ -67,21 +89,20 @@ def test_unindexed_unchunked_and_compressed_files(tmp_path, chunked, compression
 @pytest.mark.parametrize("chunked", [True, False])
 def test_truncation_says_where_and_keeps_complete_messages(tmp_path, chunked):
     path = tmp_path / "x.mcap"
-    _write_plain(path, chunked=chunked, indexed=False)   # no summary: data end, footer, magic = 50 bytes
+    _write_plain(path, chunked=chunked, indexed=False)  # no summary: data end, footer, magic = 50 bytes
     full = path.read_bytes()
     everything = _messages(_records(path))
-    for cut in list(range(20, len(full) - 50, 97)) + [len(full) - 51]:   # cuts all through the data section
+    for cut in [*list(range(20, len(full) - 50, 97)), len(full) - 51]:  # cuts all through the data section
         bad = tmp_path / "cut.mcap"
         bad.write_bytes(full[:cut])
         got = []
-        with pytest.raises(CorruptLogError) as err:
-            with open_source(bad) as src:
-                for r in src.records():
-                    if isinstance(r, MessageRecord):
-                        got.append((r.channel.topic, r.log_time, r.publish_time, r.sequence, bytes(r.data)))
+        with pytest.raises(CorruptLogError) as err, open_source(bad) as src:
+            for r in src.records():
+                if isinstance(r, MessageRecord):
+                    got.append((r.channel.topic, r.log_time, r.publish_time, r.sequence, bytes(r.data)))
         msg = str(err.value)
         assert "byte" in msg and "--salvage" in msg and err.value.where
-        assert got == everything[:len(got)]      # a prefix of the log, every message complete
+        assert got == everything[: len(got)]  # a prefix of the log, every message complete
 
 
 def test_corrupt_chunk_fails_its_crc(tmp_path):
@@ -106,8 +127,10 @@ def test_garbage_record_length_is_caught(tmp_path):
         open_source(path)
 
 
-@pytest.mark.parametrize("content,match", [(b"", "empty"), (b"hello world, not a log", "not an MCAP"),
-                                           (b"\x89MCAP0\r\n", "truncated")])
+@pytest.mark.parametrize(
+    "content,match",
+    [(b"", "empty"), (b"hello world, not a log", "not an MCAP"), (b"\x89MCAP0\r\n", "truncated")],
+)
 def test_not_a_log(tmp_path, content, match):
     path = tmp_path / "x.mcap"
     path.write_bytes(content)

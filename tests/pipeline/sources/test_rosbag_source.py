@@ -1,19 +1,22 @@
 """ROS 1 bags and ROS 2 bag folders (sqlite3, mcap) through rosbags, mapped onto the ROS profiles."""
+
 from __future__ import annotations
 
 import pytest
-from tests.helpers.logs import make_cloud, write_ros1_bag, write_ros2_bag
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.pointcloud import codec_for
 from pipeline.sources import MessageRecord, open_source
 from pipeline.sources.ros1_stream import Ros1BagStreamSource
+from tests.helpers.logs import make_cloud, write_ros1_bag, write_ros2_bag
 from tests.helpers.shared import shared_dir
 
 
 def _clouds():
-    return {"/points": [make_cloud("padded", 100, seed=1), make_cloud("padded", 120, seed=2)],
-            "/org": [make_cloud("organised", 40, seed=3)]}
+    return {
+        "/points": [make_cloud("padded", 100, seed=1), make_cloud("padded", 120, seed=2)],
+        "/org": [make_cloud("organised", 40, seed=3)],
+    }
 
 
 def _read(path):
@@ -53,7 +56,7 @@ def test_bag_sources(tmp_path, form):
 def test_truncated_ros1_bag_fails_then_salvages_in_file_order(tmp_path):
     path = tmp_path / "drive.bag"
     clouds = {"/points": [make_cloud("plain", 100, seed=i) for i in range(6)]}
-    write_ros1_bag(path, clouds, chatter=3, chunk_threshold=1500)   # several chunks
+    write_ros1_bag(path, clouds, chatter=3, chunk_threshold=1500)  # several chunks
     _, full = _read(path)
     full = [(r.channel.topic, r.log_time, bytes(r.data)) for r in full]
     data = path.read_bytes()
@@ -62,14 +65,13 @@ def test_truncated_ros1_bag_fails_then_salvages_in_file_order(tmp_path):
         with pytest.raises(CorruptLogError, match="--salvage"):
             open_source(path)
         got = []
-        with pytest.raises(CorruptLogError, match="byte"):
-            with open_source(path, salvage=True) as src:
-                for r in src.records():
-                    got.append((r.channel.topic, r.log_time, bytes(r.data)))
-                    assert r.channel.schema.encoding == "ros1msg" and r.channel.message_encoding == "ros1"
-        assert 0 < len(got) < len(full) and got == full[:len(got)]
+        with pytest.raises(CorruptLogError, match="byte"), open_source(path, salvage=True) as src:
+            for r in src.records():
+                got.append((r.channel.topic, r.log_time, bytes(r.data)))
+                assert r.channel.schema.encoding == "ros1msg" and r.channel.message_encoding == "ros1"
+        assert 0 < len(got) < len(full) and got == full[: len(got)]
     path.write_bytes(data)
-    with Ros1BagStreamSource(path) as src:       # an intact bag read without its index: same messages
+    with Ros1BagStreamSource(path) as src:  # an intact bag read without its index: same messages
         assert [(r.channel.topic, r.log_time, bytes(r.data)) for r in src.records()] == full
 
 

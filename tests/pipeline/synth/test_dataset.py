@@ -1,4 +1,5 @@
 """``harpnext synth --dataset``: the scans written as a harpnext dataset, read back with ScanDataset."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,7 +11,23 @@ from pipeline.synth.drive import Drive
 
 def test_dataset_output_reads_back(tmp_path, capsys):
     root = tmp_path / "ds"
-    assert main(["synth", "--scans", "2", "--seed", "6", "--dataset", str(root), "--split", "val", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "synth",
+                "--scans",
+                "2",
+                "--seed",
+                "6",
+                "--dataset",
+                str(root),
+                "--split",
+                "val",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert main(["synth", "--scans", "2", "--seed", "8", "--dataset", str(root), "--quiet"]) == 0
     val = ScanDataset(root, split="val")
     assert len(val) == 2 and len(ScanDataset(root, split="train")) == 2

@@ -1,12 +1,21 @@
 """Simulated drives: determinism, every nuScenes class present, plausible geometry, a moving ego."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from harpnext.data.labelsets import get_labelset
-from pipeline.synth.classes import (CONE, DRIVEABLE, MANMADE, OTHER_FLAT, PEDESTRIAN, SIDEWALK, TERRAIN,
-                                    VEGETATION)
+from pipeline.synth.classes import (
+    CONE,
+    DRIVEABLE,
+    MANMADE,
+    OTHER_FLAT,
+    PEDESTRIAN,
+    SIDEWALK,
+    TERRAIN,
+    VEGETATION,
+)
 from pipeline.synth.drive import Drive
 
 
@@ -51,12 +60,12 @@ def test_geometry_is_plausible(drive_scans):
     lab = np.concatenate([s.label for s in scans])
     z = p[:, 2]
     road = z[lab == DRIVEABLE]
-    assert np.abs(np.median(road) + h) < 0.05 and np.percentile(np.abs(road + h), 90) < 0.2   # the body rocks
+    assert np.abs(np.median(road) + h) < 0.05 and np.percentile(np.abs(road + h), 90) < 0.2  # the body rocks
     walk = z[lab == SIDEWALK] + h
-    assert 0.05 < np.median(walk) < 0.25              # raised by the curb
+    assert 0.05 < np.median(walk) < 0.25  # raised by the curb
     assert np.median(z[lab == TERRAIN] + h) > -0.1
-    assert np.percentile(z[lab == VEGETATION] + h, 90) > 3.0     # canopies
-    assert np.percentile(z[lab == MANMADE] + h, 95) > 4.0        # buildings and poles
+    assert np.percentile(z[lab == VEGETATION] + h, 90) > 3.0  # canopies
+    assert np.percentile(z[lab == MANMADE] + h, 95) > 4.0  # buildings and poles
     ped = z[lab == PEDESTRIAN] + h
     assert ped.max() < 2.1 and np.median(ped) > 0.4
     assert (z[lab == CONE] + h).max() < 0.9
@@ -76,4 +85,4 @@ def test_ego_moves_at_10_hz(drive_scans):
     for s in scans:
         r = s.sensor_pose[:3, :3]
         assert np.allclose(r @ r.T, np.eye(3)) and abs(s.sensor_pose[2, 3] - d.sensor.mount_height) < 0.02
-        assert 0.0 < np.degrees(np.arccos(r[2, 2])) < 1.0     # pitch and roll of a few tenths of a degree
+        assert 0.0 < np.degrees(np.arccos(r[2, 2])) < 1.0  # pitch and roll of a few tenths of a degree

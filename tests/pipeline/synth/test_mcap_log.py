@@ -1,4 +1,5 @@
 """``harpnext synth``: the ROS 2 MCAP it writes, read back with mcap / mcap_ros2 and rosbags, and its errors."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -7,7 +8,6 @@ from rosbags.typesys import Stores, get_typestore
 
 from pipeline.cli import main
 from pipeline.synth.drive import Drive
-
 from tests.helpers.synth import cloud_array, read_log
 
 
@@ -24,18 +24,32 @@ def test_topics_schemas_and_order(log_path):
     for topic, schema, log_time, msg in msgs:
         by_topic.setdefault(topic, []).append((schema, log_time, msg))
     assert {t: by_topic[t][0][0] for t in by_topic} == {
-        "/lidar/points": "sensor_msgs/msg/PointCloud2", "/lidar/points/ground_truth": "sensor_msgs/msg/PointCloud2",
-        "/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage", "/imu/data": "sensor_msgs/msg/Imu",
-        "/rosout": "rcl_interfaces/msg/Log", "/driver/status": "std_msgs/msg/String"}
-    assert len(by_topic["/lidar/points"]) == len(by_topic["/lidar/points/ground_truth"]) == len(by_topic["/tf"]) == 3
+        "/lidar/points": "sensor_msgs/msg/PointCloud2",
+        "/lidar/points/ground_truth": "sensor_msgs/msg/PointCloud2",
+        "/tf": "tf2_msgs/msg/TFMessage",
+        "/tf_static": "tf2_msgs/msg/TFMessage",
+        "/imu/data": "sensor_msgs/msg/Imu",
+        "/rosout": "rcl_interfaces/msg/Log",
+        "/driver/status": "std_msgs/msg/String",
+    }
+    assert (
+        len(by_topic["/lidar/points"])
+        == len(by_topic["/lidar/points/ground_truth"])
+        == len(by_topic["/tf"])
+        == 3
+    )
     assert len(by_topic["/imu/data"]) == 30
     times = [m[2] for m in msgs]
     assert times == sorted(times), "messages are written in log-time order"
     tf = by_topic["/tf"][1][2].transforms[0]
-    assert (tf.header.frame_id, tf.child_frame_id) == ("map", "base_link") and tf.transform.translation.x > 0.3
+    assert (tf.header.frame_id, tf.child_frame_id) == (
+        "map",
+        "base_link",
+    ) and tf.transform.translation.x > 0.3
     static = {t.child_frame_id: t.header.frame_id for t in by_topic["/tf_static"][0][2].transforms}
     assert static["lidar"] == "base_link"
     from mcap.reader import make_reader
+
     with open(log_path, "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["harpnext.synth"]["seed"] == "1" and meta["harpnext.synth"]["sensor"] == "hdl32"
@@ -44,13 +58,26 @@ def test_topics_schemas_and_order(log_path):
 def test_pointcloud2_layout_and_ground_truth_alignment(log_path):
     clouds = [m for t, _, _, m in read_log(log_path, ["/lidar/points"])]
     truths = [m for t, _, _, m in read_log(log_path, ["/lidar/points/ground_truth"])]
-    for cloud, truth in zip(clouds, truths):
+    for cloud, truth in zip(clouds, truths, strict=False):
         assert [(f.name, f.offset, f.datatype, f.count) for f in cloud.fields] == [
-            ("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1), ("intensity", 12, 7, 1), ("ring", 16, 4, 1),
-            ("time", 18, 7, 1)]
+            ("x", 0, 7, 1),
+            ("y", 4, 7, 1),
+            ("z", 8, 7, 1),
+            ("intensity", 12, 7, 1),
+            ("ring", 16, 4, 1),
+            ("time", 18, 7, 1),
+        ]
         assert cloud.point_step == 22 and cloud.height == 1 and cloud.row_step == 22 * cloud.width
         assert not cloud.is_bigendian and cloud.header.frame_id == "lidar"
-        assert [f.name for f in truth.fields] == ["x", "y", "z", "intensity", "ring", "time", "label"]
+        assert [f.name for f in truth.fields] == [
+            "x",
+            "y",
+            "z",
+            "intensity",
+            "ring",
+            "time",
+            "label",
+        ]
         assert truth.fields[-1].datatype == 2 and truth.fields[-1].offset == 22 and truth.point_step == 23
         stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)  # noqa: E731
         assert stamp(truth) == stamp(cloud)
@@ -58,9 +85,9 @@ def test_pointcloud2_layout_and_ground_truth_alignment(log_path):
         a, b = cloud_array(cloud), cloud_array(truth)
         for name in ("x", "y", "z", "intensity", "ring", "time"):
             assert np.array_equal(a[name], b[name]), name
-        assert np.all((b["label"] < 16) | (b["label"] == 255))   # 255: the ego car's roof (ignore)
-        assert a["ring"].max() <= 31 and 0.0 <= a["time"].min() and a["time"].max() < 0.1
-        assert 0 <= a["intensity"].min() and a["intensity"].max() <= 255
+        assert np.all((b["label"] < 16) | (b["label"] == 255))  # 255: the ego car's roof (ignore)
+        assert a["ring"].max() <= 31 and a["time"].min() >= 0.0 and a["time"].max() < 0.1
+        assert a["intensity"].min() >= 0 and a["intensity"].max() <= 255
     # the log holds exactly what the simulator produced for that seed
     scan = Drive(seed=1, scans=3).scan(2)
     last = cloud_array(truths[2])
@@ -71,9 +98,12 @@ def test_pointcloud2_layout_and_ground_truth_alignment(log_path):
 def test_cdr_decodes_with_rosbags_typestore(log_path):
     """An independent decoder (rosbags, with its own ROS 2 Humble types) reads the same bytes."""
     from mcap.reader import make_reader
+
     store = get_typestore(Stores.ROS2_HUMBLE)
     with open(log_path, "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages(topics=["/lidar/points", "/tf", "/imu/data"]):
+        for schema, channel, message in make_reader(f).iter_messages(
+            topics=["/lidar/points", "/tf", "/imu/data"]
+        ):
             msg = store.deserialize_cdr(message.data, schema.name)
             if channel.topic == "/lidar/points":
                 assert msg.point_step == 22 and len(msg.data) == msg.row_step
@@ -82,8 +112,13 @@ def test_cdr_decodes_with_rosbags_typestore(log_path):
 
 def test_bad_arguments_give_one_line_errors(tmp_path, capsys):
     out = tmp_path / "x.mcap"
-    cases = [["--scans", "0", "-o", str(out)], ["--sensor", "hdl128", "-o", str(out)], [],
-             ["-o", str(tmp_path / "missing" / "x.mcap")], ["-o", str(tmp_path)]]
+    cases = [
+        ["--scans", "0", "-o", str(out)],
+        ["--sensor", "hdl128", "-o", str(out)],
+        [],
+        ["-o", str(tmp_path / "missing" / "x.mcap")],
+        ["-o", str(tmp_path)],
+    ]
     for args in cases:
         capsys.readouterr()
         assert main(["synth", "--quiet", *args]) == 1, args
@@ -100,7 +135,7 @@ def test_existing_output_is_kept_unless_overwrite(tmp_path, capsys):
     assert main(["synth", "--scans", "1", "-o", str(out), "--quiet", "--overwrite", "--sensor", "vlp16"]) == 0
     assert out.read_bytes()[:8] == b"\x89MCAP0\r\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["drive.mcap"], "no temporary file left behind"
-    cloud = [m for _, _, _, m in read_log(out, ["/lidar/points"])][0]
+    cloud = next(m for _, _, _, m in read_log(out, ["/lidar/points"]))
     assert cloud_array(cloud)["ring"].max() <= 15
 
 
