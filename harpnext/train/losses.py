@@ -145,8 +145,12 @@ def harpnext_loss(
         for head in aux:
             head = head.float()
             probs = head.softmax(dim=1)
-            if has_target:
-                pix_ce = pix_ce + F.cross_entropy(head, target, ignore_index=ignore_index)
+            if not has_target:
+                # nothing supervises the images: every term is zero (not 1 - BF1 = 1), still tied to
+                # the heads' graph so that every parameter receives a (zero) gradient, as DDP expects
+                pix_ce = pix_ce + head.sum() * 0.0
+                continue
+            pix_ce = pix_ce + F.cross_entropy(head, target, ignore_index=ignore_index)
             lov = lov + lovasz_softmax(probs, target, ignore_index)
             bnd = bnd + boundary_loss(probs, target, ignore_index)
         total = total + weights.aux * (pix_ce + weights.lovasz * lov + weights.boundary * bnd)
