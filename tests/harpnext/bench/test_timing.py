@@ -3,8 +3,11 @@
 import json
 
 import numpy as np
+import pytest
+import torch
+from torch.utils.flop_counter import FlopCounterMode
 
-from harpnext import get_preset
+from harpnext import HARPNeXt, get_preset
 from harpnext.bench.classical import classical_preprocess
 from harpnext.bench.scangen import generate_scan
 from harpnext.model.preprocess import preprocess
@@ -50,8 +53,19 @@ def test_bench_json_keys_and_consistency(capsys, tmp_path):
         assert key in r, key
     assert r["preset"] == "nuscenes" and r["device"] == "cpu" and r["params"] == 5_381_392
     assert r["points_per_scan"] == 4000
-    # MACs are counted over a forward pass: they grow with the number of points
-    assert 1e9 < r["macs"] < 1e11
+    # MACs: the bench's figure equals an independent count of one forward pass of the plain
+    # (unfolded) network on the same scan: folding BatchNorm adds no multiply-accumulates
+    model = HARPNeXt(get_preset("nuscenes")).eval()
+    batch = preprocess(torch.from_numpy(scan), [len(scan)], get_preset("nuscenes"))
+    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+        model(batch, with_aux=False)
+    assert r["macs"] == counter.get_total_flops() // 2
+    # the speed-up of our pre-processing is the ratio of the two medians it reports
+    ratio = r["classical_preprocess_ms"]["median"] / r["preprocess_ms"]["median"]
+    assert r["preprocess_speedup"] == pytest.approx(ratio, rel=0.02, abs=0.01)
+    assert r["total_ms"]["median"] == pytest.approx(
+        r["preprocess_ms"]["median"] + r["inference_ms"]["median"], rel=0.5
+    )
     for key in ("preprocess_ms", "inference_ms", "total_ms"):
         assert 0 < r[key]["median"] <= r[key]["p90"]
     assert r["matmul_gflops"] > 0 and r["achieved_fraction"] > 0

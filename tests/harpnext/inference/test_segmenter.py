@@ -87,14 +87,20 @@ def test_wrong_shape_is_input_error(seg):
         seg.predict([scans()[0], np.zeros((10, 3), np.float32)])
 
 
-@pytest.mark.parametrize("precision", ["bf16", "fp16"])
-def test_low_precision_runs_and_mostly_agrees(seg, precision):
-    low = Segmenter("nuscenes", device="cpu", precision=precision, model=seg.model)
-    a = scans()[0]
-    ref = seg.predict([a])[0]
-    out = low.predict([a])[0]
-    assert out.labels.shape == ref.labels.shape
-    assert (out.labels == ref.labels).mean() > 0.8
+@pytest.mark.parametrize(("precision", "floor"), [("bf16", 0.98), ("fp16", 0.995)])
+def test_low_precision_agrees_with_fp32_on_trained_weights(precision, floor):
+    # A trained network (the bundled weights) has confident margins, so low precision flips few
+    # labels: the README quotes ~98-99.9 % agreement. Measured here: bf16 99.5 %, fp16 99.9 %.
+    from harpnext.inference.weights_file import DEMO_WEIGHTS
+
+    p = get_preset("nuscenes")
+    batch = [generate_scan(p, 8000, seed=1), generate_scan(p, 8000, seed=2)]
+    ref = Segmenter.from_weights(DEMO_WEIGHTS, device="cpu").predict(batch)
+    low = Segmenter.from_weights(DEMO_WEIGHTS, device="cpu", precision=precision).predict(batch)
+    for a, b in zip(low, ref, strict=True):
+        assert a.labels.shape == b.labels.shape
+        assert (a.labels == b.labels).mean() >= floor
+        assert not np.array_equal(a.scores, b.scores)  # the low precision really ran
 
 
 def test_unknown_precision():

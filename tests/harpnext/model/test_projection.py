@@ -87,14 +87,18 @@ def test_points_outside_fov_are_clamped():
 
 
 def test_preprocess_features_and_pixel_index():
-    pts = np.array([[10, 0, 0, 5], [10, 0.01, 0.01, 7], [0, 10, 1, 9]], dtype=np.float32)
+    # the first two points share one pixel of the first image; the third is alone in the second
+    pts = np.array([[10, -0.01, -0.3, 5], [10, -0.02, -0.31, 7], [0, 10, 1, 9]], dtype=np.float32)
     batch = preprocess(torch.from_numpy(pts), [2, 1], P)
     assert batch.batch.tolist() == [0, 0, 1]
     assert batch.pixel.tolist()[2] >= P.height * P.width  # second scan lives in the second image
+    assert batch.pixel[0] == batch.pixel[1]
     f = batch.features.numpy()
     np.testing.assert_allclose(f[:, 4], np.linalg.norm(pts[:, :3], axis=1), rtol=1e-6)
-    if batch.pixel[0] == batch.pixel[1]:  # both in one pixel: offsets from their mean
-        np.testing.assert_allclose(f[0, 5:] + f[1, 5:], 0, atol=1e-6)
+    # offsets from the pixel's mean point: equal and opposite for the pair, and not zero
+    mean = pts[:2, :3].mean(axis=0)
+    np.testing.assert_allclose(f[:2, 5:8], pts[:2, :3] - mean, atol=1e-6)
+    assert np.abs(f[0, 5:8]).max() > 1e-3
     np.testing.assert_allclose(f[2, 5:], 0, atol=1e-6)  # alone in its pixel
     assert int(batch.pixel_count.sum()) == 3
 

@@ -170,9 +170,19 @@ def test_instance_cutmix_places_instances_on_surface():
     assert added[:, 2].min() == pytest.approx(-1.5, abs=0.3)
     r = np.linalg.norm(added[:, :2], axis=1)
     assert r.min() > 5 and r.max() < 16
-    # at most 3 instances per class -> at most 6 distinct 2 m cells of points
-    _, inst, cls = mixing.grid_instances(b, lb, np.array([1, 5]))
-    assert len(cls) > 6
+    # at most 3 instances per class: per class, no more points than its 3 largest instances hold,
+    # and fewer points than all its instances (the other scan has more than 3 of some class)
+    idx, inst, cls = mixing.grid_instances(b, lb, np.array([1, 5]))
+    sizes = np.bincount(inst, minlength=len(cls))
+    assert max((cls == c).sum() for c in (1, 5)) > 3
+    for c in (1, 5):
+        assert (added_lab == c).sum() <= np.sort(sizes[cls == c])[-3:].sum()
+    assert len(added) < len(idx)
+    # without a binding cap every instance is pasted
+    everything, _ = mixing.instance_cutmix(
+        a, la, b, lb, rng(0), classes=np.array([1, 5]), surface=np.array([8]), max_instances=len(cls)
+    )
+    assert len(everything) - len(a) == len(idx)
 
 
 def test_pipeline_applies_every_augmentation_with_its_probability():

@@ -82,5 +82,9 @@ def test_total_loss_parts_and_gradient():
 def test_all_ignored_gives_zero_finite_loss():
     logits = torch.randn(3, 2, requires_grad=True)
     aux = [torch.randn(1, 2, 2, 2, requires_grad=True)]
-    total, _ = harpnext_loss(logits, aux, torch.full((3,), 255), torch.tensor([0, 1, 2]))
-    assert torch.isfinite(total)
+    total, parts = harpnext_loss(logits, aux, torch.full((3,), 255), torch.tensor([0, 1, 2]))
+    assert torch.isfinite(total) and total.item() == 0.0
+    assert all(float(v) == 0.0 for v in parts.values())
+    total.backward()  # a zero loss still back-propagates: zero, finite gradients
+    for x in (logits, *aux):
+        assert x.grad is not None and torch.equal(x.grad, torch.zeros_like(x))
