@@ -109,8 +109,16 @@ def test_resume_is_bit_for_bit(tiny, tmp_path):
         train(TrainConfig(output=str(tmp_path / "b"), **base), on_epoch=crash)
     with pytest.raises(Exception, match="already holds a run"):
         train(TrainConfig(output=str(tmp_path / "b"), **base))
-    resumed = train(TrainConfig(output=str(tmp_path / "b"), **{**base, "workers": 1}), resume=True)
+    seen: list[int] = []
+    resumed = train(
+        TrainConfig(output=str(tmp_path / "b"), **{**base, "workers": 1}),
+        resume=True,
+        on_epoch=lambda record: seen.append(record["epoch"]),
+    )
+    # the resumed run trained only the epoch that was left, from the saved state ...
+    assert seen == [2]
     assert resumed.steps == straight.steps == 2
+    # ... and still ends bit-identical to the uninterrupted run
     a, _ = load_weights(tmp_path / "a" / "last.safetensors")
     b, _ = load_weights(tmp_path / "b" / "last.safetensors")
     assert a.keys() == b.keys()
