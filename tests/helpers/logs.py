@@ -613,3 +613,59 @@ def make_weights(path: Path, preset: str = "nuscenes", seed: int = 0) -> Path:
     seg = Segmenter(preset=preset, device="cpu")
     save_weights(seg.model, path, seg.preset)
     return path
+
+
+def read_mcap_layout(path: Path) -> dict:
+    """The parts of an MCAP a lossless copy must keep besides the messages, and its chunk compressions.
+
+    Returns {"channels": {topic: (schema name, schema encoding, schema data, message encoding,
+    channel metadata)}, "chunk_compression": sorted set of chunk compressions ("" = none)}.
+    """
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None, f"{path} has no summary"
+    channels = {}
+    for ch in summary.channels.values():
+        sch = summary.schemas.get(ch.schema_id)
+        channels[ch.topic] = (
+            sch.name if sch else None,
+            sch.encoding if sch else None,
+            bytes(sch.data) if sch else None,
+            ch.message_encoding,
+            dict(ch.metadata),
+        )
+    compressions = sorted({ci.compression for ci in summary.chunk_indexes})
+    return {"channels": channels, "chunk_compression": compressions}
+
+
+def add_channel_metadata(src: Path, dst: Path, metadata: dict[str, dict[str, str]]) -> None:
+    """Rewrite ``src`` into ``dst`` with the raw mcap writer, giving channels extra metadata
+    (as rosbag2 does with ``offered_qos_profiles``); everything else is copied as it is."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        reader = make_reader(f)
+        header = reader.get_header()
+        w = Writer(g)
+        w.start(profile=header.profile, library=header.library)
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        for sch, ch, m in reader.iter_messages(log_time_order=False):
+            if sch is not None and sch.id not in schema_ids:
+                schema_ids[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+            if ch.id not in channel_ids:
+                channel_ids[ch.id] = w.register_channel(
+                    ch.topic,
+                    ch.message_encoding,
+                    schema_ids.get(ch.schema_id, 0),
+                    {**ch.metadata, **metadata.get(ch.topic, {})},
+                )
+            w.add_message(channel_ids[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        for md in reader.iter_metadata():
+            w.add_metadata(md.name, md.metadata)
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        w.finish()

@@ -11,7 +11,13 @@ from pipeline.errors import OutputExistsError
 from pipeline.pointcloud import codec_for, xyz_intensity
 from pipeline.sinks import AtomicFile, LabelledScan, McapSink, ParquetSink, output_format
 from pipeline.sources import MessageRecord, open_source
-from tests.helpers.logs import make_cloud, read_mcap, write_ros2_mcap
+from tests.helpers.logs import (
+    add_channel_metadata,
+    make_cloud,
+    read_mcap,
+    read_mcap_layout,
+    write_ros2_mcap,
+)
 
 
 def test_atomic_file_appears_only_on_commit(tmp_path):
@@ -81,6 +87,30 @@ def test_mcap_sink_copies_everything_and_adds_labelled_topics(tmp_path, compress
     assert res["metadata"] == {**ref["metadata"], "harpnext": {"preset": "nuscenes"}}
     assert res["attachments"] == ref["attachments"]
     assert sink.labelled_topics == {"/points": "/points/labelled"}
+
+
+@pytest.mark.parametrize(("compression", "chunks"), [("zstd", ["zstd"]), ("lz4", ["lz4"]), ("none", [""])])
+def test_mcap_sink_keeps_schemas_channels_and_applies_compression(tmp_path, compression, chunks):
+    plain = tmp_path / "plain.mcap"
+    write_ros2_mcap(plain, {"/points": [make_cloud("padded", 64, seed=i) for i in range(2)]}, chatter=2)
+    inp = tmp_path / "in.mcap"
+    qos = {"offered_qos_profiles": "- history: 3\n  depth: 0\n  reliability: 1\n"}
+    add_channel_metadata(plain, inp, {"/points": qos, "/chatter": {"note": "kept"}})
+    profile, items = _scans(inp)
+    out = tmp_path / "out.mcap"
+    sink = McapSink(out, profile=profile, library="test", compression=compression)
+    for rec, scan in items:
+        sink.copy(rec)
+        if scan is not None:
+            sink.add_scan(scan)
+    sink.commit({"preset": "nuscenes"})
+    got, ref = read_mcap_layout(out), read_mcap_layout(inp)
+    for topic, channel in ref["channels"].items():  # schema bytes, encodings and metadata kept
+        assert got["channels"][topic] == channel, topic
+    assert ref["channels"]["/points"][4] == qos and len(ref["channels"]["/points"][2]) > 100
+    labelled = got["channels"]["/points/labelled"]
+    assert labelled[0] == "sensor_msgs/msg/PointCloud2" and labelled[1] == "ros2msg" and labelled[2]
+    assert got["chunk_compression"] == chunks
 
 
 def test_mcap_sink_abort_leaves_nothing(tmp_path):
