@@ -8,14 +8,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.helpers.shared import shared_dir
+from tests.helpers.shared import shared_path
 
 torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
 
 
 @pytest.fixture(scope="session")
 def shared() -> Path:
-    path = shared_dir()
-    if path is None:
-        pytest.skip("../shared is absent (reference cases and samples live there)")
-    return path
+    """The shared folder; skips without it (fails under CI=true: see tests.helpers.shared)."""
+    return shared_path()

@@ -31,7 +31,7 @@ from tests.helpers.logs import (
     write_ros2_bag,
     write_ros2_mcap,
 )
-from tests.helpers.shared import shared_dir
+from tests.helpers.shared import NUSCENES_SWEEP, VLP16_BAG, shared_path
 
 TS1, TS2 = get_typestore(Stores.ROS1_NOETIC), get_typestore(Stores.ROS2_HUMBLE)
 PC2 = "sensor_msgs/msg/PointCloud2"
@@ -433,21 +433,7 @@ def test_usage_errors_exit_2(tmp_path, args):
 
 
 def test_real_nuscenes_sweep_through_the_pipeline(tmp_path, weights):
-    shared = shared_dir()
-    sweep = (
-        (
-            shared
-            / "samples"
-            / "nuscenes"
-            / "samples"
-            / "LIDAR_TOP"
-            / "n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin"
-        )
-        if shared
-        else None
-    )
-    if sweep is None or not sweep.is_file():
-        pytest.skip("shared samples not present")
+    sweep = shared_path(NUSCENES_SWEEP)
     pts = np.fromfile(sweep, dtype=np.float32).reshape(-1, 5)
     from tests.helpers.logs import SampleCloud
 
@@ -502,10 +488,7 @@ def test_truncated_ros1_bag_salvages_into_a_valid_mcap(tmp_path, weights):
 
 
 def test_real_bag_without_point_clouds_is_refused(tmp_path, weights, capsys):
-    shared = shared_dir()
-    bag = shared / "samples" / "velodyne-vlp16" / "1673400471837873222" if shared else None
-    if bag is None or not bag.is_dir():
-        pytest.skip("shared samples not present")
+    bag = shared_path(VLP16_BAG)
     out = tmp_path / "out.mcap"
     capsys.readouterr()
     assert _label(bag, out, weights) == 1

@@ -169,23 +169,9 @@ def test_info_on_a_truncated_log(tmp_path, capsys):
 
 def test_info_on_the_real_nuscenes_sweep(tmp_path):
     from tests.helpers.logs import SampleCloud
-    from tests.helpers.shared import shared_dir
+    from tests.helpers.shared import NUSCENES_SWEEP, shared_path
 
-    shared = shared_dir()
-    sweep = (
-        (
-            shared
-            / "samples"
-            / "nuscenes"
-            / "samples"
-            / "LIDAR_TOP"
-            / "n015-2018-07-24-11-22-45+0800__LIDAR_TOP__1532402927647951.pcd.bin"
-        )
-        if shared
-        else None
-    )
-    if sweep is None or not sweep.is_file():
-        pytest.skip("shared samples not present")
+    sweep = shared_path(NUSCENES_SWEEP)
     pts = np.fromfile(sweep, dtype=np.float32).reshape(-1, 5)
     ring = pts[:, 4].astype(np.uint16)
     rec = np.zeros(

@@ -16,6 +16,7 @@ from harpnext.inference.official_import import (
 from harpnext.model.preprocess import preprocess
 from harpnext.model.projection import spherical_projection
 from pipeline.cli import main
+from tests.helpers.shared import missing_shared
 
 CASES = ["nuscenes", "semantickitti"]
 
@@ -23,7 +24,7 @@ CASES = ["nuscenes", "semantickitti"]
 def case(shared, name):
     folder = shared / "reference" / name
     if not (folder / "case.npz").is_file():
-        pytest.skip(f"reference case {name} absent")
+        missing_shared(f"shared/reference/{name}/case.npz")
     return folder, np.load(folder / "case.npz")
 
 

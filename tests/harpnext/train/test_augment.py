@@ -192,7 +192,9 @@ def test_pipeline_applies_every_augmentation_with_its_probability():
     cfg = AugmentConfig(
         **{
             **cfg.to_dict(),
-            **dict.fromkeys(("frustum_mix", "polarmix", "cutmix", "instance_copy", "range_interp", "keep"), 1.0),
+            **dict.fromkeys(
+                ("frustum_mix", "polarmix", "cutmix", "instance_copy", "range_interp", "keep"), 1.0
+            ),
         }
     )
     la2 = np.where(la < 3, 8, la).astype(np.uint8)  # some road for cutmix

@@ -213,8 +213,6 @@ def test_category_indices_are_matched_by_name(tmp_path):
 
 def test_real_nuscenes_sweep_in_built_tables(tmp_path):
     samples = shared_samples()
-    if samples is None:
-        pytest.skip("shared samples not available")
     real = next((samples / "nuscenes" / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))
     data = np.fromfile(real, dtype="<f4").reshape(-1, 5)
     root, out = tmp_path / "nuscenes", tmp_path / "out"

@@ -6,7 +6,6 @@ import json
 import shutil
 
 import numpy as np
-import pytest
 
 from harpnext.data import ScanDataset
 from pipeline.cli import main
@@ -133,8 +132,6 @@ def test_sequences_option_and_errors(tmp_path, capsys):
 
 def test_real_sample_without_poses(tmp_path, capsys):
     samples = shared_samples()
-    if samples is None:
-        pytest.skip("shared samples not available")
     src = samples / "semantickitti"
     root, out = tmp_path / "kitti", tmp_path / "out"
     shutil.copytree(src, root)

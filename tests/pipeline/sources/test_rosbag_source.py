@@ -9,7 +9,7 @@ from pipeline.pointcloud import codec_for
 from pipeline.sources import MessageRecord, open_source
 from pipeline.sources.ros1_stream import Ros1BagStreamSource
 from tests.helpers.logs import make_cloud, write_ros1_bag, write_ros2_bag
-from tests.helpers.shared import shared_dir
+from tests.helpers.shared import VLP16_BAG, shared_path
 
 
 def _clouds():
@@ -85,10 +85,7 @@ def test_ros2_bag_with_corrupt_database(tmp_path):
 
 
 def test_real_ros2_bag_without_message_definitions():
-    shared = shared_dir()
-    bag = shared / "samples" / "velodyne-vlp16" / "1673400471837873222" if shared else None
-    if bag is None or not bag.is_dir():
-        pytest.skip("shared samples not present")
+    bag = shared_path(VLP16_BAG)
     src, recs = _read(bag)
     assert len(recs) == 4 and {r.channel.topic for r in recs} == {"/velodyne_packets"}
     assert recs[0].channel.schema.name == "velodyne_msgs/msg/VelodyneScan"
