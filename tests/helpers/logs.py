@@ -523,7 +523,9 @@ def write_ros1_bag(
     clouds: dict[str, list[SampleCloud]],
     chatter: int = 2,
     chunk_threshold: int | None = None,
+    compression: str | None = None,
 ) -> dict:
+    """A ROS 1 bag through rosbags; ``compression`` "bz2" or "lz4" compresses its chunks."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -532,6 +534,8 @@ def write_ros1_bag(
     w = Writer(path)
     if chunk_threshold is not None:
         w.chunk_threshold = chunk_threshold
+    if compression is not None:
+        w.set_compression(Writer.CompressionFormat[compression.upper()])
     with w:
         conns = {
             topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds
@@ -547,15 +551,23 @@ def write_ros1_bag(
 
 
 def write_ros2_bag(
-    path: Path, clouds: dict[str, list[SampleCloud]], storage: str = "sqlite3", chatter: int = 2
+    path: Path,
+    clouds: dict[str, list[SampleCloud]],
+    storage: str = "sqlite3",
+    chatter: int = 2,
+    compression: str | None = None,
 ) -> dict:
-    from rosbags.rosbag2 import StoragePlugin, Writer
+    """A ROS 2 bag folder through rosbags; ``compression`` "file" or "message" zstd-compresses it."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     items = _interleave(clouds, chatter, 6_000_000_000, 100_000_000)
-    with Writer(path, version=9, storage_plugin=plugin) as w:
+    w = Writer(path, version=9, storage_plugin=plugin)
+    if compression is not None:
+        w.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
+    with w:
         conns = {
             topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds
         }

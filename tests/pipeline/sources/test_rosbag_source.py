@@ -90,3 +90,60 @@ def test_real_ros2_bag_without_message_definitions():
     assert len(recs) == 4 and {r.channel.topic for r in recs} == {"/velodyne_packets"}
     assert recs[0].channel.schema.name == "velodyne_msgs/msg/VelodyneScan"
     assert all(len(r.data) > 100_000 for r in recs)
+
+
+@pytest.mark.parametrize("compression", ["bz2", "lz4"])
+def test_compressed_ros1_bag_reads_and_salvages(tmp_path, compression):
+    plain, packed = tmp_path / "plain.bag", tmp_path / "packed.bag"
+    clouds = {"/points": [make_cloud("plain", 100, seed=i) for i in range(6)]}
+    write_ros1_bag(plain, clouds, chatter=3, chunk_threshold=1500)
+    write_ros1_bag(packed, clouds, chatter=3, chunk_threshold=1500, compression=compression)
+    assert compression.encode() in packed.read_bytes()  # the chunks really are compressed
+    _, ref = _read(plain)
+    ref = [(r.channel.topic, r.log_time, bytes(r.data)) for r in ref]
+    _, got = _read(packed)  # indexed path (rosbags)
+    assert [(r.channel.topic, r.log_time, bytes(r.data)) for r in got] == ref
+    with Ros1BagStreamSource(packed) as src:  # our chunk-by-chunk reader decompresses them too
+        assert [(r.channel.topic, r.log_time, bytes(r.data)) for r in src.records()] == ref
+    data = packed.read_bytes()
+    packed.write_bytes(data[: int(len(data) * 0.7)])
+    got = []
+    with pytest.raises(CorruptLogError, match="byte"), open_source(packed, salvage=True) as src:
+        for r in src.records():
+            got.append((r.channel.topic, r.log_time, bytes(r.data)))
+    assert 0 < len(got) < len(ref) and got == ref[: len(got)]
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+@pytest.mark.parametrize("compression", ["file", "message"])
+def test_compressed_ros2_bag_reads_every_message(tmp_path, storage, compression):
+    plain, packed = tmp_path / "plain", tmp_path / "packed"
+    write_ros2_bag(plain, _clouds(), storage=storage)
+    write_ros2_bag(packed, _clouds(), storage=storage, compression=compression)
+    meta = (packed / "metadata.yaml").read_text()
+    assert f"compression_mode: {compression}" in meta and "compression_format: zstd" in meta
+    _, ref = _read(plain)
+    _, got = _read(packed)
+    assert [(r.channel.topic, r.log_time, bytes(r.data)) for r in got] == [
+        (r.channel.topic, r.log_time, bytes(r.data)) for r in ref
+    ]
+
+
+def test_damaged_ros2_mcap_storage_salvages_every_complete_message(tmp_path):
+    path = tmp_path / "drive"
+    # rosbags closes a chunk after 1 MiB: clouds of 480 kB give several chunks to lose only one of
+    clouds = {"/points": [make_cloud("plain", 30_000, seed=i) for i in range(6)]}
+    write_ros2_bag(path, clouds, storage="mcap", chatter=3)
+    _, ref = _read(path)
+    ref = [(r.channel.topic, r.log_time, bytes(r.data)) for r in ref]
+    [storage] = sorted(path.glob("*.mcap"))
+    data = storage.read_bytes()
+    storage.write_bytes(data[: int(len(data) * 0.6)])  # cut in the middle: no summary, no footer
+    with pytest.raises(CorruptLogError, match="--salvage"):
+        open_source(path)
+    got = []
+    with pytest.raises(CorruptLogError, match="byte"), open_source(path, salvage=True) as src:
+        assert src.container == "ros2-bag"
+        for r in src.records():
+            got.append((r.channel.topic, r.log_time, bytes(r.data)))
+    assert 0 < len(got) < len(ref) and got == ref[: len(got)]
