@@ -10,7 +10,8 @@ import torch
 
 from tests.helpers.shared import shared_path
 
-torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+# HARPNEXT_TEST_THREADS=1 for forking runners (mutmut): an OpenMP pool does not survive a fork
+torch.set_num_threads(int(os.environ.get("HARPNEXT_TEST_THREADS", 0)) or max(1, min(2, os.cpu_count() or 1)))
 
 
 @pytest.fixture(scope="session")
