@@ -16,6 +16,7 @@ without an intensity field gets 0 and one warning per topic.
 
 from __future__ import annotations
 
+import heapq
 import json
 import os
 import queue
@@ -70,6 +71,7 @@ class LabelOptions:
     quiet: bool = False
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
     queue_size: int = 0  # 0: 4 x batch_size records
+    review_scans: int = 0  # keep the N scans with the lowest mean score in LabelSummary.review
 
 
 @dataclass
@@ -90,6 +92,8 @@ class LabelSummary:
     salvaged_at: str | None = None
     weights: str = ""
     weights_sha256: str | None = None
+    # the lowest-scoring scans, (mean score, topic, log time ns), when LabelOptions.review_scans > 0
+    review: list[tuple[float, str, int]] = field(default_factory=list)
 
     @property
     def scans_per_s(self) -> float:
@@ -332,9 +336,13 @@ class _WriteThread(threading.Thread):
     next ``submit`` or at ``finish``.
     """
 
-    def __init__(self, sink, summary: LabelSummary, progress: _Progress, t_start: float):
+    def __init__(
+        self, sink, summary: LabelSummary, progress: _Progress, t_start: float, review_scans: int = 0
+    ):
         super().__init__(name="harpnext-write", daemon=True)
         self.sink, self.summary, self.progress, self.t_start = sink, summary, progress, t_start
+        self.review_scans = review_scans
+        self._review: list[tuple[float, int, str, int]] = []  # max-heap by -score, bounded
         self.q: queue.Queue = queue.Queue(maxsize=2)
         self.error: BaseException | None = None
 
@@ -370,9 +378,22 @@ class _WriteThread(threading.Thread):
                 s.scans += 1
                 s.points += int(pred.labels.shape[0])
                 s.class_counts += np.bincount(pred.labels, minlength=256)
+                if self.review_scans:
+                    self._keep_for_review(pred, topic, it.record.log_time)
         s.timings["encode_write"] += time.perf_counter() - t0
         if any(pred is not None for _, pred in job):  # progress: what is written, not what is read
             self.progress.update(job[-1][0].position, s.scans, time.perf_counter() - self.t_start)
+
+    def _keep_for_review(self, pred, topic: str, log_time: int) -> None:
+        valid = pred.labels != 255
+        if not valid.any():
+            return
+        score = float(pred.scores[valid].mean())  # one host-side mean per scan, on numpy arrays
+        entry = (-score, log_time, topic, log_time)
+        if len(self._review) < self.review_scans:
+            heapq.heappush(self._review, entry)
+        elif -score > self._review[0][0]:
+            heapq.heapreplace(self._review, entry)
 
     def submit(self, job: list) -> None:
         if self.error is not None:
@@ -385,6 +406,7 @@ class _WriteThread(threading.Thread):
         self.join()
         if self.error is not None:
             raise self.error
+        self.summary.review = sorted((-e[0], e[2], e[3]) for e in self._review)
 
     def close(self) -> None:
         """Stop after what is queued (used on the error path); never raises."""
@@ -428,8 +450,12 @@ def _harpnext_metadata(
     }
 
 
-def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
-    """Label every LiDAR scan of ``opts.input`` into ``opts.output``; raises typed errors on bad input."""
+def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
+    """Label every LiDAR scan of ``opts.input`` into ``opts.output``; raises typed errors on bad input.
+
+    ``segmenter``: an already loaded ``Segmenter`` to reuse (the fleet loads one per worker and
+    labels many logs with it); ``opts.weights`` is then only recorded, not loaded.
+    """
     t_start = time.perf_counter()
     if opts.batch_size < 1:
         raise InputError("--batch-size must be at least 1")
@@ -517,7 +543,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         daemon=True,
     )
     thread.start()
-    writer = _WriteThread(sink, summary, progress, t_start)
+    writer = _WriteThread(sink, summary, progress, t_start, opts.review_scans)
     writer.start()
     pending: list[_Item] = []
     n_pending = 0

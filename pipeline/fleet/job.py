@@ -1,0 +1,140 @@
+"""Labelling one input of a fleet inside a worker, and what a failure means for the driver.
+
+A worker loads the Segmenter once (:class:`Worker`) and then runs the ordinary streaming label job
+(``pipeline.label.run_label``) on whole logs with it. A remote input is streamed to a local
+temporary folder first; a remote output is written locally, then uploaded. The worker never
+raises: it returns an :class:`Outcome` whose ``kind`` tells the driver what to do:
+
+- ``done``;
+- ``bad-input``: a ``HarpnextError`` (corrupt, unsupported, no clouds): quarantined after one try;
+- ``transient``: ``OSError`` (I/O, network, object-store timeouts), ``TimeoutError``: retried with
+  backoff up to ``--retries``; a worker that dies is treated the same way by the engines;
+- ``internal``: anything else (a bug): failed, not retried.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from harpnext.errors import HarpnextError
+from pipeline.fleet.discover import LogInput, output_rel
+from pipeline.fleet.storage import Store, download, is_remote
+from pipeline.label import LabelOptions, resolve_weights, run_label
+
+DONE, BAD_INPUT, TRANSIENT, INTERNAL = "done", "bad-input", "transient", "internal"
+
+
+@dataclass(frozen=True)
+class Task:
+    """One input handed to a worker; ``attempt`` counts from 1."""
+
+    log: LogInput
+    attempt: int = 1
+
+
+@dataclass
+class Outcome:
+    """What a worker reports back for one task (plain data: it crosses process and Ray boundaries)."""
+
+    kind: str
+    output: str = ""
+    scans: int = 0
+    points: int = 0
+    seconds: float = 0.0
+    worker: str = ""
+    device: str = ""
+    error: str = ""
+    class_counts: list[int] = field(default_factory=list)
+    review: list[list] = field(default_factory=list)
+
+
+def classify(exc: BaseException) -> str:
+    """``bad-input``, ``transient`` or ``internal`` for an exception raised while labelling one log."""
+    if isinstance(exc, HarpnextError):
+        return BAD_INPUT
+    if isinstance(exc, OSError | TimeoutError | ConnectionError | EOFError):
+        return TRANSIENT
+    return INTERNAL
+
+
+def one_line(exc: BaseException) -> str:
+    text = " ".join((str(exc).strip() or exc.__class__.__name__).split())
+    return text if isinstance(exc, HarpnextError) else f"{exc.__class__.__name__}: {text}"
+
+
+class Worker:
+    """One model on one device, reused for every log this worker is given."""
+
+    def __init__(self, template: LabelOptions, out_root: str, fmt: str, name: str = ""):
+        from harpnext import Segmenter
+
+        weights, _ = resolve_weights(template.weights)
+        self.segmenter = Segmenter.from_weights(
+            weights, device=template.device, precision=template.precision, preset=template.preset
+        )
+        self.template = replace(template, weights=weights, quiet=True, progress=False, overwrite=True)
+        self.store = Store(out_root)
+        self.fmt = fmt
+        self.name = name or f"{socket.gethostname()}:{os.getpid()}"
+        self.device = str(self.segmenter.device)
+
+    def label(self, task: Task) -> Outcome:
+        """Label ``task.log``; never raises (see the module docstring for the outcome kinds)."""
+        t0 = time.perf_counter()
+        tmp = Path(tempfile.mkdtemp(prefix="harpnext-fleet-"))
+        out_key = output_rel(task.log.rel, self.fmt)
+        try:
+            local_in = self._fetch(task.log, tmp)
+            if self.store.remote:
+                local_out = tmp / "out" / Path(out_key).name
+                local_out.parent.mkdir()
+            else:
+                local_out = Path(self.store.url(out_key))
+                local_out.parent.mkdir(parents=True, exist_ok=True)
+            opts = replace(self.template, input=local_in, output=local_out)
+            summary = run_label(opts, segmenter=self.segmenter)
+            if self.store.remote:
+                self.store.upload(local_out, out_key)
+            return Outcome(
+                DONE,
+                output=self.store.url(out_key),
+                scans=summary.scans,
+                points=summary.points,
+                seconds=time.perf_counter() - t0,
+                worker=self.name,
+                device=self.device,
+                class_counts=[int(c) for c in summary.class_counts],
+                review=[[s, t, lt] for s, t, lt in summary.review],
+            )
+        except Exception as exc:  # noqa: BLE001 - every failure becomes an outcome the driver acts on
+            return Outcome(
+                classify(exc),
+                seconds=time.perf_counter() - t0,
+                worker=self.name,
+                device=self.device,
+                error=one_line(exc),
+            )
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    @staticmethod
+    def _fetch(log: LogInput, tmp: Path) -> Path:
+        """A local path for the log: itself, or a streamed copy of a remote object / bag folder."""
+        if not is_remote(log.uri):
+            return Path(log.uri)
+        name = log.uri.rstrip("/").rsplit("/", 1)[-1]
+        if not log.files:
+            dest = tmp / "in" / name
+            download(log.uri, dest)
+            return dest
+        folder = tmp / "in" / name
+        prefix = log.uri.rstrip("/") + "/"
+        for url in log.files:
+            download(url, folder / url[len(prefix) :])
+        return folder
