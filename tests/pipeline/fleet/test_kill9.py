@@ -1,0 +1,125 @@
+"""kill -9 of a worker and then of the driver, mid-write; the same command again finishes the fleet.
+
+Every output must then be complete (read end to end by the mcap reader), each exactly once, with
+no temporary file left in OUT, and the logs done before the kill must not be labelled again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.helpers.fleet import check_fleet, output_name, write_fleet
+from tests.helpers.logs import make_weights
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+
+
+def _start(src, out, weights):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
+    cmd += ["--device", "cpu", "--workers", "1", "--cpus-per-worker", "1", "-q"]
+    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _done(out):
+    records = (out / "_harpnext" / "records").glob("*.json")
+    return {r["rel"] for r in (json.loads(p.read_text()) for p in records) if r["status"] == "done"}
+
+
+def _writing(out):
+    return [p for p in out.rglob(".*.tmp-*") if "_harpnext" not in p.parts]
+
+
+def _wait_for(proc, what, check, limit=240.0):
+    t_end = time.monotonic() + limit
+    while time.monotonic() < t_end:
+        if check():
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended (rc {proc.returncode}) before {what}: {proc.stderr.read().decode()}")
+        time.sleep(0.01)
+    proc.kill()
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def _children(pid):
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            kids += [int(child), *_children(int(child))]
+    return kids
+
+
+def _workers(proc):
+    """The pool's worker processes (not the resource tracker) under the driver."""
+    found = []
+    for pid in _children(proc.pid):
+        try:
+            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                found.append(pid)
+        except FileNotFoundError:
+            continue
+    return found
+
+
+def _gone(pid, limit=10.0):
+    t_end = time.monotonic() + limit
+    while time.monotonic() < t_end:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+        except FileNotFoundError:
+            return True
+        if state == "Z":
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the workers through /proc (Linux)")
+def test_kill9_worker_then_driver_then_rerun(tmp_path, weights):
+    src, out = tmp_path / "in", tmp_path / "out"
+    logs = write_fleet(src, scans=3)
+    proc = _start(src, out, weights)
+    try:
+        # a worker dies while writing the first log: the driver retries that log
+        _wait_for(proc, "a log being written", lambda: _writing(out))
+        victims = _workers(proc)
+        assert victims
+        for pid in victims:
+            os.kill(pid, signal.SIGKILL)
+        # then the driver dies once a log is done and another is being written
+        _wait_for(proc, "one log done and another being written", lambda: _done(out) and _writing(out))
+        workers = _workers(proc)
+        done_before = _done(out)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        for pid in workers:  # the workers die with the driver (nothing keeps writing into OUT)
+            assert _gone(pid)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert _writing(out), "the kill left the half-written temporary file this test is about"
+    assert set(done_before) < set(logs)
+    stamps = {rel: (out / output_name(rel, "mcap")).stat().st_mtime_ns for rel in done_before}
+
+    rerun = _start(src, out, weights)
+    _, err = rerun.communicate(timeout=300)
+    assert rerun.returncode == 0, err.decode()
+    check_fleet(out, logs)  # every output complete, each once, no temporary file left
+    assert {rel: (out / output_name(rel, "mcap")).stat().st_mtime_ns for rel in done_before} == stamps
+    report = json.loads((out / "_harpnext" / "report.json").read_text())
+    assert report["totals"]["done"] == len(logs)
+    assert report["run"]["labelled_this_run"] == len(logs) - len(done_before)
