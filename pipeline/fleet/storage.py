@@ -113,12 +113,13 @@ def upload_file(fs: Any, local: Path, path: str) -> None:
         try:
             for chunk in iter(lambda: src.read(CHUNK), b""):
                 dst.write(chunk)
+            dst.close()  # the object appears here, whole (one PUT, or the multipart completion)
         except BaseException:
             discard = getattr(dst, "discard", None)
             if discard is not None:
                 discard()  # s3fs: abort the multipart upload; nothing becomes visible
+            dst.closed = True  # the upload is given up: closing it later must not try again
             raise
-        dst.close()  # the object appears here, whole (single PUT or multipart completion)
 
 
 def download(uri: str, dest: Path) -> None:
