@@ -210,8 +210,11 @@ def run_fleet(
         manifest.write(rec)
         final[log.rel] = rec
 
+    engine_start_s = 0.0
     if todo:
+        t_engine = time.perf_counter()
         engine = _engine(opts, template, workers)
+        engine_start_s = time.perf_counter() - t_engine  # Ray: init + actors with their model
         ready = [(-log.size, i, Task(log)) for i, log in enumerate(todo)]
         heapq.heapify(ready)
         later: list[tuple[float, int, Task]] = []  # (not before, tie, task): retries waiting out backoff
@@ -276,6 +279,7 @@ def run_fleet(
             "settings": output_settings(template, opts.fmt),
             "labelled_this_run": len(todo),
             "skipped_done": progress.skipped,
+            "engine_start_s": engine_start_s,
             "wall_s": wall,
             "scans_per_s": progress.scans / wall if wall > 0 else 0.0,
         },
