@@ -91,7 +91,7 @@ def _gone(pid, limit=10.0):
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="finds the workers through /proc (Linux)")
 def test_kill9_worker_then_driver_then_rerun(tmp_path, weights):
     src, out = tmp_path / "in", tmp_path / "out"
-    logs = write_fleet(src, scans=3)
+    logs = write_fleet(src, scans=2)
     proc = _start(src, out, weights)
     try:
         # a worker dies while writing the first log: the driver retries that log

@@ -1,8 +1,16 @@
-"""``harpnext fleet --engine ray`` on a real local Ray (2 CPUs, no dashboard): 3 logs, 2 actors."""
+"""``harpnext fleet --engine ray`` on a real local Ray (2 CPUs, no dashboard): 3 logs, 2 actors.
+
+One actor is killed (SIGKILL) while it writes a log: the engine replaces it and the log is retried.
+"""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
@@ -21,21 +29,55 @@ def local_ray():
     ray.shutdown()
 
 
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="finds the actors through /proc (Linux)")
 def test_ray_labels_a_fleet_with_two_actors(tmp_path, local_ray):
     weights = make_weights(tmp_path / "random.safetensors")
     src, out = tmp_path / "in", tmp_path / "out"
-    logs = write_fleet(src)
+    logs = write_fleet(src, scans=2)  # two scans: a window to catch an actor mid-write
     args = ["fleet", str(src), "-o", str(out), "-w", str(weights), "--device", "cpu", "-q"]
     args += ["--engine", "ray", "--workers", "2", "--cpus-per-worker", "1", "--format", "parquet"]
-    assert main(args) == 0
-    check_fleet(out, logs, fmt="parquet")  # read back with pyarrow
+    result = {}
+    run = threading.Thread(target=lambda: result.setdefault("rc", main(args)))
+    run.start()
+    killed = _kill_a_busy_actor(out, run)
+    run.join(300)
+    assert result.get("rc") == 0
+    assert killed, "no actor was caught writing a log"
+    check_fleet(out, logs, fmt="parquet")  # read back with pyarrow, each once, no temporary file
+    manifest = pq.read_table(out / "_harpnext" / "manifest.parquet").to_pylist()
+    assert max(r["attempts"] for r in manifest) == 2  # the killed actor's log, retried once
     table = pq.read_table(out / "day1" / "drive0.parquet")
     assert table.schema.metadata[b"harpnext.source"] == b"drive0.mcap"
     report = json.loads((out / "_harpnext" / "report.json").read_text())
     assert report["run"]["engine"] == "ray" and report["totals"]["done"] == 3
-    assert sum(w["scans"] for w in report["workers"]) == 3
+    assert sum(w["scans"] for w in report["workers"]) == 6
     assert ray.is_initialized()  # the engine used the Ray it found and left it running
 
     # resume works the same with Ray: nothing left to do, no actor started
     assert main(args) == 0
     assert json.loads((out / "_harpnext" / "report.json").read_text())["run"]["labelled_this_run"] == 0
+
+
+def _busy_actors() -> list[int]:
+    """Pids of the actor processes running ``label`` right now (Ray names its processes so)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if (entry / "cmdline").read_bytes().startswith(b"ray::_LabelActor.label"):
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+def _kill_a_busy_actor(out, run, limit=240.0) -> bool:
+    t_end = time.monotonic() + limit
+    while time.monotonic() < t_end and run.is_alive():
+        if any(".tmp-" in p.name for p in out.rglob("*")):
+            busy = _busy_actors()
+            if busy:
+                os.kill(busy[0], signal.SIGKILL)
+                return True
+        time.sleep(0.01)
+    return False
