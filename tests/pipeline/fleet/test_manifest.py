@@ -1,0 +1,56 @@
+"""The manifest: records written whole, compacted to Parquet, newer records winning, resume keys."""
+
+from __future__ import annotations
+
+import json
+
+import pyarrow.parquet as pq
+
+from pipeline.fleet.discover import LogInput
+from pipeline.fleet.manifest import MANIFEST, RECORDS, Manifest, Record, record_key, settings_hash
+from pipeline.fleet.run import output_settings
+from pipeline.fleet.storage import Store
+from pipeline.label import LabelOptions
+
+
+def _rec(rel, status, t, **kw):
+    return Record(
+        input=f"/logs/{rel}", rel=rel, size=10, identity="mtime_ns=1", weights_sha256="w",
+        settings_hash="s", status=status, finished_at=t, **kw,
+    )  # fmt: skip
+
+
+def test_records_compaction_and_newer_records_win(tmp_path):
+    store = Store(tmp_path)
+    m = Manifest(store)
+    m.write(_rec("a.mcap", "done", 1.0, scans=3, class_counts=[1, 2], review=[[0.5, "/p", 7]]))
+    m.write(_rec("b.bag", "quarantined", 1.0, error="truncated"))
+    assert sorted(store.list(RECORDS)) == sorted([record_key("a.mcap"), record_key("b.bag")])
+    m.compact()
+    assert store.list(RECORDS) == [] and (tmp_path / MANIFEST).is_file()
+    rows = {r["rel"]: r for r in pq.read_table(tmp_path / MANIFEST).to_pylist()}
+    assert rows["a.mcap"]["scans"] == 3 and rows["b.bag"]["error"] == "truncated"
+
+    # a later run retried b and was killed before compacting: its record wins over the Parquet row
+    m2 = Manifest(store)
+    m2.write(_rec("b.bag", "done", 2.0, scans=1))
+    (tmp_path / RECORDS / ".x.json.tmp-1-abc").write_text("{half")  # a killed writer's temp: ignored
+    loaded = Manifest(store).load()
+    assert loaded["b.bag"].status == "done" and loaded["a.mcap"].review == [[0.5, "/p", 7]]
+    assert json.loads((tmp_path / record_key("b.bag")).read_text())["finished_at"] == 2.0
+
+
+def test_resume_key():
+    log = LogInput("/logs/a.mcap", "a.mcap", 10, "mtime_ns=1")
+    rec = _rec("a.mcap", "done", 1.0)
+    assert rec.matches(log, "w", "s")
+    assert not rec.matches(LogInput("/logs/a.mcap", "a.mcap", 10, "mtime_ns=2"), "w", "s")  # changed log
+    assert not rec.matches(log, "other weights", "s") and not rec.matches(log, "w", "other settings")
+    base = LabelOptions(input=None, output=None)
+    same = LabelOptions(input=None, output=None, device="cuda", batch_size=16)  # no effect on bytes
+    other = LabelOptions(input=None, output=None, compression="lz4")
+    h = settings_hash(output_settings(base, "mcap"))
+    assert h == settings_hash(output_settings(same, "mcap"))
+    assert (
+        h != settings_hash(output_settings(other, "mcap")) != settings_hash(output_settings(base, "parquet"))
+    )
