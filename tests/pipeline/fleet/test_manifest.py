@@ -51,6 +51,5 @@ def test_resume_key():
     other = LabelOptions(input=None, output=None, compression="lz4")
     h = settings_hash(output_settings(base, "mcap"))
     assert h == settings_hash(output_settings(same, "mcap"))
-    assert (
-        h != settings_hash(output_settings(other, "mcap")) != settings_hash(output_settings(base, "parquet"))
-    )
+    assert h != settings_hash(output_settings(other, "mcap"))
+    assert h != settings_hash(output_settings(base, "parquet"))
