@@ -28,7 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError, WeightsError
+from pipeline.colors import color_table
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.pointcloud import (
     Codec,
@@ -46,6 +48,7 @@ from pipeline.sinks import (
     output_format,
 )
 from pipeline.sources import MessageRecord, Record, open_source
+from pipeline.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
 
 _END = object()
 
@@ -70,6 +73,9 @@ class LabelOptions:
     quiet: bool = False
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
     queue_size: int = 0  # 0: 4 x batch_size records
+    color: bool = True  # labelled clouds carry class colours (rgb / red, green, blue, alpha)
+    uncertainty: bool = False  # labelled clouds / rows carry per-point entropy
+    low_score_threshold: float = 0.5  # per-scan share of points below this score (pipeline/uncertainty.py)
 
 
 @dataclass
@@ -90,6 +96,7 @@ class LabelSummary:
     salvaged_at: str | None = None
     weights: str = ""
     weights_sha256: str | None = None
+    scan_uncertainty: list = field(default_factory=list)  # ScanUncertainty per scan, in log order
 
     @property
     def scans_per_s(self) -> float:
@@ -332,8 +339,11 @@ class _WriteThread(threading.Thread):
     next ``submit`` or at ``finish``.
     """
 
-    def __init__(self, sink, summary: LabelSummary, progress: _Progress, t_start: float):
+    def __init__(
+        self, sink, summary: LabelSummary, progress: _Progress, t_start: float, threshold: float = 0.5
+    ):
         super().__init__(name="harpnext-write", daemon=True)
+        self.threshold = threshold
         self.sink, self.summary, self.progress, self.t_start = sink, summary, progress, t_start
         self.q: queue.Queue = queue.Queue(maxsize=2)
         self.error: BaseException | None = None
@@ -354,6 +364,10 @@ class _WriteThread(threading.Thread):
         for it, pred in job:
             self.sink.copy(it.record)
             if pred is not None:
+                mean, low = scan_uncertainty(pred.labels, pred.scores, self.threshold)
+                s.scan_uncertainty.append(
+                    ScanUncertainty(it.record.channel.topic, it.record.log_time, mean, low)
+                )
                 self.sink.add_scan(
                     LabelledScan(
                         it.record,
@@ -363,6 +377,9 @@ class _WriteThread(threading.Thread):
                         pred.labels,
                         pred.scores,
                         it.frame_index,
+                        getattr(pred, "entropy", None),
+                        mean,
+                        low,
                     )
                 )
                 topic = it.record.channel.topic
@@ -402,6 +419,7 @@ def _harpnext_metadata(
     topics: dict[str, str],
     rules: dict[str, str],
     salvaged: str | None,
+    scans: list | None = None,
 ) -> dict[str, str]:
     from harpnext import __version__
     from harpnext.data.labelsets import get_labelset
@@ -425,6 +443,14 @@ def _harpnext_metadata(
         "source_profile": source.profile,
         "source_library": source.library,
         "salvaged_at": salvaged or "",
+        "device": str(getattr(seg, "device", "")),
+        "precision": opts.precision,
+        "color_fields": (
+            "rgb (PointCloud2) / red, green, blue, alpha (foxglove.PointCloud)" if opts.color else ""
+        ),
+        "entropy_field": "entropy (float32, 0..1)" if opts.uncertainty else "",
+        "low_score_threshold": str(opts.low_score_threshold),
+        "uncertainty": uncertainty_json(scans or [], opts.low_score_threshold),
     }
 
 
@@ -491,6 +517,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             compression=opts.compression,
             overwrite=opts.overwrite,
             topic_name=labelled_suffix(opts.labelled_suffix),
+            color_table=color_table(get_labelset(seg_preset.labelset).colors) if opts.color else None,
         )
     else:
         meta = {
@@ -498,6 +525,9 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             "harpnext.weights_sha256": seg.weights_sha256 or "",
             "harpnext.version": __version__,
             "harpnext.source": Path(opts.input).name,
+            "harpnext.device": str(getattr(seg, "device", "")),
+            "harpnext.precision": opts.precision,
+            "harpnext.low_score_threshold": str(opts.low_score_threshold),
         }
         sink = ParquetSink(
             opts.output,
@@ -517,7 +547,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         daemon=True,
     )
     thread.start()
-    writer = _WriteThread(sink, summary, progress, t_start)
+    writer = _WriteThread(sink, summary, progress, t_start, opts.low_score_threshold)
     writer.start()
     pending: list[_Item] = []
     n_pending = 0
@@ -526,7 +556,12 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         nonlocal n_pending
         scans = [it for it in pending if it.points is not None]
         t0 = time.perf_counter()
-        preds = seg.predict([it.points for it in scans]) if scans else []
+        batch = [it.points for it in scans]
+        preds = (
+            (seg.predict(batch, uncertainty=True) if opts.uncertainty else seg.predict(batch))
+            if scans
+            else []
+        )
         summary.timings["predict"] += time.perf_counter() - t0
         by_id = {id(it): p for it, p in zip(scans, preds, strict=False)}
         writer.submit([(it, by_id.get(id(it))) for it in pending])
@@ -577,7 +612,16 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         t0 = time.perf_counter()
         topics = sink.labelled_topics or {t: t for t in summary.topics}
         sink.commit(
-            _harpnext_metadata(seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at)
+            _harpnext_metadata(
+                seg,
+                Path(weights),
+                opts,
+                source,
+                topics,
+                plan.rules,
+                summary.salvaged_at,
+                summary.scan_uncertainty,
+            )
         )
         summary.timings["encode_write"] += time.perf_counter() - t0
         summary.messages = sink.messages

@@ -5,7 +5,10 @@ turns one message into a :class:`Cloud`: the points as a structured numpy array 
 message's own bytes (no copy; organised clouds with ``row_step`` padding become a strided 2-D view).
 ``codec.encode(cloud, labels, scores)`` writes the same message type and encoding with every original
 point byte kept in order and ``label`` (uint8, 255 = ignore) and ``score`` (float32) appended to each
-point; ``point_step``/``row_step`` (``point_stride``) and the field list are updated.
+point; ``point_step``/``row_step`` (``point_stride``) and the field list are updated. ``extra`` adds
+more per-point fields after ``score`` (``(name, (N,) array)`` pairs: the class colours of
+``pipeline/colors.py``, an ``entropy``), each aligned to its size; a name the cloud already has gets
+``_pred`` appended.
 
 ROS and foxglove number their datatypes differently; both map to numpy dtypes here.
 """
@@ -232,14 +235,33 @@ def output_field_names(cloud: Cloud) -> tuple[str, str]:
     return "label", "score"
 
 
-def labelled_bytes(cloud: Cloud, labels: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, int]:
-    """Dense point bytes of the labelled cloud (original point bytes + label + score) and its step."""
+ExtraFields = tuple[tuple[str, np.ndarray], ...] | list[tuple[str, np.ndarray]]
+
+
+def extra_layout(cloud: Cloud, extra: ExtraFields) -> tuple[list[tuple[str, int, np.dtype]], int]:
+    """(name, offset, dtype) of each extra field after label and score, and the new point step."""
+    _, _, pos = labelled_layout(cloud)
+    taken = set(cloud.field_names) | set(output_field_names(cloud))
+    out = []
+    for name, values in extra:
+        dt = np.dtype(np.asarray(values).dtype.str[1:])
+        pos = (pos + dt.itemsize - 1) // dt.itemsize * dt.itemsize
+        out.append((name + "_pred" if name in taken else name, pos, dt))
+        pos += dt.itemsize
+    return out, (pos + 3) // 4 * 4
+
+
+def labelled_bytes(
+    cloud: Cloud, labels: np.ndarray, scores: np.ndarray, extra: ExtraFields = ()
+) -> tuple[np.ndarray, int]:
+    """Dense point bytes of the labelled cloud (original point bytes + label + score + extra) and its step."""
     n = cloud.num_points
     labels = np.asarray(labels, dtype=np.uint8).reshape(-1)
     scores = np.asarray(scores, dtype=np.float32).reshape(-1)
     if labels.shape[0] != n or scores.shape[0] != n:
         raise ValueError(f"{labels.shape[0]} labels / {scores.shape[0]} scores for {n} points")
     label_off, score_off, step = labelled_layout(cloud)
+    extra_fields, step = extra_layout(cloud, extra) if extra else ([], step)
     out = np.zeros((cloud.height, cloud.width, step), dtype=np.uint8)
     if n:
         src = np.ndarray(
@@ -253,6 +275,9 @@ def labelled_bytes(cloud: Cloud, labels: np.ndarray, scores: np.ndarray) -> tupl
         flat[:, label_off] = labels
         order = ">" if cloud.is_bigendian else "<"
         flat[:, score_off : score_off + 4] = scores.astype(order + "f4").view(np.uint8).reshape(n, 4)
+        for (_, off, dt), (_, values) in zip(extra_fields, extra, strict=True):
+            raw = np.asarray(values).reshape(-1).astype(dt.newbyteorder(order), copy=False)
+            flat[:, off : off + dt.itemsize] = raw.view(np.uint8).reshape(n, dt.itemsize)
     return out.reshape(-1), step
 
 
@@ -402,19 +427,21 @@ class PointCloud2Codec:
             context=ctx,
         )
 
-    def encode(self, cloud: Cloud, labels: np.ndarray, scores: np.ndarray) -> bytes:
+    def encode(self, cloud: Cloud, labels: np.ndarray, scores: np.ndarray, extra: ExtraFields = ()) -> bytes:
         ctx = cloud.context
-        data, step = labelled_bytes(cloud, labels, scores)
+        data, step = labelled_bytes(cloud, labels, scores, extra)
         label_name, score_name = output_field_names(cloud)
         label_off, score_off, _ = labelled_layout(cloud)
+        added = [(label_name, label_off, 2), (score_name, score_off, 7)]
+        added += [(n, off, _ROS_CODES[dt.str[1:]]) for n, off, dt in extra_layout(cloud, extra)[0]]
         w = _Writer(ctx.prefix, ctx.little, self.cdr, ctx.origin)
-        w.u32(len(cloud.fields) + 2)
+        w.u32(len(cloud.fields) + len(added))
         for f in cloud.fields:
             w.string(f.name)
             w.u32(f.offset)
             w.u8(_ROS_CODES[f.dtype.str[1:]])
             w.u32(f.count)
-        for name, off, code in ((label_name, label_off, 2), (score_name, score_off, 7)):
+        for name, off, code in added:
             w.string(name)
             w.u32(off)
             w.u8(code)
@@ -458,14 +485,12 @@ class FoxgloveProtobufCodec:
         stamp = msg.timestamp.seconds * 1_000_000_000 + msg.timestamp.nanos
         return _foxglove_cloud(msg.data, raw_fields, msg.point_stride, msg.frame_id, stamp, msg)
 
-    def encode(self, cloud: Cloud, labels: np.ndarray, scores: np.ndarray) -> bytes:
-        data, step = labelled_bytes(cloud, labels, scores)
-        label_name, score_name = output_field_names(cloud)
-        label_off, score_off, _ = labelled_layout(cloud)
+    def encode(self, cloud: Cloud, labels: np.ndarray, scores: np.ndarray, extra: ExtraFields = ()) -> bytes:
+        data, step = labelled_bytes(cloud, labels, scores, extra)
         msg = self._cls()
         msg.CopyFrom(cloud.context)
         msg.point_stride = step
-        for name, off, code in ((label_name, label_off, 1), (score_name, score_off, 7)):
+        for name, off, code in _foxglove_added(cloud, extra):
             f = msg.fields.add()
             f.name, f.offset, f.type = name, off, code
         msg.data = data.tobytes()
@@ -496,19 +521,24 @@ class FoxgloveJsonCodec:
             raise CloudDecodeError(f"cannot parse JSON foxglove.PointCloud: {exc}") from exc
         return _foxglove_cloud(raw, raw_fields, stride, frame_id, stamp, msg)
 
-    def encode(self, cloud: Cloud, labels: np.ndarray, scores: np.ndarray) -> bytes:
-        data, step = labelled_bytes(cloud, labels, scores)
-        label_name, score_name = output_field_names(cloud)
-        label_off, score_off, _ = labelled_layout(cloud)
+    def encode(self, cloud: Cloud, labels: np.ndarray, scores: np.ndarray, extra: ExtraFields = ()) -> bytes:
+        data, step = labelled_bytes(cloud, labels, scores, extra)
         msg = dict(cloud.context)
         msg["point_stride"] = step
         msg["fields"] = [
             *list(msg.get("fields", [])),
-            {"name": label_name, "offset": label_off, "type": 1},
-            {"name": score_name, "offset": score_off, "type": 7},
+            *({"name": n, "offset": off, "type": code} for n, off, code in _foxglove_added(cloud, extra)),
         ]
         msg["data"] = base64.b64encode(data.tobytes()).decode("ascii")
         return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def _foxglove_added(cloud: Cloud, extra: ExtraFields) -> list[tuple[str, int, int]]:
+    """(name, offset, foxglove type) of the fields the labelled cloud adds."""
+    label_name, score_name = output_field_names(cloud)
+    label_off, score_off, _ = labelled_layout(cloud)
+    added = [(label_name, label_off, 1), (score_name, score_off, 7)]
+    return added + [(n, off, _FOXGLOVE_CODES[dt.str[1:]]) for n, off, dt in extra_layout(cloud, extra)[0]]
 
 
 def _foxglove_cloud(raw, raw_fields, stride: int, frame_id: str, stamp: int, ctx) -> Cloud:
@@ -568,6 +598,7 @@ __all__ = [
     "PointCloud2Codec",
     "PointField",
     "codec_for",
+    "extra_layout",
     "find_intensity",
     "is_pointcloud_schema",
     "labelled_bytes",

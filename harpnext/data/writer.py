@@ -141,7 +141,10 @@ class SequenceWriter:
             "label": _null_list(pa.uint8()) if labels is None else _list_array(labels, pa.uint8()),
             "score": _null_list(f32),
         }
-        table = pa.Table.from_arrays([columns[f.name] for f in self._schema], schema=self._schema)
+        table = pa.Table.from_arrays(
+            [columns[f.name] if f.name in columns else pa.nulls(1, f.type) for f in self._schema],
+            schema=self._schema,
+        )
         self._writer.write_table(table)
         self.stats.add(n, counts)
 

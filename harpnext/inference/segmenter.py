@@ -31,6 +31,9 @@ class Prediction:
 
     labels: np.ndarray  # (N,) uint8 class id, 255 for points left out (non-finite, zero depth)
     scores: np.ndarray  # (N,) float32 softmax score of the chosen class, 0 for points left out
+    # (N,) float32 softmax entropy / log(C) in 0..1 (1 = uniform, most unsure); only with
+    # ``predict(..., uncertainty=True)``; 1 for points left out
+    entropy: np.ndarray | None = None
 
 
 def resolve_device(device: str | torch.device = "auto") -> torch.device:
@@ -121,8 +124,13 @@ class Segmenter:
         return logits.float(), valid
 
     @torch.inference_mode()
-    def predict(self, scans: Sequence[np.ndarray | torch.Tensor]) -> list[Prediction]:
-        """Segment a batch of scans; a scan's result does not depend on its batch mates."""
+    def predict(
+        self, scans: Sequence[np.ndarray | torch.Tensor], *, uncertainty: bool = False
+    ) -> list[Prediction]:
+        """Segment a batch of scans; a scan's result does not depend on its batch mates.
+
+        ``uncertainty`` also returns each point's normalised softmax entropy (computed on the device).
+        """
         if len(scans) == 0:
             return []
         tensors = [_as_points(s, i) for i, s in enumerate(scans)]
@@ -134,15 +142,23 @@ class Segmenter:
         logits, valid = self._forward_valid(points, sizes.to(self.device))
         labels = torch.full((points.shape[0],), IGNORE_INDEX, dtype=torch.uint8, device=self.device)
         scores = torch.zeros(points.shape[0], dtype=torch.float32, device=self.device)
+        entropy = (
+            torch.ones(points.shape[0], dtype=torch.float32, device=self.device) if uncertainty else None
+        )
         if logits.shape[0]:
-            best, idx = torch.softmax(logits, dim=1).max(dim=1)
+            probs = torch.softmax(logits, dim=1)
+            best, idx = probs.max(dim=1)
             labels[valid] = idx.to(torch.uint8)
             scores[valid] = best
+            if entropy is not None:
+                ent = -(probs * torch.log(probs.clamp_min(1e-12))).sum(dim=1)
+                entropy[valid] = ent / float(np.log(max(probs.shape[1], 2)))
         labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
         cuts = np.cumsum(sizes.numpy())[:-1]
+        ents = np.split(entropy.cpu().numpy(), cuts) if entropy is not None else [None] * len(tensors)
         return [
-            Prediction(l, s)
-            for l, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
+            Prediction(lab, sc, ent)
+            for lab, sc, ent in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), ents, strict=False)
         ]
 
     @torch.inference_mode()

@@ -69,6 +69,22 @@ def label(
     ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar, no summary."),
+    color: bool = typer.Option(
+        True,
+        "--color/--no-color",
+        help="Labelled clouds carry each class's colour (PointCloud2: packed float32 rgb; "
+        "foxglove.PointCloud: red, green, blue, alpha) so Foxglove shows the classes.",
+    ),
+    uncertainty: bool = typer.Option(
+        False, "--uncertainty", help="Also write each point's softmax entropy (0..1) as an 'entropy' field."
+    ),
+    low_score: float = typer.Option(
+        0.5,
+        "--low-score",
+        min=0.0,
+        max=1.0,
+        help="Per scan, the share of points scored below this is recorded (with the mean score).",
+    ),
 ) -> None:
     """Label every point of the LiDAR topics of LOG with HARP-NeXt."""
     from pipeline.label import LabelOptions, run_label
@@ -100,6 +116,9 @@ def label(
             salvage=salvage,
             overwrite=overwrite,
             quiet=quiet,
+            color=color,
+            uncertainty=uncertainty,
+            low_score_threshold=low_score,
         )
     )
 

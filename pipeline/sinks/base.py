@@ -26,6 +26,9 @@ class LabelledScan:
     labels: np.ndarray  # (N,) uint8, 255 = ignore
     scores: np.ndarray  # (N,) float32
     frame_index: int  # index of the scan within its topic
+    entropy: np.ndarray | None = None  # (N,) float32 normalised entropy (--uncertainty), else None
+    mean_score: float | None = None  # over labelled points (pipeline/uncertainty.py)
+    low_score_share: float | None = None
 
 
 class Sink(Protocol):

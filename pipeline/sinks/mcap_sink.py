@@ -2,7 +2,9 @@
 
 Schemas and channels are registered in the order they first appear, so their ids are renumbered;
 their names, encodings, metadata and bytes are kept. Messages keep their log time, publish time,
-sequence and bytes. Each labelled message follows its source message with the same times.
+sequence and bytes. Each labelled message follows its source message with the same times; with a
+``color_table`` it also carries each point's class colour (``pipeline/colors.py``), and an ``entropy``
+field when the scan has one.
 """
 
 from __future__ import annotations
@@ -10,9 +12,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from harpnext.errors import InputError
+from pipeline.colors import color_fields
 from pipeline.errors import LogError
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
@@ -49,6 +53,7 @@ class McapSink:
         overwrite: bool = False,
         topic_name: Callable[[str], str] = labelled_suffix("/labelled"),
         chunk_size: int = 4 * 1024 * 1024,
+        color_table: np.ndarray | None = None,
     ):
         if compression not in COMPRESSION:
             raise InputError(f"unknown compression {compression!r}; choose zstd, lz4 or none")
@@ -64,6 +69,7 @@ class McapSink:
         self.topic_name = topic_name
         self.labelled_topics: dict[str, str] = {}
         self.messages = 0
+        self.color_table = color_table  # (256, 3) uint8: labelled clouds carry class colours; None: not
 
     def _schema_id(self, ch: ChannelInfo) -> int:
         if ch.schema is None:
@@ -125,7 +131,12 @@ class McapSink:
             self._labelled[ch.id] = cid
             self._labelled_topics.add(topic)
             self.labelled_topics[ch.topic] = topic
-        data = scan.codec.encode(scan.cloud, scan.labels, scan.scores)
+        extra = []
+        if self.color_table is not None:
+            extra += color_fields(scan.codec.kind, scan.labels, self.color_table)
+        if scan.entropy is not None:
+            extra.append(("entropy", np.asarray(scan.entropy, dtype=np.float32)))
+        data = scan.codec.encode(scan.cloud, scan.labels, scan.scores, extra)
         self._writer.add_message(
             cid, scan.record.log_time, data, scan.record.publish_time, scan.record.sequence
         )

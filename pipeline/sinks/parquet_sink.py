@@ -91,8 +91,17 @@ class ParquetSink:
             "time": _list(time, pa.float32()) if time is not None else pa.nulls(1, pa.list_(pa.float32())),
             "label": _list(scan.labels, pa.uint8()),
             "score": _list(scan.scores, pa.float32()),
+            "mean_score": pa.array([scan.mean_score], pa.float32()),
+            "low_score_share": pa.array([scan.low_score_share], pa.float32()),
+            "entropy": (
+                _list(scan.entropy, pa.float32())
+                if scan.entropy is not None
+                else pa.nulls(1, pa.list_(pa.float32()))
+            ),
         }
-        table = pa.Table.from_arrays([cols[f.name] for f in self.schema], schema=self.schema)
+        table = pa.Table.from_arrays(
+            [cols[f.name] if f.name in cols else pa.nulls(1, f.type) for f in self.schema], schema=self.schema
+        )
         self._writer.write_table(table)  # one call, one row group: random access to one scan
         self.rows += 1
 
