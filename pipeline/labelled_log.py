@@ -235,7 +235,9 @@ def _mcap_frames(log: LabelledLog, topic: str | None, truth: bool) -> Iterator[L
         except LogError:
             raise
         except Exception as exc:  # noqa: BLE001 - a damaged MCAP: say where, in one line
-            raise InputError(f"{log.path}: cannot read its messages ({exc.__class__.__name__}: {exc})") from None
+            raise InputError(
+                f"{log.path}: cannot read its messages ({exc.__class__.__name__}: {exc})"
+            ) from None
     for waiting in pending.values():
         yield from _drain(waiting, keep_last=0)
 

@@ -1,0 +1,193 @@
+"""Hand labelled scans to annotators: PCD files and Segments.ai point-cloud segmentation labels.
+
+PCD: v0.7, ``DATA binary``, fields x y z intensity (F4), label (U4, as PCL's ``PointXYZRGBL``),
+rgb (F4 holding 0x00RRGGBB, PCL's packing) and score (F4), unorganised (HEIGHT 1); PCL's
+``pcl::io::loadPCDFile`` and CloudCompare read it.
+
+Segments.ai: for every scan its PCD (the sample to upload) and ``<name>.segments.json``, the label
+``attributes`` of a "3D point cloud / segmentation" label as Segments.ai documents it
+(docs.segments.ai, Reference > Label types > 3D point cloud > Segmentation labels, format_version
+0.1): ``annotations`` (one object per predicted class, ``{"id", "category_id"}``) and
+``point_annotations`` (one object id per point, in point order, 0 = unlabelled); plus one
+``segments_categories.json`` per folder with the dataset's category list in their "categories and
+task attributes" format (``{"format_version": "0.1", "categories": [{"name", "id", "color"}]}``).
+Category ids are class id + 1 (Segments.ai reserves 0 for unlabelled); ignored points (255) get 0.
+
+Files are named after their log, topic and log time: ``drive__lidar_points__1717243200102000000``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harpnext.atomic import atomic_target, write_text_atomic
+from harpnext.data.labelsets import IGNORE_INDEX
+from harpnext.errors import InputError
+from pipeline.colors import color_table, label_colors, pack_rgb
+from pipeline.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
+from pipeline.uncertainty import scan_uncertainty
+
+FORMATS = ("pcd", "segments")
+PCD_FIELDS = ("x", "y", "z", "intensity", "label", "rgb", "score")
+_PCD_DTYPE = np.dtype(
+    [
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("z", "<f4"),
+        ("intensity", "<f4"),
+        ("label", "<u4"),
+        ("rgb", "<f4"),
+        ("score", "<f4"),
+    ]
+)
+
+
+def pcd_header(n: int) -> bytes:
+    """The v0.7 header of an unorganised binary cloud of ``n`` points with :data:`PCD_FIELDS`."""
+    return (
+        "# .PCD v0.7 - Point Cloud Data file format\n"
+        "VERSION 0.7\n"
+        f"FIELDS {' '.join(PCD_FIELDS)}\n"
+        "SIZE 4 4 4 4 4 4 4\n"
+        "TYPE F F F F U F F\n"
+        "COUNT 1 1 1 1 1 1 1\n"
+        f"WIDTH {n}\n"
+        "HEIGHT 1\n"
+        "VIEWPOINT 0 0 0 1 0 0 0\n"
+        f"POINTS {n}\n"
+        "DATA binary\n"
+    ).encode("ascii")
+
+
+def pcd_bytes(frame: LabelledFrame, table: np.ndarray) -> bytes:
+    """The whole PCD file of one frame."""
+    n = len(frame.labels)
+    pts = np.zeros(n, dtype=_PCD_DTYPE)
+    pts["x"], pts["y"], pts["z"] = frame.xyz[:, 0], frame.xyz[:, 1], frame.xyz[:, 2]
+    if frame.intensity is not None:
+        pts["intensity"] = frame.intensity
+    pts["label"] = frame.labels
+    pts["rgb"] = pack_rgb(label_colors(frame.labels, table))
+    pts["score"] = frame.scores
+    return pcd_header(n) + pts.tobytes()
+
+
+def segments_label(labels: np.ndarray) -> dict:
+    """Segments.ai point-cloud segmentation label attributes: one object per class present."""
+    labels = np.asarray(labels, dtype=np.uint8)
+    object_ids = labels.astype(np.int64) + 1
+    object_ids[labels == IGNORE_INDEX] = 0
+    present = np.unique(object_ids[object_ids > 0])
+    return {
+        "format_version": "0.1",
+        "annotations": [{"id": int(i), "category_id": int(i)} for i in present],
+        "point_annotations": object_ids.tolist(),
+    }
+
+
+def segments_categories(class_names, colors) -> dict:
+    """The Segments.ai category list of a label set (id = class id + 1)."""
+    return {
+        "format_version": "0.1",
+        "categories": [
+            {"name": name, "id": i + 1, "color": [int(v) for v in colors[i]]}
+            for i, name in enumerate(class_names)
+        ],
+    }
+
+
+def scan_name(log: LabelledLog, frame: LabelledFrame) -> str:
+    """``<log>__<topic with / as _>__<log time ns>``: unique per scan, safe as a file name."""
+    topic = re.sub(r"[^A-Za-z0-9_.-]+", "_", frame.topic).strip("_") or "topic"
+    return f"{log.name}__{topic}__{frame.log_time_ns}"
+
+
+@dataclass(frozen=True)
+class ExportedScan:
+    name: str
+    topic: str
+    log_time_ns: int
+    mean_score: float
+    low_score_share: float
+    files: tuple[Path, ...]
+
+
+def _review(frames: Iterator[LabelledFrame], k: int | None, threshold: float):
+    """(frame, mean score, low share): all frames in log order, or the ``k`` with the lowest mean score."""
+    if k is None:
+        for f in frames:
+            yield (f, *scan_uncertainty(f.labels, f.scores, threshold))
+        return
+    heap: list = []  # the k lowest mean scores as a max-heap on (-mean)
+    for seq, f in enumerate(frames):
+        mean, low = scan_uncertainty(f.labels, f.scores, threshold)
+        item = (-mean, low, -seq, f)
+        if len(heap) < k:
+            heapq.heappush(heap, item)
+        elif item[:3] > heap[0][:3]:
+            heapq.heapreplace(heap, item)
+    for neg, low, _, f in sorted(heap, key=lambda t: (-t[0], -t[1], -t[2])):
+        yield f, -neg, low
+
+
+def export_scans(
+    log_path: str | Path,
+    out_dir: str | Path,
+    *,
+    fmt: str = "pcd",
+    review: int | None = None,
+    topic: str | None = None,
+    overwrite: bool = False,
+    threshold: float = 0.5,
+) -> list[ExportedScan]:
+    """Write the scans of a labelled log (or the ``review`` least sure ones, lowest mean score first)."""
+    if fmt not in FORMATS:
+        raise InputError(f"unknown export format {fmt!r}; choose {' or '.join(FORMATS)}")
+    if review is not None and review < 1:
+        raise InputError("--review must be at least 1")
+    log = open_labelled(log_path)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: the output is a folder")
+    table = color_table(log.colors)
+    done: list[ExportedScan] = []
+    for frame, mean, low in _review(iter_frames(log, topic, truth=False), review, threshold):
+        name = scan_name(log, frame)
+        files = [out / f"{name}.pcd"]
+        if fmt == "segments":
+            files.append(out / f"{name}.segments.json")
+        for p in files:
+            if p.exists() and not overwrite:
+                raise InputError(f"{p} exists; pass --overwrite to replace it")
+        with atomic_target(files[0]) as tmp:
+            tmp.write_bytes(pcd_bytes(frame, table))
+        if fmt == "segments":
+            write_text_atomic(files[1], json.dumps(segments_label(frame.labels), separators=(",", ":")))
+        done.append(ExportedScan(name, frame.topic, frame.log_time_ns, mean, low, tuple(files)))
+    if not done:
+        raise InputError(f"{log_path}: no labelled scans{f' on {topic}' if topic else ''} to export")
+    if fmt == "segments":
+        write_text_atomic(
+            out / "segments_categories.json",
+            json.dumps(segments_categories(log.class_names, log.colors), indent=2) + "\n",
+        )
+    index = [
+        {
+            "name": s.name,
+            "topic": s.topic,
+            "log_time_ns": s.log_time_ns,
+            "mean_score": round(s.mean_score, 5),
+            "low_score_share": round(s.low_score_share, 5),
+            "files": [p.name for p in s.files],
+        }
+        for s in done
+    ]
+    write_text_atomic(out / "review.json", json.dumps({"source": str(log_path), "scans": index}, indent=2))
+    return done

@@ -1,0 +1,70 @@
+"""``harpnext export``: a command group whose first argument is a subcommand name or a labelled LOG.
+
+``harpnext export LOG --to pcd|segments -o DIR [--review K]`` hands scans to annotators (it runs
+the hidden ``scans`` subcommand); other exports are subcommands of the group (``harpnext export
+NAME ...``). A first argument that is not a subcommand name is taken as a LOG.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import typer
+from typer.core import TyperGroup
+
+SCANS = "scans"
+
+
+class ExportGroup(TyperGroup):
+    """A group that falls back to the hidden ``scans`` subcommand when its first argument is a LOG."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        first = next((a for a in args if not a.startswith("-")), None)
+        if (
+            first is not None
+            and first not in self.commands
+            and not any(a in ("-h", "--help") for a in args[:1])
+        ):
+            args = [SCANS, *args]
+        return super().parse_args(ctx, args)
+
+
+export_app = typer.Typer(
+    name="export",
+    cls=ExportGroup,
+    no_args_is_help=True,
+    help="Export labelled scans for annotators (export LOG --to pcd|segments -o DIR), or run an "
+    "export subcommand.",
+)
+
+
+@export_app.command(SCANS, hidden=True, no_args_is_help=True)
+def scans(
+    log: Path = typer.Argument(..., help="Labelled .mcap (from `harpnext label`) or our .parquet output."),
+    to: str = typer.Option(
+        "pcd", "--to", help="pcd (PCD v0.7 binary) or segments (PCD + Segments.ai labels)."
+    ),
+    output: Path = typer.Option(..., "--output", "-o", help="Folder to write the files into."),
+    review: int | None = typer.Option(
+        None, "--review", min=1, help="Export only the K scans to review first (lowest mean score)."
+    ),
+    topic: str | None = typer.Option(None, "--topic", "-t", help="Only scans of this input topic."),
+    low_score: float = typer.Option(0.5, "--low-score", min=0.0, max=1.0, help="Low-score threshold."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
+) -> None:
+    """Write PCD files (x y z intensity label rgb score) or Segments.ai segmentation labels per scan."""
+    from pipeline.annotator_export import FORMATS, export_scans
+
+    if to not in FORMATS:
+        raise typer.BadParameter(f"{to!r} is not one of {', '.join(FORMATS)}", param_hint="--to")
+    done = export_scans(
+        log, output, fmt=to, review=review, topic=topic, overwrite=overwrite, threshold=low_score
+    )
+    for s in done:
+        typer.echo(f"{s.name}  mean score {s.mean_score:.3f}  low {s.low_score_share:.1%}")
+    typer.echo(f"{len(done)} scan(s) -> {output}")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(export_app, name="export")
