@@ -9,6 +9,7 @@ Parquet footer's ``harpnext.*`` keys) and the label set's names and colours. Use
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections import OrderedDict
 from collections.abc import Iterator
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.data.labelsets import IGNORE_INDEX, get_labelset
+from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError
 from pipeline.errors import LogError
 from pipeline.pointcloud import codec_for, find_intensity, is_pointcloud_schema
@@ -105,10 +106,8 @@ def open_labelled(path: str | Path) -> LabelledLog:
         raise InputError(f"{path}: cannot read its MCAP summary ({exc})") from None
     names, colors = _labelset_info(facts)
     topics: dict[str, str] = {}
-    try:
+    with contextlib.suppress(ValueError):
         topics = {str(k): str(v) for k, v in json.loads(facts.get("topics", "{}")).items()}
-    except ValueError:
-        pass
     return LabelledLog(path, "mcap", facts, names, colors, topics)
 
 
