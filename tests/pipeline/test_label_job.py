@@ -119,8 +119,9 @@ def _check_output(inp_msgs, out, clouds, kind, weights):
         seen[src[0]] += 1
         fields, step, raw, width = _decode_labelled(kind, m[6])
         assert width == c.width and raw.shape[0] == c.n
-        assert [f for f, _ in fields] == [f[0] for f in c.layout.fields] + ["label", "score"]
-        label_off, score_off = fields[-2][1], fields[-1][1]
+        colour = ["rgb"] if kind in ("ros2", "ros1") else ["red", "green", "blue", "alpha"]  # class colours
+        assert [f for f, _ in fields] == [f[0] for f in c.layout.fields] + ["label", "score", *colour]
+        label_off, score_off = dict(fields)["label"], dict(fields)["score"]
         if c.n:
             src_bytes = np.frombuffer(c.data, np.uint8).reshape(c.height, c.row_step)[
                 :, : c.width * c.layout.point_step
@@ -337,7 +338,7 @@ def test_ground_truth_topics_are_skipped_unless_named(tmp_path, weights, capsys)
     msgs = read_mcap(out)["messages"]
     assert [m[0] for m in msgs] == ["/lidar", "/lidar/ground_truth", "/lidar/ground_truth/labelled"]
     fields, _, _, _ = _decode_labelled("ros2", msgs[-1][6])
-    assert [f for f, _ in fields][-3:] == ["label", "label_pred", "score_pred"]
+    assert [f for f, _ in fields][-4:] == ["label", "label_pred", "score_pred", "rgb"]
 
 
 def _chatter_only(path):
