@@ -7,6 +7,7 @@ exceptions, decodes every ``<img>`` and takes a full-page screenshot.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import shutil
 import subprocess
@@ -137,10 +138,8 @@ def check_page(html: Path, timeout: float = 60.0, width: int = 1280, height: int
                     url = p.get("request", {}).get("url", "")
                     if not url.startswith(("file:", "data:", "about:")):
                         out.errors.append(f"network request: {url}")
-            try:
+            with contextlib.suppress(Exception):  # the browser may close the socket first
                 client.call("Browser.close")
-            except Exception:  # noqa: BLE001 - the browser may close the socket first
-                pass
             return out
         finally:
             try:

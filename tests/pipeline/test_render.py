@@ -1,0 +1,103 @@
+"""``harpnext render``: PNGs read back with Pillow; class colours at known points of the scene."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from harpnext.data.labelsets import get_labelset
+from pipeline.cli import main
+from pipeline.render import bev_pixel
+from tests.helpers.scene import CAR, CAR_XY, DISAGREE_XY, ROAD, TERRAIN, label_scene, write_scene_log
+
+COLORS = get_labelset("nuscenes16").colors
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scene")
+    src = write_scene_log(d / "scene.mcap", scans=3)
+    return {
+        "mcap": label_scene(src, d / "labelled.mcap"),
+        "parquet": label_scene(src, d / "labelled.parquet"),
+    }
+
+
+def _pixel(img: Image.Image, panel: dict, xy: tuple[float, float]) -> tuple[int, int, int]:
+    """The colour at world (x, y) in a BEV panel (the 2x2 point splat starts at the point's pixel)."""
+    row, col = bev_pixel(np.array([xy[0]]), np.array([xy[1]]), panel["extent_m"], panel["size"])
+    return img.getpixel((panel["left"] + int(col[0]), panel["top"] + int(row[0])))[:3]
+
+
+def _panels(img: Image.Image) -> dict:
+    return json.loads(img.text["harpnext.panels"])
+
+
+def test_render_with_truth_has_three_columns_and_class_colours(scene, tmp_path):
+    out = tmp_path / "scan.png"
+    assert main(["render", str(scene["mcap"]), "-o", str(out), "--scan", "1", "--extent", "40"]) == 0
+    img = Image.open(out)
+    img.load()
+    panels = _panels(img)
+    assert set(panels) == {
+        "bev_truth",
+        "bev_prediction",
+        "bev_disagreement",
+        "range_truth",
+        "range_prediction",
+        "range_disagreement",
+    }
+    p = panels["bev_prediction"]
+    assert p["size"] == 480 and p["extent_m"] == 40.0
+    assert img.size[0] >= 3 * 480 and img.size[1] >= 480 + 128
+    assert _pixel(img, p, CAR_XY) == COLORS[CAR]
+    assert _pixel(img, panels["bev_truth"], CAR_XY) == COLORS[CAR]
+    assert _pixel(img, p, (20.0, -20.0)) == COLORS[ROAD]
+    # the rule calls the far-left ground terrain; the truth says driveable_surface: marked red
+    assert _pixel(img, p, DISAGREE_XY) == COLORS[TERRAIN]
+    assert _pixel(img, panels["bev_truth"], DISAGREE_XY) == COLORS[ROAD]
+    assert _pixel(img, panels["bev_disagreement"], DISAGREE_XY) == (255, 40, 40)
+    assert _pixel(img, panels["bev_disagreement"], CAR_XY) == (90, 90, 90)
+    # the range images show the classes too (car straight ahead sits in the middle column)
+    rng = np.asarray(img.convert("RGB"))
+    r = panels["range_prediction"]
+    crop = rng[r["top"] : r["top"] + r["height"], r["left"] : r["left"] + r["width"]].reshape(-1, 3)
+    present = {tuple(c) for c in np.unique(crop, axis=0)}
+    assert {COLORS[CAR], COLORS[ROAD], COLORS[TERRAIN]} <= present
+
+
+def test_render_parquet_has_prediction_only(scene, tmp_path):
+    out = tmp_path / "scan.png"
+    assert main(["render", str(scene["parquet"]), "-o", str(out), "--time", "0.15", "--size", "200"]) == 0
+    img = Image.open(out)
+    img.load()
+    panels = _panels(img)
+    assert set(panels) == {"bev_prediction", "range_prediction"}
+    assert panels["bev_prediction"]["size"] == 200
+    assert _pixel(img, panels["bev_prediction"], CAR_XY) == COLORS[CAR]
+
+
+def test_render_every_writes_one_png_per_scan_named_after_log_topic_time(scene, tmp_path):
+    out = tmp_path / "pngs"
+    assert main(["render", str(scene["mcap"]), "-o", str(out), "--every", "2", "--size", "96"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert len(names) == 2 and all(
+        n.startswith("labelled_lidar_points_") and n.endswith(".png") for n in names
+    )
+    for p in out.iterdir():
+        with Image.open(p) as im:
+            assert im.format == "PNG"
+
+
+def test_render_bad_requests_fail_in_one_line_and_write_nothing(scene, tmp_path, capsys):
+    out = tmp_path / "scan.png"
+    assert main(["render", str(scene["mcap"]), "-o", str(out), "--scan", "7"]) == 1
+    assert not out.exists()
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "no scan 7" in err and "\n" not in err
+    assert main(["render", str(tmp_path / "nope.mcap"), "-o", str(out)]) == 1
+    assert main(["render", str(scene["mcap"]), "-o", str(out), "--scan", "1", "--every", "2"]) == 2
+    assert not out.exists()
