@@ -137,3 +137,22 @@ def test_parquet_rows_carry_mean_score_and_low_share(tmp_path):
     assert t.column("low_score_share").to_pylist() == pytest.approx([float((s < 0.5).mean()) for s in scores])
     assert len(t.column("entropy")[0].as_py()) == len(scores[0])
     assert pq.read_schema(out).metadata[b"harpnext.device"] == b"cpu"
+
+
+def test_the_foxglove_layout_colours_the_labelled_topic_by_its_rgb_field(tmp_path):
+    """examples/foxglove-labelled-layout.json names a field the labelled built-in topic really has."""
+    from pathlib import Path
+
+    layout = json.loads(
+        (Path(__file__).parents[2] / "examples" / "foxglove-labelled-layout.json").read_text()
+    )
+    panels = {k: v for k, v in layout["configById"].items() if k.startswith("3D!")}
+    (panel,) = panels.values()
+    settings = panel["topics"]["/lidar/points/labelled"]
+    assert settings["colorMode"] == "rgb" and settings["visible"]
+    src = write_scene_log(tmp_path / "scene.mcap", scans=1, truth=False)  # the built-in drive's topic name
+    out = label_scene(src, tmp_path / "labelled.mcap")
+    (cloud,) = _decode_labelled(
+        [m[6] for m in read_mcap(out)["messages"] if m[0] == "/lidar/points/labelled"]
+    )
+    assert settings["colorField"] in cloud.field_names
