@@ -31,6 +31,7 @@ from pipeline.render_job import frame_png
 from pipeline.uncertainty import scan_uncertainty
 
 BINS = 20
+MAX_POINTS = 300  # samples per time chart
 FLEET_REPORT = Path("_harpnext") / "report.json"
 CSS = """
 body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",sans-serif;margin:24px auto;max-width:1200px;
@@ -49,7 +50,7 @@ img{max-width:100%;height:auto;border:1px solid #ccc;display:block;margin:4px 0 
 @dataclass
 class _TopicStats:
     times_ns: list[int] = field(default_factory=list)
-    counts: list[np.ndarray] = field(default_factory=list)  # (256,) per scan
+    counts: list[np.ndarray] = field(default_factory=list)  # (C + 1,) int32 per scan: classes, then ignored
     mean_scores: list[float] = field(default_factory=list)
     low_shares: list[float] = field(default_factory=list)
 
@@ -76,7 +77,8 @@ def collect(log: LabelledLog, review: int = 5, threshold: float = 0.5) -> LogSta
     heap: list = []
     for seq, f in enumerate(iter_frames(log)):
         t = stats.topics.setdefault(f.topic, _TopicStats())
-        counts = np.bincount(f.labels, minlength=256)
+        full = np.bincount(f.labels, minlength=256)
+        counts = np.append(full[: len(log.class_names)], full[IGNORE_INDEX]).astype(np.int32)
         mean, low = scan_uncertainty(f.labels, f.scores, threshold)
         t.times_ns.append(f.log_time_ns)
         t.counts.append(counts)
@@ -156,10 +158,9 @@ def _class_colors(log: LabelledLog) -> tuple[list[str], list[str]]:
 
 def _shares_section(log: LabelledLog, stats: LogStats) -> list[str]:
     names, colors = _class_colors(log)
-    idx = [*range(len(log.class_names)), IGNORE_INDEX]
     out = ["<h2>Class shares</h2>"]
     for topic, t in stats.topics.items():
-        counts = np.stack(t.counts)[:, idx].astype(np.float64)  # (scans, C+1)
+        counts = np.stack(t.counts).astype(np.float64)  # (scans, C+1)
         total = counts.sum(axis=0)
         shares = total / max(total.sum(), 1.0)
         keep = [i for i in range(len(names)) if total[i] > 0]
@@ -171,10 +172,25 @@ def _shares_section(log: LabelledLog, stats: LogStats) -> list[str]:
         )
         per_scan = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1.0)
         times = (np.asarray(t.times_ns, np.float64) - min(t.times_ns)) / 1e9
-        order = np.argsort(times, kind="stable")
+        bt, bshares = _binned(times, per_scan)
         out.append(f"<h3>{escape(topic)}: over time</h3>")
-        out.append(charts.stacked_shares(times[order], per_scan[order], colors))
+        out.append(charts.stacked_shares(bt, bshares, colors))
     return out
+
+
+def _binned(
+    times: np.ndarray, values: np.ndarray, max_bins: int = MAX_POINTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Time-sorted (times, rows of values), averaged into at most ``max_bins`` equal-count bins so an
+    hour-long log still draws a small chart."""
+    order = np.argsort(times, kind="stable")
+    times, values = times[order], values[order]
+    if len(times) <= max_bins:
+        return times, values
+    edges = np.linspace(0, len(times), max_bins + 1).astype(np.int64)
+    sums = np.add.reduceat(values, edges[:-1], axis=0)
+    sizes = np.diff(edges)[:, None]
+    return np.add.reduceat(times, edges[:-1]) / sizes[:, 0], sums / sizes
 
 
 def _scores_section(log: LabelledLog, stats: LogStats) -> list[str]:
@@ -182,9 +198,10 @@ def _scores_section(log: LabelledLog, stats: LogStats) -> list[str]:
     out = ["<h2>Mean score per scan</h2>"]
     t_min = min((min(t.times_ns) for t in stats.topics.values()), default=0)
     series = {
-        topic: ((np.asarray(t.times_ns, np.float64) - t_min) / 1e9, np.asarray(t.mean_scores))
+        topic: _binned((np.asarray(t.times_ns, np.float64) - t_min) / 1e9, np.asarray(t.mean_scores)[:, None])
         for topic, t in stats.topics.items()
     }
+    series = {k: (t, v[:, 0]) for k, (t, v) in series.items()}
     out.append(charts.line_chart(series))
     out.append('<h2>Score histogram per class</h2><div class="grid">')
     for i, name in enumerate(log.class_names):

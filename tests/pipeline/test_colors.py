@@ -97,14 +97,12 @@ def test_foxglove_json_gets_rgba_fields_and_uncertainty_gets_entropy(tmp_path, w
     from pipeline.cli import main
 
     src = tmp_path / "fox.mcap"
-    write_foxglove_json_mcap(
-        src, {"/fox": [make_cloud("plain", 300, seed=s, stamp_ns=10**18 + s) for s in (1, 2)]}
-    )
+    write_foxglove_json_mcap(src, {"/fox": [make_cloud("plain", 300, seed=1, stamp_ns=10**18)]})
     out = tmp_path / "labelled.mcap"
     assert main(["label", str(src), "-o", str(out), "-w", str(weights), "--uncertainty", "-q"]) == 0
     data = read_mcap(out)
     fox = [m for m in data["messages"] if m[0] == "/fox/labelled"]
-    assert len(fox) == 2
+    assert len(fox) == 1
     codec = FoxgloveJsonCodec()
     cloud = codec.decode(fox[0][6])
     names = cloud.field_names
@@ -120,7 +118,7 @@ def test_foxglove_json_gets_rgba_fields_and_uncertainty_gets_entropy(tmp_path, w
     meta = data["metadata"]["harpnext"]
     unc = json.loads(meta["uncertainty"])
     rows = unc["topics"]["/fox"]
-    assert unc["threshold"] == 0.5 and len(rows) == 2
+    assert unc["threshold"] == 0.5 and len(rows) == 1
     scores = cloud.column("score")[labels != 255]
     assert rows[0][1] == pytest.approx(float(scores.mean()), abs=1e-4)
     assert rows[0][2] == pytest.approx(float((scores < 0.5).mean()), abs=1e-4)

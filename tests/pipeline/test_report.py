@@ -112,3 +112,18 @@ def test_report_refuses_bad_inputs(tmp_path, labelled, page, capsys):
     (tmp_path / "_harpnext" / "report.json").write_text("{broken")
     assert main(["report", str(tmp_path), "-o", str(tmp_path / "r.html")]) == 1
     assert main(["report", str(labelled), "-o", str(page)]) == 1  # exists, no --overwrite
+
+
+def test_time_charts_of_long_logs_are_binned():
+    """An hour of scans draws 300 samples per chart, each the mean of its bin."""
+    import numpy as np
+
+    from pipeline.report import MAX_POINTS, _binned
+
+    t = np.arange(36_000, dtype=np.float64)[::-1] * 0.1
+    v = np.stack([t, 2 * t], 1)
+    bt, bv = _binned(t, v)
+    assert bt.shape == (MAX_POINTS,) and bv.shape == (MAX_POINTS, 2)
+    assert np.all(np.diff(bt) > 0)
+    np.testing.assert_allclose(bv[:, 0], bt)
+    np.testing.assert_allclose(bv[:, 1], 2 * bt)
