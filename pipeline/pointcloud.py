@@ -272,12 +272,26 @@ def labelled_bytes(
         )
         out[:, :, : cloud.point_step] = src
         flat = out.reshape(n, step)
-        flat[:, label_off] = labels
+        # the appended fields are filled as one packed record array, then copied in with one strided write
         order = ">" if cloud.is_bigendian else "<"
-        flat[:, score_off : score_off + 4] = scores.astype(order + "f4").view(np.uint8).reshape(n, 4)
-        for (_, off, dt), (_, values) in zip(extra_fields, extra, strict=True):
-            raw = np.asarray(values).reshape(-1).astype(dt.newbyteorder(order), copy=False)
-            flat[:, off : off + dt.itemsize] = raw.view(np.uint8).reshape(n, dt.itemsize)
+        base = cloud.point_step
+        formats = ["u1", order + "f4"] + [dt.newbyteorder(order) for _, _, dt in extra_fields]
+        offsets = [label_off - base, score_off - base] + [off - base for _, off, _ in extra_fields]
+        tail = np.zeros(
+            n,
+            dtype=np.dtype(
+                {
+                    "names": [f"f{i}" for i in range(len(formats))],
+                    "formats": formats,
+                    "offsets": offsets,
+                    "itemsize": step - base,
+                }
+            ),
+        )
+        tail["f0"], tail["f1"] = labels, scores
+        for i, (_, values) in enumerate(extra, start=2):
+            tail[f"f{i}"] = np.asarray(values).reshape(-1)
+        flat[:, base:] = tail.view(np.uint8).reshape(n, step - base)
     return out.reshape(-1), step
 
 

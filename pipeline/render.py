@@ -46,11 +46,12 @@ def bev_pixel(x: np.ndarray, y: np.ndarray, extent: float, size: int) -> tuple[n
 def _splat(img: np.ndarray, row: np.ndarray, col: np.ndarray, rgb: np.ndarray, px: int) -> None:
     """Write ``rgb`` at (row, col) as px x px squares; later points overwrite earlier ones."""
     h, w = img.shape[:2]
+    ok = (row >= 0) & (row <= h - px) & (col >= 0) & (col <= w - px)
+    idx, rgb = row[ok] * w + col[ok], rgb[ok]
+    flat = img.reshape(-1, img.shape[2])
     for dr in range(px):  # px*px vectorised writes, not a loop over points
         for dc in range(px):
-            r, c = row + dr, col + dc
-            ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-            img[r[ok], c[ok]] = rgb[ok]
+            flat[idx + (dr * w + dc)] = rgb
 
 
 def bev_image(xyz: np.ndarray, rgb: np.ndarray, opts: RenderOptions) -> np.ndarray:
@@ -186,5 +187,5 @@ def png_bytes(image, panels: dict | None = None) -> bytes:
     if panels is not None:
         info.add_text("harpnext.panels", json.dumps(panels))
     buf = io.BytesIO()
-    image.save(buf, format="PNG", pnginfo=info, optimize=False)
+    image.save(buf, format="PNG", pnginfo=info, compress_level=4)
     return buf.getvalue()
