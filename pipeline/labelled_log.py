@@ -25,7 +25,7 @@ from pipeline.pointcloud import codec_for, find_intensity, is_pointcloud_schema
 
 GROUND_TRUTH_SUFFIX = "/ground_truth"
 LABELLED_SUFFIX = "/labelled"
-_MAX_PENDING = 64
+_MAX_PENDING = 16  # labelled frames held while their truth is on its way
 
 
 @dataclass

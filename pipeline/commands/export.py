@@ -2,7 +2,8 @@
 
 ``harpnext export LOG --to pcd|segments -o DIR [--review K]`` hands scans to annotators (it runs
 the hidden ``scans`` subcommand); other exports are subcommands of the group (``harpnext export
-NAME ...``). A first argument that is not a subcommand name is taken as a LOG.
+NAME ...``). A first argument that is not a subcommand name is taken as a LOG. A new export is
+one more ``@export_app.command("NAME")`` (here or in a module that imports ``export_app``).
 """
 
 from __future__ import annotations
