@@ -101,3 +101,18 @@ def test_render_bad_requests_fail_in_one_line_and_write_nothing(scene, tmp_path,
     assert main(["render", str(tmp_path / "nope.mcap"), "-o", str(out)]) == 1
     assert main(["render", str(scene["mcap"]), "-o", str(out), "--scan", "1", "--every", "2"]) == 2
     assert not out.exists()
+
+
+def test_older_parquet_without_the_uncertainty_columns_still_renders_and_exports(scene, tmp_path):
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(scene["parquet"])
+    old = table.drop_columns(["mean_score", "low_score_share", "entropy"])
+    path = tmp_path / "old.parquet"
+    pq.write_table(old, path)
+    out = tmp_path / "old.png"
+    assert main(["render", str(path), "-o", str(out), "--size", "120"]) == 0
+    img = Image.open(out)
+    img.load()
+    assert _pixel(img, _panels(img)["bev_prediction"], CAR_XY) == COLORS[CAR]
+    assert main(["export", str(path), "--to", "pcd", "-o", str(tmp_path / "pcd"), "--review", "1"]) == 0
