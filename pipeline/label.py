@@ -29,7 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError, WeightsError
+from pipeline.colors import color_table
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.pointcloud import (
     Codec,
@@ -47,6 +49,7 @@ from pipeline.sinks import (
     output_format,
 )
 from pipeline.sources import MessageRecord, Record, open_source
+from pipeline.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
 
 _END = object()
 
@@ -72,6 +75,9 @@ class LabelOptions:
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
     queue_size: int = 0  # 0: 4 x batch_size records
     review_scans: int = 0  # keep the N scans with the lowest mean score in LabelSummary.review
+    color: bool = True  # labelled clouds carry class colours (rgb / red, green, blue, alpha)
+    uncertainty: bool = False  # labelled clouds / rows carry per-point entropy
+    low_score_threshold: float = 0.5  # per-scan share of points below this score (pipeline/uncertainty.py)
 
 
 @dataclass
@@ -94,6 +100,7 @@ class LabelSummary:
     weights_sha256: str | None = None
     # the lowest-scoring scans, (mean score, topic, log time ns), when LabelOptions.review_scans > 0
     review: list[tuple[float, str, int]] = field(default_factory=list)
+    scan_uncertainty: list = field(default_factory=list)  # ScanUncertainty per scan, in log order
 
     @property
     def scans_per_s(self) -> float:
@@ -337,9 +344,16 @@ class _WriteThread(threading.Thread):
     """
 
     def __init__(
-        self, sink, summary: LabelSummary, progress: _Progress, t_start: float, review_scans: int = 0
+        self,
+        sink,
+        summary: LabelSummary,
+        progress: _Progress,
+        t_start: float,
+        review_scans: int = 0,
+        threshold: float = 0.5,
     ):
         super().__init__(name="harpnext-write", daemon=True)
+        self.threshold = threshold
         self.sink, self.summary, self.progress, self.t_start = sink, summary, progress, t_start
         self.review_scans = review_scans
         self._review: list[tuple[float, int, str, int]] = []  # max-heap by -score, bounded
@@ -362,6 +376,10 @@ class _WriteThread(threading.Thread):
         for it, pred in job:
             self.sink.copy(it.record)
             if pred is not None:
+                mean, low = scan_uncertainty(pred.labels, pred.scores, self.threshold)
+                s.scan_uncertainty.append(
+                    ScanUncertainty(it.record.channel.topic, it.record.log_time, mean, low)
+                )
                 self.sink.add_scan(
                     LabelledScan(
                         it.record,
@@ -371,6 +389,9 @@ class _WriteThread(threading.Thread):
                         pred.labels,
                         pred.scores,
                         it.frame_index,
+                        getattr(pred, "entropy", None),
+                        mean,
+                        low,
                     )
                 )
                 topic = it.record.channel.topic
@@ -378,17 +399,14 @@ class _WriteThread(threading.Thread):
                 s.scans += 1
                 s.points += int(pred.labels.shape[0])
                 s.class_counts += np.bincount(pred.labels, minlength=256)
-                if self.review_scans:
-                    self._keep_for_review(pred, topic, it.record.log_time)
+                if self.review_scans and bool((pred.labels != 255).any()):
+                    self._keep_for_review(mean, topic, it.record.log_time)
         s.timings["encode_write"] += time.perf_counter() - t0
         if any(pred is not None for _, pred in job):  # progress: what is written, not what is read
             self.progress.update(job[-1][0].position, s.scans, time.perf_counter() - self.t_start)
 
-    def _keep_for_review(self, pred, topic: str, log_time: int) -> None:
-        valid = pred.labels != 255
-        if not valid.any():
-            return
-        score = float(pred.scores[valid].mean())  # one host-side mean per scan, on numpy arrays
+    def _keep_for_review(self, score: float, topic: str, log_time: int) -> None:
+        """Keep the ``review_scans`` lowest mean scores in a bounded heap (memory flat in log length)."""
         entry = (-score, log_time, topic, log_time)
         if len(self._review) < self.review_scans:
             heapq.heappush(self._review, entry)
@@ -424,6 +442,7 @@ def _harpnext_metadata(
     topics: dict[str, str],
     rules: dict[str, str],
     salvaged: str | None,
+    scans: list | None = None,
 ) -> dict[str, str]:
     from harpnext import __version__
     from harpnext.data.labelsets import get_labelset
@@ -447,6 +466,14 @@ def _harpnext_metadata(
         "source_profile": source.profile,
         "source_library": source.library,
         "salvaged_at": salvaged or "",
+        "device": str(getattr(seg, "device", "")),
+        "precision": opts.precision,
+        "color_fields": (
+            "rgb (PointCloud2) / red, green, blue, alpha (foxglove.PointCloud)" if opts.color else ""
+        ),
+        "entropy_field": "entropy (float32, 0..1)" if opts.uncertainty else "",
+        "low_score_threshold": str(opts.low_score_threshold),
+        "uncertainty": uncertainty_json(scans or [], opts.low_score_threshold),
     }
 
 
@@ -517,6 +544,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             compression=opts.compression,
             overwrite=opts.overwrite,
             topic_name=labelled_suffix(opts.labelled_suffix),
+            color_table=color_table(get_labelset(seg_preset.labelset).colors) if opts.color else None,
         )
     else:
         meta = {
@@ -524,6 +552,9 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             "harpnext.weights_sha256": seg.weights_sha256 or "",
             "harpnext.version": __version__,
             "harpnext.source": Path(opts.input).name,
+            "harpnext.device": str(getattr(seg, "device", "")),
+            "harpnext.precision": opts.precision,
+            "harpnext.low_score_threshold": str(opts.low_score_threshold),
         }
         sink = ParquetSink(
             opts.output,
@@ -543,7 +574,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         daemon=True,
     )
     thread.start()
-    writer = _WriteThread(sink, summary, progress, t_start, opts.review_scans)
+    writer = _WriteThread(sink, summary, progress, t_start, opts.review_scans, opts.low_score_threshold)
     writer.start()
     pending: list[_Item] = []
     n_pending = 0
@@ -552,7 +583,12 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         nonlocal n_pending
         scans = [it for it in pending if it.points is not None]
         t0 = time.perf_counter()
-        preds = seg.predict([it.points for it in scans]) if scans else []
+        batch = [it.points for it in scans]
+        preds = (
+            (seg.predict(batch, uncertainty=True) if opts.uncertainty else seg.predict(batch))
+            if scans
+            else []
+        )
         summary.timings["predict"] += time.perf_counter() - t0
         by_id = {id(it): p for it, p in zip(scans, preds, strict=False)}
         writer.submit([(it, by_id.get(id(it))) for it in pending])
@@ -603,7 +639,16 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         t0 = time.perf_counter()
         topics = sink.labelled_topics or {t: t for t in summary.topics}
         sink.commit(
-            _harpnext_metadata(seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at)
+            _harpnext_metadata(
+                seg,
+                Path(weights),
+                opts,
+                source,
+                topics,
+                plan.rules,
+                summary.salvaged_at,
+                summary.scan_uncertainty,
+            )
         )
         summary.timings["encode_write"] += time.perf_counter() - t0
         summary.messages = sink.messages
