@@ -70,23 +70,168 @@ def map_official_key(key: str) -> str | None:
     return None
 
 
-def read_official_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
-    """The network state of an official checkpoint, loaded without unpickling arbitrary objects."""
+# What the authors' ``save_state`` file holds besides tensors and plain containers: numpy scalars
+# (``best_miou = 100 * np.nanmean(ious)`` is a numpy.float64; counters may be numpy ints). A numpy
+# scalar pickles as ``numpy.core.multiarray.scalar(dtype, bytes)`` (``numpy._core`` under numpy 2)
+# with the dtype rebuilt by ``numpy.dtype`` and its concrete class. Nothing else is allowed.
+_NUMPY_SCALAR_TYPES = (
+    "Bool",
+    "Int8",
+    "Int16",
+    "Int32",
+    "Int64",
+    "UInt8",
+    "UInt16",
+    "UInt32",
+    "UInt64",
+    "Float16",
+    "Float32",
+    "Float64",
+)
+CHECKPOINT_NAMES = ("ckpt_best.pth", "ckpt_last.pth")
+
+
+def _allowed_globals() -> list:
+    """The exact allow-list for torch.load(weights_only=True): numpy scalar reconstruction only."""
+    import numpy as np
+
     try:
-        obj = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise WeightsError(f"{path}: no such file") from None
-    except Exception as exc:  # corrupt file or forbidden pickle content
+        from numpy._core.multiarray import scalar  # numpy >= 2
+    except ImportError:  # pragma: no cover - numpy 1.x
+        from numpy.core.multiarray import scalar  # type: ignore[no-redef]
+    allowed: list = [
+        (scalar, "numpy.core.multiarray.scalar"),
+        (scalar, "numpy._core.multiarray.scalar"),
+        np.dtype,
+    ]
+    for name in _NUMPY_SCALAR_TYPES:
+        cls = getattr(np.dtypes, f"{name}DType", None)
+        if cls is not None:
+            allowed.append(cls)
+    return allowed
+
+
+_GLOBAL = re.compile(r"Unsupported global: GLOBAL (\S+)")
+_BUILD = re.compile(r"Can only build .*?but got <class '([^']+)'>")
+_OPERAND = re.compile(r"Unsupported operand (\d+)")
+
+
+def _refusal(exc: BaseException) -> str:
+    """One line saying what the weights-only unpickler met, parsed from its long message."""
+    text = str(exc)
+    m = _GLOBAL.search(text)
+    if m:
+        return f"refused to unpickle {m.group(1)} (only tensors, plain containers and numpy scalars load)"
+    m = _BUILD.search(text)
+    if m:
+        return f"refused to unpickle an object of type {m.group(1)} (only tensors and numpy scalars load)"
+    m = _OPERAND.search(text)
+    if m:
+        return f"unsupported pickle content (opcode {m.group(1)}); not a torch.save checkpoint"
+    return "not a readable PyTorch checkpoint (" + " ".join(text.split())[:200] + ")"
+
+
+def resolve_checkpoint_path(path: str | Path) -> Path:
+    """A checkpoint file, or the authors' run folder: its ckpt_best.pth, else its ckpt_last.pth."""
+    path = Path(path)
+    if path.is_dir():
+        for name in CHECKPOINT_NAMES:
+            if (path / name).is_file():
+                return path / name
+        raise WeightsError(f"{path}: a folder without {' or '.join(CHECKPOINT_NAMES)}")
+    if not path.exists():
+        raise WeightsError(f"{path}: no such file")
+    return path
+
+
+def _plain(value: object) -> object:
+    """A numpy scalar as the Python number it holds; anything else unchanged."""
+    item = getattr(value, "item", None)
+    if item is not None and not isinstance(value, torch.Tensor) and getattr(value, "shape", None) == ():
+        return item()
+    return value
+
+
+def load_official_checkpoint(path: str | Path) -> dict:
+    """The whole official checkpoint (``save_state`` layout or a bare state dict), loaded safely.
+
+    ``torch.load(weights_only=True)`` with the numpy-scalar allow-list above and nothing more:
+    optimizer (AdamW), scheduler (LambdaLR) and GradScaler states are plain dicts of tensors and
+    numbers. Anything else is refused with a one-line WeightsError naming the type found.
+    """
+    import pickle
+    import warnings
+
+    path = resolve_checkpoint_path(path)
+    try:
+        with torch.serialization.safe_globals(_allowed_globals()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pickle-protocol notices; the refusal itself is an exception
+            obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise WeightsError(f"{path}: {_refusal(exc)}") from None
+    except Exception as exc:  # noqa: BLE001 - torch.load raises any type on a corrupt or truncated file
         raise WeightsError(
             f"{path}: not a readable PyTorch checkpoint ({' '.join(str(exc).split())[:200]})"
         ) from None
-    if isinstance(obj, dict) and isinstance(obj.get("net"), dict):
+    if not isinstance(obj, dict):
+        raise WeightsError(f"{path}: holds a {type(obj).__name__}, not a checkpoint dict")
+    return obj
+
+
+def checkpoint_facts(checkpoint: dict) -> dict[str, str]:
+    """The training facts worth keeping in our metadata (epoch, best_miou), as strings."""
+    facts = {}
+    for key in ("epoch", "best_miou"):
+        value = _plain(checkpoint.get(key))
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            facts[f"official_{key}"] = str(value)
+    return facts
+
+
+def network_state(checkpoint: dict, path: str | Path = "checkpoint") -> dict[str, torch.Tensor]:
+    """The network tensors of a loaded checkpoint (``net`` or ``state_dict``), ``module.`` stripped."""
+    obj = checkpoint
+    if isinstance(obj.get("net"), dict):
         obj = obj["net"]
-    elif isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
+    elif isinstance(obj.get("state_dict"), dict):
         obj = obj["state_dict"]
-    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+    if not obj or not all(isinstance(v, torch.Tensor) for v in obj.values()):
         raise WeightsError(f"{path}: no network state found (expected a dict with 'net' or a state dict)")
     return {(k[len("module.") :] if k.startswith("module.") else k): v for k, v in obj.items()}
+
+
+def read_official_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
+    """The network state of an official checkpoint file or run folder, without unpickling objects."""
+    return network_state(load_official_checkpoint(path), path)
+
+
+def infer_preset(official: dict[str, torch.Tensor]) -> str:
+    """The one preset whose network every official tensor fits by name and shape.
+
+    Failing an exact fit, the preset with the classifier's number of classes, so that the caller's
+    conversion reports the keys that do not map.
+    """
+    from harpnext.model.network import HARPNeXt
+    from harpnext.presets import PRESETS
+
+    fits = []
+    for name in PRESETS:
+        expected = HARPNeXt(name).state_dict()
+        try:
+            convert_official_state(official, expected)
+        except WeightsError:
+            continue
+        fits.append(name)
+    width = official.get("decode_head.conv_seg.weight")
+    if not fits and isinstance(width, torch.Tensor):
+        # Nothing fits exactly: take the preset with this many classes, so that the key-by-key
+        # comparison that follows names what is missing or left over.
+        fits = [name for name, preset in PRESETS.items() if preset.num_classes == width.shape[0]]
+    if len(fits) != 1:
+        classes = f"{width.shape[0]} classes" if isinstance(width, torch.Tensor) else "no classifier"
+        which = "no preset" if not fits else f"several presets ({', '.join(fits)})"
+        raise WeightsError(f"cannot tell the preset: {which} fit the checkpoint ({classes}); pass --preset")
+    return fits[0]
 
 
 def convert_official_state(

@@ -8,53 +8,57 @@ from pathlib import Path
 import typer
 
 from harpnext.errors import InputError, WeightsError
-from harpnext.presets import PRESETS, get_preset
+from harpnext.presets import get_preset
 
 weights_app = typer.Typer(help="Import official checkpoints and inspect weights files.", no_args_is_help=True)
 
 
-def _guess_preset(state: dict) -> str:
-    """The preset whose network has the checkpoint's classifier width and block layout."""
-    classifier = state.get("decode_head.conv_seg.weight")
-    if classifier is None:
-        raise WeightsError("cannot tell the preset (no decode_head.conv_seg.weight); pass --preset")
-    for name, preset in PRESETS.items():
-        if classifier.shape[0] == preset.num_classes:
-            return name
-    raise WeightsError(f"no preset has {classifier.shape[0]} classes; pass --preset")
-
-
 @weights_app.command("import")
 def import_official(
-    checkpoint: Path = typer.Argument(..., help="Official HARP-NeXt training checkpoint (.pth)."),
+    checkpoint: Path = typer.Argument(
+        ...,
+        help="Official HARP-NeXt training checkpoint (.pth), or the authors' run folder "
+        "(its ckpt_best.pth, else ckpt_last.pth).",
+    ),
     output: Path = typer.Option(..., "-o", "--output", help="Our safetensors weights file to write."),
     preset: str | None = typer.Option(
-        None, help="nuscenes or semantickitti (default: from the classifier width)."
+        None, help="nuscenes or semantickitti (default: the one whose tensor shapes fit)."
     ),
     fp16: bool = typer.Option(False, "--fp16", help="Store tensors as float16 (half the size)."),
     overwrite: bool = typer.Option(False, help="Replace an existing output file."),
 ) -> None:
     """Convert an official checkpoint (loaded with weights_only=True) into our weights format.
 
-    A `module.` prefix (DataParallel/DDP) is stripped; every key must map onto our network, and the
-    command refuses a checkpoint with missing or left-over keys, naming them.
+    Reads the authors' `save_state` layout ({epoch, net, optim, scheduler, scaler, best_miou}, numpy
+    scalars allowed, nothing else unpickled). A `module.` prefix (DataParallel/DDP) is stripped; every
+    key must map onto our network, and the command refuses a checkpoint with missing or left-over
+    keys, naming them.
     """
     import torch
 
-    from harpnext.inference.official_import import convert_official_state, read_official_checkpoint
+    from harpnext.inference.official_import import (
+        checkpoint_facts,
+        convert_official_state,
+        infer_preset,
+        load_official_checkpoint,
+        network_state,
+        resolve_checkpoint_path,
+    )
     from harpnext.inference.weights_file import file_sha256, read_metadata, save_weights
     from harpnext.model.network import HARPNeXt, count_parameters
 
     if output.exists() and not overwrite:
         raise InputError(f"{output} exists; pass --overwrite to replace it")
+    checkpoint = resolve_checkpoint_path(checkpoint)
     try:
         read_metadata(checkpoint)
     except WeightsError:
         pass
     else:
         raise InputError(f"{checkpoint} is already a harpnext weights file; nothing to import")
-    official = read_official_checkpoint(checkpoint)
-    name = get_preset(preset).name if preset else _guess_preset(official)
+    loaded = load_official_checkpoint(checkpoint)
+    official = network_state(loaded, checkpoint)
+    name = get_preset(preset).name if preset else infer_preset(official)
     model = HARPNeXt(name)
     state = convert_official_state(official, model.state_dict())
     model.load_state_dict(state)
@@ -65,6 +69,7 @@ def import_official(
         {
             "source": f"official checkpoint {checkpoint.name}",
             "source_sha256": file_sha256(checkpoint),
+            **checkpoint_facts(loaded),
         },
         dtype=torch.float16 if fp16 else torch.float32,
     )
