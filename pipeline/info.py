@@ -139,7 +139,7 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
     With ``salvage``, a truncated or corrupt log is described up to the damage (``damaged_at``).
     """
     path = Path(path)
-    with open_source(path) as source:
+    with open_source(path, salvage=salvage) as source:
         topics: dict[int, dict] = {}
         lidars: dict[int, _Lidar] = {}
         t_min, t_max, n = None, None, 0
@@ -191,8 +191,18 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             "topics": out_topics,
             "metadata": metadata,
             "attachments": attachments,
-            "damaged_at": damage[0] if damage else None,
+            "damaged_at": damage[0] if damage else _first_damage(source),
+            "damage": [
+                {"start": d.start, "end": d.end, "messages_lost": d.messages_lost, "what": d.what}
+                for d in getattr(source, "damage", [])
+            ],
         }
+
+
+def _first_damage(source) -> str | None:
+    """Where a salvaging reader met its first damaged region, or None."""
+    damage = getattr(source, "damage", None)
+    return f"byte {damage[0].start}" if damage else None
 
 
 def format_info(info: dict) -> str:
@@ -204,7 +214,13 @@ def format_info(info: dict) -> str:
         + (f", written by {info['library']}" if info["library"] else ""),
         f"duration:   {info['duration_s']:.3f} s, {info['messages']} messages",
     ]
-    if info.get("damaged_at"):
+    if info.get("damage"):
+        for d in info["damage"]:
+            lost = "?" if d["messages_lost"] is None else d["messages_lost"]
+            lines.append(
+                f"damaged:    bytes {d['start']}-{d['end']} skipped ({lost} messages lost): {d['what']}"
+            )
+    elif info.get("damaged_at"):
         lines.append(f"damaged:    reading stopped at {info['damaged_at']}; figures cover what came before")
     if info["metadata"]:
         lines.append(f"metadata:   {', '.join(info['metadata'])}")

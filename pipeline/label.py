@@ -88,6 +88,7 @@ class LabelSummary:
         default_factory=lambda: {"read_decode": 0.0, "predict": 0.0, "encode_write": 0.0}
     )
     salvaged_at: str | None = None
+    damage: list = field(default_factory=list)  # pipeline.sources.damage.Damage: regions --salvage skipped
     weights: str = ""
     weights_sha256: str | None = None
 
@@ -110,7 +111,17 @@ class LabelSummary:
             lines.append(f"  {topic}: {n} scans")
         shares = sorted(self.class_shares().items(), key=lambda kv: -kv[1])
         lines.append("  classes: " + ", ".join(f"{k} {v:.1%}" for k, v in shares if v > 0))
-        if self.salvaged_at:
+        if self.damage:
+            from pipeline.sources.damage import damage_total
+
+            n_bytes, n_msgs = damage_total(self.damage)
+            lost = "an unknown number of" if n_msgs is None else str(n_msgs)
+            lines.append(
+                f"  salvaged: skipped {len(self.damage)} damaged region(s), {n_bytes} bytes and {lost} "
+                "messages lost; everything else was labelled"
+            )
+            lines.extend(f"    {d.describe()}" for d in self.damage)
+        elif self.salvaged_at:
             lines.append(f"  salvaged: input broken at {self.salvaged_at}; everything before it was labelled")
         return "\n".join(lines)
 
@@ -425,7 +436,16 @@ def _harpnext_metadata(
         "source_profile": source.profile,
         "source_library": source.library,
         "salvaged_at": salvaged or "",
+        **_damage_metadata(source),
     }
+
+
+def _damage_metadata(source) -> dict[str, str]:
+    """The regions a salvaging reader skipped, as JSON (``salvage_damage``); nothing if none."""
+    from pipeline.sources.damage import damage_json
+
+    damage = getattr(source, "damage", None)
+    return {"salvage_damage": damage_json(damage)} if damage else {}
 
 
 def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
@@ -559,6 +579,9 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
                     flush()
         flush()
         writer.finish()
+        if getattr(source, "damage", None):
+            summary.damage = list(source.damage)
+            summary.salvaged_at = summary.salvaged_at or f"byte {source.damage[0].start}"
         progress.update(1.0, summary.scans, time.perf_counter() - t_start)
         while not notes.empty():
             say(notes.get())

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.errors import CorruptLogError
 from pipeline.sources.base import Source
 from pipeline.sources.containers import detect_container
 
@@ -12,37 +11,33 @@ from pipeline.sources.containers import detect_container
 def open_source(path: str | Path, salvage: bool = False) -> Source:
     """Open a log read-only with the source for its container.
 
-    With ``salvage``, a bag whose index or summary is damaged is read front to back instead:
-    a ROS 1 bag chunk by chunk, a ROS 2 bag's single MCAP storage file as a stream.
+    With ``salvage``, logs are read front to back by readers that skip damaged regions and
+    resynchronise on the next valid record (their ``damage`` lists what was lost): an MCAP file
+    record by record, a ROS 1 bag chunk by chunk, a ROS 2 bag's single MCAP storage file as an MCAP
+    stream. A ROS 2 bag with sqlite3 storage has no salvage reader and is read through rosbags.
     """
     path = Path(path)
     kind = detect_container(path)
     if kind == "mcap":
         from pipeline.sources.mcap_source import McapSource
 
-        return McapSource(path)
+        return McapSource(path, salvage=salvage)
     if kind == "ros1-bag":
-        from pipeline.sources.rosbag_source import Ros1BagSource
-
-        try:
-            return Ros1BagSource(path)
-        except CorruptLogError:
-            if not salvage:
-                raise
+        if salvage:
             from pipeline.sources.ros1_stream import Ros1BagStreamSource
 
             return Ros1BagStreamSource(path)
+        from pipeline.sources.rosbag_source import Ros1BagSource
+
+        return Ros1BagSource(path)
     from pipeline.sources.rosbag_source import Ros2BagSource
 
     folder = path.parent if path.suffix == ".db3" else path
-    try:
-        return Ros2BagSource(folder)
-    except CorruptLogError:
-        storage = sorted(folder.glob("*.mcap"))
-        if not salvage or len(storage) != 1:
-            raise
+    storage = sorted(folder.glob("*.mcap"))
+    if salvage and len(storage) == 1:
         from pipeline.sources.mcap_source import McapSource
 
-        src = McapSource(storage[0])
+        src = McapSource(storage[0], salvage=True)
         src.container = "ros2-bag"
         return src
+    return Ros2BagSource(folder)

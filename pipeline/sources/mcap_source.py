@@ -3,11 +3,20 @@
 The summary section (after Data End) is not read, so unindexed and summary-less files work. A
 truncated or corrupt file raises :class:`CorruptLogError` naming the byte offset and the record
 where reading broke; everything yielded before that point is complete and intact.
+
+With ``salvage=True`` the reader instead skips a damaged region and resynchronises, like
+``mcap recover``: it scans forward for the next offset where a plausible record starts (a known
+opcode and a length that fits the file, followed by another such record or the end) and goes on from
+there; a chunk is only used if it decompresses to its declared size and its CRC checks. The skipped
+regions are listed in ``damage`` (bytes and, from the message index records that follow a lost
+chunk, messages).
 """
 
 from __future__ import annotations
 
+import mmap
 import os
+import re
 import struct
 import zlib
 from collections.abc import Iterator
@@ -21,6 +30,7 @@ from mcap.records import Attachment, Channel, Header, Metadata, Schema
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.sources.containers import MCAP_MAGIC, SALVAGE_HINT
+from pipeline.sources.damage import Damage
 from pipeline.sources.records import (
     AttachmentRecord,
     ChannelInfo,
@@ -41,13 +51,41 @@ def _parse(cls, body: memoryview):
     return cls.read(ReadDataStream(BytesIO(body)))
 
 
+# Opcodes a record of the data or summary section may carry (header excluded: it comes once, first).
+_KNOWN = frozenset(int(op) for op in Opcode if op != Opcode.HEADER)
+# A record start: opcode 0x02..0x0f and a little-endian u64 length below 2**40 (top 3 bytes zero).
+# Zero-width, so that overlapping candidates are all tried.
+_CANDIDATE = re.compile(rb"(?=[\x02-\x0f][\x00-\xff]{5}\x00\x00\x00)", re.DOTALL)
+_FIXED_LENGTH = {int(Opcode.DATA_END): 4, int(Opcode.FOOTER): 20}
+
+
+def _zstd_bounded(payload: memoryview, limit: int) -> bytes:
+    """Decompress a zstd chunk, stopping one byte past ``limit``.
+
+    Streamed in 1 MiB reads, so that a damaged (huge) declared size never allocates by itself.
+    """
+    import zstandard
+
+    out, total = [], 0
+    with zstandard.ZstdDecompressor().stream_reader(bytes(payload)) as reader:
+        while total <= limit:
+            block = reader.read(min(1 << 20, limit - total + 1))
+            if not block:
+                break
+            out.append(block)
+            total += len(block)
+    return b"".join(out)
+
+
 class McapSource:
     """One MCAP file, opened read-only and read front to back exactly once."""
 
     container = "mcap"
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, salvage: bool = False):
         self.path = Path(path)
+        self.salvage = salvage
+        self.damage: list[Damage] = []
         try:
             self._f = open(self.path, "rb")  # read-only: the input is never modified
         except OSError as exc:
@@ -70,15 +108,25 @@ class McapSource:
         header = _parse(Header, body)
         self.profile, self.library = header.profile, header.library
         self._done = False
+        # Schemas and channels repeated in the summary section: a salvaging reader adopts them for
+        # messages whose own channel record was in a lost chunk.
+        self._spare_schemas: dict[int, Schema] = {}
+        self._spare_channels: dict[int, Channel] = {}
+        if salvage:
+            resume = self._f.tell()
+            self._read_summary_channels()
+            self._f.seek(resume)
 
     # ----------------------------------------------------------------------------------------- helpers
     def _broken(self, what: str, offset: int) -> CorruptLogError:
         where = f"byte {offset} of {self._size}"
-        return CorruptLogError(
+        err = CorruptLogError(
             f"{self.path}: {what} at {where}, after {self._messages} complete messages",
             where=where,
             hint=SALVAGE_HINT,
         )
+        err.reason = what  # type: ignore[attr-defined]  # the bare cause, for the damage list
+        return err
 
     def _next_record(self) -> tuple[int, memoryview, int]:
         start = self._f.tell()
@@ -89,7 +137,7 @@ class McapSource:
             )
             raise self._broken(what, start)
         op, length = struct.unpack("<BQ", head)
-        if start + 9 + length > self._size:
+        if length > self._size - start - 9:
             raise self._broken(
                 f"truncated {_opname(op)} record ({length} bytes declared, {self._size - start - 9} left)",
                 start,
@@ -121,34 +169,142 @@ class McapSource:
             raise RuntimeError("an MCAP source is read once")
         self._done = True
         while True:
-            op, body, start = self._next_record()
-            if op == Opcode.DATA_END or op == Opcode.FOOTER:
-                return
+            start = self._f.tell()
             try:
-                if op == Opcode.CHUNK:
-                    for rec in self._chunk(body, start):
-                        self._messages += 1
-                        yield rec
-                elif op == Opcode.MESSAGE:
-                    rec = self._message(body, start)
+                op, body, start = self._next_record()
+                if op == Opcode.DATA_END or op == Opcode.FOOTER:
+                    return
+                if op == Opcode.MESSAGE_INDEX and self.damage and self._counting:
+                    self._count_lost(body)
+                batch = self._read(op, body, start)
+            except CorruptLogError as exc:
+                if not self.salvage:
+                    raise
+                if not self._resync(start, getattr(exc, "reason", exc.message)):
+                    return
+                continue
+            if op in (Opcode.CHUNK, Opcode.MESSAGE):
+                self._counting = False
+            for rec in batch:
+                if isinstance(rec, MessageRecord):
                     self._messages += 1
-                    yield rec
-                elif op == Opcode.SCHEMA:
-                    self._schema(_parse(Schema, body))
+                yield rec
+
+    def _read(self, op: int, body: memoryview, start: int) -> list[Record]:
+        """The records one top-level record gives; CorruptLogError if it does not parse."""
+        try:
+            if op == Opcode.CHUNK:
+                return self._chunk(body, start)
+            if op == Opcode.MESSAGE:
+                return [self._message(body, start)]
+            if op == Opcode.SCHEMA:
+                self._schema(_parse(Schema, body))
+            elif op == Opcode.CHANNEL:
+                self._channel(_parse(Channel, body), start)
+            elif op == Opcode.METADATA:
+                m = _parse(Metadata, body)
+                return [MetadataRecord(m.name, dict(m.metadata))]
+            elif op == Opcode.ATTACHMENT:
+                return [self._attachment(body, start)]
+            # message indexes, chunk indexes, statistics and unknown records carry no data
+            return []
+        except CorruptLogError:
+            raise
+        except (McapError, struct.error, UnicodeDecodeError, ValueError, OverflowError) as exc:
+            raise self._broken(
+                f"unreadable {_opname(op)} record ({exc.__class__.__name__}: {exc})", start
+            ) from exc
+
+    # ----------------------------------------------------------------------------------------- salvage
+    _counting = False
+
+    def _read_summary_channels(self) -> None:
+        """Schemas and channels of the summary section, when the footer leads to one; else nothing."""
+        footer_at = self._size - 8 - 29
+        if footer_at <= 8:
+            return
+        try:
+            self._f.seek(footer_at)
+            tail = self._f.read(37)
+            op, length, summary_start = struct.unpack_from("<BQQ", tail, 0)
+            if op != Opcode.FOOTER or length != 20 or tail[29:] != MCAP_MAGIC:
+                return
+            if not 8 < summary_start < footer_at:
+                return
+            self._f.seek(summary_start)
+            data = memoryview(self._f.read(footer_at - summary_start))
+            pos = 0
+            while pos + 9 <= len(data):
+                op, length = struct.unpack_from("<BQ", data, pos)
+                body = data[pos + 9 : pos + 9 + length]
+                if len(body) != length:
+                    return
+                if op == Opcode.SCHEMA:
+                    schema = _parse(Schema, body)
+                    self._spare_schemas[schema.id] = schema
                 elif op == Opcode.CHANNEL:
-                    self._channel(_parse(Channel, body), start)
-                elif op == Opcode.METADATA:
-                    m = _parse(Metadata, body)
-                    yield MetadataRecord(m.name, dict(m.metadata))
-                elif op == Opcode.ATTACHMENT:
-                    yield self._attachment(body, start)
-                # message indexes, chunk indexes, statistics and unknown records carry no data
-            except CorruptLogError:
-                raise
-            except (McapError, struct.error, UnicodeDecodeError, ValueError) as exc:
-                raise self._broken(
-                    f"unreadable {_opname(op)} record ({exc.__class__.__name__}: {exc})", start
-                ) from exc
+                    channel = _parse(Channel, body)
+                    self._spare_channels[channel.id] = channel
+                pos += 9 + length
+        except (McapError, struct.error, UnicodeDecodeError, ValueError, OverflowError, OSError):
+            return  # a damaged summary adds nothing; the data section is read as it is
+
+    def _adopt(self, channel_id: int, start: int) -> ChannelInfo | None:
+        """The summary's channel ``channel_id`` (and its schema), for a message whose chunk was lost."""
+        c = self._spare_channels.get(channel_id)
+        if c is None:
+            return None
+        self._channel(c, start)
+        return self._channels[channel_id]
+
+    def _count_lost(self, body: memoryview) -> None:
+        """A message index right after a lost chunk says how many messages that chunk held."""
+        if len(body) >= 6:
+            (n,) = struct.unpack_from("<I", body, 2)
+            if n == len(body) - 6 and n % 16 == 0:
+                last = self.damage[-1]
+                last.messages_lost = (last.messages_lost or 0) + n // 16
+
+    def _known_channel(self, channel_id: int) -> bool:
+        return channel_id in self._channels or channel_id in self._spare_channels
+
+    def _plausible(self, mm: mmap.mmap, pos: int, depth: int = 2) -> bool:
+        """Does a record start at ``pos`` (and, ``depth`` deep, the records after it)?"""
+        if pos == self._size - 8 and mm[pos:] == MCAP_MAGIC:  # the closing magic after the footer
+            return True
+        if pos + 9 > self._size:
+            return False
+        op, length = struct.unpack_from("<BQ", mm, pos)
+        if op not in _KNOWN or length > self._size - pos - 9:
+            return False
+        if op in _FIXED_LENGTH and length != _FIXED_LENGTH[op]:
+            return False
+        if op == Opcode.MESSAGE and (
+            length < 22 or not self._known_channel(struct.unpack_from("<H", mm, pos + 9)[0])
+        ):
+            return False
+        end = pos + 9 + length
+        return depth <= 1 or end == self._size or self._plausible(mm, end, depth - 1)
+
+    def _resync(self, start: int, what: str) -> bool:
+        """Skip the damage at ``start``: seek to the next plausible record; False if none is left."""
+        resume = None
+        if self._size > start + 1:
+            with mmap.mmap(self._f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+                for m in _CANDIDATE.finditer(mm, start + 1):
+                    if self._plausible(mm, m.start()):
+                        resume = m.start()
+                        break
+        end = self._size if resume is None else resume
+        if self.damage and self.damage[-1].end == start:  # one damaged region, however many tries
+            self.damage[-1].end = end
+        else:
+            self.damage.append(Damage(start, end, what))
+        self._counting = True
+        if resume is None:
+            return False
+        self._f.seek(resume)
+        return True
 
     def _schema(self, s: Schema) -> None:
         self._schemas[s.id] = SchemaInfo(s.id, s.name, s.encoding, bytes(s.data))
@@ -156,6 +312,8 @@ class McapSource:
     def _channel(self, c: Channel, start: int) -> None:
         schema = None
         if c.schema_id != 0:
+            if self.salvage and c.schema_id not in self._schemas and c.schema_id in self._spare_schemas:
+                self._schema(self._spare_schemas[c.schema_id])  # its schema record was in a lost chunk
             schema = self._schemas.get(c.schema_id)
             if schema is None:
                 raise self._broken(f"channel {c.topic!r} refers to unknown schema {c.schema_id}", start)
@@ -165,7 +323,7 @@ class McapSource:
         if len(body) < 22:
             raise self._broken("message record shorter than its fixed fields", start)
         channel_id, sequence, log_time, publish_time = struct.unpack_from("<HIQQ", body, 0)
-        channel = self._channels.get(channel_id)
+        channel = self._channels.get(channel_id) or (self._adopt(channel_id, start) if self.salvage else None)
         if channel is None:
             raise self._broken(f"message on unknown channel {channel_id}", start)
         return MessageRecord(channel, log_time, publish_time, sequence, body[22:])
@@ -177,7 +335,7 @@ class McapSource:
             raise self._broken(f"attachment {a.name!r} fails its CRC", start)
         return AttachmentRecord(a.log_time, a.create_time, a.name, a.media_type, a.data)
 
-    def _chunk(self, body: memoryview, start: int) -> Iterator[Record]:
+    def _chunk(self, body: memoryview, start: int) -> list[Record]:
         _, _, usize, ucrc = struct.unpack_from("<QQQI", body, 0)
         (clen,) = struct.unpack_from("<I", body, 28)
         compression = bytes(body[32 : 32 + clen]).decode()
@@ -185,11 +343,11 @@ class McapSource:
         payload = body[40 + clen : 40 + clen + rlen]
         if len(payload) != rlen:
             raise self._broken("chunk records run past the chunk", start)
+        if 40 + clen + rlen != len(body):
+            raise self._broken(f"chunk record is {len(body)} bytes, its fields {40 + clen + rlen}", start)
         try:
             if compression == "zstd":
-                import zstandard
-
-                data = zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
+                data = _zstd_bounded(payload, usize)
             elif compression == "lz4":
                 import lz4.frame
 
@@ -209,7 +367,8 @@ class McapSource:
         if ucrc and zlib.crc32(data) != ucrc:
             raise self._broken("chunk fails its CRC", start)
         mv = memoryview(data)
-        pos, records = 0, []
+        pos = 0
+        records: list[Record] = []
         while pos < len(mv):
             if pos + 9 > len(mv):
                 raise self._broken("truncated record inside chunk", start)
@@ -225,4 +384,4 @@ class McapSource:
             elif op == Opcode.CHANNEL:
                 self._channel(_parse(Channel, body_), start)
         # a chunk is yielded only once it parsed whole, so a damaged chunk yields nothing
-        yield from records
+        return records

@@ -523,7 +523,9 @@ def write_ros1_bag(
     clouds: dict[str, list[SampleCloud]],
     chatter: int = 2,
     chunk_threshold: int | None = None,
+    compression: str | None = None,
 ) -> dict:
+    """A ROS 1 bag; ``compression`` "bz2" or "lz4" compresses its chunks."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -532,6 +534,8 @@ def write_ros1_bag(
     w = Writer(path)
     if chunk_threshold is not None:
         w.chunk_threshold = chunk_threshold
+    if compression is not None:
+        w.set_compression(Writer.CompressionFormat[compression.upper()])
     with w:
         conns = {
             topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds

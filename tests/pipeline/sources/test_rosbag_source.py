@@ -65,10 +65,12 @@ def test_truncated_ros1_bag_fails_then_salvages_in_file_order(tmp_path):
         with pytest.raises(CorruptLogError, match="--salvage"):
             open_source(path)
         got = []
-        with pytest.raises(CorruptLogError, match="byte"), open_source(path, salvage=True) as src:
+        with open_source(path, salvage=True) as src:
             for r in src.records():
                 got.append((r.channel.topic, r.log_time, bytes(r.data)))
                 assert r.channel.schema.encoding == "ros1msg" and r.channel.message_encoding == "ros1"
+            # the last damaged region runs to the cut (records inside a cut chunk may be recovered)
+            assert src.damage and src.damage[-1].end == int(len(data) * frac)
         assert 0 < len(got) < len(full) and got == full[: len(got)]
     path.write_bytes(data)
     with Ros1BagStreamSource(path) as src:  # an intact bag read without its index: same messages
