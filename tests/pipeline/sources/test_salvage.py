@@ -159,8 +159,10 @@ def test_ros1_bag_first_chunk_with_a_wrong_size_keeps_the_later_scans(tmp_path, 
         assert _scans(msgs) == scans
 
 
-def test_label_salvage_reports_what_was_lost(tmp_path, mcap_log, capsys):
-    _, data, _ = mcap_log
+def test_label_salvage_reports_what_was_lost(tmp_path, capsys):
+    full = tmp_path / "full.mcap"  # 3 scans: the network is the slow part on a shared CPU
+    write_ros2_mcap(full, {"/points": CLOUDS["/points"][:3]}, chatter=2, chunk_size=512, metadata=False)
+    data = full.read_bytes()
     offset, length, in_chunk = _mcap_first_chunk(data)
     inp, out = tmp_path / "damaged.mcap", tmp_path / "out.mcap"
     inp.write_bytes(_set_u64(data, offset + 1, length + 100))
@@ -171,7 +173,7 @@ def test_label_salvage_reports_what_was_lost(tmp_path, mcap_log, capsys):
     assert main([*args, "--salvage"]) == 0
     text = capsys.readouterr().err + capsys.readouterr().out
     res = read_mcap(out)
-    assert sum(1 for m in res["messages"] if m[0] == "/points/labelled") == 11
+    assert sum(1 for m in res["messages"] if m[0] == "/points/labelled") == 2
     meta = res["metadata"]["harpnext"]
     assert meta["salvaged_at"] == f"byte {offset}"
     (d,) = json.loads(meta["salvage_damage"])
