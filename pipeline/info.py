@@ -191,6 +191,7 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             "topics": out_topics,
             "metadata": metadata,
             "attachments": attachments,
+            "notes": list(getattr(source, "notes", [])),
             "damaged_at": damage[0] if damage else _first_damage(source),
             "damage": [
                 {"start": d.start, "end": d.end, "messages_lost": d.messages_lost, "what": d.what}
@@ -222,6 +223,7 @@ def format_info(info: dict) -> str:
             )
     elif info.get("damaged_at"):
         lines.append(f"damaged:    reading stopped at {info['damaged_at']}; figures cover what came before")
+    lines.extend(f"note:       {note}" for note in info.get("notes", []))
     if info["metadata"]:
         lines.append(f"metadata:   {', '.join(info['metadata'])}")
     if info["attachments"]:

@@ -465,6 +465,8 @@ def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
         bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
     )
     say = progress.print if not opts.quiet else (lambda text: None)
+    for note in getattr(source, "notes", ()):  # quirks of the input that were worked around
+        say(f"note: {note}")
     try:
         if segmenter is None:
             from harpnext import Segmenter

@@ -33,6 +33,8 @@ class _BagSource:
         self._total = 0
         self._channels: dict[int, ChannelInfo] = {}
         self.library = ""
+        self.notes: list[str] = []  # what was worked around, said once by the caller
+        self._shadow: Path | None = None
 
     def _wrap(self, exc: Exception, when: str) -> LogError:
         msg = " ".join(str(exc).split()) or exc.__class__.__name__
@@ -68,6 +70,11 @@ class _BagSource:
             except Exception:  # noqa: BLE001 - closing a broken bag must not mask the real error
                 pass
             self._reader = None
+        if self._shadow is not None:
+            import shutil
+
+            shutil.rmtree(self._shadow, ignore_errors=True)
+            self._shadow = None
 
     def __enter__(self):
         return self
@@ -78,7 +85,7 @@ class _BagSource:
     def _open(self, reader_class) -> None:
         """Open the bag with rosbags' reader; a failure becomes a typed, one-line error."""
         try:
-            self._reader = reader_class(self.path)
+            self._reader = reader_class(self._shadow or self.path)
             self._reader.open()
         except Exception as exc:
             self.close()
@@ -136,6 +143,9 @@ class Ros2BagSource(_BagSource):
         from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.rosbag2 import Reader
 
+        from pipeline.sources.ros2_metadata import shadow_if_quirky
+
+        self._shadow, self.notes = shadow_if_quirky(self.path)
         self._open(Reader)
         schemas: dict[tuple[str, str], SchemaInfo] = {}
         for c in self._reader.connections:

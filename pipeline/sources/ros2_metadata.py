@@ -1,0 +1,60 @@
+"""Quirks of real ROS 2 bags' ``metadata.yaml``, worked around without touching the input.
+
+Some recorders write ``serialization_format: ""``; the ROS 2 tools read such topics as CDR, but
+rosbags refuses them. rosbags reads ``metadata.yaml`` from the bag folder, so the fix is a shadow
+folder: a corrected copy of ``metadata.yaml`` beside symlinks to the bag's own storage files. The
+input folder is never written to.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path, PurePath
+
+
+def _load(path: Path) -> dict | None:
+    from ruamel.yaml import YAML, YAMLError
+
+    try:
+        data = YAML(typ="safe").load(path.read_text())
+    except (OSError, YAMLError, UnicodeDecodeError, ValueError):
+        return None  # rosbags reports an unreadable metadata.yaml itself
+    return data if isinstance(data, dict) else None
+
+
+def shadow_if_quirky(folder: Path) -> tuple[Path | None, list[str]]:
+    """(a shadow folder to open instead, notes), or (None, []) when the bag needs no fix.
+
+    The caller removes the shadow folder (``shutil.rmtree``) once the bag is closed.
+    """
+    from ruamel.yaml import YAML
+
+    meta = _load(folder / "metadata.yaml")
+    info = meta.get("rosbag2_bagfile_information") if meta else None
+    if not isinstance(info, dict) or not isinstance(info.get("topics_with_message_count"), list):
+        return None, []
+    empty = []
+    for entry in info["topics_with_message_count"]:
+        topic = entry.get("topic_metadata") if isinstance(entry, dict) else None
+        if isinstance(topic, dict) and topic.get("serialization_format") in ("", None):
+            topic["serialization_format"] = "cdr"
+            empty.append(str(topic.get("name", "?")))
+    if not empty:
+        return None, []
+    shadow = Path(tempfile.mkdtemp(prefix="harpnext-bag-"))
+    try:
+        with open(shadow / "metadata.yaml", "w") as fh:
+            YAML(typ="safe").dump(meta, fh)
+        for name in info.get("relative_file_paths") or []:
+            src = folder / PurePath(str(name)).name
+            if src.exists():
+                (shadow / src.name).symlink_to(src.resolve())
+    except BaseException:
+        shutil.rmtree(shadow, ignore_errors=True)
+        raise
+    note = (
+        f"{folder}: metadata.yaml gives no serialization_format for {len(empty)} topic(s) "
+        f"({', '.join(empty[:4])}{' ...' if len(empty) > 4 else ''}); read as cdr, as the ROS 2 tools do"
+    )
+    return shadow, [note]

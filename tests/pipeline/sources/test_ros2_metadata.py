@@ -1,0 +1,47 @@
+"""A ROS 2 bag whose metadata.yaml says ``serialization_format: ""`` is read as CDR, input untouched."""
+
+from __future__ import annotations
+
+import hashlib
+
+import pytest
+
+from pipeline.cli import main
+from pipeline.sources.factory import open_source
+from pipeline.sources.records import MessageRecord
+from tests.helpers.logs import make_cloud, write_ros2_bag
+
+
+def _tree(folder):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_empty_serialization_format_reads_as_cdr(tmp_path, storage, capsys):
+    bag = tmp_path / "bag"
+    write_ros2_bag(bag, {"/points": [make_cloud("plain", 50, seed=i) for i in range(2)]}, storage=storage)
+    meta = bag / "metadata.yaml"
+    text = meta.read_text()
+    assert text.count("serialization_format: cdr") == 2
+    meta.write_text(text.replace("serialization_format: cdr", 'serialization_format: ""'))
+    before = _tree(bag)
+
+    from rosbags.rosbag2 import Reader
+
+    with pytest.raises(Exception, match="Serialization format"):  # rosbags alone refuses it
+        Reader(bag).open()
+
+    with open_source(bag) as src:
+        msgs = [r for r in src.records() if isinstance(r, MessageRecord)]
+        (note,) = src.notes
+        shadow = src._shadow
+    assert "no serialization_format for 2 topic(s)" in note and "read as cdr" in note
+    assert len(msgs) == 4 and {r.channel.message_encoding for r in msgs} == {"cdr"}
+    assert shadow is not None and not shadow.exists()  # the shadow folder is gone after close
+    assert _tree(bag) == before  # the input is never written to
+
+    capsys.readouterr()
+    assert main(["info", str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("read as cdr") == 1 and "/points" in out
+    assert _tree(bag) == before
