@@ -20,6 +20,7 @@ from harpnext.inference.weights_file import check_state_fits, file_sha256, load_
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt
 from harpnext.model.preprocess import preprocess
+from harpnext.model.projection import point_depth
 from harpnext.presets import Preset, get_preset
 
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -109,7 +110,10 @@ class Segmenter:
     def _forward_valid(self, points: torch.Tensor, sizes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Network on one concatenated batch; returns (logits of valid points, valid mask)."""
         xyz = points[:, :3]
-        valid = torch.isfinite(xyz).all(dim=1) & (xyz.abs().sum(dim=1) > 0)
+        # Depth as the projection computes it (float32): a tiny non-zero point such as (1e-30, 0, 0)
+        # underflows to depth 0 there and has no angle, and a depth that overflows has no pixel.
+        depth = point_depth(xyz)
+        valid = torch.isfinite(xyz).all(dim=1) & (depth > 0) & torch.isfinite(depth)
         points = torch.nan_to_num(points, nan=0.0, posinf=0.0, neginf=0.0)
         scan_of_point = torch.repeat_interleave(torch.arange(sizes.numel(), device=points.device), sizes)
         valid_sizes = torch.bincount(scan_of_point[valid], minlength=sizes.numel())

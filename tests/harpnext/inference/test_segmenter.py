@@ -72,6 +72,16 @@ def test_bad_points_get_ignore_and_do_not_poison(seg):
     assert np.isfinite(out[0].scores).all()
 
 
+def test_points_whose_depth_underflows_or_overflows_are_left_out(seg):
+    """Found by the fuzz test: (1e-30, 0, 0) has depth 0 in float32, so no angle and no pixel."""
+    a = scans()[0]
+    bad = a.copy()
+    bad[[0, 1, 2]] = [[1e-30, 0, 0, 1], [0, -3e-25, 1e-30, 1], [3e38, 3e38, 0, 1]]
+    out = seg.predict([bad, a])
+    assert list(out[0].labels[[0, 1, 2]]) == [255] * 3
+    assert np.isfinite(out[0].scores).all()
+
+
 def test_empty_and_all_invalid_scans(seg):
     empty = np.zeros((0, 4), np.float32)
     nan = np.full((7, 4), np.nan, np.float32)
