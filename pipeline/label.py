@@ -31,6 +31,7 @@ import numpy as np
 from harpnext.errors import InputError, WeightsError
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.pointcloud import (
+    CloudDecodeError,
     Codec,
     codec_for,
     find_intensity,
@@ -230,6 +231,8 @@ class TopicPlan:
         topic = rec.channel.topic
         try:
             cloud = t.codec.decode(rec.data)
+            if t.decided and t.intensity is not None and t.intensity not in cloud.field_names:
+                raise CloudDecodeError(f"no {t.intensity!r} field, unlike the topic's first scan")
         except LogError as exc:
             raise LogError(
                 f"cannot decode the {rec.channel.schema_name} message on {topic} at log time "
