@@ -9,7 +9,8 @@ input untouched, and the whole test must stay within a bounded peak memory.
 
 The network is a tiny HARP-NeXt (a real one, ~86k parameters on an 8x64 range image) so that the
 test is about the readers, not about the network's cost. ``FUZZ_RUNS`` (mutations per container)
-scales the test up for a longer local run. Adding a container (e.g. packet logs) means adding one
+scales the test up for a longer local run, ``FUZZ_SEED`` picks other mutations and ``FUZZ_KEEP=DIR``
+keeps each failing input there. Adding a container (e.g. packet logs) means adding one
 entry to ``BASES``.
 """
 
@@ -270,6 +271,12 @@ def test_fuzz_every_container(tmp_path, tiny_segmenter, monkeypatch, capsys):
                 lines = [line for line in err.splitlines() if line.startswith(("error", "internal error"))]
                 if code not in (0, 1) or "Traceback" in err or len(lines) > 1:
                     failures.append(f"{name} #{i} ({kind}): {args[0]} exit {code}: {err.strip()[:300]}")
+                    if os.environ.get("FUZZ_KEEP"):  # keep the failing input to rerun it by hand
+                        import shutil
+
+                        keep = Path(os.environ["FUZZ_KEEP"]) / f"{name}-{i}"
+                        shutil.rmtree(keep, ignore_errors=True)
+                        (shutil.copytree if base.is_dir() else shutil.copy)(base, keep)
                 if args[0] == "label" and code != 0 and any(out_dir.iterdir()):
                     failures.append(f"{name} #{i} ({kind}): left {sorted(p.name for p in out_dir.iterdir())}")
             if _snapshot(base) != before:
