@@ -67,6 +67,7 @@ class LabelOptions:
     compression: str = "zstd"
     intensity_scale: float | None = None
     salvage: bool = False
+    bad_messages: str = "fail"  # "skip": copy an undecodable scan through unlabelled, list it, go on
     overwrite: bool = False
     quiet: bool = False
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
@@ -90,6 +91,7 @@ class LabelSummary:
     )
     salvaged_at: str | None = None
     damage: list = field(default_factory=list)  # pipeline.sources.damage.Damage: regions --salvage skipped
+    bad_messages: list = field(default_factory=list)  # (topic, log_time, reason) skipped unlabelled
     weights: str = ""
     weights_sha256: str | None = None
 
@@ -112,6 +114,13 @@ class LabelSummary:
             lines.append(f"  {topic}: {n} scans")
         shares = sorted(self.class_shares().items(), key=lambda kv: -kv[1])
         lines.append("  classes: " + ", ".join(f"{k} {v:.1%}" for k, v in shares if v > 0))
+        if self.bad_messages:
+            lines.append(
+                f"  skipped {len(self.bad_messages)} undecodable message(s), copied through unlabelled:"
+            )
+            lines.extend(f"    {topic} at log time {t}: {why}" for topic, t, why in self.bad_messages[:20])
+            if len(self.bad_messages) > 20:
+                lines.append(f"    ... and {len(self.bad_messages) - 20} more (all in the harpnext metadata)")
         if self.damage:
             from pipeline.sources.damage import damage_total
 
@@ -177,6 +186,8 @@ class TopicPlan:
         self.by_channel: dict[int, _Topic] = {}
         self.seen_topics: dict[str, str] = {}
         self.rules: dict[str, str] = {}
+        self.skip_bad = False  # --bad-messages skip
+        self.bad: list[tuple[str, int, str]] = []
 
     def _topic(self, rec: MessageRecord) -> _Topic:
         t = self.by_channel.get(rec.channel.id)
@@ -234,9 +245,13 @@ class TopicPlan:
             if t.decided and t.intensity is not None and t.intensity not in cloud.field_names:
                 raise CloudDecodeError(f"no {t.intensity!r} field, unlike the topic's first scan")
         except LogError as exc:
+            if self.skip_bad:
+                self.bad.append((topic, rec.log_time, " ".join(str(exc).split())))
+                return _Item(rec)  # copied through unlabelled
             raise LogError(
                 f"cannot decode the {rec.channel.schema_name} message on {topic} at log time "
-                f"{rec.log_time}: {exc}"
+                f"{rec.log_time}: {exc}",
+                hint="pass --bad-messages skip to copy such messages through unlabelled and go on",
             ) from exc
         if not t.decided:
             self._decide(topic, t, cloud)
@@ -416,11 +431,20 @@ def _harpnext_metadata(
     topics: dict[str, str],
     rules: dict[str, str],
     salvaged: str | None,
+    bad_messages: list | None = None,
 ) -> dict[str, str]:
     from harpnext import __version__
     from harpnext.data.labelsets import get_labelset
 
     ls = get_labelset(seg.preset.labelset)
+    bad = {}
+    if bad_messages:
+        bad = {
+            "bad_messages": json.dumps(
+                [{"topic": t, "log_time": lt, "reason": r} for t, lt, r in bad_messages]
+            ),
+            "bad_message_count": str(len(bad_messages)),
+        }
     return {
         "version": __version__,
         "preset": seg.preset.name,
@@ -440,6 +464,7 @@ def _harpnext_metadata(
         "source_library": source.library,
         "salvaged_at": salvaged or "",
         **_damage_metadata(source),
+        **bad,
     }
 
 
@@ -508,6 +533,9 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         opts.labelled_suffix,
         notes.put,
     )
+    if opts.bad_messages not in ("fail", "skip"):
+        raise InputError(f"--bad-messages must be fail or skip, not {opts.bad_messages!r}")
+    plan.skip_bad = opts.bad_messages == "skip"
     if fmt == "mcap":
         sink = McapSink(
             opts.output,
@@ -584,6 +612,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
                     flush()
         flush()
         writer.finish()
+        summary.bad_messages = list(plan.bad)
         if getattr(source, "damage", None):
             summary.damage = list(source.damage)
             summary.salvaged_at = summary.salvaged_at or f"byte {source.damage[0].start}"
@@ -605,7 +634,9 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         t0 = time.perf_counter()
         topics = sink.labelled_topics or {t: t for t in summary.topics}
         sink.commit(
-            _harpnext_metadata(seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at)
+            _harpnext_metadata(
+                seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at, plan.bad
+            )
         )
         summary.timings["encode_write"] += time.perf_counter() - t0
         summary.messages = sink.messages

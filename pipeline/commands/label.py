@@ -67,6 +67,12 @@ def label(
         help="On a truncated/corrupt log, label every complete "
         "message before the damage and write a valid output.",
     ),
+    bad_messages: str = typer.Option(
+        "fail",
+        "--bad-messages",
+        help="fail: stop at an undecodable point cloud; skip: copy it through unlabelled, go on, "
+        "and list it (topic, log time, reason) in the summary and the harpnext metadata.",
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar, no summary."),
 ) -> None:
@@ -77,6 +83,7 @@ def label(
     _choice(device if not device.startswith("cuda:") else "cuda", DEVICES, "--device")
     _choice(precision, ("fp32", "bf16", "fp16"), "--precision")
     _choice(compression, COMPRESSIONS, "--compression")
+    _choice(bad_messages, ("fail", "skip"), "--bad-messages")
     _choice(preset, tuple(PRESETS), "--preset")
     if not labelled_suffix:
         raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")
@@ -98,6 +105,7 @@ def label(
             compression=compression,
             intensity_scale=intensity_scale,
             salvage=salvage,
+            bad_messages=bad_messages,
             overwrite=overwrite,
             quiet=quiet,
         )
