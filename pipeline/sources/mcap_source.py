@@ -98,14 +98,20 @@ class McapSource:
         if magic != MCAP_MAGIC:
             self._f.close()
             raise LogError(f"{self.path}: not an MCAP file (bad magic)")
-        op, body, start = self._next_record()
-        if op != Opcode.HEADER:
+        try:
+            op, body, start = self._next_record()
+            if op != Opcode.HEADER:
+                raise CorruptLogError(
+                    f"{self.path}: first record at byte {start} is {_opname(op)}, not a header",
+                    where=f"byte {start}",
+                )
+            try:
+                header = _parse(Header, body)
+            except (McapError, struct.error, UnicodeDecodeError, ValueError, OverflowError) as exc:
+                raise self._broken(f"unreadable header record ({exc.__class__.__name__}: {exc})", 8) from exc
+        except BaseException:
             self._f.close()
-            raise CorruptLogError(
-                f"{self.path}: first record at byte {start} is {_opname(op)}, not a header",
-                where=f"byte {start}",
-            )
-        header = _parse(Header, body)
+            raise
         self.profile, self.library = header.profile, header.library
         self._done = False
         # Schemas and channels repeated in the summary section: a salvaging reader adopts them for

@@ -141,3 +141,15 @@ def test_not_a_log(tmp_path, content, match):
 def test_missing_file(tmp_path):
     with pytest.raises(LogError, match="no such file"):
         open_source(tmp_path / "nope.mcap")
+
+
+@pytest.mark.parametrize("salvage", [False, True])
+def test_header_with_invalid_utf8_is_a_corrupt_log(tmp_path, salvage):
+    """Found by fuzzing: a bit flip in the header's library string raised UnicodeDecodeError (exit 3)."""
+    path = tmp_path / "x.mcap"
+    _write_plain(path, chunked=True)
+    data = bytearray(path.read_bytes())
+    data[8 + 9 + 4 + 4] = 0xEF  # first byte of the library string (the profile is empty)
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptLogError, match="unreadable header record"):
+        open_source(path, salvage=salvage)
