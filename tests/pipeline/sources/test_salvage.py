@@ -25,6 +25,7 @@ from tests.helpers.logs import (
     write_ros2_mcap,
 )
 
+
 @pytest.fixture(scope="module", autouse=True)
 def one_torch_thread():
     """One intra-op thread: on the shared 2-core CI a forward pass costs less CPU that way."""
@@ -109,7 +110,7 @@ def test_mcap_storage_of_a_ros2_bag_is_salvaged_too(tmp_path):
     write_ros2_bag(bag, CLOUDS, storage="mcap", chatter=2)
     storage = next(bag.glob("*.mcap"))
     data = storage.read_bytes()
-    offset, length, in_chunk = _mcap_first_chunk(data)
+    offset, length, _ = _mcap_first_chunk(data)
     with open_source(bag) as src:
         full = _scans([r for r in src.records() if isinstance(r, MessageRecord)])
     storage.write_bytes(_set_u64(data, offset + 1, length + 33))
