@@ -34,6 +34,7 @@ from harpnext.errors import InputError, WeightsError
 from pipeline.colors import color_table
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.pointcloud import (
+    CloudDecodeError,
     Codec,
     codec_for,
     find_intensity,
@@ -70,6 +71,7 @@ class LabelOptions:
     compression: str = "zstd"
     intensity_scale: float | None = None
     salvage: bool = False
+    bad_messages: str = "fail"  # "skip": copy an undecodable scan through unlabelled, list it, go on
     overwrite: bool = False
     quiet: bool = False
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
@@ -96,6 +98,8 @@ class LabelSummary:
         default_factory=lambda: {"read_decode": 0.0, "predict": 0.0, "encode_write": 0.0}
     )
     salvaged_at: str | None = None
+    damage: list = field(default_factory=list)  # pipeline.sources.damage.Damage: regions --salvage skipped
+    bad_messages: list = field(default_factory=list)  # (topic, log_time, reason) skipped unlabelled
     weights: str = ""
     weights_sha256: str | None = None
     # the lowest-scoring scans, (mean score, topic, log time ns), when LabelOptions.review_scans > 0
@@ -121,7 +125,24 @@ class LabelSummary:
             lines.append(f"  {topic}: {n} scans")
         shares = sorted(self.class_shares().items(), key=lambda kv: -kv[1])
         lines.append("  classes: " + ", ".join(f"{k} {v:.1%}" for k, v in shares if v > 0))
-        if self.salvaged_at:
+        if self.bad_messages:
+            lines.append(
+                f"  skipped {len(self.bad_messages)} undecodable message(s), copied through unlabelled:"
+            )
+            lines.extend(f"    {topic} at log time {t}: {why}" for topic, t, why in self.bad_messages[:20])
+            if len(self.bad_messages) > 20:
+                lines.append(f"    ... and {len(self.bad_messages) - 20} more (all in the harpnext metadata)")
+        if self.damage:
+            from pipeline.sources.damage import damage_total
+
+            n_bytes, n_msgs = damage_total(self.damage)
+            lost = "an unknown number of" if n_msgs is None else str(n_msgs)
+            lines.append(
+                f"  salvaged: skipped {len(self.damage)} damaged region(s), {n_bytes} bytes and {lost} "
+                "messages lost; everything else was labelled"
+            )
+            lines.extend(f"    {d.describe()}" for d in self.damage)
+        elif self.salvaged_at:
             lines.append(f"  salvaged: input broken at {self.salvaged_at}; everything before it was labelled")
         return "\n".join(lines)
 
@@ -176,6 +197,8 @@ class TopicPlan:
         self.by_channel: dict[int, _Topic] = {}
         self.seen_topics: dict[str, str] = {}
         self.rules: dict[str, str] = {}
+        self.skip_bad = False  # --bad-messages skip
+        self.bad: list[tuple[str, int, str]] = []
 
     def _topic(self, rec: MessageRecord) -> _Topic:
         t = self.by_channel.get(rec.channel.id)
@@ -230,10 +253,16 @@ class TopicPlan:
         topic = rec.channel.topic
         try:
             cloud = t.codec.decode(rec.data)
+            if t.decided and t.intensity is not None and t.intensity not in cloud.field_names:
+                raise CloudDecodeError(f"no {t.intensity!r} field, unlike the topic's first scan")
         except LogError as exc:
+            if self.skip_bad:
+                self.bad.append((topic, rec.log_time, " ".join(str(exc).split())))
+                return _Item(rec)  # copied through unlabelled
             raise LogError(
                 f"cannot decode the {rec.channel.schema_name} message on {topic} at log time "
-                f"{rec.log_time}: {exc}"
+                f"{rec.log_time}: {exc}",
+                hint="pass --bad-messages skip to copy such messages through unlabelled and go on",
             ) from exc
         if not t.decided:
             self._decide(topic, t, cloud)
@@ -443,11 +472,20 @@ def _harpnext_metadata(
     rules: dict[str, str],
     salvaged: str | None,
     scans: list | None = None,
+    bad_messages: list | None = None,
 ) -> dict[str, str]:
     from harpnext import __version__
     from harpnext.data.labelsets import get_labelset
 
     ls = get_labelset(seg.preset.labelset)
+    bad = {}
+    if bad_messages:
+        bad = {
+            "bad_messages": json.dumps(
+                [{"topic": t, "log_time": lt, "reason": r} for t, lt, r in bad_messages]
+            ),
+            "bad_message_count": str(len(bad_messages)),
+        }
     return {
         "version": __version__,
         "preset": seg.preset.name,
@@ -474,7 +512,17 @@ def _harpnext_metadata(
         "entropy_field": "entropy (float32, 0..1)" if opts.uncertainty else "",
         "low_score_threshold": str(opts.low_score_threshold),
         "uncertainty": uncertainty_json(scans or [], opts.low_score_threshold),
+        **_damage_metadata(source),
+        **bad,
     }
+
+
+def _damage_metadata(source) -> dict[str, str]:
+    """The regions a salvaging reader skipped, as JSON (``salvage_damage``); nothing if none."""
+    from pipeline.sources.damage import damage_json
+
+    damage = getattr(source, "damage", None)
+    return {"salvage_damage": damage_json(damage)} if damage else {}
 
 
 def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
@@ -498,6 +546,8 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
         bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
     )
     say = progress.print if not opts.quiet else (lambda text: None)
+    for note in getattr(source, "notes", ()):  # quirks of the input that were worked around
+        say(f"note: {note}")
     try:
         if segmenter is None:
             from harpnext import Segmenter
@@ -536,6 +586,9 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         opts.labelled_suffix,
         notes.put,
     )
+    if opts.bad_messages not in ("fail", "skip"):
+        raise InputError(f"--bad-messages must be fail or skip, not {opts.bad_messages!r}")
+    plan.skip_bad = opts.bad_messages == "skip"
     if fmt == "mcap":
         sink = McapSink(
             opts.output,
@@ -621,6 +674,10 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
                     flush()
         flush()
         writer.finish()
+        summary.bad_messages = list(plan.bad)
+        if getattr(source, "damage", None):
+            summary.damage = list(source.damage)
+            summary.salvaged_at = summary.salvaged_at or f"byte {source.damage[0].start}"
         progress.update(1.0, summary.scans, time.perf_counter() - t_start)
         while not notes.empty():
             say(notes.get())
@@ -648,6 +705,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
                 plan.rules,
                 summary.salvaged_at,
                 summary.scan_uncertainty,
+                plan.bad,
             )
         )
         summary.timings["encode_write"] += time.perf_counter() - t0

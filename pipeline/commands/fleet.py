@@ -64,8 +64,12 @@ def fleet(
     compression: str = LABEL_OPTIONS["compression"],
     intensity_scale: float | None = LABEL_OPTIONS["intensity_scale"],
     salvage: bool = LABEL_OPTIONS["salvage"],
-    # `--bad-messages fail|skip` (another branch adds it to `harpnext label`): declare it here with
-    # LABEL_OPTIONS["bad_messages"], default "skip" for a fleet, and pass it into LabelOptions below.
+    bad_messages: str = typer.Option(
+        "skip",
+        "--bad-messages",
+        help="An undecodable message: skip (copy it through unlabelled, count and list it; the "
+        "fleet's default) or fail (the whole log is quarantined).",
+    ),
     quiet: bool = LABEL_OPTIONS["quiet"],
 ) -> None:
     """Label every log of SOURCES into OUT; rerun the same command to finish an interrupted fleet."""
@@ -77,6 +81,7 @@ def fleet(
     label_cmd._choice(compression, label_cmd.COMPRESSIONS, "--compression")
     label_cmd._choice(fmt, ("mcap", "parquet"), "--format")
     label_cmd._choice(engine, ("local", "ray"), "--engine")
+    label_cmd._choice(bad_messages, ("fail", "skip"), "--bad-messages")
     if preset is not None:
         from harpnext.presets import PRESETS
 
@@ -100,6 +105,7 @@ def fleet(
         compression=compression,
         intensity_scale=intensity_scale,
         salvage=salvage,
+        bad_messages=bad_messages,
         quiet=True,
     )
     opts = FleetOptions(

@@ -102,8 +102,7 @@ def output_settings(template: LabelOptions, fmt: str) -> dict:
         "compression": template.compression,
         "intensity_scale": template.intensity_scale,
         "salvage": template.salvage,
-        # set by `--bad-messages` once `harpnext label` has it (absent: the label job's only behaviour)
-        "bad_messages": getattr(template, "bad_messages", None),
+        "bad_messages": template.bad_messages,
     }
 
 
