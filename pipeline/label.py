@@ -30,6 +30,8 @@ import numpy as np
 
 from harpnext.errors import InputError, WeightsError
 from pipeline.errors import CorruptLogError, LogError
+from pipeline.packets import is_packet_schema
+from pipeline.packets.assembler import ScanAssembler, read_metadata_file
 from pipeline.pointcloud import (
     Codec,
     codec_for,
@@ -70,6 +72,7 @@ class LabelOptions:
     quiet: bool = False
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
     queue_size: int = 0  # 0: 4 x batch_size records
+    sensor_metadata: Path | None = None  # Ouster metadata JSON for packet logs and pcaps
 
 
 @dataclass
@@ -134,6 +137,7 @@ class _Item:
     points: np.ndarray | None = None
     frame_index: int = 0
     position: float | None = None  # fraction of the log read when this record was read
+    copy: bool = True  # False for the clouds assembled from packets: labelled, not copied
 
 
 def _auto_source_max(cloud, name: str) -> float:
@@ -174,7 +178,7 @@ class TopicPlan:
             codec = None
             if is_pointcloud_schema(ch.schema_name):
                 codec = codec_for(ch.schema_name, ch.schema.encoding, ch.schema.data, ch.message_encoding)
-            if ch.topic in self.named and codec is None:
+            if ch.topic in self.named and codec is None and not is_packet_schema(ch.schema_name):
                 raise LogError(
                     f"topic {ch.topic} carries {ch.schema_name or 'schemaless'} "
                     f"({ch.message_encoding}) messages, not a supported point cloud "
@@ -303,7 +307,9 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
     return False
 
 
-def _decode_loop(source, plan: TopicPlan, q: queue.Queue, stop: threading.Event, timings: dict) -> None:
+def _decode_loop(
+    source, plan: TopicPlan, q: queue.Queue, stop: threading.Event, timings: dict, assembler: ScanAssembler
+) -> None:
     spent = 0.0
     try:
         it = source.records()
@@ -315,8 +321,19 @@ def _decode_loop(source, plan: TopicPlan, q: queue.Queue, stop: threading.Event,
                 break
             item = plan.prepare(rec)
             item.position = source.progress()
+            assembled = assembler.expand(rec)  # clouds from packets, labelled but not copied
             spent += time.perf_counter() - t0
             if not _put(q, item, stop):
+                return
+            for cloud in assembled:
+                extra = plan.prepare(cloud)
+                extra.copy, extra.position = False, item.position
+                if not _put(q, extra, stop):
+                    return
+        for cloud in assembler.finish() if not stop.is_set() else []:
+            extra = plan.prepare(cloud)
+            extra.copy = False
+            if not _put(q, extra, stop):
                 return
         timings["read_decode"] = spent
         _put(q, _END, stop)
@@ -352,7 +369,8 @@ class _WriteThread(threading.Thread):
     def _write(self, job: list) -> None:
         s, t0 = self.summary, time.perf_counter()
         for it, pred in job:
-            self.sink.copy(it.record)
+            if it.copy:
+                self.sink.copy(it.record)
             if pred is not None:
                 self.sink.add_scan(
                     LabelledScan(
@@ -440,7 +458,7 @@ def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
     if inp.resolve() in out.resolve().parents:
         raise InputError(f"{out}: the output would be written inside the input bag folder")
     check_output(out, opts.overwrite)
-    source = open_source(inp, salvage=opts.salvage)
+    source = open_source(inp, salvage=opts.salvage, sensor_metadata=opts.sensor_metadata)
     progress = _Progress(
         bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
     )
@@ -510,9 +528,14 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
+    assembler = ScanAssembler(
+        sensor_metadata=read_metadata_file(opts.sensor_metadata) if opts.sensor_metadata else None,
+        note=notes.put,
+        topics=set(opts.topics) or None,
+    )
     thread = threading.Thread(
         target=_decode_loop,
-        args=(source, plan, q, stop, summary.timings),
+        args=(source, plan, q, stop, summary.timings, assembler),
         name="harpnext-decode",
         daemon=True,
     )
@@ -571,14 +594,18 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         if summary.scans == 0:
             kinds = ", ".join(f"{t} ({s or 'schemaless'})" for t, s in sorted(plan.seen_topics.items()))
             raise LogError(
-                f"{opts.input}: no point clouds to label (sensor_msgs/PointCloud2 or foxglove.PointCloud); "
+                f"{opts.input}: no point clouds to label (sensor_msgs/PointCloud2, foxglove.PointCloud, "
+                "velodyne_msgs/VelodyneScan or Ouster PacketMsg packets); "
                 f"topics: {kinds or 'none'}"
             )
         t0 = time.perf_counter()
         topics = sink.labelled_topics or {t: t for t in summary.topics}
-        sink.commit(
-            _harpnext_metadata(seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at)
-        )
+        meta = _harpnext_metadata(seg, Path(weights), opts, source, topics, plan.rules, summary.salvaged_at)
+        sensors = {t: d.as_dict() for t, d in assembler.describe().items()}
+        sensors.update(getattr(source, "sensors", {}))
+        if sensors:
+            meta["sensors"] = json.dumps(sensors)
+        sink.commit(meta)
         summary.timings["encode_write"] += time.perf_counter() - t0
         summary.messages = sink.messages
     except BaseException:

@@ -1,4 +1,4 @@
-"""Which container a path holds (MCAP, ROS 1 bag, ROS 2 bag folder), from its name and first bytes.
+"""Which container a path holds (MCAP, ROS 1 bag, ROS 2 bag folder, pcap), from its name and first bytes.
 
 The magic numbers live here so that the sources and the factory share them without importing
 each other.
@@ -12,11 +12,14 @@ from pipeline.errors import LogError
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+# libpcap files: microsecond and nanosecond variants, either byte order; pcapng's section header
+PCAP_MAGICS = (b"\xd4\xc3\xb2\xa1", b"\xa1\xb2\xc3\xd4", b"\x4d\x3c\xb2\xa1", b"\xa1\xb2\x3c\x4d")
+PCAPNG_MAGIC = b"\x0a\x0d\x0d\x0a"
 SALVAGE_HINT = "rerun with --salvage to keep every complete message before the damage"
 
 
 def detect_container(path: Path) -> str:
-    """'mcap', 'ros1-bag' or 'ros2-bag' from the path and its first bytes."""
+    """'mcap', 'ros1-bag', 'ros2-bag' or 'pcap' from the path and its first bytes."""
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return "ros2-bag"
@@ -36,4 +39,13 @@ def detect_container(path: Path) -> str:
         return "mcap"
     if head.startswith(ROS1_MAGIC):
         return "ros1-bag"
-    raise LogError(f"{path}: not an MCAP file, ROS 1 bag or ROS 2 bag folder (unrecognised first bytes)")
+    if head[:4] in PCAP_MAGICS:
+        return "pcap"
+    if head.startswith(PCAPNG_MAGIC):
+        raise LogError(
+            f"{path}: a pcapng capture; packets are read from classic pcap files",
+            hint=f"convert it first: editcap -F pcap {path.name} {path.stem}.pcap",
+        )
+    raise LogError(
+        f"{path}: not an MCAP file, ROS 1 bag, ROS 2 bag folder or pcap (unrecognised first bytes)"
+    )

@@ -9,8 +9,11 @@ from pipeline.sources.base import Source
 from pipeline.sources.containers import detect_container
 
 
-def open_source(path: str | Path, salvage: bool = False) -> Source:
+def open_source(path: str | Path, salvage: bool = False, sensor_metadata: str | Path | None = None) -> Source:
     """Open a log read-only with the source for its container.
+
+    A pcap of LiDAR packets is decoded into clouds (``pcap_source``); an Ouster pcap needs its
+    metadata JSON: ``sensor_metadata``, else ``<name>.json`` beside it.
 
     With ``salvage``, a bag whose index or summary is damaged is read front to back instead:
     a ROS 1 bag chunk by chunk, a ROS 2 bag's single MCAP storage file as a stream.
@@ -21,6 +24,10 @@ def open_source(path: str | Path, salvage: bool = False) -> Source:
         from pipeline.sources.mcap_source import McapSource
 
         return McapSource(path)
+    if kind == "pcap":
+        from pipeline.sources.pcap_source import PcapSource
+
+        return PcapSource(path, sensor_metadata=sensor_metadata)
     if kind == "ros1-bag":
         from pipeline.sources.rosbag_source import Ros1BagSource
 

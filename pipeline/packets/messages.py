@@ -1,0 +1,76 @@
+"""The packet message types we decode, and their (de)serialisation through rosbags' type store.
+
+The ROS 2 sample bags carry no message definitions, so the definitions of the packet types are
+kept here (they are fixed by the drivers: velodyne_msgs, ouster_ros / ouster_sensor_msgs).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+VELODYNE_SCAN = ("velodyne_msgs/VelodyneScan", "velodyne_msgs/msg/VelodyneScan")
+OUSTER_PACKET = (
+    "ouster_ros/PacketMsg",
+    "ouster_ros/msg/PacketMsg",
+    "ouster_sensor_msgs/msg/PacketMsg",
+    "ouster_msgs/msg/PacketMsg",
+)
+STRING = ("std_msgs/String", "std_msgs/msg/String")
+
+_VELODYNE_PACKET_DEF = "builtin_interfaces/Time stamp\nuint8[1206] data\n"
+_VELODYNE_SCAN_DEF = "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
+_OUSTER_PACKET_DEF = "uint8[] buf\n"
+
+
+def packet_kind(schema_name: str) -> str | None:
+    """'velodyne' or 'ouster' for a packet message type, else None."""
+    if schema_name in VELODYNE_SCAN:
+        return "velodyne"
+    if schema_name in OUSTER_PACKET:
+        return "ouster"
+    return None
+
+
+def is_packet_schema(schema_name: str) -> bool:
+    return packet_kind(schema_name) is not None
+
+
+def is_string_schema(schema_name: str) -> bool:
+    return schema_name in STRING
+
+
+@cache
+def typestore(ros1: bool):
+    """A rosbags type store (ROS 1 Noetic or ROS 2 Humble) with the packet types registered."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    types = {}
+    types.update(get_types_from_msg(_VELODYNE_PACKET_DEF, "velodyne_msgs/msg/VelodynePacket"))
+    types.update(get_types_from_msg(_VELODYNE_SCAN_DEF, "velodyne_msgs/msg/VelodyneScan"))
+    for name in ("ouster_ros/msg/PacketMsg", "ouster_sensor_msgs/msg/PacketMsg"):
+        types.update(get_types_from_msg(_OUSTER_PACKET_DEF, name))
+    ts.register(types)
+    return ts
+
+
+def _ros2_name(schema_name: str) -> str:
+    parts = schema_name.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else schema_name
+
+
+def deserialize(data: bytes | memoryview, schema_name: str, message_encoding: str):
+    """One message as rosbags' dataclass; ``message_encoding`` 'ros1' or 'cdr'."""
+    name = _ros2_name(schema_name)
+    if name == "ouster_msgs/msg/PacketMsg":
+        name = "ouster_sensor_msgs/msg/PacketMsg"
+    if message_encoding == "ros1":
+        return typestore(True).deserialize_ros1(bytes(data), name)
+    return typestore(False).deserialize_cdr(bytes(data), name)
+
+
+def serialize(msg, typename: str, message_encoding: str) -> bytes:
+    """The inverse of :func:`deserialize` (used for the synthetic clouds and by the tests)."""
+    if message_encoding == "ros1":
+        return bytes(typestore(True).serialize_ros1(msg, typename))
+    return bytes(typestore(False).serialize_cdr(msg, typename))

@@ -1,0 +1,273 @@
+"""Velodyne packets -> rotations, decoded by ``velodyne-decoder`` (the ``velodyne`` extra).
+
+A ``velodyne_msgs/VelodyneScan`` message is one rotation already cut by the ROS driver, so each
+message becomes one :class:`Rotation` (:class:`VelodyneScanDecoder`). A pcap is a plain packet
+stream; :class:`VelodyneStreamDecoder` lets the library cut it into rotations and drops the partial
+rotations at either end.
+
+The model (VLP-16, VLP-32C, HDL-32E, HDL-64E, VLS-128, ...) is detected by the library from the
+packets' factory bytes. Where the library bundles the manufacturer's calibration file for the
+detected model (the files the ROS ``velodyne_pointcloud`` driver ships), that calibration is used;
+HDL-64E S2/S3 units carry theirs in the packets' status bytes, which the library reads once enough
+packets have been seen.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import LogError
+from pipeline.packets.base import Rotation, SensorDescription, require
+
+BEAMS = {
+    "HDL64E_S1": 64,
+    "HDL64E_S2": 64,
+    "HDL64E_S3": 64,
+    "HDL32E": 32,
+    "VLP32A": 32,
+    "VLP32B": 32,
+    "VLP32C": 32,
+    "VLP16": 16,
+    "PuckLite": 16,
+    "PuckHiRes": 16,
+    "VLS128": 128,
+    "AlphaPrime": 128,
+}
+_BUNDLED_CALIBRATION = {
+    "VLP16": "VLP-16.yml",
+    "PuckLite": "VLP-16.yml",
+    "PuckHiRes": "Puck Hi-Res.yml",
+    "VLP32A": "VLP-32A.yml",
+    "VLP32B": "VLP-32B.yml",
+    "VLP32C": "VLP-32C.yml",
+    "HDL32E": "HDL-32E.yml",
+    "AlphaPrime": "Alpha Prime.yml",
+}
+_HDL64E_MAX_BUFFERED_PACKETS = 20_000  # the calibration needs 1,820 status bytes, one a packet
+
+
+def _vd():
+    return require("velodyne_decoder", "velodyne", "decoding Velodyne packets")
+
+
+def library_version() -> str:
+    from importlib.metadata import version
+
+    _vd()
+    return f"velodyne-decoder {version('velodyne-decoder')}"
+
+
+def _config_for(model) -> object:
+    """A Config with the bundled calibration for ``model`` when the library ships one."""
+    vd = _vd()
+    name = _BUNDLED_CALIBRATION.get(model.name)
+    if name is None:
+        return vd.Config(model=model)
+    path = Path(vd.__path__[0]) / "calibrations" / name
+    if not path.is_file():
+        return vd.Config(model=model)
+    return vd.Config(model=model, calibration=vd.Calibration.read(str(path)))
+
+
+def _is_hdl64e(packets: list[bytes]) -> bool:
+    """HDL-64E packets cycle status bytes where newer models keep constant factory bytes."""
+    tails = [bytes(p[-2:]) for p in packets[:5]]
+    return len(tails) == 5 and any(t != tails[0] for t in tails)
+
+
+def to_rotation(stamp_s: float, points: np.ndarray) -> Rotation:
+    """The library's (N, 8) array (x, y, z, intensity, time, column, ring, return type) as a Rotation.
+
+    Its ``time`` is relative to the scan stamp; here it is shifted so the first point is at 0 and
+    the stamp is that first point's time.
+    """
+    n = points.shape[0]
+    t = points[:, 4].astype(np.float64)
+    t0 = float(t.min()) if n else 0.0
+    return Rotation(
+        xyz=np.ascontiguousarray(points[:, :3], dtype=np.float32).reshape(1, n, 3),
+        intensity=points[:, 3].astype(np.float32).reshape(1, n),
+        ring=points[:, 6].astype(np.uint16).reshape(1, n),
+        time=(t - t0).astype(np.float32).reshape(1, n),
+        stamp_ns=round((stamp_s + t0) * 1e9),
+    )
+
+
+class _Described:
+    def __init__(self) -> None:
+        _vd()  # fail early, in one line, without the extra
+        self.model = None
+        self.columns = 0
+        self.spans: list[float] = []
+
+    def _note(self, points: np.ndarray) -> None:
+        if points.shape[0]:
+            self.columns = max(self.columns, int(points[:, 5].max()) + 1)
+            self.spans.append(float(points[:, 4].max() - points[:, 4].min()))
+
+    def describe(self) -> SensorDescription:
+        """Model, beams, firing columns per rotation and rotation rate (from a rotation's time span)."""
+        name = self.model.name if self.model is not None else "unknown"
+        span = float(np.median(self.spans)) if self.spans else 0.0
+        return SensorDescription(
+            vendor="Velodyne",
+            model=name,
+            beams=BEAMS.get(name, 0),
+            columns_per_rotation=self.columns,
+            rotation_hz=round(1.0 / span, 2) if span > 0 else None,
+            decoder=library_version(),
+        )
+
+
+class VelodyneScanDecoder(_Described):
+    """``VelodyneScan`` packets (one rotation a message) -> :class:`Rotation` s."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._decoder = None
+        self._pending: list[list[tuple[float, bytes]]] = []
+
+    def _decode(self, packets: list[tuple[float, bytes]]) -> Rotation:
+        vd = _vd()
+        pv = vd.PacketVector()
+        for stamp, data in packets:
+            pv.append(vd.VelodynePacket(stamp, data))
+        try:
+            stamp, points = self._decoder.decode(pv)
+        except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
+            raise LogError(f"velodyne-decoder cannot decode the scan: {exc}") from exc
+        self._note(points)
+        return to_rotation(stamp.host, points)
+
+    def _start(self, packets: list[tuple[float, bytes]]) -> bool:
+        """Pick the decoder from the first packets; False while an HDL-64E calibration is incomplete."""
+        vd = _vd()
+        raw = [d for _, d in packets]
+        if _is_hdl64e(raw):
+            flat = [d for scan in self._pending for _, d in scan] + raw
+            try:
+                status = vd.hdl64e.read_status_info(flat)
+            except ValueError:
+                if len(flat) > _HDL64E_MAX_BUFFERED_PACKETS:
+                    raise LogError(
+                        "HDL-64E packets: no valid calibration in their status bytes "
+                        f"after {len(flat)} packets"
+                    ) from None
+                return False
+            import yaml
+
+            calib = vd.hdl64e.status_info_to_calib_dict(status)
+            model = vd.Model.HDL64E_S2 if calib["status"].get("Model") == "S2" else vd.Model.HDL64E_S3
+            self.model = model
+            self._decoder = vd.ScanDecoder(
+                vd.Config(model=model, calibration=vd.Calibration.from_string(yaml.dump(calib)))
+            )
+            return True
+        probe = vd.ScanDecoder(vd.Config())
+        pv = vd.PacketVector()
+        for stamp, data in packets:
+            pv.append(vd.VelodynePacket(stamp, data))
+        try:
+            probe.decode(pv)
+        except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
+            raise LogError(f"velodyne-decoder cannot decode the packets: {exc}") from exc
+        self.model = probe.model_id
+        self._decoder = vd.ScanDecoder(_config_for(self.model))
+        return True
+
+    def add(self, packets: list[tuple[float, bytes]]) -> list[Rotation]:
+        """One scan message's packets as (host stamp in seconds, 1206 bytes); the rotations ready."""
+        if not packets:
+            return []
+        if self._decoder is None:
+            if not self._start(packets):
+                self._pending.append(packets)
+                return []
+        scans, self._pending = [*self._pending, packets], []
+        return [self._decode(s) for s in scans]
+
+    def finish(self) -> list[Rotation]:
+        if self._pending:
+            raise LogError(
+                "HDL-64E packets: the log ended before their status bytes held a full calibration"
+            )
+        return []
+
+
+class VelodyneStreamDecoder(_Described):
+    """A plain stream of packets (pcap) -> full rotations, cut by the library at its cut angle."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._decoder = None
+        self._head: list[tuple[float, bytes]] = []
+        self._emitted = 0
+
+    def _full(self, points: np.ndarray) -> bool:
+        """A rotation covers the whole circle: every 10-degree azimuth sector has points."""
+        if points.shape[0] == 0:
+            return False
+        az = np.degrees(np.arctan2(points[:, 1], points[:, 0])) % 360.0
+        return bool((np.bincount((az // 10).astype(np.int64), minlength=36)[:36] > 0).all())
+
+    def _take(self, result) -> list[Rotation]:
+        if result is None:
+            return []
+        stamp, points = result
+        first = self._emitted == 0
+        self._emitted += 1
+        if first and not self._full(points):
+            return []
+        self._note(points)
+        return [to_rotation(stamp.host, points)]
+
+    def add(self, stamp_s: float, data: bytes) -> list[Rotation]:
+        vd = _vd()
+        if self._decoder is None:
+            self._head.append((stamp_s, data))
+            if len(self._head) < 5:
+                return []
+            raw = [d for _, d in self._head]
+            if _is_hdl64e(raw):
+                try:
+                    status = vd.hdl64e.read_status_info(raw)
+                except ValueError:
+                    if len(raw) > _HDL64E_MAX_BUFFERED_PACKETS:
+                        raise LogError("HDL-64E pcap: no valid calibration in the status bytes") from None
+                    return []
+                import yaml
+
+                calib = vd.hdl64e.status_info_to_calib_dict(status)
+                self.model = (
+                    vd.Model.HDL64E_S2 if calib["status"].get("Model") == "S2" else vd.Model.HDL64E_S3
+                )
+                cfg = vd.Config(model=self.model, calibration=vd.Calibration.from_string(yaml.dump(calib)))
+            else:
+                probe = vd.ScanDecoder(vd.Config())
+                pv = vd.PacketVector()
+                for s, d in self._head:
+                    pv.append(vd.VelodynePacket(s, d))
+                try:
+                    probe.decode(pv)
+                except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
+                    raise LogError(f"velodyne-decoder cannot decode the packets: {exc}") from exc
+                self.model = probe.model_id
+                cfg = _config_for(self.model)
+            self._decoder = vd.StreamDecoder(cfg)
+            head, self._head = self._head, []
+            out: list[Rotation] = []
+            for s, d in head:
+                out += self._take(self._decoder.decode(s, d))
+            return out
+        return self._take(self._decoder.decode(stamp_s, data))
+
+    def finish(self) -> list[Rotation]:
+        """The rest after the last cut, if it is a full rotation."""
+        if self._decoder is None:
+            return []
+        result = self._decoder.finish()
+        if result is None or not self._full(result[1]):
+            return []
+        return self._take(result)

@@ -1,0 +1,159 @@
+"""Raw LiDAR pcap files as a source of decoded point clouds.
+
+A pcap holds UDP packets, not messages, so this source decodes them (``pipeline.packets``) and
+yields one ``sensor_msgs/PointCloud2`` record (ROS 2 CDR, profile ``ros2``) per full rotation:
+
+- Velodyne: 1206-byte data packets through ``velodyne-decoder`` (model detected from the
+  packets), clouds on ``/velodyne_points``;
+- Ouster: lidar packets through ``ouster-sdk`` with the sensor's metadata JSON
+  (``sensor_metadata``, else ``<pcap name>.json`` beside it), organised clouds on ``/ouster/points``.
+
+Log time is the capture time of the packet that completed the rotation. Labelling a pcap therefore
+writes these clouds and their labelled copies (``/velodyne_points/labelled``, ``/ouster/points/labelled``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+from pipeline.errors import CorruptLogError, LogError
+from pipeline.packets.assembler import read_metadata_file
+from pipeline.packets.base import Rotation
+from pipeline.packets.cloud_message import encode_pointcloud2, pointcloud2_schema
+from pipeline.sources.records import ChannelInfo, MessageRecord, Record
+
+VELODYNE_TOPIC = "/velodyne_points"
+OUSTER_TOPIC = "/ouster/points"
+VELODYNE_PACKET_SIZE = 1206
+
+
+class PcapSource:
+    """A Velodyne or Ouster pcap, opened read-only and decoded front to back."""
+
+    container = "pcap"
+    profile = "ros2"
+
+    def __init__(self, path: str | Path, *, sensor_metadata: str | Path | None = None):
+        self.path = Path(path)
+        meta_path = Path(sensor_metadata) if sensor_metadata else self.path.with_suffix(".json")
+        self.metadata = read_metadata_file(meta_path) if sensor_metadata or meta_path.is_file() else None
+        self.vendor = "ouster" if self.metadata is not None else "velodyne"
+        if self.vendor == "ouster":
+            from pipeline.packets.ouster import OusterDecoder, library_version
+
+            self._decoder = OusterDecoder(self.metadata, where=str(meta_path))
+            topic, frame_id = OUSTER_TOPIC, "os_lidar"
+        else:
+            from pipeline.packets.velodyne import VelodyneStreamDecoder, library_version
+
+            self._decoder = VelodyneStreamDecoder()
+            topic, frame_id = VELODYNE_TOPIC, "velodyne"
+        self.library = library_version()
+        self.channel = ChannelInfo(1, topic, "cdr", pointcloud2_schema("cdr"), {})
+        self.frame_id = frame_id
+        self._size = max(self.path.stat().st_size, 1)
+        self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close(), the source outlives a with block
+        self._clouds = 0
+        self._packets = 0
+
+    @property
+    def sensors(self) -> dict[str, dict]:
+        """Topic -> sensor description (vendor, model, beams, columns, rotation rate)."""
+        if not self._clouds:
+            return {}
+        return {self.channel.topic: self._decoder.describe().as_dict()}
+
+    def _cloud(self, rot: Rotation, log_time: int) -> MessageRecord:
+        data = encode_pointcloud2(rot, frame_id=self.frame_id, message_encoding="cdr")
+        rec = MessageRecord(self.channel, log_time, log_time, self._clouds, data)
+        self._clouds += 1
+        return rec
+
+    def _packets_velodyne(self) -> Iterator[tuple[float, bytes]]:
+        import dpkt
+
+        try:
+            reader = dpkt.pcap.Reader(self._file)
+        except Exception as exc:  # dpkt raises ValueError / its own errors on a bad header
+            raise LogError(f"{self.path}: not a readable pcap: {exc}") from exc
+        it = iter(reader)
+        while True:
+            try:
+                stamp, buf = next(it)
+            except StopIteration:
+                return
+            except Exception as exc:  # a truncated record
+                raise CorruptLogError(
+                    f"{self.path}: the pcap breaks after packet {self._packets}: {exc}",
+                    where=f"packet {self._packets + 1}",
+                    hint="rerun with --salvage to keep every rotation before the damage",
+                ) from exc
+            self._packets += 1
+            try:
+                data = dpkt.ethernet.Ethernet(buf)
+            except dpkt.dpkt.UnpackError:
+                continue
+            while hasattr(data, "data") and not isinstance(data, bytes | bytearray):
+                data = data.data
+            if isinstance(data, bytes | bytearray) and len(data) == VELODYNE_PACKET_SIZE:
+                yield float(stamp), bytes(data)
+
+    def records(self) -> Iterator[Record]:
+        """One cloud record per full rotation, in capture order."""
+        if self.vendor == "velodyne":
+            last = 0
+            for stamp, data in self._packets_velodyne():
+                last = round(stamp * 1e9)
+                for rot in self._decoder.add(stamp, data):
+                    yield self._cloud(rot, last)
+            for rot in self._decoder.finish():
+                yield self._cloud(rot, last)
+        else:
+            yield from self._records_ouster()
+        if not self._clouds:
+            raise LogError(
+                f"{self.path}: no full {self.vendor.capitalize()} rotation in the pcap "
+                f"({self._packets} packets)",
+                hint="an Ouster pcap needs its metadata: --sensor-metadata FILE.json"
+                if self.vendor == "velodyne"
+                else None,
+            )
+
+    def _records_ouster(self) -> Iterator[Record]:
+        import warnings
+
+        from ouster.sdk import core, pcap
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            packets = pcap.PcapPacketSource(str(self.path), sensor_info=[self._decoder.info])
+        try:
+            for _, pkt in packets:
+                self._packets += 1
+                if not isinstance(pkt, core.LidarPacket):
+                    continue
+                host = int(pkt.host_timestamp)
+                for rot in self._decoder.add(bytes(pkt.buf), host):
+                    yield self._cloud(rot, host)
+        except RuntimeError as exc:  # the SDK's pcap reader on a damaged file
+            raise CorruptLogError(
+                f"{self.path}: the pcap breaks after packet {self._packets}: {exc}",
+                where=f"packet {self._packets + 1}",
+            ) from exc
+        finally:
+            packets.close()
+
+    def progress(self) -> float | None:
+        if self.vendor != "velodyne" or self._file.closed:
+            return None
+        return min(self._file.tell() / self._size, 1.0)
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> PcapSource:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
