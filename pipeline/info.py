@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.presets import PRESETS
-from pipeline.errors import CorruptLogError
+from pipeline.errors import CorruptLogError, LogError
+from pipeline.packets import MissingExtraError, is_packet_schema
+from pipeline.packets.assembler import ScanAssembler, read_metadata_file
 from pipeline.pointcloud import CloudDecodeError, codec_for, is_pointcloud_schema
 from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source
 
@@ -133,15 +135,23 @@ def _records_until_damage(source, salvage: bool, damage: list):
         damage.append(exc.where or str(exc))
 
 
-def inspect_log(path: str | Path, salvage: bool = False) -> dict:
+def inspect_log(path: str | Path, salvage: bool = False, sensor_metadata: str | Path | None = None) -> dict:
     """Container, profile, duration, topics (type, encoding, count) and LiDAR details of a log.
 
     With ``salvage``, a truncated or corrupt log is described up to the damage (``damaged_at``).
+    Packet topics (Velodyne scans, Ouster packets) are decoded into clouds and reported as LiDAR
+    with their sensor (vendor, model, beams, columns per rotation, rotation rate); without the
+    optional decoding library they are listed as packets with the extra to install.
     """
     path = Path(path)
-    with open_source(path) as source:
+    with open_source(path, sensor_metadata=sensor_metadata) as source:
         topics: dict[int, dict] = {}
         lidars: dict[int, _Lidar] = {}
+        assembler = ScanAssembler(
+            sensor_metadata=read_metadata_file(sensor_metadata) if sensor_metadata else None
+        )
+        packet_notes: dict[str, str] = {}
+        packet_lidars: dict[str, _Lidar] = {}
         t_min, t_max, n = None, None, 0
         metadata, attachments, damage = [], [], []
         for rec in _records_until_damage(source, salvage, damage):
@@ -174,10 +184,38 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             entry["count"] += 1
             if ch.id in lidars:
                 lidars[ch.id].add(rec.data)
+            if is_packet_schema(ch.schema_name):
+                entry["lidar"] = True
+            if ch.topic not in packet_notes:
+                try:
+                    clouds = assembler.expand(rec)
+                except (MissingExtraError, LogError) as exc:
+                    packet_notes[ch.topic] = str(exc)
+                    clouds = []
+                for cloud in clouds:
+                    lid = packet_lidars.get(cloud.channel.topic)
+                    if lid is None:
+                        lid = packet_lidars[cloud.channel.topic] = _Lidar(
+                            codec_for("sensor_msgs/msg/PointCloud2", "", b"", cloud.channel.message_encoding)
+                        )
+                    lid.add(cloud.data)
+        try:
+            assembler.finish()
+        except LogError as exc:
+            packet_notes.update({t: str(exc) for t in _packet_topics(topics) if t not in packet_lidars})
+        sensors = {t: d.as_dict() for t, d in assembler.describe().items()}
+        sensors.update(getattr(source, "sensors", {}))
         out_topics = []
         for cid, entry in sorted(topics.items(), key=lambda kv: kv[1]["topic"]):
             if cid in lidars:
                 entry["cloud"] = lidars[cid].report()
+            if entry["topic"] in packet_lidars:
+                entry["cloud"] = packet_lidars[entry["topic"]].report()
+                entry["cloud"]["rotations"] = len(packet_lidars[entry["topic"]].sizes)
+            if entry["topic"] in sensors and entry["lidar"]:
+                entry["sensor"] = sensors[entry["topic"]]
+            if entry["topic"] in packet_notes:
+                entry["packets_note"] = packet_notes[entry["topic"]]
             out_topics.append(entry)
         return {
             "path": str(path),
@@ -193,6 +231,10 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             "attachments": attachments,
             "damaged_at": damage[0] if damage else None,
         }
+
+
+def _packet_topics(topics: dict[int, dict]) -> list[str]:
+    return [e["topic"] for e in topics.values() if is_packet_schema(e["type"])]
 
 
 def format_info(info: dict) -> str:
@@ -219,11 +261,23 @@ def format_info(info: dict) -> str:
             f"{t['count']:>7} msgs" + ("  [LiDAR]" if t["lidar"] else "")
         )
     for t in info["topics"]:
+        if t.get("packets_note") and not t.get("cloud"):
+            lines.append(f"LiDAR packets {t['topic']}: not decoded: {t['packets_note']}")
         c = t.get("cloud")
         if not c:
             continue
         pps = c["points_per_scan"]
         lines.append(f"LiDAR {t['topic']}:")
+        s = t.get("sensor")
+        if s:
+            rate = f"{s['rotation_hz']:g} Hz" if s["rotation_hz"] else "unknown"
+            lines.append(
+                f"  sensor: {s['vendor']} {s['model']}, {s['beams']} beams, "
+                f"{s['columns_per_rotation']} columns per rotation, rotation rate {rate} "
+                f"(decoded by {s['decoder']}"
+                + (f"; {c['rotations']} rotations" if "rotations" in c else "")
+                + ")"
+            )
         lines.append(
             f"  points per scan: min {pps['min']:,}, median {pps['median']:,.0f}, max {pps['max']:,}"
         )

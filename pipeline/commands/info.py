@@ -9,16 +9,21 @@ import typer
 
 
 def info(
-    log: Path = typer.Argument(..., help="MCAP file, ROS 1 .bag file or ROS 2 bag folder."),
+    log: Path = typer.Argument(..., help="MCAP file, ROS 1 .bag file, ROS 2 bag folder or LiDAR pcap."),
     as_json: bool = typer.Option(False, "--json", help="Print the same as JSON."),
     salvage: bool = typer.Option(
         False, "--salvage", help="Describe a truncated/corrupt log up to the damage."
+    ),
+    sensor_metadata: Path | None = typer.Option(
+        None,
+        "--sensor-metadata",
+        help="Ouster sensor metadata JSON for packet logs without a metadata topic, and for pcaps.",
     ),
 ) -> None:
     """Show what LOG holds: topics with type, encoding and count; LiDAR points, fields, beams, FOV, preset."""
     from pipeline.info import format_info, inspect_log
 
-    result = inspect_log(log, salvage=salvage)
+    result = inspect_log(log, salvage=salvage, sensor_metadata=sensor_metadata)
     typer.echo(json.dumps(result, indent=2) if as_json else format_info(result))
 
 

@@ -20,7 +20,7 @@ def _choice(value: str | None, choices, name: str) -> str | None:
 
 def label(
     log: Path = typer.Argument(
-        ..., help="MCAP file, ROS 1 .bag file or ROS 2 bag folder (opened read-only)."
+        ..., help="MCAP file, ROS 1 .bag file, ROS 2 bag folder or LiDAR pcap (opened read-only)."
     ),
     output: Path = typer.Option(
         ...,
@@ -67,6 +67,12 @@ def label(
         help="On a truncated/corrupt log, label every complete "
         "message before the damage and write a valid output.",
     ),
+    sensor_metadata: Path | None = typer.Option(
+        None,
+        "--sensor-metadata",
+        help="Ouster sensor metadata JSON, for packet logs without a metadata topic and for pcaps "
+        "(default: the log's metadata topic; for a pcap, NAME.json beside it).",
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar, no summary."),
 ) -> None:
@@ -98,6 +104,7 @@ def label(
             compression=compression,
             intensity_scale=intensity_scale,
             salvage=salvage,
+            sensor_metadata=sensor_metadata,
             overwrite=overwrite,
             quiet=quiet,
         )

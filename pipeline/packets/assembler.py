@@ -162,9 +162,7 @@ class ScanAssembler:
         except Exception as exc:  # rosbags raises several types on malformed bytes
             raise self._decode_error(pt, rec, exc) from exc
         pt.frame_id = pt.frame_id or msg.header.frame_id
-        packets = [
-            (p.stamp.sec + p.stamp.nanosec * 1e-9, p.data) for p in msg.packets if len(p.data) == 1206
-        ]
+        packets = [(p.stamp.sec + p.stamp.nanosec * 1e-9, p.data) for p in msg.packets if len(p.data) == 1206]
         return self._records(pt, pt.decoder.add(packets), rec)
 
     def _ouster(self, pt: _PacketTopic, rec: MessageRecord) -> list[MessageRecord]:

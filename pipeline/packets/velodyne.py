@@ -181,18 +181,15 @@ class VelodyneScanDecoder(_Described):
         """One scan message's packets as (host stamp in seconds, 1206 bytes); the rotations ready."""
         if not packets:
             return []
-        if self._decoder is None:
-            if not self._start(packets):
-                self._pending.append(packets)
-                return []
+        if self._decoder is None and not self._start(packets):
+            self._pending.append(packets)
+            return []
         scans, self._pending = [*self._pending, packets], []
         return [self._decode(s) for s in scans]
 
     def finish(self) -> list[Rotation]:
         if self._pending:
-            raise LogError(
-                "HDL-64E packets: the log ended before their status bytes held a full calibration"
-            )
+            raise LogError("HDL-64E packets: the log ended before their status bytes held a full calibration")
         return []
 
 
