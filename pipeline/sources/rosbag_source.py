@@ -16,6 +16,19 @@ from pipeline.sources.containers import SALVAGE_HINT
 from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 
 
+def connection_msgdef(conn) -> tuple[str, str]:
+    """(format 'msg' or 'idl', definition text) of a rosbags connection.
+
+    rosbags >= 0.10 wraps the definition in a ``MessageDefinition`` (format + data); 0.9.23 (what
+    ouster-sdk pins) stores the text alone, always in msg syntax.
+    """
+    md = conn.msgdef
+    if isinstance(md, str):
+        return "msg", md
+    fmt = getattr(md.format, "name", str(md.format)).lower()
+    return ("idl" if "idl" in fmt else "msg"), md.data
+
+
 def ros1_type_name(msgtype: str) -> str:
     """``sensor_msgs/msg/PointCloud2`` -> ``sensor_msgs/PointCloud2`` (the ROS 1 spelling)."""
     parts = msgtype.split("/")
@@ -113,9 +126,10 @@ class Ros1BagSource(_BagSource):
         schemas: dict[tuple[str, str], SchemaInfo] = {}
         for c in self._reader.connections:
             name = ros1_type_name(c.msgtype)
-            key = (name, c.msgdef.data)
+            text = connection_msgdef(c)[1]
+            key = (name, text)
             if key not in schemas:
-                schemas[key] = SchemaInfo(len(schemas) + 1, name, "ros1msg", c.msgdef.data.encode())
+                schemas[key] = SchemaInfo(len(schemas) + 1, name, "ros1msg", text.encode())
             meta = {}
             if getattr(c.ext, "callerid", None):
                 meta["callerid"] = str(c.ext.callerid)
@@ -133,14 +147,13 @@ class Ros2BagSource(_BagSource):
 
     def __init__(self, path: str | Path):
         super().__init__(Path(path))
-        from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.rosbag2 import Reader
 
         self._open(Reader)
         schemas: dict[tuple[str, str], SchemaInfo] = {}
         for c in self._reader.connections:
-            fmt, text = c.msgdef.format, c.msgdef.data
-            if fmt == MessageDefinitionFormat.IDL:
+            fmt, text = connection_msgdef(c)
+            if fmt == "idl":
                 enc = "ros2idl"
             else:
                 enc = "ros2msg"

@@ -1,0 +1,175 @@
+"""Packet logs for the packet tests, written with the real writers (mcap_ros2, rosbags, dpkt).
+
+The packets themselves come from the real samples in ../shared (a VLP-16 ROS 2 bag, an OS-2-32
+pcap); these helpers only re-wrap them in other containers, as a user's recorder would.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+VELODYNE_SAMPLE = "velodyne-vlp16/1673400471837873222"
+VELODYNE_TRUTH = "velodyne-vlp16/1673400472138016708.pcd"
+VELODYNE_TRUTH_LOG_TIME = 1673400472138016708
+OUSTER_SAMPLE = "ouster-os2-32/OS-2-32-U0_v2.0.0_1024x10"
+
+VELODYNE_PACKET_ROS2 = "builtin_interfaces/Time stamp\nuint8[1206] data\n"
+VELODYNE_SCAN_ROS2 = "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
+VELODYNE_PACKET_ROS1 = "time stamp\nuint8[1206] data\n"
+VELODYNE_SCAN_ROS1 = "Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
+OUSTER_PACKET = "uint8[] buf\n"
+
+
+def read_pcd(path: Path) -> np.ndarray:
+    """(N, 3) float64 x, y, z of a binary PCD (the fields and sizes its header declares)."""
+    raw = path.read_bytes()
+    end = raw.index(b"DATA binary\n") + len(b"DATA binary\n")
+    header = dict(
+        line.split(" ", 1) for line in raw[:end].decode().splitlines() if line and not line.startswith("#")
+    )
+    names, sizes, types = header["FIELDS"].split(), header["SIZE"].split(), header["TYPE"].split()
+    kinds = {"F": "f", "U": "u", "I": "i"}
+    dt = np.dtype([(n, f"<{kinds[t]}{s}") for n, s, t in zip(names, sizes, types, strict=True)])
+    pts = np.frombuffer(raw[end:], dt, count=int(header["POINTS"]))
+    return np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
+
+
+def velodyne_scans(shared: Path) -> list[tuple[int, bytes]]:
+    """(log time, CDR bytes) of the sample bag's VelodyneScan messages, read with rosbags."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(shared / "samples" / VELODYNE_SAMPLE) as r:
+        return [(int(t), bytes(raw)) for _, t, raw in r.messages()]
+
+
+def _typestore(ros1: bool):
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    types = {}
+    pkt, scan = (VELODYNE_PACKET_ROS1, VELODYNE_SCAN_ROS1) if ros1 else (VELODYNE_PACKET_ROS2, VELODYNE_SCAN_ROS2)
+    types.update(get_types_from_msg(pkt, "velodyne_msgs/msg/VelodynePacket"))
+    types.update(get_types_from_msg(scan, "velodyne_msgs/msg/VelodyneScan"))
+    types.update(get_types_from_msg(OUSTER_PACKET, "ouster_ros/msg/PacketMsg"))
+    types.update(get_types_from_msg(OUSTER_PACKET, "ouster_sensor_msgs/msg/PacketMsg"))
+    ts.register(types)
+    return ts
+
+
+def write_velodyne_mcap(path: Path, scans: list[tuple[int, bytes]], chatter: bool = True) -> None:
+    """A ROS 2 MCAP (mcap_ros2 writer, ros2msg schema) with the scans on /velodyne_packets."""
+    from mcap_ros2.writer import Writer
+
+    ts = _typestore(False)
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef(
+            "velodyne_msgs/msg/VelodyneScan",
+            VELODYNE_SCAN_ROS2 + "=" * 80 + "\nMSG: velodyne_msgs/VelodynePacket\n" + VELODYNE_PACKET_ROS2
+            + "=" * 80 + "\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n",
+        )
+        strings = w.register_msgdef("std_msgs/msg/String", "string data\n")
+        for i, (t, raw) in enumerate(scans):
+            msg = ts.deserialize_cdr(raw, "velodyne_msgs/msg/VelodyneScan")
+            w.write_message("/velodyne_packets", schema, _as_dict(msg), log_time=t, publish_time=t, sequence=i)
+            if chatter:
+                w.write_message("/chatter", strings, {"data": f"hi {i}"}, log_time=t + 1, publish_time=t + 1)
+        w.finish()
+
+
+def _as_dict(msg) -> dict:
+    return {
+        "header": {
+            "stamp": {"sec": msg.header.stamp.sec, "nanosec": msg.header.stamp.nanosec},
+            "frame_id": msg.header.frame_id,
+        },
+        "packets": [
+            {"stamp": {"sec": p.stamp.sec, "nanosec": p.stamp.nanosec}, "data": bytes(p.data)}
+            for p in msg.packets
+        ],
+    }
+
+
+def write_velodyne_ros1_bag(path: Path, scans: list[tuple[int, bytes]]) -> None:
+    """A ROS 1 bag (rosbags writer) with the scans re-serialised as velodyne_msgs/VelodyneScan."""
+    from rosbags.rosbag1 import Writer
+
+    ts2, ts1 = _typestore(False), _typestore(True)
+    with Writer(path) as w:
+        conn = w.add_connection("/velodyne_packets", "velodyne_msgs/msg/VelodyneScan", typestore=ts1)
+        for i, (t, raw) in enumerate(scans):
+            m = ts2.deserialize_cdr(raw, "velodyne_msgs/msg/VelodyneScan")
+            T = ts1.types
+            hdr = T["std_msgs/msg/Header"](seq=i, stamp=m.header.stamp, frame_id=m.header.frame_id)
+            msg = T["velodyne_msgs/msg/VelodyneScan"](header=hdr, packets=m.packets)
+            w.write(conn, t, ts1.serialize_ros1(msg, "velodyne_msgs/msg/VelodyneScan"))
+
+
+def velodyne_pcap(path: Path, scans: list[tuple[int, bytes]]) -> int:
+    """A pcap (dpkt writer, Ethernet/IPv4/UDP to port 2368) of the scans' packets; returns the count."""
+    import dpkt
+
+    ts = _typestore(False)
+    n = 0
+    with open(path, "wb") as f:
+        w = dpkt.pcap.Writer(f)
+        for _, raw in scans:
+            for p in ts.deserialize_cdr(raw, "velodyne_msgs/msg/VelodyneScan").packets:
+                udp = dpkt.udp.UDP(sport=2368, dport=2368, data=bytes(p.data))
+                udp.ulen = len(udp)
+                ip = dpkt.ip.IP(src=b"\xc0\xa8\x01\xc9", dst=b"\xff\xff\xff\xff", p=17, data=udp)
+                ip.len = len(ip)
+                eth = dpkt.ethernet.Ethernet(type=dpkt.ethernet.ETH_TYPE_IP, data=ip)
+                w.writepkt(bytes(eth), ts=p.stamp.sec + p.stamp.nanosec * 1e-9)
+                n += 1
+    return n
+
+
+def ouster_packets(shared: Path) -> list[tuple[int, bytes]]:
+    """(host time ns, bytes) of the OS-2-32 pcap's lidar packets, read with ouster-sdk."""
+    import warnings
+
+    from ouster.sdk import core, pcap
+
+    base = shared / "samples" / OUSTER_SAMPLE
+    info = core.SensorInfo(base.with_suffix(".json").read_text())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        src = pcap.PcapPacketSource(str(base.with_suffix(".pcap")), sensor_info=[info])
+        out = [(int(p.host_timestamp), bytes(p.buf)) for _, p in src if isinstance(p, core.LidarPacket)]
+    src.close()
+    return out
+
+
+def write_ouster_bag(
+    path: Path, packets: list[tuple[int, bytes]], metadata: str | None, *, ros1: bool, metadata_first: bool = True
+) -> None:
+    """Ouster packets as a ROS 1 bag (ouster_ros/PacketMsg) or a ROS 2 bag (ouster_sensor_msgs),
+    with the metadata JSON on /os_node/metadata (std_msgs/String) like ouster-ros records it."""
+    ts = _typestore(ros1)
+    ptype = "ouster_ros/msg/PacketMsg" if ros1 else "ouster_sensor_msgs/msg/PacketMsg"
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import Writer
+
+        writer = Writer(path)
+    with writer as w:
+        conn = w.add_connection("/os_node/lidar_packets", ptype, typestore=ts)
+        meta_conn = w.add_connection("/os_node/metadata", "std_msgs/msg/String", typestore=ts)
+        imu = w.add_connection("/os_node/imu_packets", ptype, typestore=ts)
+        t_meta = packets[0][0] - 1 if metadata_first else packets[-1][0] + 1
+        items = [(t, "pkt", data) for t, data in packets] + [(packets[0][0], "imu", bytes(48))]
+        if metadata is not None:
+            items.append((t_meta, "meta", metadata))
+        for t, kind, data in sorted(items, key=lambda x: x[0]):
+            if kind == "meta":
+                w.write(meta_conn, t, ser(ts.types["std_msgs/msg/String"](data=data), "std_msgs/msg/String"))
+            else:
+                msg = ts.types[ptype](buf=np.frombuffer(data, dtype=np.uint8))
+                w.write(conn if kind == "pkt" else imu, t, ser(msg, ptype))
