@@ -549,13 +549,12 @@ def write_ros1_bag(
 def write_ros2_bag(
     path: Path, clouds: dict[str, list[SampleCloud]], storage: str = "sqlite3", chatter: int = 2
 ) -> dict:
-    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     items = _interleave(clouds, chatter, 6_000_000_000, 100_000_000)
-    with Writer(path, version=9, storage_plugin=plugin) as w:
+    with _ros2_writer(Writer, path, storage) as w:
         conns = {
             topic: w.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=ts) for topic in clouds
         }
@@ -567,6 +566,21 @@ def write_ros2_bag(
                 data = ts.serialize_cdr(ts.types["std_msgs/msg/String"](data=item), "std_msgs/msg/String")
             w.write(conns[topic], t, data)
     return _summary(items)
+
+
+def _ros2_writer(Writer, path: Path, storage: str):
+    """rosbags' ROS 2 writer for ``storage``. rosbags 0.9.23 (what the ouster extra pins) writes
+    sqlite3 bags only: an MCAP-storage case is skipped there, and runs wherever rosbags >= 0.10 is."""
+    try:
+        from rosbags.rosbag2 import StoragePlugin
+    except ImportError:
+        if storage == "mcap":
+            import pytest
+
+            pytest.skip("rosbags < 0.10 cannot write ROS 2 bags with MCAP storage")
+        return Writer(path)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    return Writer(path, version=9, storage_plugin=plugin)
 
 
 # ------------------------------------------------------------------------------------------ readers

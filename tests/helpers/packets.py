@@ -134,10 +134,10 @@ def ouster_packets(shared: Path) -> list[tuple[int, bytes]]:
     from ouster.sdk import core, pcap
 
     base = shared / "samples" / OUSTER_SAMPLE
-    info = core.SensorInfo(base.with_suffix(".json").read_text())
+    info = core.SensorInfo((base.parent / (base.name + ".json")).read_text())
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        src = pcap.PcapPacketSource(str(base.with_suffix(".pcap")), sensor_info=[info])
+        src = pcap.PcapPacketSource(str(base.parent / (base.name + ".pcap")), sensor_info=[info])
         out = [(int(p.host_timestamp), bytes(p.buf)) for _, p in src if isinstance(p, core.LidarPacket)]
     src.close()
     return out
