@@ -8,6 +8,7 @@ Messages come in time order, with log time = publish time = the bag's receive ti
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -97,10 +98,25 @@ class _BagSource:
             self.close()
             raise self._wrap(exc, "open") from exc
         self._total = self._reader.message_count
+        self._reader_class = reader_class
+        self._opened_in = threading.get_ident()
+
+    def _reader_for_this_thread(self):
+        """The reader, reopened when read from another thread than the one that opened it.
+
+        rosbags 0.9.23 (pinned by the ouster extra) keeps a sqlite3 connection that refuses use from
+        another thread, and the label job reads on its own thread; reopening gives the same
+        connections in the same order.
+        """
+        if self._opened_in != threading.get_ident() and self.container == "ros2-bag":
+            self._reader.close()
+            self._reader = None
+            self._open(self._reader_class)
+        return self._reader
 
     def records(self) -> Iterator[Record]:
         """Every message in time order, with its channel."""
-        it = self._reader.messages()
+        it = self._reader_for_this_thread().messages()
         while True:
             try:
                 conn, timestamp, data = next(it)
