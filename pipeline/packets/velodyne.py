@@ -268,6 +268,8 @@ class VelodyneStreamDecoder(_Described):
         if result is None or not self._full(result[1]):
             return []
         points = result[1]
-        if self.spans and float(points[:, 4].max() - points[:, 4].min()) < 0.99 * float(np.median(self.spans)):
+        if self.spans and float(points[:, 4].max() - points[:, 4].min()) < 0.99 * float(
+            np.median(self.spans)
+        ):
             return []  # shorter than the rotations before it: the capture stopped mid-rotation
         return self._take(result)

@@ -49,7 +49,9 @@ def _typestore(ros1: bool):
 
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     types = {}
-    pkt, scan = (VELODYNE_PACKET_ROS1, VELODYNE_SCAN_ROS1) if ros1 else (VELODYNE_PACKET_ROS2, VELODYNE_SCAN_ROS2)
+    pkt, scan = (
+        (VELODYNE_PACKET_ROS1, VELODYNE_SCAN_ROS1) if ros1 else (VELODYNE_PACKET_ROS2, VELODYNE_SCAN_ROS2)
+    )
     types.update(get_types_from_msg(pkt, "velodyne_msgs/msg/VelodynePacket"))
     types.update(get_types_from_msg(scan, "velodyne_msgs/msg/VelodyneScan"))
     types.update(get_types_from_msg(OUSTER_PACKET, "ouster_ros/msg/PacketMsg"))
@@ -67,13 +69,19 @@ def write_velodyne_mcap(path: Path, scans: list[tuple[int, bytes]], chatter: boo
         w = Writer(f)
         schema = w.register_msgdef(
             "velodyne_msgs/msg/VelodyneScan",
-            VELODYNE_SCAN_ROS2 + "=" * 80 + "\nMSG: velodyne_msgs/VelodynePacket\n" + VELODYNE_PACKET_ROS2
-            + "=" * 80 + "\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n",
+            VELODYNE_SCAN_ROS2
+            + "=" * 80
+            + "\nMSG: velodyne_msgs/VelodynePacket\n"
+            + VELODYNE_PACKET_ROS2
+            + "=" * 80
+            + "\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n",
         )
         strings = w.register_msgdef("std_msgs/msg/String", "string data\n")
         for i, (t, raw) in enumerate(scans):
             msg = ts.deserialize_cdr(raw, "velodyne_msgs/msg/VelodyneScan")
-            w.write_message("/velodyne_packets", schema, _as_dict(msg), log_time=t, publish_time=t, sequence=i)
+            w.write_message(
+                "/velodyne_packets", schema, _as_dict(msg), log_time=t, publish_time=t, sequence=i
+            )
             if chatter:
                 w.write_message("/chatter", strings, {"data": f"hi {i}"}, log_time=t + 1, publish_time=t + 1)
         w.finish()
@@ -144,7 +152,12 @@ def ouster_packets(shared: Path) -> list[tuple[int, bytes]]:
 
 
 def write_ouster_bag(
-    path: Path, packets: list[tuple[int, bytes]], metadata: str | None, *, ros1: bool, metadata_first: bool = True
+    path: Path,
+    packets: list[tuple[int, bytes]],
+    metadata: str | None,
+    *,
+    ros1: bool,
+    metadata_first: bool = True,
 ) -> None:
     """Ouster packets as a ROS 1 bag (ouster_ros/PacketMsg) or a ROS 2 bag (ouster_sensor_msgs),
     with the metadata JSON on /os_node/metadata (std_msgs/String) like ouster-ros records it."""

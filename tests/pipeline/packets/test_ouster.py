@@ -24,13 +24,16 @@ pytest.importorskip("ouster.sdk", reason="the ouster extra is not installed")
 
 def reference_scans(shared) -> list[np.ndarray]:
     """Per scan, ouster-sdk's own result: XYZLut coordinates, destaggered, NaN where RANGE == 0."""
-    from ouster.sdk import core, open_source as sdk_open
+    from ouster.sdk import core
+    from ouster.sdk import open_source as sdk_open
 
     base = shared / "samples" / OUSTER_SAMPLE
     out = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        src = sdk_open(str(base.parent / (base.name + ".pcap")), meta=[str(base.parent / (base.name + ".json"))])
+        src = sdk_open(
+            str(base.parent / (base.name + ".pcap")), meta=[str(base.parent / (base.name + ".json"))]
+        )
         info = src.sensor_info[0]
         lut = core.XYZLut(info)
         for frames in src:
@@ -85,7 +88,12 @@ def test_bag_of_packets_with_metadata_topic_matches_xyzlut(shared, tmp_path, ros
     assert all(c.channel.topic == "/os_node/lidar_packets" for c in clouds)  # not the IMU topic
     _check_against_reference(clouds, reference_scans(shared), cdr=not ros1)
     desc = asm.describe()["/os_node/lidar_packets"]
-    assert (desc.vendor, desc.model, desc.beams, desc.columns_per_rotation) == ("Ouster", "OS-2-32-U0", 32, 1024)
+    assert (desc.vendor, desc.model, desc.beams, desc.columns_per_rotation) == (
+        "Ouster",
+        "OS-2-32-U0",
+        32,
+        1024,
+    )
     assert desc.rotation_hz == 20.0  # the metadata's lidar_mode is 1024x20
 
 
@@ -95,7 +103,9 @@ def test_sensor_metadata_file_replaces_a_missing_topic(shared, tmp_path):
     with pytest.raises(LogError, match="no sensor metadata") as err:
         _clouds(tmp_path / "os.bag")
     assert "--sensor-metadata" in str(err.value)
-    clouds, _ = _clouds(tmp_path / "os.bag", sensor_metadata=(base.parent / (base.name + ".json")).read_text())
+    clouds, _ = _clouds(
+        tmp_path / "os.bag", sensor_metadata=(base.parent / (base.name + ".json")).read_text()
+    )
     _check_against_reference(clouds, reference_scans(shared), cdr=False)
 
 

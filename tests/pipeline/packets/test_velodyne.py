@@ -41,7 +41,9 @@ def _clouds(path) -> tuple[list[MessageRecord], ScanAssembler]:
 def nearest(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance from every row of ``a`` to its nearest row of ``b`` (both (N, 3))."""
     ta, tb = torch.from_numpy(a.astype(np.float32)), torch.from_numpy(b.astype(np.float32))
-    return torch.cat([torch.cdist(ta[i : i + 4096], tb).min(1).values for i in range(0, len(ta), 4096)]).numpy()
+    return torch.cat(
+        [torch.cdist(ta[i : i + 4096], tb).min(1).values for i in range(0, len(ta), 4096)]
+    ).numpy()
 
 
 def test_vlp16_scan_matches_its_ground_truth(shared):

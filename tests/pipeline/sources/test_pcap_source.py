@@ -3,13 +3,15 @@ real Ouster pcap, decoded into one PointCloud2 record per full rotation; bad pca
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from pipeline.errors import LogError
 from pipeline.pointcloud import PointCloud2Codec
 from pipeline.sources import detect_container, open_source
-from tests.helpers.packets import velodyne_scans, velodyne_pcap
+from tests.helpers.packets import velodyne_pcap, velodyne_scans
 
 
 def test_pcap_and_pcapng_are_recognised(tmp_path):
@@ -45,7 +47,7 @@ def test_velodyne_pcap_gives_full_rotations_like_the_bag(shared, tmp_path):
         assert np.histogram(az, bins=36, range=(0, 360))[0].min() > 0
         t = cloud.column("time")
         assert t.min() == 0.0 and 0.09 < t.max() < 0.11
-    assert all(a.log_time < b.log_time for a, b in zip(recs, recs[1:], strict=False))
+    assert all(a.log_time < b.log_time for a, b in itertools.pairwise(recs))
 
 
 def test_pcap_without_velodyne_packets_names_the_metadata_option(tmp_path):
@@ -56,7 +58,10 @@ def test_pcap_without_velodyne_packets_names_the_metadata_option(tmp_path):
         w = dpkt.pcap.Writer(f)
         for i in range(20):
             w.writepkt(bytes(dpkt.ethernet.Ethernet(data=b"x" * 100)), ts=i * 0.01)
-    with open_source(tmp_path / "x.pcap") as src, pytest.raises(LogError, match="no full Velodyne rotation") as err:
+    with (
+        open_source(tmp_path / "x.pcap") as src,
+        pytest.raises(LogError, match="no full Velodyne rotation") as err,
+    ):
         list(src.records())
     assert "--sensor-metadata" in str(err.value)
 

@@ -1,0 +1,121 @@
+"""End to end: ``harpnext label`` and ``harpnext info`` on packet logs and pcaps.
+
+The labelled cloud lands on ``<packet topic>/labelled`` (pcap: ``<cloud topic>/labelled``) as a
+PointCloud2 in the log's profile with x, y, z, intensity, ring, time, label, score; every input
+message, the packets included, is copied byte for byte.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.cli import main
+from pipeline.pointcloud import PointCloud2Codec
+from tests.helpers.logs import make_weights, read_mcap
+from tests.helpers.packets import (
+    OUSTER_SAMPLE,
+    ouster_packets,
+    velodyne_scans,
+    write_ouster_bag,
+    write_velodyne_mcap,
+)
+
+FIELDS = ("x", "y", "z", "intensity", "ring", "time", "label", "score")
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+
+
+def _label(inp, out, weights, *extra) -> int:
+    return main(
+        ["label", str(inp), "-o", str(out), "--weights", str(weights), "--device", "cpu", "-q", *extra]
+    )
+
+
+def _input_messages(path):
+    from rosbags.rosbag1 import Reader
+
+    with Reader(path) as r:
+        return [(c.topic, int(t), bytes(d)) for c, t, d in r.messages()]
+
+
+def test_velodyne_mcap_labelled_end_to_end(shared, tmp_path, weights, capsys):
+    pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
+    inp, out = tmp_path / "vlp16.mcap", tmp_path / "out.mcap"
+    write_velodyne_mcap(inp, velodyne_scans(shared)[-1:])
+    assert _label(inp, out, weights) == 0
+    got, want = read_mcap(out), read_mcap(inp)
+    assert got["profile"] == "ros2"
+    copied = [m for m in got["messages"] if not m[0].endswith("/labelled")]
+    assert copied == want["messages"]  # packets and chatter byte-identical, same times and sequence
+    (lab,) = [m for m in got["messages"] if m[0] == "/velodyne_packets/labelled"]
+    assert lab[1] == "sensor_msgs/msg/PointCloud2" and lab[2] == "cdr"
+    assert lab[3] == want["messages"][0][3]  # stamped with its packets' log time
+    cloud = PointCloud2Codec(cdr=True).decode(lab[6])
+    assert cloud.field_names == FIELDS
+    assert abs(cloud.num_points - 14_831) / 14_831 < 0.01
+    assert cloud.column("label").max() < 255 or np.isnan(cloud.column("x")).all()
+    meta = got["metadata"]["harpnext"]
+    assert json.loads(meta["topics"]) == {"/velodyne_packets": "/velodyne_packets/labelled"}
+    assert json.loads(meta["sensors"])["/velodyne_packets"]["model"] == "VLP16"
+
+    capsys.readouterr()
+    assert main(["info", str(inp)]) == 0
+    text = capsys.readouterr().out
+    assert "/velodyne_packets  velodyne_msgs/msg/VelodyneScan" in text and "[LiDAR]" in text
+    assert "sensor: Velodyne VLP16, 16 beams" in text and "rotation rate 10" in text
+    assert main(["info", str(inp), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    (t,) = [t for t in info["topics"] if t["topic"] == "/velodyne_packets"]
+    assert t["lidar"] and t["sensor"]["beams"] == 16 and t["cloud"]["rotations"] == 1
+
+
+def test_ouster_ros1_bag_labelled_into_a_ros1_mcap(shared, tmp_path, weights):
+    pytest.importorskip("ouster.sdk", reason="the ouster extra is not installed")
+    base = shared / "samples" / OUSTER_SAMPLE
+    meta = (base.parent / (base.name + ".json")).read_text()
+    inp, out = tmp_path / "os.bag", tmp_path / "out.mcap"
+    write_ouster_bag(inp, ouster_packets(shared), meta, ros1=True)
+    assert _label(inp, out, weights) == 0
+    got = read_mcap(out)
+    assert got["profile"] == "ros1"
+    copied = [(m[0], m[3], m[6]) for m in got["messages"] if not m[0].endswith("/labelled")]
+    assert sorted(copied) == sorted(_input_messages(inp))  # packets, IMU packets, metadata: unchanged
+    (lab,) = [m for m in got["messages"] if m[0] == "/os_node/lidar_packets/labelled"]
+    assert lab[1] == "sensor_msgs/PointCloud2" and lab[2] == "ros1"
+    cloud = PointCloud2Codec(cdr=False).decode(lab[6])
+    assert cloud.field_names == FIELDS and (cloud.height, cloud.width) == (32, 1024)
+    x, label = cloud.column("x"), cloud.column("label")
+    assert np.isfinite(x).sum() == 28_541
+    assert (label[~np.isfinite(x)] == 255).all()  # no return: NaN point, ignore label
+
+
+def test_ouster_pcap_becomes_an_mcap_of_clouds_and_labels(shared, tmp_path, weights, capsys):
+    pytest.importorskip("ouster.sdk", reason="the ouster extra is not installed")
+    pcap = shared / "samples" / (OUSTER_SAMPLE + ".pcap")
+    out = tmp_path / "out.mcap"
+    assert _label(pcap, out, weights) == 0  # the JSON beside the pcap is found by its name
+    got = read_mcap(out)
+    topics = [m[0] for m in got["messages"]]
+    assert topics == ["/ouster/points", "/ouster/points/labelled"]
+    assert PointCloud2Codec(cdr=True).decode(got["messages"][1][6]).field_names == FIELDS
+    assert got["metadata"]["harpnext"]["source_container"] == "pcap"
+    capsys.readouterr()
+    assert main(["info", str(pcap)]) == 0
+    assert "sensor: Ouster OS-2-32-U0, 32 beams, 1024 columns per rotation" in capsys.readouterr().out
+
+
+def test_ouster_packets_without_metadata_exit_1_with_the_option_named(shared, tmp_path, weights, capsys):
+    pytest.importorskip("ouster.sdk", reason="the ouster extra is not installed")
+    inp, out = tmp_path / "os.bag", tmp_path / "out.mcap"
+    write_ouster_bag(inp, ouster_packets(shared)[:8], None, ros1=True)
+    capsys.readouterr()
+    assert _label(inp, out, weights) == 1
+    err = capsys.readouterr().err
+    assert "no sensor metadata" in err and "--sensor-metadata" in err and "Traceback" not in err
+    assert not out.exists()
