@@ -76,6 +76,12 @@ class _BagSource:
         return self._count / self._total if self._total else None
 
     def close(self) -> None:
+        for reader in getattr(self, "_stale", []):
+            try:
+                reader.close()
+            except Exception:  # noqa: BLE001 - closing a stale reader must not mask the real error
+                pass
+        self._stale = []
         if self._reader is not None:
             try:
                 self._reader.close()
@@ -100,6 +106,7 @@ class _BagSource:
         self._total = self._reader.message_count
         self._reader_class = reader_class
         self._opened_in = threading.get_ident()
+        self._stale = getattr(self, "_stale", [])
 
     def _reader_for_this_thread(self):
         """The reader, reopened when read from another thread than the one that opened it.
@@ -109,7 +116,7 @@ class _BagSource:
         connections in the same order.
         """
         if self._opened_in != threading.get_ident() and self.container == "ros2-bag":
-            self._reader.close()
+            self._stale.append(self._reader)  # closed by close(), from the thread that opened it
             self._reader = None
             self._open(self._reader_class)
         return self._reader

@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import sys
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -501,16 +502,20 @@ def test_truncated_ros1_bag_salvages_into_a_valid_mcap(tmp_path, weights):
     assert res["metadata"]["harpnext"]["salvaged_at"].startswith("byte")
 
 
-def test_real_bag_without_point_clouds_is_refused(tmp_path, weights, capsys):
+def test_real_packet_bag_without_the_extra_names_it(tmp_path, weights, capsys, monkeypatch):
+    """Without velodyne-decoder a VelodyneScan bag is refused in one line naming the extra
+    (with it, tests/pipeline/packets/ label such bags)."""
     shared = shared_dir()
     bag = shared / "samples" / "velodyne-vlp16" / "1673400471837873222" if shared else None
     if bag is None or not bag.is_dir():
         pytest.skip("shared samples not present")
+    monkeypatch.setitem(sys.modules, "velodyne_decoder", None)  # an install without the extra
     out = tmp_path / "out.mcap"
     capsys.readouterr()
     assert _label(bag, out, weights) == 1
     err = capsys.readouterr().err
-    assert "no point clouds to label" in err and "velodyne_msgs/msg/VelodyneScan" in err
+    assert "decoding Velodyne packets needs the optional library velodyne_decoder" in err
+    assert "pip install 'harpnext[velodyne]'" in err and "Traceback" not in err
     assert not out.exists()
 
 
