@@ -186,3 +186,67 @@ def write_ouster_bag(
             else:
                 msg = ts.types[ptype](buf=np.frombuffer(data, dtype=np.uint8))
                 w.write(conn if kind == "pkt" else imu, t, ser(msg, ptype))
+
+
+def synthetic_ouster(frames: int = 2, seed: int = 0, partial: int = 10):
+    """Ouster packets made by ouster-sdk itself (``frame_to_packets``) from frames of known ranges.
+
+    An OS-1-64 in 1024x10 mode with the SDK's default beam geometry, described by metadata JSON in
+    the sensor's own (firmware 2.0) layout; ``frames`` full frames of random ranges (a fifth of the
+    pixels without return), then ``partial`` packets of one more frame. Returns (metadata JSON,
+    [(host time ns, packet bytes)], [expected destaggered xyz (H, W, 3) with NaN, per full frame]).
+    Needs no ../shared.
+    """
+    import json
+    import warnings
+
+    from ouster.sdk import core
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = core.SensorInfo.from_default(core.LidarMode._1024x10)
+        meta = {
+            "prod_line": "OS-1-64",
+            "build_rev": "v2.0.0",
+            "lidar_mode": "1024x10",
+            "prod_sn": "992000000001",
+            "beam_altitude_angles": [float(a) for a in d.beam_altitude_angles],
+            "beam_azimuth_angles": [float(a) for a in d.beam_azimuth_angles],
+            "lidar_origin_to_beam_origin_mm": float(d.lidar_origin_to_beam_origin_mm),
+            "lidar_to_sensor_transform": [float(x) for x in np.asarray(d.lidar_to_sensor_transform).ravel()],
+            "imu_to_sensor_transform": [float(x) for x in np.asarray(d.imu_to_sensor_transform).ravel()],
+            "data_format": {
+                "pixels_per_column": 64,
+                "columns_per_packet": 16,
+                "columns_per_frame": 1024,
+                "pixel_shift_by_row": [int(x) for x in d.format.pixel_shift_by_row],
+                "column_window": [0, 1023],
+            },
+        }
+        text = json.dumps(meta)
+        info = core.SensorInfo(text)
+        fmt = core.PacketFormat(info)
+        lut = core.XYZLut(info)
+        rng = np.random.default_rng(seed)
+        packets, expected = [], []
+        t0 = 1_700_000_000_000_000_000
+        for f in range(frames + (1 if partial else 0)):
+            fr = core.LidarFrame(info)
+            r = rng.integers(500, 60_000, (fr.h, fr.w)).astype(np.uint32)
+            r[rng.random((fr.h, fr.w)) < 0.2] = 0
+            fr.field("RANGE")[:] = r
+            fr.field("REFLECTIVITY")[:] = rng.integers(0, 256, (fr.h, fr.w))
+            start = t0 + f * 100_000_000
+            fr.timestamp[:] = start + np.arange(fr.w, dtype=np.uint64) * 97_656
+            fr.measurement_id[:] = np.arange(fr.w)
+            fr.status[:] = 0xFFFFFFFF
+            fr.frame_id = 100 + f
+            pk = core.frame_to_packets(fr, fmt, info.init_id, info.sn)
+            if f == frames:
+                pk = pk[:partial]
+            else:
+                xyz = lut(fr)
+                xyz[r == 0] = np.nan
+                expected.append(np.stack([core.destagger(info, xyz[..., i]) for i in range(3)], -1))
+            packets += [(start + 1_000_000 * i, bytes(p.buf)) for i, p in enumerate(pk)]
+    return text, packets, expected

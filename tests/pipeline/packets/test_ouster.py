@@ -118,3 +118,40 @@ def test_pcap_with_its_json_matches_xyzlut(shared):
         assert src.sensors["/ouster/points"]["model"] == "OS-2-32-U0"
     assert {r.channel.topic for r in recs} == {"/ouster/points"}
     _check_against_reference(recs, reference_scans(shared), cdr=True)
+
+
+# ------------------------------------------------------------- packets made by ouster-sdk: always run
+@pytest.mark.parametrize("ros1", [True, False], ids=["ros1-bag", "ros2-bag"])
+def test_sdk_made_packets_give_one_cloud_per_full_frame(tmp_path, ros1):
+    from tests.helpers.packets import synthetic_ouster
+
+    meta, packets, expected = synthetic_ouster(frames=2, partial=10)
+    path = tmp_path / ("os.bag" if ros1 else "os")
+    write_ouster_bag(path, packets, meta, ros1=ros1)
+    clouds, asm = _clouds(path)
+    assert len(clouds) == 2  # the 10 packets of a third frame are no full rotation
+    for rec, want in zip(clouds, expected, strict=True):
+        cloud = PointCloud2Codec(cdr=not ros1).decode(rec.data)
+        assert (cloud.height, cloud.width) == (64, 1024)
+        got = _xyz(cloud)
+        valid = np.isfinite(want).all(-1)
+        assert (np.isfinite(got).all(-1) == valid).all()
+        assert np.abs(got[valid] - want[valid]).max() < 1e-3
+        assert cloud.stamp_ns % 100_000_000 == 0 and 0.0999 < cloud.column("time").max() < 0.1
+    assert clouds[0].log_time < clouds[1].log_time
+    desc = asm.describe()["/os_node/lidar_packets"]
+    assert (desc.model, desc.beams, desc.columns_per_rotation, desc.rotation_hz) == ("OS-1-64", 64, 1024, 10.0)
+
+
+def test_info_reports_an_ouster_packet_bag_as_lidar(tmp_path, capsys):
+    from pipeline.cli import main
+    from tests.helpers.packets import synthetic_ouster
+
+    meta, packets, _ = synthetic_ouster(frames=1, partial=0)
+    write_ouster_bag(tmp_path / "os.bag", packets, meta, ros1=True)
+    capsys.readouterr()
+    assert main(["info", str(tmp_path / "os.bag")]) == 0
+    out = capsys.readouterr().out
+    assert "/os_node/lidar_packets  ouster_ros/PacketMsg" in out and "[LiDAR]" in out
+    assert "sensor: Ouster OS-1-64, 64 beams, 1024 columns per rotation, rotation rate 10 Hz" in out
+    assert "organised: yes (64 x 1024)" in out
