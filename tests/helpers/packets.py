@@ -250,3 +250,44 @@ def synthetic_ouster(frames: int = 2, seed: int = 0, partial: int = 10):
                 expected.append(np.stack([core.destagger(info, xyz[..., i]) for i in range(3)], -1))
             packets += [(start + 1_000_000 * i, bytes(p.buf)) for i, p in enumerate(pk)]
     return text, packets, expected
+
+
+VLP16_ELEVATION_DEG = (-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15)
+
+
+def vlp16_packet(azimuth_deg: float, distance_m: float, t_us: int) -> bytes:
+    """One VLP-16 data packet (strongest return) laid out as the VLP-16 manual specifies: 12 blocks of
+    0xFFEE, azimuth (0.01 deg) and 2 x 16 (distance in 2 mm, reflectivity), then the timestamp (us
+    past the hour), return mode 0x37 and product id 0x22. Every return at ``distance_m``; test data
+    for the decoder, which is velodyne-decoder's."""
+    out = bytearray()
+    dist = round(distance_m / 0.002)
+    for b in range(12):
+        az = round((azimuth_deg + b * 0.4) * 100) % 36000
+        out += b"\xff\xee" + az.to_bytes(2, "little")
+        for k in range(32):
+            out += dist.to_bytes(2, "little") + bytes([(k * 7) % 256])
+    out += (t_us % 3_600_000_000).to_bytes(4, "little") + b"\x37\x22"
+    assert len(out) == 1206
+    return bytes(out)
+
+
+def vlp16_scans(rotations: int = 2, distance_m: float = 10.0, start_s: float = 1_700_000_000.0):
+    """VelodyneScan messages as (log time ns, CDR bytes): one rotation each, 75 packets of 4.8 deg."""
+    ts = _typestore(False)
+    T = ts.types
+    out = []
+    for r in range(rotations):
+        packets = []
+        for p in range(75):
+            t = start_s + r * 0.1 + p * 0.1 / 75
+            pkt = vlp16_packet(p * 4.8, distance_m, int(t * 1e6))
+            stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=round((t % 1) * 1e9))
+            packets.append(
+                T["velodyne_msgs/msg/VelodynePacket"](stamp=stamp, data=np.frombuffer(pkt, np.uint8))
+            )
+        hdr = T["std_msgs/msg/Header"](stamp=packets[-1].stamp, frame_id="velodyne")
+        msg = T["velodyne_msgs/msg/VelodyneScan"](header=hdr, packets=packets)
+        log_time = round((start_s + (r + 1) * 0.1) * 1e9)
+        out.append((log_time, bytes(ts.serialize_cdr(msg, "velodyne_msgs/msg/VelodyneScan"))))
+    return out

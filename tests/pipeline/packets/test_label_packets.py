@@ -18,7 +18,8 @@ from tests.helpers.logs import make_weights, read_mcap
 from tests.helpers.packets import (
     OUSTER_SAMPLE,
     ouster_packets,
-    velodyne_scans,
+    synthetic_ouster,
+    vlp16_scans,
     write_ouster_bag,
     write_velodyne_mcap,
 )
@@ -44,10 +45,10 @@ def _input_messages(path):
         return [(c.topic, int(t), bytes(d)) for c, t, d in r.messages()]
 
 
-def test_velodyne_mcap_labelled_end_to_end(shared, tmp_path, weights, capsys):
+def test_velodyne_mcap_labelled_end_to_end(tmp_path, weights, capsys):
     pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
     inp, out = tmp_path / "vlp16.mcap", tmp_path / "out.mcap"
-    write_velodyne_mcap(inp, velodyne_scans(shared)[-1:])
+    write_velodyne_mcap(inp, vlp16_scans(rotations=1))
     assert _label(inp, out, weights) == 0
     got, want = read_mcap(out), read_mcap(inp)
     assert got["profile"] == "ros2"
@@ -58,7 +59,7 @@ def test_velodyne_mcap_labelled_end_to_end(shared, tmp_path, weights, capsys):
     assert lab[3] == want["messages"][0][3]  # stamped with its packets' log time
     cloud = PointCloud2Codec(cdr=True).decode(lab[6])
     assert cloud.field_names == FIELDS
-    assert abs(cloud.num_points - 14_831) / 14_831 < 0.01
+    assert cloud.num_points == 28_800
     assert cloud.column("label").max() < 255 or np.isnan(cloud.column("x")).all()
     meta = got["metadata"]["harpnext"]
     assert json.loads(meta["topics"]) == {"/velodyne_packets": "/velodyne_packets/labelled"}
@@ -68,19 +69,18 @@ def test_velodyne_mcap_labelled_end_to_end(shared, tmp_path, weights, capsys):
     assert main(["info", str(inp)]) == 0
     text = capsys.readouterr().out
     assert "/velodyne_packets  velodyne_msgs/msg/VelodyneScan" in text and "[LiDAR]" in text
-    assert "sensor: Velodyne VLP16, 16 beams" in text and "rotation rate 10" in text
+    assert "sensor: Velodyne VLP16, 16 beams, 1800 columns per rotation, rotation rate 10 Hz" in text
     assert main(["info", str(inp), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     (t,) = [t for t in info["topics"] if t["topic"] == "/velodyne_packets"]
     assert t["lidar"] and t["sensor"]["beams"] == 16 and t["cloud"]["rotations"] == 1
 
 
-def test_ouster_ros1_bag_labelled_into_a_ros1_mcap(shared, tmp_path, weights):
+def test_ouster_ros1_bag_labelled_into_a_ros1_mcap(tmp_path, weights):
     pytest.importorskip("ouster.sdk", reason="the ouster extra is not installed")
-    base = shared / "samples" / OUSTER_SAMPLE
-    meta = (base.parent / (base.name + ".json")).read_text()
+    meta, packets, expected = synthetic_ouster(frames=1, partial=0)
     inp, out = tmp_path / "os.bag", tmp_path / "out.mcap"
-    write_ouster_bag(inp, ouster_packets(shared), meta, ros1=True)
+    write_ouster_bag(inp, packets, meta, ros1=True)
     assert _label(inp, out, weights) == 0
     got = read_mcap(out)
     assert got["profile"] == "ros1"
@@ -89,9 +89,9 @@ def test_ouster_ros1_bag_labelled_into_a_ros1_mcap(shared, tmp_path, weights):
     (lab,) = [m for m in got["messages"] if m[0] == "/os_node/lidar_packets/labelled"]
     assert lab[1] == "sensor_msgs/PointCloud2" and lab[2] == "ros1"
     cloud = PointCloud2Codec(cdr=False).decode(lab[6])
-    assert cloud.field_names == FIELDS and (cloud.height, cloud.width) == (32, 1024)
+    assert cloud.field_names == FIELDS and (cloud.height, cloud.width) == (64, 1024)
     x, label = cloud.column("x"), cloud.column("label")
-    assert np.isfinite(x).sum() == 28_541
+    assert np.isfinite(x).sum() == np.isfinite(expected[0][..., 0]).sum()
     assert (label[~np.isfinite(x)] == 255).all()  # no return: NaN point, ignore label
 
 

@@ -140,7 +140,12 @@ def test_sdk_made_packets_give_one_cloud_per_full_frame(tmp_path, ros1):
         assert cloud.stamp_ns % 100_000_000 == 0 and 0.0999 < cloud.column("time").max() < 0.1
     assert clouds[0].log_time < clouds[1].log_time
     desc = asm.describe()["/os_node/lidar_packets"]
-    assert (desc.model, desc.beams, desc.columns_per_rotation, desc.rotation_hz) == ("OS-1-64", 64, 1024, 10.0)
+    assert (desc.model, desc.beams, desc.columns_per_rotation, desc.rotation_hz) == (
+        "OS-1-64",
+        64,
+        1024,
+        10.0,
+    )
 
 
 def test_info_reports_an_ouster_packet_bag_as_lidar(tmp_path, capsys):

@@ -97,3 +97,31 @@ def test_a_damaged_scan_message_is_refused_in_one_line(shared, tmp_path):
     bad = MessageRecord(rec.channel, t, t, 0, raw[: len(raw) // 3])
     with pytest.raises(LogError, match="cannot decode the velodyne_msgs/msg/VelodyneScan message on"):
         asm.expand(bad)
+
+
+# ----------------------------------------------------------- packets made here: always run
+@pytest.mark.parametrize("container", ["mcap", "ros1-bag"])
+def test_made_vlp16_packets_decode_to_their_geometry(tmp_path, container):
+    from tests.helpers.packets import VLP16_ELEVATION_DEG, vlp16_scans
+
+    scans = vlp16_scans(rotations=2, distance_m=10.0)
+    path = tmp_path / ("v.mcap" if container == "mcap" else "v.bag")
+    (write_velodyne_mcap if container == "mcap" else write_velodyne_ros1_bag)(path, scans)
+    clouds, asm = _clouds(path)
+    assert [c.log_time for c in clouds] == [t for t, _ in scans]
+    for rec in clouds:
+        cloud = PointCloud2Codec(cdr=container == "mcap").decode(rec.data)
+        assert cloud.num_points == 1800 * 16  # 75 packets x 12 blocks x 2 firings x 16 lasers
+        xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
+        r = np.linalg.norm(xyz, axis=1)
+        assert np.abs(r - 10.0).max() < 0.01
+        ring = cloud.column("ring")
+        elev = np.degrees(np.arcsin(xyz[:, 2] / r))
+        for k, want in enumerate(sorted(VLP16_ELEVATION_DEG)):  # rings count up from the lowest beam
+            assert np.abs(elev[ring == k] - want).max() < 0.05
+        az = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0])) % 360
+        assert np.histogram(az, bins=72, range=(0, 360))[0].min() > 0
+        t = cloud.column("time")
+        assert t.min() == 0.0 and 0.099 < t.max() < 0.1
+    (desc,) = asm.describe().values()
+    assert (desc.model, desc.beams, desc.columns_per_rotation, desc.rotation_hz) == ("VLP16", 16, 1800, 10.0)

@@ -78,3 +78,17 @@ def test_truncated_pcap_keeps_the_rotations_before_the_cut(shared, tmp_path):
         cut = list(src.records())
     assert 1 <= len(cut) < len(full)
     assert [r.data for r in cut] == [r.data for r in full[: len(cut)]]
+
+
+def test_made_vlp16_pcap_always_runs(tmp_path):
+    pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
+    from tests.helpers.packets import vlp16_scans
+
+    velodyne_pcap(tmp_path / "v.pcap", vlp16_scans(rotations=3))
+    with open_source(tmp_path / "v.pcap") as src:
+        recs = list(src.records())
+        # the library cuts at its own angle, a packet's worth (24 columns) from where the scans were cut
+        assert abs(src.sensors["/velodyne_points"]["columns_per_rotation"] - 1800) <= 24
+    assert 2 <= len(recs) <= 3
+    for rec in recs:
+        assert abs(PointCloud2Codec(cdr=True).decode(rec.data).num_points - 1800 * 16) <= 24 * 16
