@@ -255,11 +255,12 @@ def synthetic_ouster(frames: int = 2, seed: int = 0, partial: int = 10):
 VLP16_ELEVATION_DEG = (-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15)
 
 
-def vlp16_packet(azimuth_deg: float, distance_m: float, t_us: int) -> bytes:
+def vlp16_packet(azimuth_deg: float, distance_m: float, t_us: int, product_id: int = 0x22) -> bytes:
     """One VLP-16 data packet (strongest return) laid out as the VLP-16 manual specifies: 12 blocks of
     0xFFEE, azimuth (0.01 deg) and 2 x 16 (distance in 2 mm, reflectivity), then the timestamp (us
     past the hour), return mode 0x37 and product id 0x22. Every return at ``distance_m``; test data
-    for the decoder, which is velodyne-decoder's."""
+    for the decoder, which is velodyne-decoder's. Another ``product_id`` (0x21 HDL-32E, 0x28 VLP-32C)
+    labels the same 32-channel blocks as that model."""
     out = bytearray()
     dist = round(distance_m / 0.002)
     for b in range(12):
@@ -267,12 +268,14 @@ def vlp16_packet(azimuth_deg: float, distance_m: float, t_us: int) -> bytes:
         out += b"\xff\xee" + az.to_bytes(2, "little")
         for k in range(32):
             out += dist.to_bytes(2, "little") + bytes([(k * 7) % 256])
-    out += (t_us % 3_600_000_000).to_bytes(4, "little") + b"\x37\x22"
+    out += (t_us % 3_600_000_000).to_bytes(4, "little") + bytes([0x37, product_id])
     assert len(out) == 1206
     return bytes(out)
 
 
-def vlp16_scans(rotations: int = 2, distance_m: float = 10.0, start_s: float = 1_700_000_000.0):
+def vlp16_scans(
+    rotations: int = 2, distance_m: float = 10.0, start_s: float = 1_700_000_000.0, product_id: int = 0x22
+):
     """VelodyneScan messages as (log time ns, CDR bytes): one rotation each, 75 packets of 4.8 deg."""
     ts = _typestore(False)
     T = ts.types
@@ -281,7 +284,7 @@ def vlp16_scans(rotations: int = 2, distance_m: float = 10.0, start_s: float = 1
         packets = []
         for p in range(75):
             t = start_s + r * 0.1 + p * 0.1 / 75
-            pkt = vlp16_packet(p * 4.8, distance_m, int(t * 1e6))
+            pkt = vlp16_packet(p * 4.8, distance_m, int(t * 1e6), product_id)
             stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=round((t % 1) * 1e9))
             packets.append(
                 T["velodyne_msgs/msg/VelodynePacket"](stamp=stamp, data=np.frombuffer(pkt, np.uint8))
@@ -291,3 +294,27 @@ def vlp16_scans(rotations: int = 2, distance_m: float = 10.0, start_s: float = 1
         log_time = round((start_s + (r + 1) * 0.1) * 1e9)
         out.append((log_time, bytes(ts.serialize_cdr(msg, "velodyne_msgs/msg/VelodyneScan"))))
     return out
+
+
+def vls128_scan(packets: int = 600, start_s: float = 1_700_000_000.0) -> list[tuple[int, bytes]]:
+    """One VelodyneScan of VLS-128 packets (product id 0xA1): 12 blocks cycling through the four
+    32-laser banks (flags 0xFFEE, 0xFFDD, 0xFFCC, 0xFFBB), every return at 5000 distance units."""
+    ts = _typestore(False)
+    T = ts.types
+    pkts = []
+    for p in range(packets):
+        out = bytearray()
+        for b in range(12):
+            az = round((p * 0.6 + (b // 4) * 0.2) * 100) % 36000
+            out += bytes([0xFF, (0xEE, 0xDD, 0xCC, 0xBB)[b % 4]]) + az.to_bytes(2, "little")
+            for k in range(32):
+                out += (5000).to_bytes(2, "little") + bytes([k])
+        t = start_s + p * 1e-4
+        out += int(t * 1e6 % 3_600_000_000).to_bytes(4, "little") + bytes([0x37, 0xA1])
+        stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=round((t % 1) * 1e9))
+        pkts.append(
+            T["velodyne_msgs/msg/VelodynePacket"](stamp=stamp, data=np.frombuffer(bytes(out), np.uint8))
+        )
+    hdr = T["std_msgs/msg/Header"](stamp=pkts[-1].stamp, frame_id="velodyne")
+    msg = T["velodyne_msgs/msg/VelodyneScan"](header=hdr, packets=pkts)
+    return [(round((start_s + 0.1) * 1e9), bytes(ts.serialize_cdr(msg, "velodyne_msgs/msg/VelodyneScan")))]

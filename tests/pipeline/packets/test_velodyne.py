@@ -125,3 +125,26 @@ def test_made_vlp16_packets_decode_to_their_geometry(tmp_path, container):
         assert t.min() == 0.0 and 0.099 < t.max() < 0.1
     (desc,) = asm.describe().values()
     assert (desc.model, desc.beams, desc.columns_per_rotation, desc.rotation_hz) == ("VLP16", 16, 1800, 10.0)
+
+
+@pytest.mark.parametrize(("product_id", "model", "beams"), [(0x21, "HDL32E", 32), (0x28, "VLP32C", 32)])
+def test_the_model_is_detected_from_the_packets(tmp_path, product_id, model, beams):
+    from tests.helpers.packets import vlp16_scans
+
+    write_velodyne_mcap(tmp_path / "v.mcap", vlp16_scans(rotations=1, product_id=product_id))
+    clouds, asm = _clouds(tmp_path / "v.mcap")
+    (desc,) = asm.describe().values()
+    assert (desc.model, desc.beams) == (model, beams)
+    cloud = PointCloud2Codec(cdr=True).decode(clouds[0].data)
+    assert np.unique(cloud.column("ring")).size == beams
+
+
+def test_vls128_is_detected_with_its_128_beams(tmp_path):
+    from tests.helpers.packets import vls128_scan
+
+    write_velodyne_mcap(tmp_path / "v.mcap", vls128_scan())
+    clouds, asm = _clouds(tmp_path / "v.mcap")
+    (desc,) = asm.describe().values()
+    assert (desc.model, desc.beams) == ("VLS128", 128)
+    cloud = PointCloud2Codec(cdr=True).decode(clouds[0].data)
+    assert np.unique(cloud.column("ring")).size == 128
