@@ -501,6 +501,11 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         opts.labelled_suffix,
         notes.put,
     )
+    assembler = ScanAssembler(  # before the sink: a bad metadata file leaves nothing behind
+        sensor_metadata=read_metadata_file(opts.sensor_metadata) if opts.sensor_metadata else None,
+        note=notes.put,
+        topics=set(opts.topics) or None,
+    )
     if fmt == "mcap":
         sink = McapSink(
             opts.output,
@@ -528,11 +533,6 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
-    assembler = ScanAssembler(
-        sensor_metadata=read_metadata_file(opts.sensor_metadata) if opts.sensor_metadata else None,
-        note=notes.put,
-        topics=set(opts.topics) or None,
-    )
     thread = threading.Thread(
         target=_decode_loop,
         args=(source, plan, q, stop, summary.timings, assembler),

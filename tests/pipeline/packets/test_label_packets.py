@@ -119,3 +119,15 @@ def test_ouster_packets_without_metadata_exit_1_with_the_option_named(shared, tm
     err = capsys.readouterr().err
     assert "no sensor metadata" in err and "--sensor-metadata" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_unreadable_sensor_metadata_exits_1_and_leaves_nothing(tmp_path, weights, capsys):
+    pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
+    inp, out = tmp_path / "vlp16.mcap", tmp_path / "out" / "o.mcap"
+    out.parent.mkdir()
+    write_velodyne_mcap(inp, vlp16_scans(rotations=1))
+    capsys.readouterr()
+    assert _label(inp, out, weights, "--sensor-metadata", str(tmp_path / "missing.json")) == 1
+    err = capsys.readouterr().err
+    assert "missing.json: cannot read the sensor metadata" in err and "Traceback" not in err
+    assert list(out.parent.iterdir()) == []
