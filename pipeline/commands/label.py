@@ -20,7 +20,7 @@ def _choice(value: str | None, choices, name: str) -> str | None:
 
 def label(
     log: Path = typer.Argument(
-        ..., help="MCAP file, ROS 1 .bag file or ROS 2 bag folder (opened read-only)."
+        ..., help="MCAP file, ROS 1 .bag file, ROS 2 bag folder or LiDAR pcap (opened read-only)."
     ),
     output: Path = typer.Option(
         ...,
@@ -73,6 +73,12 @@ def label(
         help="fail: stop at an undecodable point cloud; skip: copy it through unlabelled, go on, "
         "and list it (topic, log time, reason) in the summary and the harpnext metadata.",
     ),
+    sensor_metadata: Path | None = typer.Option(
+        None,
+        "--sensor-metadata",
+        help="Ouster sensor metadata JSON, for packet logs without a metadata topic and for pcaps "
+        "(default: the log's metadata topic; for a pcap, NAME.json beside it).",
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar, no summary."),
     color: bool = typer.Option(
@@ -122,6 +128,7 @@ def label(
             intensity_scale=intensity_scale,
             salvage=salvage,
             bad_messages=bad_messages,
+            sensor_metadata=sensor_metadata,
             overwrite=overwrite,
             quiet=quiet,
             color=color,

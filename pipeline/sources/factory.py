@@ -8,13 +8,16 @@ from pipeline.sources.base import Source
 from pipeline.sources.containers import detect_container
 
 
-def open_source(path: str | Path, salvage: bool = False) -> Source:
+def open_source(path: str | Path, salvage: bool = False, sensor_metadata: str | Path | None = None) -> Source:
     """Open a log read-only with the source for its container.
 
     With ``salvage``, logs are read front to back by readers that skip damaged regions and
     resynchronise on the next valid record (their ``damage`` lists what was lost): an MCAP file
     record by record, a ROS 1 bag chunk by chunk, a ROS 2 bag's single MCAP storage file as an MCAP
     stream. A ROS 2 bag with sqlite3 storage has no salvage reader and is read through rosbags.
+
+    A pcap of LiDAR packets is decoded into clouds (``pcap_source``); an Ouster pcap needs its
+    metadata JSON: ``sensor_metadata``, else ``<name>.json`` beside it.
     """
     path = Path(path)
     kind = detect_container(path)
@@ -22,6 +25,10 @@ def open_source(path: str | Path, salvage: bool = False) -> Source:
         from pipeline.sources.mcap_source import McapSource
 
         return McapSource(path, salvage=salvage)
+    if kind == "pcap":
+        from pipeline.sources.pcap_source import PcapSource
+
+        return PcapSource(path, sensor_metadata=sensor_metadata)
     if kind == "ros1-bag":
         if salvage:
             from pipeline.sources.ros1_stream import Ros1BagStreamSource

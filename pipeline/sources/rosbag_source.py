@@ -8,12 +8,26 @@ Messages come in time order, with log time = publish time = the bag's receive ti
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.sources.containers import SALVAGE_HINT
 from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
+
+
+def connection_msgdef(conn) -> tuple[str, str]:
+    """(format 'msg' or 'idl', definition text) of a rosbags connection.
+
+    rosbags >= 0.10 wraps the definition in a ``MessageDefinition`` (format + data); 0.9.23 (what
+    ouster-sdk pins) stores the text alone, always in msg syntax.
+    """
+    md = conn.msgdef
+    if isinstance(md, str):
+        return "msg", md
+    fmt = getattr(md.format, "name", str(md.format)).lower()
+    return ("idl" if "idl" in fmt else "msg"), md.data
 
 
 def ros1_type_name(msgtype: str) -> str:
@@ -64,6 +78,12 @@ class _BagSource:
         return self._count / self._total if self._total else None
 
     def close(self) -> None:
+        for reader in getattr(self, "_stale", []):
+            try:
+                reader.close()
+            except Exception:  # noqa: BLE001 - closing a stale reader must not mask the real error
+                pass
+        self._stale = []
         if self._reader is not None:
             try:
                 self._reader.close()
@@ -91,10 +111,26 @@ class _BagSource:
             self.close()
             raise self._wrap(exc, "open") from exc
         self._total = self._reader.message_count
+        self._reader_class = reader_class
+        self._opened_in = threading.get_ident()
+        self._stale = getattr(self, "_stale", [])
+
+    def _reader_for_this_thread(self):
+        """The reader, reopened when read from another thread than the one that opened it.
+
+        rosbags 0.9.23 (pinned by the ouster extra) keeps a sqlite3 connection that refuses use from
+        another thread, and the label job reads on its own thread; reopening gives the same
+        connections in the same order.
+        """
+        if self._opened_in != threading.get_ident() and self.container == "ros2-bag":
+            self._stale.append(self._reader)  # closed by close(), from the thread that opened it
+            self._reader = None
+            self._open(self._reader_class)
+        return self._reader
 
     def records(self) -> Iterator[Record]:
         """Every message in time order, with its channel."""
-        it = self._reader.messages()
+        it = self._reader_for_this_thread().messages()
         while True:
             try:
                 conn, timestamp, data = next(it)
@@ -120,9 +156,10 @@ class Ros1BagSource(_BagSource):
         schemas: dict[tuple[str, str], SchemaInfo] = {}
         for c in self._reader.connections:
             name = ros1_type_name(c.msgtype)
-            key = (name, c.msgdef.data)
+            text = connection_msgdef(c)[1]
+            key = (name, text)
             if key not in schemas:
-                schemas[key] = SchemaInfo(len(schemas) + 1, name, "ros1msg", c.msgdef.data.encode())
+                schemas[key] = SchemaInfo(len(schemas) + 1, name, "ros1msg", text.encode())
             meta = {}
             if getattr(c.ext, "callerid", None):
                 meta["callerid"] = str(c.ext.callerid)
@@ -140,7 +177,6 @@ class Ros2BagSource(_BagSource):
 
     def __init__(self, path: str | Path):
         super().__init__(Path(path))
-        from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.rosbag2 import Reader
 
         from pipeline.sources.ros2_metadata import shadow_if_quirky
@@ -149,8 +185,8 @@ class Ros2BagSource(_BagSource):
         self._open(Reader)
         schemas: dict[tuple[str, str], SchemaInfo] = {}
         for c in self._reader.connections:
-            fmt, text = c.msgdef.format, c.msgdef.data
-            if fmt == MessageDefinitionFormat.IDL:
+            fmt, text = connection_msgdef(c)
+            if fmt == "idl":
                 enc = "ros2idl"
             else:
                 enc = "ros2msg"

@@ -558,14 +558,15 @@ def write_ros2_bag(
     compression: str | None = None,
 ) -> dict:
     """A ROS 2 bag folder through rosbags; ``compression`` "file" or "message" zstd-compresses it."""
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     items = _interleave(clouds, chatter, 6_000_000_000, 100_000_000)
-    w = Writer(path, version=9, storage_plugin=plugin)
+    w = _ros2_writer(Writer, path, storage)
     if compression is not None:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode
+
         w.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
     with w:
         conns = {
@@ -579,6 +580,21 @@ def write_ros2_bag(
                 data = ts.serialize_cdr(ts.types["std_msgs/msg/String"](data=item), "std_msgs/msg/String")
             w.write(conns[topic], t, data)
     return _summary(items)
+
+
+def _ros2_writer(Writer, path: Path, storage: str):
+    """rosbags' ROS 2 writer for ``storage``. rosbags 0.9.23 (what the ouster extra pins) writes
+    sqlite3 bags only: an MCAP-storage case is skipped there, and runs wherever rosbags >= 0.10 is."""
+    try:
+        from rosbags.rosbag2 import StoragePlugin
+    except ImportError:
+        if storage == "mcap":
+            import pytest
+
+            pytest.skip("rosbags < 0.10 cannot write ROS 2 bags with MCAP storage")
+        return Writer(path)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    return Writer(path, version=9, storage_plugin=plugin)
 
 
 # ------------------------------------------------------------------------------------------ readers
