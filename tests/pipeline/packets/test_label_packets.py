@@ -24,7 +24,7 @@ from tests.helpers.packets import (
     write_velodyne_mcap,
 )
 
-FIELDS = ("x", "y", "z", "intensity", "ring", "time", "label", "score")
+FIELDS = ("x", "y", "z", "intensity", "ring", "time", "label", "score", "rgb")  # rgb: class colours
 
 
 @pytest.fixture(scope="module")

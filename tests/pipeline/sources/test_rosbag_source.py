@@ -108,11 +108,11 @@ def test_compressed_ros1_bag_reads_and_salvages(tmp_path, compression):
     with Ros1BagStreamSource(packed) as src:  # our chunk-by-chunk reader decompresses them too
         assert [(r.channel.topic, r.log_time, bytes(r.data)) for r in src.records()] == ref
     data = packed.read_bytes()
-    packed.write_bytes(data[: int(len(data) * 0.7)])
-    got = []
-    with pytest.raises(CorruptLogError, match="byte"), open_source(packed, salvage=True) as src:
-        for r in src.records():
-            got.append((r.channel.topic, r.log_time, bytes(r.data)))
+    cut = int(len(data) * 0.7)
+    packed.write_bytes(data[:cut])
+    with open_source(packed, salvage=True) as src:
+        got = [(r.channel.topic, r.log_time, bytes(r.data)) for r in src.records()]
+        assert src.damage and src.damage[-1].end == cut  # the damage runs to the cut
     assert 0 < len(got) < len(ref) and got == ref[: len(got)]
 
 
@@ -140,12 +140,12 @@ def test_damaged_ros2_mcap_storage_salvages_every_complete_message(tmp_path):
     ref = [(r.channel.topic, r.log_time, bytes(r.data)) for r in ref]
     [storage] = sorted(path.glob("*.mcap"))
     data = storage.read_bytes()
-    storage.write_bytes(data[: int(len(data) * 0.6)])  # cut in the middle: no summary, no footer
+    cut = int(len(data) * 0.6)
+    storage.write_bytes(data[:cut])  # cut in the middle: no summary, no footer
     with pytest.raises(CorruptLogError, match="--salvage"):
         open_source(path)
-    got = []
-    with pytest.raises(CorruptLogError, match="byte"), open_source(path, salvage=True) as src:
+    with open_source(path, salvage=True) as src:
         assert src.container == "ros2-bag"
-        for r in src.records():
-            got.append((r.channel.topic, r.log_time, bytes(r.data)))
+        got = [(r.channel.topic, r.log_time, bytes(r.data)) for r in src.records()]
+        assert src.damage and src.damage[-1].end == cut
     assert 0 < len(got) < len(ref) and got == ref[: len(got)]
