@@ -25,6 +25,7 @@ app = typer.Typer(
 )
 
 EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL = 0, 1, 2, 3
+EXIT_INTERRUPTED = 130
 
 
 _registered = False
@@ -64,6 +65,38 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.split())
 
 
+def _debug_option():
+    """A typer ``--debug`` flag (built through typer's public API so it fits typer's click)."""
+    probe = typer.Typer()
+
+    @probe.command()
+    def _probe(
+        debug: bool = typer.Option(False, "--debug", help="On error, print the traceback too."),
+    ) -> None:
+        pass
+
+    option = typer.main.get_command(probe).params[0]
+    option.expose_value = False
+    return option
+
+
+def _command():
+    """The click command of the app, with ``--debug`` listed in the help of every command.
+
+    ``main`` takes ``--debug`` off the command line before click parses it, so the option is
+    documentation only (``expose_value=False``); it is declared so that every ``--help`` shows it.
+    """
+    group = typer.main.get_command(app)
+    debug = _debug_option()
+    todo = [group]
+    while todo:
+        cmd = todo.pop()
+        todo.extend(getattr(cmd, "commands", {}).values())
+        if not any(p.name == "debug" for p in cmd.params):
+            cmd.params.append(debug)
+    return group
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns (and exits with) the exit code."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -73,18 +106,21 @@ def main(argv: list[str] | None = None) -> int:
         debug = True
     _register_commands()
     try:
-        app(args=args, prog_name="harpnext")  # standalone: usage errors exit 2 through SystemExit
+        # standalone: usage errors exit 2 and Ctrl-C exits 130 (typer's Exit(130)) through SystemExit
+        _command()(args=args, prog_name="harpnext")
         code = EXIT_OK
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (EXIT_OK if exc.code is None else EXIT_INPUT)
+        if code == EXIT_INTERRUPTED:  # typer turns Ctrl-C into Exit(130); outputs are atomic
+            print("interrupted; nothing written", file=sys.stderr)
     except HarpnextError as exc:
         if debug:
             traceback.print_exc()
         print(f"error: {_one_line(exc)}", file=sys.stderr)
         code = EXIT_INPUT
     except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        code = 130
+        print("interrupted; nothing written", file=sys.stderr)  # outputs are atomic: none was moved in
+        code = EXIT_INTERRUPTED
     except Exception as exc:  # a bug: say so in one line
         if debug:
             traceback.print_exc()

@@ -45,7 +45,11 @@ from pipeline.sinks import (
     labelled_suffix,
     output_format,
 )
+from pipeline.sinks.atomic_folder import check_output_folder
+from pipeline.sinks.base import FOLDER_FORMATS
+from pipeline.sinks.folder_sinks import open_folder_sink, pose_lookup
 from pipeline.sources import MessageRecord, Record, open_source
+from pipeline.sources.containers import is_bag_folder
 
 _END = object()
 
@@ -59,7 +63,7 @@ class LabelOptions:
     weights: Path | None = None
     preset: str | None = None
     device: str = "auto"
-    precision: str = "fp32"
+    precision: str = "auto"  # fp16 on CUDA, bf16 on CPUs with bf16 units, else fp32
     batch_size: int = 4
     topics: tuple[str, ...] = ()
     labelled_suffix: str = "/labelled"
@@ -70,6 +74,8 @@ class LabelOptions:
     quiet: bool = False
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
     queue_size: int = 0  # 0: 4 x batch_size records
+    format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
+    fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
 
 
 @dataclass
@@ -433,14 +439,17 @@ def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
     t_start = time.perf_counter()
     if opts.batch_size < 1:
         raise InputError("--batch-size must be at least 1")
-    fmt = output_format(opts.output)
+    fmt = output_format(opts.output, opts.format)
     inp, out = Path(opts.input), Path(opts.output)
     if out.exists() and inp.exists() and os.path.samefile(inp, out):
         raise InputError(f"{out}: the output would overwrite the input")
-    if inp.resolve() in out.resolve().parents:
+    if is_bag_folder(inp) and inp.resolve() in out.resolve().parents:
         raise InputError(f"{out}: the output would be written inside the input bag folder")
-    check_output(out, opts.overwrite)
-    source = open_source(inp, salvage=opts.salvage)
+    if fmt in FOLDER_FORMATS:
+        check_output_folder(out, opts.overwrite)
+    else:
+        check_output(out, opts.overwrite)
+    source = open_source(inp, salvage=opts.salvage, fields=opts.fields)  # before the weights load
     progress = _Progress(
         bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
     )
@@ -455,7 +464,8 @@ def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
             )
             say(
                 f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "
-                f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}"
+                f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}, "
+                f"precision {segmenter.precision}"
             )
         else:
             weights = Path(opts.weights or "in-memory")
@@ -483,7 +493,11 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         opts.labelled_suffix,
         notes.put,
     )
-    if fmt == "mcap":
+    if fmt in FOLDER_FORMATS:
+        sink = open_folder_sink(
+            fmt, opts.output, source=source, labelset=seg_preset.labelset, overwrite=opts.overwrite
+        )
+    elif fmt == "mcap":
         sink = McapSink(
             opts.output,
             profile=source.profile,
@@ -507,6 +521,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             extra_metadata=meta,
             overwrite=opts.overwrite,
             compression=opts.compression,
+            pose_for=pose_lookup(source),
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()

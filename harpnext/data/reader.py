@@ -27,6 +27,21 @@ _LIST_COLUMNS = ("x", "y", "z", "intensity", "ring", "time", "label", "score")
 _MAX_OPEN_FILES = 32
 
 
+def single_file_manifest(path: Path, split: str) -> dict[str, Any]:
+    """A one-file manifest for a scan-schema Parquet file (e.g. ``harpnext label -o scans.parquet``):
+    the file is the whole of whichever split is asked for; the label set comes from its footer."""
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(f"{path}: cannot read Parquet footer ({exc})") from None
+    if meta.get(b"harpnext.schema") != b"harpnext.scan":
+        raise InputError(f"{path}: not a Parquet file in the harpnext scan schema")
+    labelset = meta.get(b"harpnext.labelset", b"").decode()
+    if not labelset:
+        raise InputError(f"{path}: the scan file names no label set (harpnext.labelset)")
+    return {"labelset": labelset, "splits": {split: {"files": [{"path": path.name}]}}}
+
+
 def read_manifest(root: Path | str) -> dict[str, Any]:
     """The manifest of a dataset folder; ``InputError`` if it is absent or unreadable."""
     path = Path(root) / MANIFEST_NAME
@@ -54,13 +69,20 @@ def _flat(column: pa.ChunkedArray) -> np.ndarray | None:
 class ScanDataset:
     """Scans of ``split`` under ``root``. ``ds[i] -> (points (N,4) float32, labels (N,) uint8)``.
 
-    Unlabelled scans (e.g. SemanticKITTI test) give labels filled with 255 (ignore).
+    ``root`` is a dataset folder, or one scan-schema Parquet file (the labeller's Parquet output),
+    which then serves as every split. Unlabelled scans (e.g. SemanticKITTI test) give labels
+    filled with 255 (ignore).
     """
 
     def __init__(self, root: Path | str, split: str = "train"):
-        self.root = Path(root)
+        root = Path(root)
         self.split = split
-        self.manifest = read_manifest(self.root)
+        if root.is_file():
+            self.manifest = single_file_manifest(root, split)
+            root = root.parent
+        else:
+            self.manifest = read_manifest(root)
+        self.root = root
         splits = self.manifest["splits"]
         if split not in splits:
             known = ", ".join(sorted(splits)) or "none"

@@ -16,6 +16,7 @@ import torch
 
 from harpnext.data.labelsets import IGNORE_INDEX, get_labelset
 from harpnext.errors import InputError
+from harpnext.inference.precision import resolve_precision
 from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt
@@ -64,11 +65,12 @@ class Segmenter:
         model: HARPNeXt | None = None,
         weights_sha256: str | None = None,
     ):
-        if precision not in PRECISIONS:
-            raise InputError(f"unknown precision {precision!r}; choose fp32, bf16 or fp16")
+        if precision not in PRECISIONS and precision != "auto":
+            raise InputError(f"unknown precision {precision!r}; choose auto, fp32, bf16 or fp16")
         self.preset = get_preset(preset)
         self.device = resolve_device(device)
-        self.precision = precision
+        #: the precision in use ("auto" resolved: fp16 on CUDA, bf16 on CPUs with bf16 units, else fp32)
+        self.precision = resolve_precision(precision, self.device)
         self.model = (model or HARPNeXt(self.preset)).to(self.device).eval()
         self._folded: HARPNeXt | None = None
         self.weights_sha256 = weights_sha256
@@ -82,7 +84,14 @@ class Segmenter:
         precision: str = "fp32",
         preset: Preset | str | None = None,
     ) -> Segmenter:
-        """Load our safetensors weights file (see ``harpnext.inference.weights_file``)."""
+        """Load our safetensors weights file (see ``harpnext.inference.weights_file``).
+
+        ``path="demo"`` loads the bundled demo weights (``harpnext.inference.weights_file.DEMO_WEIGHTS``).
+        """
+        if str(path) == "demo":
+            from harpnext.inference.weights_file import demo_weights
+
+            path = demo_weights()
         state, meta = load_weights(path, preset)
         model = HARPNeXt(meta["preset"])
         check_state_fits(state, model, str(path))

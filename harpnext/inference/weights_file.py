@@ -24,6 +24,13 @@ FORMAT_VERSION = 1
 DEMO_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "demo-nuscenes.safetensors"
 
 
+def demo_weights() -> Path:
+    """The bundled demo weights (nuScenes preset); ``WeightsError`` if this install has none."""
+    if not DEMO_WEIGHTS.is_file():
+        raise WeightsError("no bundled demo weights in this install; pass a weights file")
+    return DEMO_WEIGHTS
+
+
 def file_sha256(path: str | Path) -> str:
     """Hex sha256 of a file, read in chunks."""
     digest = hashlib.sha256()

@@ -44,7 +44,8 @@ def _bar(enabled: bool, total: int | None, label: str):
 def evaluate(
     path: Path = typer.Argument(
         ...,
-        help="Dataset folder (manifest.json) or log (MCAP, ROS bag) with a <topic>/ground_truth topic.",
+        help="Dataset folder (manifest.json), a scan-schema .parquet (scored on its label column; "
+        "any --split), or log (MCAP, ROS bag) with a <topic>/ground_truth topic.",
     ),
     weights: Path | None = typer.Option(
         None,
@@ -112,7 +113,7 @@ def evaluate(
             "simulated drives only"
         )
     seg = Segmenter.from_weights(weights_path, device=device, precision=precision)
-    is_dataset = path.is_dir() and (path / "manifest.json").is_file()
+    is_dataset = (path.is_dir() and (path / "manifest.json").is_file()) or path.suffix == ".parquet"
     if is_dataset:
         from harpnext.data import ScanDataset
 

@@ -20,13 +20,29 @@ def _choice(value: str | None, choices, name: str) -> str | None:
 
 def label(
     log: Path = typer.Argument(
-        ..., help="MCAP file, ROS 1 .bag file or ROS 2 bag folder (opened read-only)."
+        ...,
+        help="MCAP file, ROS 1 .bag, ROS 2 bag folder, scan file(s) (.bin, .pcd.bin, .pcd, .ply, .las/.laz, "
+        ".npy/.npz: a file, folder or quoted glob), a dataset folder or a scan-schema .parquet (read-only).",
     ),
     output: Path = typer.Option(
         ...,
         "--output",
         "-o",
-        help="Output .mcap (all records + labelled topics) or .parquet (one row per scan, scan schema).",
+        help="Output .mcap (all records + labelled topics), .parquet (one row per scan, scan schema), "
+        "or a folder with --format semantickitti / nuscenes-lidarseg (benchmark submission layouts).",
+    ),
+    output_format_name: str | None = typer.Option(
+        None,
+        "--format",
+        help="mcap, parquet (default: by the output suffix), semantickitti "
+        "(sequences/XX/predictions/NNNNNN.label) or nuscenes-lidarseg (lidarseg/<split>/<token>_lidarseg.bin "
+        "+ submission.json; input: a converted nuScenes dataset).",
+    ),
+    fields: str | None = typer.Option(
+        None,
+        "--fields",
+        help="Columns of headerless scan files (.bin, .npy), e.g. x,y,z,intensity,ring (_ skips one). "
+        "Default: x,y,z,intensity for .bin, x,y,z,intensity,ring for nuScenes .pcd.bin.",
     ),
     weights: Path | None = typer.Option(
         None,
@@ -38,7 +54,11 @@ def label(
         None, "--preset", help="Require weights of this preset: " + ", ".join(PRESETS) + "."
     ),
     device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
-    precision: str = typer.Option("fp32", "--precision", help="fp32, bf16 or fp16 inference."),
+    precision: str = typer.Option(
+        "auto",
+        "--precision",
+        help="auto (fp16 on CUDA, bf16 on CPUs with AMX/AVX-512 BF16, else fp32), fp32, bf16 or fp16.",
+    ),
     batch_size: int = typer.Option(4, "--batch-size", "-b", min=1, help="Scans per network call."),
     topic: list[str] | None = typer.Option(
         None,
@@ -75,13 +95,13 @@ def label(
     from pipeline.sinks import output_format
 
     _choice(device if not device.startswith("cuda:") else "cuda", DEVICES, "--device")
-    _choice(precision, ("fp32", "bf16", "fp16"), "--precision")
+    _choice(precision, ("auto", "fp32", "bf16", "fp16"), "--precision")
     _choice(compression, COMPRESSIONS, "--compression")
     _choice(preset, tuple(PRESETS), "--preset")
     if not labelled_suffix:
         raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")
     try:
-        output_format(output)
+        output_format(output, output_format_name)
     except Exception as exc:
         raise typer.BadParameter(str(exc), param_hint="--output") from None
     run_label(
@@ -100,6 +120,8 @@ def label(
             salvage=salvage,
             overwrite=overwrite,
             quiet=quiet,
+            format=output_format_name,
+            fields=fields,
         )
     )
 

@@ -13,6 +13,9 @@ from pipeline.pointcloud import Cloud, Codec
 from pipeline.sources.records import MessageRecord, Record
 
 SUFFIXES = {".mcap": "mcap", ".parquet": "parquet"}
+#: every output format; the folder ones (benchmark submission layouts) are chosen with --format
+FORMATS = ("mcap", "parquet", "semantickitti", "nuscenes-lidarseg")
+FOLDER_FORMATS = ("semantickitti", "nuscenes-lidarseg")
 
 
 @dataclass
@@ -46,9 +49,18 @@ class Sink(Protocol):
     def abort(self) -> None: ...
 
 
-def output_format(path: str | Path) -> str:
-    """'mcap' or 'parquet' from the suffix of the output path."""
-    fmt = SUFFIXES.get(Path(path).suffix.lower())
-    if fmt is None:
-        raise InputError(f"{path}: output must end in .mcap or .parquet")
-    return fmt
+def output_format(path: str | Path, fmt: str | None = None) -> str:
+    """The output format: ``fmt`` when given (one of FORMATS), else 'mcap' or 'parquet' by suffix."""
+    if fmt is not None:
+        if fmt not in FORMATS:
+            raise InputError(f"unknown output format {fmt!r}; choose {', '.join(FORMATS)}")
+        if fmt in SUFFIXES.values() and Path(path).suffix.lower() != f".{fmt}":
+            raise InputError(f"{path}: a {fmt} output must end in .{fmt}")
+        return fmt
+    found = SUFFIXES.get(Path(path).suffix.lower())
+    if found is None:
+        raise InputError(
+            f"{path}: output must end in .mcap or .parquet, or pass --format semantickitti / "
+            "nuscenes-lidarseg for a benchmark submission folder"
+        )
+    return found

@@ -9,6 +9,7 @@ nanosecond ``t`` field divided by 1e9).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,8 +51,11 @@ class ParquetSink:
         extra_metadata: dict[str, str] | None = None,
         overwrite: bool = False,
         compression: str = "zstd",
+        pose_for: Callable[[LabelledScan], np.ndarray | None] | None = None,
     ):
         self.path = Path(path)
+        #: sensor-to-world 4x4 of a scan (from /tf or the dataset), or None; ``pose`` stays null without it
+        self.pose_for = pose_for
         self.dataset = dataset
         self.schema = scan_schema(
             labelset=labelset, class_names=tuple(class_names), extra_metadata=extra_metadata
@@ -82,7 +86,7 @@ class ParquetSink:
             "frame_id": pa.array([scan.cloud.frame_id]),
             "topic": pa.array([scan.record.channel.topic]),
             "log_time_ns": pa.array([scan.record.log_time], pa.int64()),
-            "pose": pa.nulls(1, self.schema.field("pose").type),
+            "pose": self._pose(scan),
             "x": _list(pts[:, 0], pa.float32()),
             "y": _list(pts[:, 1], pa.float32()),
             "z": _list(pts[:, 2], pa.float32()),
@@ -95,6 +99,14 @@ class ParquetSink:
         table = pa.Table.from_arrays([cols[f.name] for f in self.schema], schema=self.schema)
         self._writer.write_table(table)  # one call, one row group: random access to one scan
         self.rows += 1
+
+    def _pose(self, scan: LabelledScan) -> pa.Array:
+        pose = self.pose_for(scan) if self.pose_for is not None else None
+        type_ = self.schema.field("pose").type
+        if pose is None:
+            return pa.nulls(1, type_)
+        flat = np.asarray(pose, dtype=np.float64).reshape(16)
+        return pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float64()), 16).cast(type_)
 
     def commit(self, metadata: dict[str, str]) -> None:
         self._writer.close()

@@ -1,4 +1,5 @@
-"""Which container a path holds (MCAP, ROS 1 bag, ROS 2 bag folder), from its name and first bytes.
+"""Which container a path holds, from its name and first bytes: MCAP, ROS 1 bag, ROS 2 bag folder, or
+(``scan_files`` / ``dataset_source``) scan files, a glob of them, a dataset folder, a scan-schema Parquet.
 
 The magic numbers live here so that the sources and the factory share them without importing
 each other.
@@ -15,14 +16,40 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 SALVAGE_HINT = "rerun with --salvage to keep every complete message before the damage"
 
 
+INPUT_KINDS = (
+    "an MCAP file, ROS 1 bag, ROS 2 bag folder, scan file(s) (.bin, .pcd.bin, .pcd, .ply, .las/.laz, "
+    ".npy/.npz; a file, folder or glob), a dataset folder (manifest.json) or a scan-schema .parquet"
+)
+
+
+def is_bag_folder(path: Path) -> bool:
+    """A ROS 2 bag folder (the only input kind whose folder the output must not go into)."""
+    return path.is_dir() and (path / "metadata.yaml").is_file()
+
+
 def detect_container(path: Path) -> str:
-    """'mcap', 'ros1-bag' or 'ros2-bag' from the path and its first bytes."""
+    """'mcap', 'ros1-bag', 'ros2-bag', 'scan-files', 'dataset' or 'scan-parquet' from the path."""
+    from pipeline.sources.dataset_source import is_dataset_folder, is_scan_parquet
+    from pipeline.sources.scan_files import is_glob, is_scan_input
+
     if path.is_dir():
-        if (path / "metadata.yaml").is_file():
+        if is_bag_folder(path):
             return "ros2-bag"
-        raise LogError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag")
+        if is_dataset_folder(path):
+            return "dataset"
+        if is_scan_input(path):
+            return "scan-files"
+        raise LogError(
+            f"{path}: a folder with no metadata.yaml (ROS 2 bag), manifest.json (dataset) or scan files"
+        )
     if not path.exists():
+        if is_glob(str(path)):
+            return "scan-files"
         raise LogError(f"{path}: no such file")
+    if is_scan_parquet(path):
+        return "scan-parquet"
+    if is_scan_input(path):
+        return "scan-files"
     if path.suffix == ".db3" and (path.parent / "metadata.yaml").is_file():
         return "ros2-bag"
     try:
@@ -36,4 +63,4 @@ def detect_container(path: Path) -> str:
         return "mcap"
     if head.startswith(ROS1_MAGIC):
         return "ros1-bag"
-    raise LogError(f"{path}: not an MCAP file, ROS 1 bag or ROS 2 bag folder (unrecognised first bytes)")
+    raise LogError(f"{path}: unrecognised input; expected {INPUT_KINDS}")
