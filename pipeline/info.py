@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.presets import PRESETS
 from pipeline.errors import CorruptLogError
 from pipeline.pointcloud import CloudDecodeError, codec_for, is_pointcloud_schema
 from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source
@@ -45,16 +44,10 @@ def estimate_beams(elev: np.ndarray, bin_deg: float = 0.05) -> int | None:
 
 
 def best_preset(beams: int | None, fov_up: float | None, fov_down: float | None) -> str | None:
-    """The preset whose range image (rows) and vertical FOV are closest to the sensor's."""
-    if fov_up is None:
-        return None
-    scores = {}
-    for p in PRESETS.values():
-        s = (abs(fov_up - p.fov_up_deg) + abs(fov_down - p.fov_down_deg)) / (p.fov_up_deg - p.fov_down_deg)
-        if beams:
-            s += abs(beams - p.height) / p.height
-        scores[p.name] = s
-    return min(scores, key=scores.get)
+    """The preset that fits the sensor (see ``pipeline.preset_advice``)."""
+    from pipeline.preset_advice import best_preset as choose
+
+    return choose(beams, fov_up, fov_down)
 
 
 class _Lidar:
@@ -67,6 +60,7 @@ class _Lidar:
         self.elev: list[np.ndarray] = []
         self.rings: set[int] = set()
         self.has_ring = False
+        self.order_beams: int | None = None  # rings counted in stored point order (first scan)
         self.errors = 0
 
     def add(self, data) -> None:
@@ -92,6 +86,10 @@ class _Lidar:
         if len(self.elev) < ANALYSED_SCANS and cloud.num_points:
             xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
             self.elev.append(elevation_deg(xyz))
+            if len(self.elev) == 1:
+                from pipeline.preset_advice import beams_from_scan_order
+
+                self.order_beams = beams_from_scan_order(xyz)
             if "ring" in cloud.field_names:
                 self.has_ring = True
                 self.rings.update(np.unique(cloud.column("ring")).tolist())
@@ -103,6 +101,8 @@ class _Lidar:
             beams, how = len(self.rings), "ring field"
         elif self.organised and self.shape and 1 < self.shape[0] <= 256:
             beams, how = self.shape[0], "organised height"
+        elif self.order_beams is not None:
+            beams, how = self.order_beams, "scan order"
         else:
             beams, how = estimate_beams(elev), "elevation histogram"
         up = float(np.percentile(elev, 99.9)) if elev.size else None

@@ -162,7 +162,9 @@ class TopicPlan:
         intensity_scale: float | None,
         suffix: str,
         note: Callable[[str], None],
+        preset=None,
     ):
+        self.preset = preset  # when given: warn once per topic if the sensor does not fit it
         self.named = set(topics)
         self.intensity_max = intensity_max
         self.intensity_scale = intensity_scale
@@ -200,6 +202,12 @@ class TopicPlan:
                 f"skipping {topic}: its clouds already carry a label field (name it with --topic to label it)"
             )
             return
+        if self.preset is not None:
+            from pipeline.preset_advice import cloud_fit_warning
+
+            warning = cloud_fit_warning(cloud, self.preset)
+            if warning:
+                self.note(f"warning: {topic}: {warning}")
         t.intensity = find_intensity(names)
         if t.intensity is None:
             t.scale = 0.0
@@ -492,6 +500,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         opts.intensity_scale,
         opts.labelled_suffix,
         notes.put,
+        preset=seg_preset,
     )
     if fmt in FOLDER_FORMATS:
         sink = open_folder_sink(
