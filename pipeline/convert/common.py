@@ -41,6 +41,7 @@ class Frame:
     points_path: str
     labels_path: str | None = None
     pose: np.ndarray | None = None
+    token: str | None = None  # nuScenes lidar sample_data token (kept for the lidarseg submission)
 
 
 @dataclass
@@ -149,6 +150,9 @@ def run_sequence(
                 skipped.append((frame.index, str(exc)))
             tick()
         seq.metadata[META_SKIPPED] = json.dumps(skipped)
+        tokens = {str(f.index): f.token for f in job.frames if f.token}
+        if tokens:  # read back by pipeline.sources.dataset_source (META_TOKENS)
+            seq.metadata["harpnext.lidar_tokens"] = json.dumps(tokens)
     return SequenceResult(job.split, job.sequence, seq.stats.scans, seq.stats.points, skipped)
 
 

@@ -281,6 +281,7 @@ def plan(root: Path, version: str | None = None, scenes: list[str] | None = None
                             points_path=str(root / sd["filename"]),
                             labels_path=None if label_file is None else str(root / label_file),
                             pose=pose,
+                            token=sd["token"],
                         )
                     )
             token = samples[token].get("next", "")
