@@ -86,6 +86,7 @@ def _command():
     ``main`` takes ``--debug`` off the command line before click parses it, so the option is
     documentation only (``expose_value=False``); it is declared so that every ``--help`` shows it.
     """
+    _register_commands()
     group = typer.main.get_command(app)
     debug = _debug_option()
     todo = [group]

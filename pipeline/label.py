@@ -534,15 +534,20 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
-    thread = threading.Thread(
-        target=_decode_loop,
-        args=(source, plan, q, stop, summary.timings),
-        name="harpnext-decode",
-        daemon=True,
-    )
-    thread.start()
-    writer = _WriteThread(sink, summary, progress, t_start)
-    writer.start()
+    try:  # a Ctrl-C while the threads start must not leave the sink's temporary file behind
+        thread = threading.Thread(
+            target=_decode_loop,
+            args=(source, plan, q, stop, summary.timings),
+            name="harpnext-decode",
+            daemon=True,
+        )
+        thread.start()
+        writer = _WriteThread(sink, summary, progress, t_start)
+        writer.start()
+    except BaseException:
+        stop.set()
+        sink.abort()
+        raise
     pending: list[_Item] = []
     n_pending = 0
 
