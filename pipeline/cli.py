@@ -122,11 +122,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted; nothing written", file=sys.stderr)  # outputs are atomic: none was moved in
         code = EXIT_INTERRUPTED
-    except Exception as exc:  # a bug: say so in one line
+    except Exception as exc:  # noqa: BLE001 - a bug: say so in one line (exit 3), never a traceback
         if debug:
             traceback.print_exc()
         print(
-            f"internal error: {exc.__class__.__name__}: {_one_line(exc)} (rerun with --debug for a traceback)",
+            f"internal error: {exc.__class__.__name__}: {_one_line(exc)} "
+            "(rerun with --debug for a traceback)",
             file=sys.stderr,
         )
         code = EXIT_INTERNAL

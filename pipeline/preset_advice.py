@@ -60,15 +60,18 @@ def fit_warning(
 ) -> str | None:
     """A sentence saying how the sensor misfits ``preset``, or None when it fits."""
     problems = []
-    if fov_up is not None and fov_down is not None:
-        if (
+    if (
+        fov_up is not None
+        and fov_down is not None
+        and (
             abs(fov_up - preset.fov_up_deg) > FOV_TOLERANCE_DEG
             or abs(fov_down - preset.fov_down_deg) > FOV_TOLERANCE_DEG
-        ):
-            problems.append(
-                f"vertical FOV {fov_up:+.1f} / {fov_down:+.1f} deg vs the preset's "
-                f"{preset.fov_up_deg:+.0f} / {preset.fov_down_deg:+.0f}"
-            )
+        )
+    ):
+        problems.append(
+            f"vertical FOV {fov_up:+.1f} / {fov_down:+.1f} deg vs the preset's "
+            f"{preset.fov_up_deg:+.0f} / {preset.fov_down_deg:+.0f}"
+        )
     if beams and not BEAM_RATIO[0] <= beams / preset.height <= BEAM_RATIO[1]:
         problems.append(f"{beams} beams vs {preset.height} range-image rows")
     if not problems:

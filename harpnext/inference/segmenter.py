@@ -150,8 +150,8 @@ class Segmenter:
         labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
         cuts = np.cumsum(sizes.numpy())[:-1]
         return [
-            Prediction(l, s)
-            for l, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
+            Prediction(lab, s)
+            for lab, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
         ]
 
     @torch.inference_mode()

@@ -90,7 +90,7 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     try:
         with safe_open(str(path), framework="pt") as fh:
             meta = dict(fh.metadata() or {})
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - safetensors raises bare errors for any malformed header
         hint = (
             " (an official .pth checkpoint? convert it with `harpnext weights import`)"
             if path.suffix in (".pth", ".pt")
@@ -124,7 +124,7 @@ def load_weights(
         )
     try:
         state = load_file(str(path), device="cpu")
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - safetensors raises bare errors for corrupt tensor data
         raise WeightsError(f"{path}: corrupt weights file: {' '.join(str(exc).split())[:160]}") from None
     state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
     return state, meta

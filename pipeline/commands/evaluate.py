@@ -71,7 +71,8 @@ def evaluate(
     labels: bool = typer.Option(
         False,
         "--labels",
-        help="Score the labels already in a log written by `harpnext label` (<topic>/labelled vs <topic>/ground_truth); runs no network.",
+        help="Score the labels already in a log written by `harpnext label` "
+        "(<topic>/labelled vs <topic>/ground_truth); runs no network.",
     ),
     labelled_suffix: str = typer.Option(
         "/labelled", "--labelled-suffix", help="With --labels: suffix of the labelled topics."

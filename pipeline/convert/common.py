@@ -1,4 +1,5 @@
-"""What the dataset converters share: frame/sequence jobs, file validation, the worker pool, progress, summary.
+"""What the dataset converters share: frame/sequence jobs, file validation, the worker pool, progress,
+summary.
 
 A converter turns its dataset's layout into ``SequenceJob``s (one per scene / sequence, with the paths and
 pose of every frame) in the main process; workers then read one frame at a time (memory stays flat) and
@@ -330,8 +331,8 @@ def format_summary(title: str, results: list[SequenceResult], manifest: dict) ->
     skipped = sum(len(r.skipped) for r in results)
     resumed = sum(r.resumed for r in results)
     lines.append(
-        f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans {skipped:>6} skipped"
-        + (f" ({resumed} sequences from an earlier run)" if resumed else "")
+        f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans "
+        f"{skipped:>6} skipped" + (f" ({resumed} sequences from an earlier run)" if resumed else "")
     )
     hist = manifest.get("histogram", {})
     labelled = sum(hist.values()) + manifest.get("ignored", 0)
@@ -356,7 +357,8 @@ def parse_names(values: list[str] | None) -> list[str] | None:
 
 
 def iter_json_array(path: Path, chunk_size: int = 1 << 20) -> Iterator[dict]:
-    """Stream the objects of a top-level JSON array without loading the whole file (nuScenes tables are GBs)."""
+    """Stream the objects of a top-level JSON array without loading the whole file (nuScenes tables
+    are GBs)."""
     decoder = json.JSONDecoder()
     whitespace = " \t\r\n"
     with open(path, encoding="utf-8") as f:

@@ -9,6 +9,7 @@ nanosecond ``t`` field divided by 1e9).
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -113,8 +114,6 @@ class ParquetSink:
         self._file.commit()
 
     def abort(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # the file is being thrown away
             self._writer.close()
-        except Exception:  # noqa: BLE001 - the file is being thrown away
-            pass
         self._file.abort()

@@ -64,7 +64,7 @@ def test_detect_every_input_kind(tmp_path):
     assert detect_container(tmp_path / "k" / "sequences" / "08" / "velodyne" / "000001.bin") == "scan-files"
     assert detect_container(tmp_path / "k" / "sequences" / "*" / "velodyne" / "*.bin") == "scan-files"
     (tmp_path / "empty").mkdir()
-    with pytest.raises(Exception, match="no metadata.yaml"):
+    with pytest.raises(Exception, match=r"no metadata\.yaml"):
         detect_container(tmp_path / "empty")
 
 
@@ -72,13 +72,20 @@ def test_label_kitti_tree_to_semantickitti_layout(tmp_path, kitti_seg):
     scans = _kitti_tree(tmp_path / "in", seqs=("08", "11"), frames=1)
     out = tmp_path / "sub"
     summary = run_label(
-        LabelOptions(input=tmp_path / "in", output=out, format="semantickitti", quiet=True), segmenter=kitti_seg
+        LabelOptions(input=tmp_path / "in", output=out, format="semantickitti", quiet=True),
+        segmenter=kitti_seg,
     )
     assert summary.scans == 2
     preds = dict(zip(scans, kitti_seg.predict(list(scans.values())), strict=True))
-    allowed = {c["submission_id"] for c in json.loads(
-        (__import__("harpnext.resources", fromlist=["x"]).schema_dir() / "labelsets/semantickitti19.json").read_text()
-    )["classes"]} | {0}
+    allowed = {
+        c["submission_id"]
+        for c in json.loads(
+            (
+                __import__("harpnext.resources", fromlist=["x"]).schema_dir()
+                / "labelsets/semantickitti19.json"
+            ).read_text()
+        )["classes"]
+    } | {0}
     lut = get_labelset("semantickitti19").lookup_table()
     for (seq, i), pts in scans.items():
         f = out / "sequences" / seq / "predictions" / f"{i:06d}.label"
@@ -158,7 +165,9 @@ def test_lidarseg_layout_needs_a_dataset(tmp_path, nus_seg):
     _kitti_tree(tmp_path / "in", frames=1)
     with pytest.raises(Exception, match="converted nuScenes dataset"):
         run_label(
-            LabelOptions(input=tmp_path / "in", output=tmp_path / "o", format="nuscenes-lidarseg", quiet=True),
+            LabelOptions(
+                input=tmp_path / "in", output=tmp_path / "o", format="nuscenes-lidarseg", quiet=True
+            ),
             segmenter=nus_seg,
         )
 
