@@ -13,6 +13,8 @@ import numpy as np
 from pipeline.errors import CorruptLogError
 from pipeline.pointcloud import CloudDecodeError, codec_for, is_pointcloud_schema
 from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source
+from pipeline.tf_messages import add_tf_record, is_tf_record
+from pipeline.tf_tree import TfBuffer
 
 ANALYSED_SCANS = 3
 
@@ -144,6 +146,7 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
         lidars: dict[int, _Lidar] = {}
         t_min, t_max, n = None, None, 0
         metadata, attachments, damage = [], [], []
+        tf = TfBuffer()
         for rec in _records_until_damage(source, salvage, damage):
             if isinstance(rec, MetadataRecord):
                 metadata.append(rec.name)
@@ -174,6 +177,8 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             entry["count"] += 1
             if ch.id in lidars:
                 lidars[ch.id].add(rec.data)
+            elif is_tf_record(rec):
+                add_tf_record(tf, rec)
         out_topics = []
         for cid, entry in sorted(topics.items(), key=lambda kv: kv[1]["topic"]):
             if cid in lidars:
@@ -192,6 +197,10 @@ def inspect_log(path: str | Path, salvage: bool = False) -> dict:
             "metadata": metadata,
             "attachments": attachments,
             "damaged_at": damage[0] if damage else None,
+            "tf": {
+                "frames": tf.frames,
+                "edges": [{"parent": p, "child": c, "static": st} for p, c, st in tf.edges()],
+            },
         }
 
 
@@ -210,6 +219,12 @@ def format_info(info: dict) -> str:
         lines.append(f"metadata:   {', '.join(info['metadata'])}")
     if info["attachments"]:
         lines.append(f"attachments: {', '.join(info['attachments'])}")
+    edges = info.get("tf", {}).get("edges", [])
+    if edges:
+        lines.append(
+            "tf tree:    "
+            + ", ".join(f"{e['parent']} -> {e['child']}{' (static)' if e['static'] else ''}" for e in edges)
+        )
     lines.append("topics:")
     w = max([len(t["topic"]) for t in info["topics"]] + [5])
     tw = max([len(t["type"] or "-") for t in info["topics"]] + [4])

@@ -50,6 +50,7 @@ from pipeline.sinks.base import FOLDER_FORMATS
 from pipeline.sinks.folder_sinks import open_folder_sink, pose_lookup
 from pipeline.sources import MessageRecord, Record, open_source
 from pipeline.sources.containers import is_bag_folder
+from pipeline.tf_messages import tf_poses_for
 
 _END = object()
 
@@ -530,7 +531,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             extra_metadata=meta,
             overwrite=opts.overwrite,
             compression=opts.compression,
-            pose_for=pose_lookup(source),
+            pose_for=pose_lookup(source, tf_poses_for(source, opts.input, opts.salvage, notes.put)),
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
