@@ -10,6 +10,7 @@ sample for stamps up to ``max_extrapolation_ns`` outside them; further out the l
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,7 +142,7 @@ class TfBuffer:
     def _up(self, chain: list[str], stamps: np.ndarray) -> np.ndarray | None:
         """top-of-chain-from-chain[0] at ``stamps`` (composing parent-from-child edges upwards)."""
         out = np.tile(np.eye(4), (len(stamps), 1, 1))
-        for child, parent in zip(chain[:-1], chain[1:], strict=True):
+        for child, parent in itertools.pairwise(chain):
             m = self._edges[(parent, child)].at(stamps, self.max_extrapolation_ns)
             if m is None:
                 return None
