@@ -45,7 +45,8 @@ def evaluate(
     path: Path = typer.Argument(
         ...,
         help="Dataset folder (manifest.json), a scan-schema .parquet (scored on its label column; "
-        "any --split), or log (MCAP, ROS bag) with a <topic>/ground_truth topic.",
+        "any --split), SemanticKITTI scan files with labels/ beside velodyne/ (file, folder or glob), "
+        "or log (MCAP, ROS bag) with a <topic>/ground_truth topic.",
     ),
     weights: Path | None = typer.Option(
         None,
@@ -61,7 +62,9 @@ def evaluate(
         help="Log topic to score (default: every topic with a <topic>/ground_truth).",
     ),
     device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
-    precision: str = typer.Option("fp32", "--precision", help="fp32, bf16 or fp16 inference."),
+    precision: str = typer.Option(
+        "fp32", "--precision", help="fp32, bf16, fp16 or auto (fp16 on CUDA, bf16 on CPUs with AMX)."
+    ),
     batch_size: int = typer.Option(4, "--batch-size", "-b", min=1, help="Scans per network call."),
     workers: int = typer.Option(0, "--workers", min=0, help="Processes reading dataset scans."),
     max_scans: int | None = typer.Option(
@@ -94,8 +97,9 @@ def evaluate(
     from harpnext.evaluation.evaluate import evaluate_dataset, evaluate_pairs
     from harpnext.inference.segmenter import Segmenter
     from pipeline.label import resolve_weights
+    from pipeline.sources.scan_files import is_glob
 
-    if not path.exists():
+    if not path.exists() and not is_glob(str(path)):
         raise InputError(f"{path}: no such dataset folder or log")
     if threads:
         torch.set_num_threads(threads)
@@ -107,6 +111,10 @@ def evaluate(
             None,
         )
         return
+    from pipeline.sources.containers import detect_container
+
+    kind = detect_container(path)  # a useless input is refused before the weights load
+    is_dataset = kind in ("dataset", "scan-parquet")
     weights_path, is_demo = resolve_weights(weights)
     if is_demo:
         say(
@@ -114,8 +122,13 @@ def evaluate(
             "simulated drives only"
         )
     seg = Segmenter.from_weights(weights_path, device=device, precision=precision)
-    is_dataset = (path.is_dir() and (path / "manifest.json").is_file()) or path.suffix == ".parquet"
-    if is_dataset:
+    if kind == "scan-files":
+        from harpnext.evaluation.evaluate import evaluate_pairs
+        from pipeline.evaluate_scans import scan_file_pairs
+
+        pairs = scan_file_pairs(path, seg.preset)
+        report = evaluate_pairs(seg, _take(pairs, max_scans) if max_scans else pairs, batch_size, str(path))
+    elif is_dataset:
         from harpnext.data import ScanDataset
 
         total = len(ScanDataset(path, split))

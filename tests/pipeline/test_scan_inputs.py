@@ -194,3 +194,25 @@ def test_info_on_scan_files_and_dataset(tmp_path):
     info = inspect_log(tmp_path / "ds")
     assert info["container"] == "dataset" and info["topics"][0]["topic"] == "/val/08"
     assert load_weights  # imported for the weights fixture's format
+
+
+def test_evaluate_scan_files_against_semantickitti_labels(tmp_path, kitti_seg, capsys):
+    scans = _kitti_tree(tmp_path / "in", frames=1)
+    pts = scans[("08", 0)]
+    labels_dir = tmp_path / "in" / "sequences" / "08" / "labels"
+    labels_dir.mkdir()
+    # truth = what the network predicts, written as raw ids (with instance bits set): a perfect score
+    from pipeline.sinks.semantickitti_sink import submission_table
+
+    pred = kitti_seg.predict([pts])[0].labels
+    raw = submission_table("semantickitti19")[pred].astype("<u4") | (7 << 16)
+    raw.tofile(labels_dir / "000000.label")
+    from harpnext.inference.weights_file import save_weights
+
+    weights = save_weights(kitti_seg.model, tmp_path / "k.safetensors", kitti_seg.preset) or (
+        tmp_path / "k.safetensors"
+    )
+    glob = str(tmp_path / "in" / "sequences" / "*" / "velodyne" / "*.bin")
+    assert main(["evaluate", glob, "-w", str(weights), "--json", "-q"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["oacc"] == pytest.approx(1.0)
