@@ -13,9 +13,9 @@ import pytest
 
 from harpnext import Segmenter
 from harpnext.data import ScanDataset
-from harpnext.data.labelsets import get_labelset
 from harpnext.data.writer import DatasetWriter
-from harpnext.inference.weights_file import load_weights
+from harpnext.inference.weights_file import save_weights
+from harpnext.resources import load_json
 from pipeline.cli import main
 from pipeline.info import inspect_log
 from pipeline.label import LabelOptions, run_label
@@ -68,7 +68,7 @@ def test_detect_every_input_kind(tmp_path):
         detect_container(tmp_path / "empty")
 
 
-def test_label_kitti_tree_to_semantickitti_layout(tmp_path, kitti_seg):
+def test_label_kitti_tree_to_semantickitti_layout_and_score_it(tmp_path, kitti_seg, capsys):
     scans = _kitti_tree(tmp_path / "in", seqs=("08", "11"), frames=1)
     out = tmp_path / "sub"
     summary = run_label(
@@ -76,26 +76,24 @@ def test_label_kitti_tree_to_semantickitti_layout(tmp_path, kitti_seg):
         segmenter=kitti_seg,
     )
     assert summary.scans == 2
-    preds = dict(zip(scans, kitti_seg.predict(list(scans.values())), strict=True))
-    allowed = {
-        c["submission_id"]
-        for c in json.loads(
-            (
-                __import__("harpnext.resources", fromlist=["x"]).schema_dir()
-                / "labelsets/semantickitti19.json"
-            ).read_text()
-        )["classes"]
-    } | {0}
-    lut = get_labelset("semantickitti19").lookup_table()
+    allowed = {c["submission_id"] for c in load_json("labelsets/semantickitti19.json")["classes"]} | {0}
     for (seq, i), pts in scans.items():
         f = out / "sequences" / seq / "predictions" / f"{i:06d}.label"
         raw = np.fromfile(f, dtype="<u4")
         assert raw.shape[0] == pts.shape[0]  # one uint32 per point, in point order
         assert set(np.unique(raw).tolist()) <= allowed
-        # the raw ids read back through the label set give the network's classes
-        pred = preds[(seq, i)].labels
-        np.testing.assert_array_equal(lut[raw & 0xFFFF][pred != 255], pred[pred != 255])
+        # used as ground truth (instance bits set, as in the real label files) beside velodyne/
+        labels = tmp_path / "in" / "sequences" / seq / "labels"
+        labels.mkdir()
+        (raw | np.uint32(5 << 16)).astype("<u4").tofile(labels / f"{i:06d}.label")
     assert not list(tmp_path.glob(".sub.tmp-*"))
+    # evaluate on the scan files: every raw id maps back to the class the network predicted
+    weights = tmp_path / "k.safetensors"
+    save_weights(kitti_seg.model, weights, kitti_seg.preset)
+    glob = str(tmp_path / "in" / "sequences" / "*" / "velodyne" / "*.bin")
+    assert main(["evaluate", glob, "-w", str(weights), "--json", "-q"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["oacc"] == pytest.approx(1.0)
 
 
 def test_semantickitti_layout_refuses_other_weights(tmp_path, nus_seg):
@@ -120,8 +118,6 @@ def test_parquet_output_is_a_dataset(tmp_path, nus_seg):
     # the labeller's Parquet is an input again (scan-schema Parquet) and scores itself perfectly
     assert detect_container(out) == "scan-parquet"
     weights = tmp_path / "w.safetensors"
-    from harpnext.inference.weights_file import save_weights
-
     save_weights(nus_seg.model, weights, nus_seg.preset)
     assert main(["evaluate", str(out), "-w", str(weights), "--max-scans", "1", "--json", "-q"]) == 0
 
@@ -193,26 +189,3 @@ def test_info_on_scan_files_and_dataset(tmp_path):
     w.finish()
     info = inspect_log(tmp_path / "ds")
     assert info["container"] == "dataset" and info["topics"][0]["topic"] == "/val/08"
-    assert load_weights  # imported for the weights fixture's format
-
-
-def test_evaluate_scan_files_against_semantickitti_labels(tmp_path, kitti_seg, capsys):
-    scans = _kitti_tree(tmp_path / "in", frames=1)
-    pts = scans[("08", 0)]
-    labels_dir = tmp_path / "in" / "sequences" / "08" / "labels"
-    labels_dir.mkdir()
-    # truth = what the network predicts, written as raw ids (with instance bits set): a perfect score
-    from pipeline.sinks.semantickitti_sink import submission_table
-
-    pred = kitti_seg.predict([pts])[0].labels
-    raw = submission_table("semantickitti19")[pred].astype("<u4") | (7 << 16)
-    raw.tofile(labels_dir / "000000.label")
-    from harpnext.inference.weights_file import save_weights
-
-    weights = save_weights(kitti_seg.model, tmp_path / "k.safetensors", kitti_seg.preset) or (
-        tmp_path / "k.safetensors"
-    )
-    glob = str(tmp_path / "in" / "sequences" / "*" / "velodyne" / "*.bin")
-    assert main(["evaluate", glob, "-w", str(weights), "--json", "-q"]) == 0
-    report = json.loads(capsys.readouterr().out)
-    assert report["oacc"] == pytest.approx(1.0)
