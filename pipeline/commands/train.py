@@ -30,7 +30,8 @@ def _parse_overrides(items: list[str]) -> dict:
 def train_command(
     dataset: Path = typer.Argument(
         ...,
-        help="Dataset folder (manifest.json + Parquet scans, from `harpnext convert` or `harpnext synth --dataset`).",
+        help="Dataset folder (manifest.json + Parquet scans, from `harpnext convert` or "
+        "`harpnext synth --dataset`), or one scan-schema .parquet (e.g. `harpnext label -o x.parquet`).",
     ),
     output: Path = typer.Option(
         ..., "-o", "--output", help="Run folder (checkpoint, metrics.jsonl, best.safetensors)."
@@ -64,7 +65,8 @@ def train_command(
     scans_per_epoch: int | None = typer.Option(
         None,
         "--scans-per-epoch",
-        help="An epoch is this many scans, a new seeded draw from the split each epoch (shorter epochs on big datasets).",
+        help="An epoch is this many scans, a new seeded draw from the split each epoch "
+        "(shorter epochs on big datasets).",
     ),
     max_val_scans: int | None = typer.Option(
         None, "--max-val-scans", help="Validate on a subset of this many scans."
@@ -123,8 +125,8 @@ def train_command(
         get_preset(preset)
     except KeyError as exc:
         raise InputError(str(exc.args[0])) from None
-    if not dataset.is_dir():
-        raise InputError(f"{dataset}: no such dataset folder")
+    if not dataset.is_dir() and not (dataset.is_file() and dataset.suffix == ".parquet"):
+        raise InputError(f"{dataset}: no such dataset folder or scan-schema .parquet")
     if threads:
         torch.set_num_threads(threads)
     config = TrainConfig(

@@ -238,3 +238,22 @@ def test_sampler_shards_and_draws_per_epoch():
     assert sorted(k for r in ranks for _, k in r) == list(range(7))  # evaluation: each scan once
     padded = [list(EpochSampler(7, seed=2, rank=r, world=3)) for r in range(3)]
     assert {len(p) for p in padded} == {3} and {k for p in padded for _, k in p} == set(range(7))
+
+
+def test_train_reads_one_scan_parquet(tiny, tmp_path):
+    """One scan-schema Parquet file (the labeller's output form) is a training set on its own."""
+    single = sorted((tiny / "train").glob("*.parquet"))[0]
+    cfg = TrainConfig(
+        dataset=str(single),
+        output=str(tmp_path / "run"),
+        preset=TINY_PRESET,
+        epochs=1,
+        batch_size=2,
+        workers=0,
+        seed=0,
+        no_augment=True,
+        quiet=True,
+    )
+    result = train(cfg)
+    assert result.steps == len(ScanDataset(single, "train")) // 2
+    assert (tmp_path / "run" / "last.safetensors").is_file()
