@@ -168,7 +168,9 @@ class ScanDataset:
     def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         table = self._read(index, [*POINT_COLUMNS, "label"])
         cols = [_flat(table.column(c)) for c in POINT_COLUMNS]
-        points = np.empty((cols[0].shape[0], 4), dtype=np.float32)
+        if any(col is None for col in cols):  # the schema makes them non-null; a foreign file may not
+            raise InputError(f"{self.root}: scan {index} has a null x, y, z or intensity list")
+        points = np.empty((len(cols[0]), 4), dtype=np.float32)  # type: ignore[arg-type]
         for k, col in enumerate(cols):
             points[:, k] = col
         labels = _flat(table.column("label"))

@@ -58,3 +58,26 @@ def test_real_samples(shared, tmp_path):
     np.concatenate([xyz, np.zeros((len(xyz), 1), np.float32)], 1).tofile(path)
     cloud = inspect_log(path)["topics"][0]["cloud"]
     assert cloud["best_preset"] == "semantickitti" and cloud["beams"] == 64
+
+
+def test_label_warns_once_per_topic(tmp_path):
+    from pipeline.label import TopicPlan
+    from pipeline.sources import open_source
+
+    xyz = _rotating(HDL64, 600, ring_major=True)
+    folder = tmp_path / "sequences" / "00" / "velodyne"
+    folder.mkdir(parents=True)
+    for i in range(3):
+        np.concatenate([xyz, np.full((len(xyz), 1), 0.5, np.float32)], 1).tofile(folder / f"{i:06d}.bin")
+    notes: list[str] = []
+    plan = TopicPlan((), 255.0, None, "/labelled", notes.append, preset=get_preset("nuscenes"))
+    with open_source(folder) as src:
+        items = [plan.prepare(rec) for rec in src.records()]
+    assert all(it.points is not None for it in items)
+    warnings = [n for n in notes if "does not fit preset nuscenes" in n]
+    assert len(warnings) == 1 and "semantickitti fits better" in warnings[0]
+    notes.clear()
+    plan = TopicPlan((), 1.0, None, "/labelled", notes.append, preset=get_preset("semantickitti"))
+    with open_source(folder) as src:
+        [plan.prepare(rec) for rec in src.records()]
+    assert not [n for n in notes if "does not fit" in n]
