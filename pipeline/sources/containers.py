@@ -63,4 +63,7 @@ def detect_container(path: Path) -> str:
         return "mcap"
     if head.startswith(ROS1_MAGIC):
         return "ros1-bag"
-    raise LogError(f"{path}: unrecognised input; expected {INPUT_KINDS}")
+    raise LogError(
+        f"{path}: not an MCAP file, ROS 1 bag or other known input (unrecognised first bytes); "
+        f"inputs: {INPUT_KINDS}"
+    )

@@ -35,7 +35,7 @@ def test_bad_input_refused_before_weights(tmp_path, capsys):
     t0 = time.perf_counter()
     assert main(["label", str(tmp_path / "x.txt"), "-o", str(tmp_path / "o.mcap"), "-w", "/nonexistent"]) == 1
     err = capsys.readouterr().err
-    assert "unrecognised input" in err and "nonexistent" not in err
+    assert "unrecognised first bytes" in err and "nonexistent" not in err
     assert time.perf_counter() - t0 < 5
 
 
