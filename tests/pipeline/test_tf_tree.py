@@ -77,6 +77,9 @@ def test_tf_from_a_log_and_info(drive):
     info = inspect_log(drive / "d.mcap")
     edges = {(e["parent"], e["child"]): e["static"] for e in info["tf"]["edges"]}
     assert edges[("map", "base_link")] is False and edges[("base_link", "lidar")] is True
+    # preset advice on the simulated drive (hdl32, as on the nuScenes car)
+    lidar = next(t for t in info["topics"] if t["topic"] == "/lidar/points")
+    assert lidar["cloud"]["best_preset"] == "nuscenes"
 
 
 def test_pose_column_matches_the_simulators_truth(drive, tmp_path):
