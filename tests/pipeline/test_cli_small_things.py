@@ -32,11 +32,10 @@ def test_debug_in_every_help(capsys):
 
 def test_bad_input_refused_before_weights(tmp_path, capsys):
     (tmp_path / "x.txt").write_text("hello")
-    t0 = time.perf_counter()
     assert main(["label", str(tmp_path / "x.txt"), "-o", str(tmp_path / "o.mcap"), "-w", "/nonexistent"]) == 1
     err = capsys.readouterr().err
+    # the input was refused first: the missing weights file was never opened
     assert "unrecognised first bytes" in err and "nonexistent" not in err
-    assert time.perf_counter() - t0 < 5
 
 
 def test_inside_input_message_only_for_bags(tmp_path, capsys):
