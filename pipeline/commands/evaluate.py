@@ -83,6 +83,12 @@ def evaluate(
     preset: str = typer.Option(
         "nuscenes", "--preset", help="With --labels: the label set's preset (class names)."
     ),
+    truth: Path | None = typer.Option(
+        None,
+        "--truth",
+        help="With --labels: score the label column of PATH (a scan-schema .parquet from `harpnext label`) "
+        "against this dataset folder or .parquet (scans paired by header stamp).",
+    ),
     as_json: bool = typer.Option(
         False,
         "--json",
@@ -104,6 +110,9 @@ def evaluate(
     if threads:
         torch.set_num_threads(threads)
     say = (lambda text: None) if quiet else (lambda text: typer.echo(text, err=True))
+    if labels and truth is not None:
+        _print(_score_parquet_labels(path, truth, max_scans), as_json, None)
+        return
     if labels:
         _print(
             _score_labelled_log(path, labelled_suffix, topic, preset, max_scans, quiet),
@@ -193,6 +202,23 @@ def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, 
     )
     if report.scans == 0:
         raise InputError(f"{path}: no labelled scan could be paired with its ground truth (by header stamp)")
+    return report
+
+
+def _score_parquet_labels(path: Path, truth: Path, max_scans):
+    from harpnext.data import ScanDataset
+    from harpnext.evaluation.evaluate import evaluate_labels
+    from pipeline.evaluate_parquet import parquet_label_pairs
+
+    unpaired: list[int] = []
+    pairs = parquet_label_pairs(path, truth, unpaired)
+    if max_scans:
+        pairs = _take(pairs, max_scans)
+    names = ScanDataset(path, "all").labelset.class_names
+    report = evaluate_labels(pairs, names, source=str(path))
+    report.extra.update(truth=str(truth), unpaired_scans=len(unpaired))
+    if report.scans == 0:
+        raise InputError(f"{path}: no scan could be paired with a scan of {truth} (by header stamp)")
     return report
 
 

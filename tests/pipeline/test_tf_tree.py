@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -82,7 +84,7 @@ def test_tf_from_a_log_and_info(drive):
     assert lidar["cloud"]["best_preset"] == "nuscenes"
 
 
-def test_pose_column_matches_the_simulators_truth(drive, tmp_path):
+def test_pose_column_matches_the_simulators_truth(drive, tmp_path, capsys):
     from harpnext import Segmenter
     from pipeline.label import LabelOptions, run_label
     from tests.helpers.logs import make_weights
@@ -96,3 +98,10 @@ def test_pose_column_matches_the_simulators_truth(drive, tmp_path):
     for i in range(len(truth)):
         scan = truth.read_scan(i)
         np.testing.assert_allclose(poses[scan["timestamp_ns"]], scan["pose"], atol=1e-9)
+    # the Parquet's label column scored against a ground truth (no network): itself, then the drive's
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--labels", "--truth", str(out), "--json", "-q"]) == 0
+    assert json.loads(capsys.readouterr().out)["oacc"] == 1.0
+    assert main(["evaluate", str(out), "--labels", "--truth", str(drive / "ds"), "--json", "-q"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["scans"] == 2 and 0.0 <= report["oacc"] < 1.0
