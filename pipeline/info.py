@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from harpnext.presets import PRESETS
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.packets import MissingExtraError, is_packet_schema
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
 from pipeline.pointcloud import CloudDecodeError, codec_for, is_pointcloud_schema
 from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source
+from pipeline.tf_messages import add_tf_record, is_tf_record
+from pipeline.tf_tree import TfBuffer
 
 ANALYSED_SCANS = 3
 
@@ -47,16 +48,10 @@ def estimate_beams(elev: np.ndarray, bin_deg: float = 0.05) -> int | None:
 
 
 def best_preset(beams: int | None, fov_up: float | None, fov_down: float | None) -> str | None:
-    """The preset whose range image (rows) and vertical FOV are closest to the sensor's."""
-    if fov_up is None:
-        return None
-    scores = {}
-    for p in PRESETS.values():
-        s = (abs(fov_up - p.fov_up_deg) + abs(fov_down - p.fov_down_deg)) / (p.fov_up_deg - p.fov_down_deg)
-        if beams:
-            s += abs(beams - p.height) / p.height
-        scores[p.name] = s
-    return min(scores, key=scores.get)
+    """The preset that fits the sensor (see ``pipeline.preset_advice``)."""
+    from pipeline.preset_advice import best_preset as choose
+
+    return choose(beams, fov_up, fov_down)
 
 
 class _Lidar:
@@ -69,6 +64,7 @@ class _Lidar:
         self.elev: list[np.ndarray] = []
         self.rings: set[int] = set()
         self.has_ring = False
+        self.order_beams: int | None = None  # rings counted in stored point order (first scan)
         self.errors = 0
 
     def add(self, data) -> None:
@@ -94,6 +90,10 @@ class _Lidar:
         if len(self.elev) < ANALYSED_SCANS and cloud.num_points:
             xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
             self.elev.append(elevation_deg(xyz))
+            if len(self.elev) == 1:
+                from pipeline.preset_advice import beams_from_scan_order
+
+                self.order_beams = beams_from_scan_order(xyz)
             if "ring" in cloud.field_names:
                 self.has_ring = True
                 self.rings.update(np.unique(cloud.column("ring")).tolist())
@@ -105,6 +105,8 @@ class _Lidar:
             beams, how = len(self.rings), "ring field"
         elif self.organised and self.shape and 1 < self.shape[0] <= 256:
             beams, how = self.shape[0], "organised height"
+        elif self.order_beams is not None:
+            beams, how = self.order_beams, "scan order"
         else:
             beams, how = estimate_beams(elev), "elevation histogram"
         up = float(np.percentile(elev, 99.9)) if elev.size else None
@@ -154,6 +156,7 @@ def inspect_log(path: str | Path, salvage: bool = False, sensor_metadata: str | 
         packet_lidars: dict[str, _Lidar] = {}
         t_min, t_max, n = None, None, 0
         metadata, attachments, damage = [], [], []
+        tf = TfBuffer()
         for rec in _records_until_damage(source, salvage, damage):
             if isinstance(rec, MetadataRecord):
                 metadata.append(rec.name)
@@ -184,6 +187,8 @@ def inspect_log(path: str | Path, salvage: bool = False, sensor_metadata: str | 
             entry["count"] += 1
             if ch.id in lidars:
                 lidars[ch.id].add(rec.data)
+            elif is_tf_record(rec):
+                add_tf_record(tf, rec)
             if is_packet_schema(ch.schema_name):
                 entry["lidar"] = True
             if ch.topic not in packet_notes:
@@ -235,6 +240,10 @@ def inspect_log(path: str | Path, salvage: bool = False, sensor_metadata: str | 
                 {"start": d.start, "end": d.end, "messages_lost": d.messages_lost, "what": d.what}
                 for d in getattr(source, "damage", [])
             ],
+            "tf": {
+                "frames": tf.frames,
+                "edges": [{"parent": p, "child": c, "static": st} for p, c, st in tf.edges()],
+            },
         }
 
 
@@ -270,6 +279,12 @@ def format_info(info: dict) -> str:
         lines.append(f"metadata:   {', '.join(info['metadata'])}")
     if info["attachments"]:
         lines.append(f"attachments: {', '.join(info['attachments'])}")
+    edges = info.get("tf", {}).get("edges", [])
+    if edges:
+        lines.append(
+            "tf tree:    "
+            + ", ".join(f"{e['parent']} -> {e['child']}{' (static)' if e['static'] else ''}" for e in edges)
+        )
     lines.append("topics:")
     w = max([len(t["topic"]) for t in info["topics"]] + [5])
     tw = max([len(t["type"] or "-") for t in info["topics"]] + [4])

@@ -51,8 +51,13 @@ from pipeline.sinks import (
     labelled_suffix,
     output_format,
 )
+from pipeline.sinks.atomic_folder import check_output_folder
+from pipeline.sinks.base import FOLDER_FORMATS
+from pipeline.sinks.folder_sinks import open_folder_sink, pose_lookup
 from pipeline.sources import MessageRecord, Record, open_source
 from pipeline.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
+from pipeline.sources.containers import is_bag_folder
+from pipeline.tf_messages import tf_poses_for
 
 _END = object()
 
@@ -66,7 +71,7 @@ class LabelOptions:
     weights: Path | None = None
     preset: str | None = None
     device: str = "auto"
-    precision: str = "fp32"
+    precision: str = "auto"  # fp16 on CUDA, bf16 on CPUs with bf16 units, else fp32
     batch_size: int = 4
     topics: tuple[str, ...] = ()
     labelled_suffix: str = "/labelled"
@@ -83,6 +88,8 @@ class LabelOptions:
     uncertainty: bool = False  # labelled clouds / rows carry per-point entropy
     low_score_threshold: float = 0.5  # per-scan share of points below this score (pipeline/uncertainty.py)
     sensor_metadata: Path | None = None  # Ouster metadata JSON for packet logs and pcaps
+    format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
+    fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
 
 
 @dataclass
@@ -192,7 +199,9 @@ class TopicPlan:
         intensity_scale: float | None,
         suffix: str,
         note: Callable[[str], None],
+        preset=None,
     ):
+        self.preset = preset  # when given: warn once per topic if the sensor does not fit it
         self.named = set(topics)
         self.intensity_max = intensity_max
         self.intensity_scale = intensity_scale
@@ -232,6 +241,12 @@ class TopicPlan:
                 f"skipping {topic}: its clouds already carry a label field (name it with --topic to label it)"
             )
             return
+        if self.preset is not None:
+            from pipeline.preset_advice import cloud_fit_warning
+
+            warning = cloud_fit_warning(cloud, self.preset)
+            if warning:
+                self.note(f"warning: {topic}: {warning}")
         t.intensity = find_intensity(names)
         if t.intensity is None:
             t.scale = 0.0
@@ -523,7 +538,7 @@ def _harpnext_metadata(
         "source_library": source.library,
         "salvaged_at": salvaged or "",
         "device": str(getattr(seg, "device", "")),
-        "precision": opts.precision,
+        "precision": str(getattr(seg, "precision", opts.precision)),
         "color_fields": (
             "rgb (PointCloud2) / red, green, blue, alpha (foxglove.PointCloud)" if opts.color else ""
         ),
@@ -552,14 +567,20 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
     t_start = time.perf_counter()
     if opts.batch_size < 1:
         raise InputError("--batch-size must be at least 1")
-    fmt = output_format(opts.output)
+    fmt = output_format(opts.output, opts.format)
     inp, out = Path(opts.input), Path(opts.output)
     if out.exists() and inp.exists() and os.path.samefile(inp, out):
         raise InputError(f"{out}: the output would overwrite the input")
-    if inp.resolve() in out.resolve().parents:
+    if is_bag_folder(inp) and inp.resolve() in out.resolve().parents:
         raise InputError(f"{out}: the output would be written inside the input bag folder")
-    check_output(out, opts.overwrite)
-    source = open_source(inp, salvage=opts.salvage, sensor_metadata=opts.sensor_metadata)
+    if fmt in FOLDER_FORMATS:
+        check_output_folder(out, opts.overwrite)
+    else:
+        check_output(out, opts.overwrite)
+    # opened before the weights load, so that a useless input is refused first
+    source = open_source(
+        inp, salvage=opts.salvage, sensor_metadata=opts.sensor_metadata, fields=opts.fields
+    )
     progress = _Progress(
         bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
     )
@@ -576,7 +597,8 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
             )
             say(
                 f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "
-                f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}"
+                f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}, "
+                f"precision {segmenter.precision}"
             )
         else:
             weights = Path(opts.weights or "in-memory")
@@ -603,6 +625,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         opts.intensity_scale,
         opts.labelled_suffix,
         notes.put,
+        preset=seg_preset,
     )
     if opts.bad_messages not in ("fail", "skip"):
         raise InputError(f"--bad-messages must be fail or skip, not {opts.bad_messages!r}")
@@ -612,7 +635,11 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         note=notes.put,
         topics=set(opts.topics) or None,
     )
-    if fmt == "mcap":
+    if fmt in FOLDER_FORMATS:
+        sink = open_folder_sink(
+            fmt, opts.output, source=source, labelset=seg_preset.labelset, overwrite=opts.overwrite
+        )
+    elif fmt == "mcap":
         sink = McapSink(
             opts.output,
             profile=source.profile,
@@ -629,7 +656,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             "harpnext.version": __version__,
             "harpnext.source": Path(opts.input).name,
             "harpnext.device": str(getattr(seg, "device", "")),
-            "harpnext.precision": opts.precision,
+            "harpnext.precision": str(getattr(seg, "precision", opts.precision)),
             "harpnext.low_score_threshold": str(opts.low_score_threshold),
         }
         sink = ParquetSink(
@@ -640,18 +667,26 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             extra_metadata=meta,
             overwrite=opts.overwrite,
             compression=opts.compression,
+            pose_for=pose_lookup(source, tf_poses_for(source, opts.input, opts.salvage, notes.put)),
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
-    thread = threading.Thread(
-        target=_decode_loop,
-        args=(source, plan, q, stop, summary.timings, assembler),
-        name="harpnext-decode",
-        daemon=True,
-    )
-    thread.start()
-    writer = _WriteThread(sink, summary, progress, t_start, opts.review_scans, opts.low_score_threshold)
-    writer.start()
+    try:  # a Ctrl-C while the threads start must not leave the sink's temporary file behind
+        thread = threading.Thread(
+            target=_decode_loop,
+            args=(source, plan, q, stop, summary.timings, assembler),
+            name="harpnext-decode",
+            daemon=True,
+        )
+        thread.start()
+        writer = _WriteThread(
+            sink, summary, progress, t_start, opts.review_scans, opts.low_score_threshold
+        )
+        writer.start()
+    except BaseException:
+        stop.set()
+        sink.abort()
+        raise
     pending: list[_Item] = []
     n_pending = 0
 

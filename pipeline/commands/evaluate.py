@@ -44,7 +44,9 @@ def _bar(enabled: bool, total: int | None, label: str):
 def evaluate(
     path: Path = typer.Argument(
         ...,
-        help="Dataset folder (manifest.json) or log (MCAP, ROS bag) with a <topic>/ground_truth topic.",
+        help="Dataset folder (manifest.json), a scan-schema .parquet (scored on its label column; "
+        "any --split), SemanticKITTI scan files with labels/ beside velodyne/ (file, folder or glob), "
+        "or log (MCAP, ROS bag) with a <topic>/ground_truth topic.",
     ),
     weights: Path | None = typer.Option(
         None,
@@ -60,7 +62,9 @@ def evaluate(
         help="Log topic to score (default: every topic with a <topic>/ground_truth).",
     ),
     device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),
-    precision: str = typer.Option("fp32", "--precision", help="fp32, bf16 or fp16 inference."),
+    precision: str = typer.Option(
+        "fp32", "--precision", help="fp32, bf16, fp16 or auto (fp16 on CUDA, bf16 on CPUs with AMX)."
+    ),
     batch_size: int = typer.Option(4, "--batch-size", "-b", min=1, help="Scans per network call."),
     workers: int = typer.Option(0, "--workers", min=0, help="Processes reading dataset scans."),
     max_scans: int | None = typer.Option(
@@ -70,13 +74,20 @@ def evaluate(
     labels: bool = typer.Option(
         False,
         "--labels",
-        help="Score the labels already in a log written by `harpnext label` (<topic>/labelled vs <topic>/ground_truth); runs no network.",
+        help="Score the labels already in a log written by `harpnext label` "
+        "(<topic>/labelled vs <topic>/ground_truth); runs no network.",
     ),
     labelled_suffix: str = typer.Option(
         "/labelled", "--labelled-suffix", help="With --labels: suffix of the labelled topics."
     ),
     preset: str = typer.Option(
         "nuscenes", "--preset", help="With --labels: the label set's preset (class names)."
+    ),
+    truth: Path | None = typer.Option(
+        None,
+        "--truth",
+        help="With --labels: score the label column of PATH (a scan-schema .parquet from `harpnext label`) "
+        "against this dataset folder or .parquet (scans paired by header stamp).",
     ),
     as_json: bool = typer.Option(
         False,
@@ -92,12 +103,16 @@ def evaluate(
     from harpnext.evaluation.evaluate import evaluate_dataset, evaluate_pairs
     from harpnext.inference.segmenter import Segmenter
     from pipeline.label import resolve_weights
+    from pipeline.sources.scan_files import is_glob
 
-    if not path.exists():
+    if not path.exists() and not is_glob(str(path)):
         raise InputError(f"{path}: no such dataset folder or log")
     if threads:
         torch.set_num_threads(threads)
     say = (lambda text: None) if quiet else (lambda text: typer.echo(text, err=True))
+    if labels and truth is not None:
+        _print(_score_parquet_labels(path, truth, max_scans), as_json, None)
+        return
     if labels:
         _print(
             _score_labelled_log(path, labelled_suffix, topic, preset, max_scans, quiet),
@@ -105,6 +120,10 @@ def evaluate(
             None,
         )
         return
+    from pipeline.sources.containers import detect_container
+
+    kind = detect_container(path)  # a useless input is refused before the weights load
+    is_dataset = kind in ("dataset", "scan-parquet")
     weights_path, is_demo = resolve_weights(weights)
     if is_demo:
         say(
@@ -112,8 +131,13 @@ def evaluate(
             "simulated drives only"
         )
     seg = Segmenter.from_weights(weights_path, device=device, precision=precision)
-    is_dataset = path.is_dir() and (path / "manifest.json").is_file()
-    if is_dataset:
+    if kind == "scan-files":
+        from harpnext.evaluation.evaluate import evaluate_pairs
+        from pipeline.evaluate_scans import scan_file_pairs
+
+        pairs = scan_file_pairs(path, seg.preset)
+        report = evaluate_pairs(seg, _take(pairs, max_scans) if max_scans else pairs, batch_size, str(path))
+    elif is_dataset:
         from harpnext.data import ScanDataset
 
         total = len(ScanDataset(path, split))
@@ -178,6 +202,23 @@ def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, 
     )
     if report.scans == 0:
         raise InputError(f"{path}: no labelled scan could be paired with its ground truth (by header stamp)")
+    return report
+
+
+def _score_parquet_labels(path: Path, truth: Path, max_scans):
+    from harpnext.data import ScanDataset
+    from harpnext.evaluation.evaluate import evaluate_labels
+    from pipeline.evaluate_parquet import parquet_label_pairs
+
+    unpaired: list[int] = []
+    pairs = parquet_label_pairs(path, truth, unpaired)
+    if max_scans:
+        pairs = _take(pairs, max_scans)
+    names = ScanDataset(path, "all").labelset.class_names
+    report = evaluate_labels(pairs, names, source=str(path))
+    report.extra.update(truth=str(truth), unpaired_scans=len(unpaired))
+    if report.scans == 0:
+        raise InputError(f"{path}: no scan could be paired with a scan of {truth} (by header stamp)")
     return report
 
 

@@ -1,4 +1,5 @@
-"""What the dataset converters share: frame/sequence jobs, file validation, the worker pool, progress, summary.
+"""What the dataset converters share: frame/sequence jobs, file validation, the worker pool, progress,
+summary.
 
 A converter turns its dataset's layout into ``SequenceJob``s (one per scene / sequence, with the paths and
 pose of every frame) in the main process; workers then read one frame at a time (memory stays flat) and
@@ -41,6 +42,7 @@ class Frame:
     points_path: str
     labels_path: str | None = None
     pose: np.ndarray | None = None
+    token: str | None = None  # nuScenes lidar sample_data token (kept for the lidarseg submission)
 
 
 @dataclass
@@ -149,6 +151,9 @@ def run_sequence(
                 skipped.append((frame.index, str(exc)))
             tick()
         seq.metadata[META_SKIPPED] = json.dumps(skipped)
+        tokens = {str(f.index): f.token for f in job.frames if f.token}
+        if tokens:  # read back by pipeline.sources.dataset_source (META_TOKENS)
+            seq.metadata["harpnext.lidar_tokens"] = json.dumps(tokens)
     return SequenceResult(job.split, job.sequence, seq.stats.scans, seq.stats.points, skipped)
 
 
@@ -326,8 +331,8 @@ def format_summary(title: str, results: list[SequenceResult], manifest: dict) ->
     skipped = sum(len(r.skipped) for r in results)
     resumed = sum(r.resumed for r in results)
     lines.append(
-        f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans {skipped:>6} skipped"
-        + (f" ({resumed} sequences from an earlier run)" if resumed else "")
+        f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans "
+        f"{skipped:>6} skipped" + (f" ({resumed} sequences from an earlier run)" if resumed else "")
     )
     hist = manifest.get("histogram", {})
     labelled = sum(hist.values()) + manifest.get("ignored", 0)
@@ -352,7 +357,8 @@ def parse_names(values: list[str] | None) -> list[str] | None:
 
 
 def iter_json_array(path: Path, chunk_size: int = 1 << 20) -> Iterator[dict]:
-    """Stream the objects of a top-level JSON array without loading the whole file (nuScenes tables are GBs)."""
+    """Stream the objects of a top-level JSON array without loading the whole file (nuScenes tables
+    are GBs)."""
     decoder = json.JSONDecoder()
     whitespace = " \t\r\n"
     with open(path, encoding="utf-8") as f:

@@ -1,4 +1,5 @@
-"""nuScenes (lidarseg) -> harpnext dataset: keyframe LIDAR_TOP sweeps of each scene, labels mapped to 16 classes.
+"""nuScenes (lidarseg) -> harpnext dataset: keyframe LIDAR_TOP sweeps of each scene, labels mapped to
+16 classes.
 
 Reads the real layout without nuscenes-devkit:
 ``ROOT/<version>/{scene,sample,sample_data,calibrated_sensor,ego_pose,sensor,lidarseg,category}.json``,
@@ -281,6 +282,7 @@ def plan(root: Path, version: str | None = None, scenes: list[str] | None = None
                             points_path=str(root / sd["filename"]),
                             labels_path=None if label_file is None else str(root / label_file),
                             pose=pose,
+                            token=sd["token"],
                         )
                     )
             token = samples[token].get("next", "")

@@ -8,7 +8,13 @@ from pipeline.sources.base import Source
 from pipeline.sources.containers import detect_container
 
 
-def open_source(path: str | Path, salvage: bool = False, sensor_metadata: str | Path | None = None) -> Source:
+def open_source(
+    path: str | Path,
+    salvage: bool = False,
+    *,
+    sensor_metadata: str | Path | None = None,
+    fields: str | None = None,
+) -> Source:
     """Open a log read-only with the source for its container.
 
     With ``salvage``, logs are read front to back by readers that skip damaged regions and
@@ -18,9 +24,25 @@ def open_source(path: str | Path, salvage: bool = False, sensor_metadata: str | 
 
     A pcap of LiDAR packets is decoded into clouds (``pcap_source``); an Ouster pcap needs its
     metadata JSON: ``sensor_metadata``, else ``<name>.json`` beside it.
+
+    Scan files, dataset folders and scan-schema Parquet files are sources too (``scan_files``,
+    ``dataset_source``); ``fields`` ("x,y,z,intensity,...") gives the column layout of headerless
+    scan files.
     """
     path = Path(path)
     kind = detect_container(path)
+    if fields is not None and kind != "scan-files":
+        from harpnext.errors import InputError
+
+        raise InputError("--fields applies to scan files (.bin, .npy ...), not to logs or datasets")
+    if kind == "scan-files":
+        from pipeline.sources.scan_files import ScanFilesSource
+
+        return ScanFilesSource(path, fields=fields)
+    if kind in ("dataset", "scan-parquet"):
+        from pipeline.sources.dataset_source import DatasetSource
+
+        return DatasetSource(path)
     if kind == "mcap":
         from pipeline.sources.mcap_source import McapSource
 
