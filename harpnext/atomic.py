@@ -1,12 +1,21 @@
-"""Atomic file writes: write beside the target, fsync, rename, so a target is whole or absent."""
+"""Atomic file writes: write beside the target, fsync, rename, fsync the folder, so a target is whole
+or absent.
+
+One mechanism for every output of the project: :class:`AtomicFile` (an open binary file with
+``commit`` / ``abort``, for writers that stay open across calls, e.g. the label job's sinks),
+:func:`atomic_write` (the same as a ``with`` block), :func:`atomic_target` (a temporary *path*, for
+libraries that open the file themselves) and :func:`write_text_atomic`.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO
 
 
 def temp_path_for(target: Path) -> Path:
@@ -20,18 +29,63 @@ def stale_temps(target: Path) -> list[Path]:
 
 
 def fsync_path(path: Path) -> None:
-    """Flush a file (or folder entry table) to disk."""
+    """Flush a file (or folder entry table) to disk; a no-op where the platform cannot."""
     flags = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) if path.is_dir() else os.O_RDONLY
     try:
         fd = os.open(path, flags)
     except OSError:  # some platforms cannot open folders
         return
     try:
-        os.fsync(fd)
-    except OSError:
-        pass
+        with contextlib.suppress(OSError):  # some file systems refuse fsync on folders
+            os.fsync(fd)
     finally:
         os.close(fd)
+
+
+class AtomicFile:
+    """A binary file that appears at ``path`` only after :meth:`commit`; :meth:`abort` leaves nothing.
+
+    The parent folder must exist. ``file`` is the open temporary file to write to.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.tmp = temp_path_for(self.path)
+        self.file: BinaryIO = open(self.tmp, "wb")  # noqa: SIM115 - closed by commit() or abort()
+        self.done = False
+
+    def commit(self) -> None:
+        """Flush, fsync and rename into place, then fsync the folder so the rename is durable."""
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+        os.replace(self.tmp, self.path)
+        self.done = True
+        fsync_path(self.path.parent)
+
+    def abort(self) -> None:
+        """Close and delete the temporary file; the target is left as it was."""
+        if self.done:
+            return
+        self.done = True
+        try:
+            self.file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+@contextmanager
+def atomic_write(target: Path | str) -> Iterator[BinaryIO]:
+    """Yield an open binary file that replaces ``target`` when the block ends without error."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    out = AtomicFile(target)
+    try:
+        yield out.file
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
 
 
 @contextmanager
@@ -52,6 +106,5 @@ def atomic_target(target: Path | str) -> Iterator[Path]:
 
 def write_text_atomic(target: Path | str, text: str) -> None:
     """Write a text file atomically."""
-    with atomic_target(target) as tmp, open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
+    with atomic_write(target) as f:
+        f.write(text.encode("utf-8"))

@@ -32,6 +32,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
+from harpnext.atomic import atomic_write
 from harpnext.errors import InputError
 from harpnext.evaluation.metrics import ConfusionMeter
 from harpnext.presets import Preset, get_preset
@@ -176,13 +177,9 @@ def autocast_dtype(precision: str, device: torch.device) -> torch.dtype | None:
 
 
 # ----------------------------------------------------------------------------- state, files
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
+def _atomic_save(obj: object, path: Path) -> None:
+    with atomic_write(path) as fh:
         torch.save(obj, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _rng_state() -> dict:

@@ -1,12 +1,11 @@
-"""Atomic output files: write a temporary file beside the target, fsync, rename into place."""
+"""Atomic output files of the pipeline: ``harpnext.atomic.AtomicFile`` behind the output checks
+(an existing output is refused unless overwriting, a folder or a missing parent folder always)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
-from typing import BinaryIO
 
-from harpnext.atomic import fsync_path, temp_path_for
+from harpnext.atomic import AtomicFile as _AtomicFile
 from harpnext.errors import InputError
 from pipeline.errors import OutputExistsError
 
@@ -21,34 +20,9 @@ def check_output(path: Path, overwrite: bool) -> None:
         raise InputError(f"{path.parent}: output folder does not exist")
 
 
-class AtomicFile:
-    """A binary file that appears at ``path`` only after :meth:`commit`; :meth:`abort` leaves nothing."""
+class AtomicFile(_AtomicFile):
+    """A checked output file that appears at ``path`` only after :meth:`commit`."""
 
-    def __init__(self, path: str | Path, overwrite: bool = False):
-        self.path = Path(path)
-        check_output(self.path, overwrite)
-        self.tmp = temp_path_for(self.path)
-        self.file: BinaryIO = open(self.tmp, "wb")
-        self.done = False
-
-    def commit(self) -> None:
-        """Flush, fsync and rename into place (also fsyncs the folder so the rename is durable)."""
-        self.file.flush()
-        os.fsync(self.file.fileno())
-        self.file.close()
-        os.replace(self.tmp, self.path)
-        self.done = True
-        fsync_path(self.path.parent)
-
-    def abort(self) -> None:
-        """Close and delete the temporary file; the target is left as it was."""
-        if self.done:
-            return
-        self.done = True
-        try:
-            self.file.close()
-        finally:
-            try:
-                self.tmp.unlink()
-            except FileNotFoundError:
-                pass
+    def __init__(self, path: str | Path, overwrite: bool = False) -> None:
+        check_output(Path(path), overwrite)
+        super().__init__(path)

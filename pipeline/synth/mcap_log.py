@@ -9,13 +9,13 @@ Messages are written in log-time order; a cloud is logged when its revolution ha
 from __future__ import annotations
 
 import heapq
-import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 from mcap_ros2.writer import Writer
 
+from harpnext.atomic import AtomicFile
 from pipeline.synth import rosmsgs
 from pipeline.synth.drive import LIDAR_OFFSET, Drive, SimScan
 from pipeline.synth.sensor import SensorModel
@@ -166,25 +166,22 @@ def write_drive_mcap(
 ) -> int:
     """Write ``drive`` (or the given scans of it) to ``path`` atomically; returns the number of scans written.
 
-    The log goes to a temporary file beside ``path``, is fsynced and renamed into place; on any error the
-    temporary file is removed and ``path`` is left as it was.
+    The log goes to a temporary file beside ``path``, is fsynced and renamed into place and the folder
+    fsynced (``harpnext.atomic``); on any error the temporary file is removed and ``path`` is left as
+    it was.
     """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    out = AtomicFile(path)
     n = 0
     try:
-        with open(tmp, "wb") as f:
-            w = DriveLogWriter(f, drive.sensor, drive.seed)
-            for scan in drive.scans() if scans is None else scans:
-                w.add(scan)
-                n += 1
-                if on_scan is not None:
-                    on_scan(scan)
-            w.finish()
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        w = DriveLogWriter(out.file, drive.sensor, drive.seed)
+        for scan in drive.scans() if scans is None else scans:
+            w.add(scan)
+            n += 1
+            if on_scan is not None:
+                on_scan(scan)
+        w.finish()
+        out.commit()
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        out.abort()
         raise
     return n
