@@ -33,6 +33,7 @@ from harpnext.data.layout import (
     sequence_path,
 )
 from harpnext.data.scan_schema import SCHEMA_VERSION, scan_schema
+from harpnext.data.scan_table import scan_table
 from harpnext.data.stats import SequenceStats
 from harpnext.errors import InputError
 
@@ -41,17 +42,10 @@ _DICTIONARY_COLUMNS = ["dataset", "sequence", "frame_id", "topic"]
 _STAT_COLUMNS = ["frame_index", "timestamp_ns"]
 
 
-def _list_array(values: np.ndarray, type_: pa.DataType) -> pa.Array:
-    """A one-row list array holding ``values``."""
-    return pa.ListArray.from_arrays(pa.array([0, len(values)], type=pa.int32()), pa.array(values, type=type_))
-
-
-def _null_list(type_: pa.DataType) -> pa.Array:
-    return pa.nulls(1, type=pa.list_(type_))
-
-
 class SequenceWriter:
-    """Appends scans of one sequence; each ``add`` writes one row group. Made by ``DatasetWriter.sequence``."""
+    """Appends scans of one sequence; each ``add`` writes one row group.
+
+    Made by ``DatasetWriter.sequence``."""
 
     def __init__(
         self,
@@ -114,34 +108,23 @@ class SequenceWriter:
             ring = self._check_len(where, "ring", ring, n).astype(np.uint16, copy=False)
         if time is not None:
             time = self._check_len(where, "time", time, n).astype(np.float32, copy=False)
-        pose_arr: pa.Array
-        if pose is None:
-            pose_arr = pa.nulls(1, type=self._schema.field("pose").type)
-        else:
-            p = np.asarray(pose, dtype=np.float64)
-            if p.shape != (4, 4) or not np.isfinite(p).all():
+        if pose is not None:
+            pose = np.asarray(pose, dtype=np.float64)
+            if pose.shape != (4, 4) or not np.isfinite(pose).all():
                 raise InputError(f"{where}: pose must be a finite 4x4 matrix")
-            pose_arr = pa.FixedSizeListArray.from_arrays(pa.array(p.reshape(16)), 16)
-        f32 = pa.float32()
-        columns = {
-            "dataset": pa.array([self._dataset], pa.string()),
-            "sequence": pa.array([self._sequence], pa.string()),
-            "frame_index": pa.array([int(frame_index)], pa.int64()),
-            "timestamp_ns": pa.array([int(timestamp_ns)], pa.int64()),
-            "frame_id": pa.array([str(frame_id)], pa.string()),
-            "topic": pa.nulls(1, pa.string()),
-            "log_time_ns": pa.nulls(1, pa.int64()),
-            "pose": pose_arr,
-            "x": _list_array(np.ascontiguousarray(pts[:, 0]), f32),
-            "y": _list_array(np.ascontiguousarray(pts[:, 1]), f32),
-            "z": _list_array(np.ascontiguousarray(pts[:, 2]), f32),
-            "intensity": _list_array(np.ascontiguousarray(pts[:, 3]), f32),
-            "ring": _null_list(pa.uint16()) if ring is None else _list_array(ring, pa.uint16()),
-            "time": _null_list(f32) if time is None else _list_array(time, f32),
-            "label": _null_list(pa.uint8()) if labels is None else _list_array(labels, pa.uint8()),
-            "score": _null_list(f32),
-        }
-        table = pa.Table.from_arrays([columns[f.name] for f in self._schema], schema=self._schema)
+        table = scan_table(
+            self._schema,
+            dataset=self._dataset,
+            sequence=self._sequence,
+            frame_index=frame_index,
+            timestamp_ns=timestamp_ns,
+            frame_id=frame_id,
+            points=pts,
+            pose=pose,
+            ring=ring,
+            time=time,
+            labels=labels,
+        )
         self._writer.write_table(table)
         self.stats.add(n, counts)
 

@@ -9,21 +9,17 @@ nanosecond ``t`` field divided by 1e9).
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harpnext.data.scan_schema import scan_schema
+from harpnext.data.scan_table import scan_table
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
 from pipeline.sources.records import Record
-
-
-def _list(values: np.ndarray, type_: pa.DataType) -> pa.Array:
-    values = np.ascontiguousarray(values)
-    return pa.ListArray.from_arrays(pa.array([0, len(values)], pa.int32()), pa.array(values, type_))
 
 
 def _optional_column(scan: LabelledScan, kind: str) -> np.ndarray | None:
@@ -72,27 +68,21 @@ class ParquetSink:
         pass
 
     def add_scan(self, scan: LabelledScan) -> None:
-        pts = scan.points
-        ring, time = _optional_column(scan, "ring"), _optional_column(scan, "time")
-        cols = {
-            "dataset": pa.array([self.dataset]),
-            "sequence": pa.array([scan.record.channel.topic]),
-            "frame_index": pa.array([scan.frame_index], pa.int64()),
-            "timestamp_ns": pa.array([scan.cloud.stamp_ns], pa.int64()),
-            "frame_id": pa.array([scan.cloud.frame_id]),
-            "topic": pa.array([scan.record.channel.topic]),
-            "log_time_ns": pa.array([scan.record.log_time], pa.int64()),
-            "pose": pa.nulls(1, self.schema.field("pose").type),
-            "x": _list(pts[:, 0], pa.float32()),
-            "y": _list(pts[:, 1], pa.float32()),
-            "z": _list(pts[:, 2], pa.float32()),
-            "intensity": _list(pts[:, 3], pa.float32()),
-            "ring": _list(ring, pa.uint16()) if ring is not None else pa.nulls(1, pa.list_(pa.uint16())),
-            "time": _list(time, pa.float32()) if time is not None else pa.nulls(1, pa.list_(pa.float32())),
-            "label": _list(scan.labels, pa.uint8()),
-            "score": _list(scan.scores, pa.float32()),
-        }
-        table = pa.Table.from_arrays([cols[f.name] for f in self.schema], schema=self.schema)
+        table = scan_table(
+            self.schema,
+            dataset=self.dataset,
+            sequence=scan.record.channel.topic,
+            frame_index=scan.frame_index,
+            timestamp_ns=scan.cloud.stamp_ns,
+            frame_id=scan.cloud.frame_id,
+            points=scan.points,
+            topic=scan.record.channel.topic,
+            log_time_ns=scan.record.log_time,
+            ring=_optional_column(scan, "ring"),
+            time=_optional_column(scan, "time"),
+            labels=scan.labels,
+            scores=scan.scores,
+        )
         self._writer.write_table(table)  # one call, one row group: random access to one scan
         self.rows += 1
 
@@ -101,8 +91,7 @@ class ParquetSink:
         self._file.commit()
 
     def abort(self) -> None:
-        try:
+        # the file is thrown away: whatever closing the half-written writer raises does not matter
+        with contextlib.suppress(Exception):
             self._writer.close()
-        except Exception:  # noqa: BLE001 - the file is being thrown away
-            pass
         self._file.abort()

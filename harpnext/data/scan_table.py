@@ -1,0 +1,70 @@
+"""One scan as one Arrow row in the scan schema (``harpnext.data.scan_schema``).
+
+The single place that turns a scan's arrays into a row: the dataset writer
+(``harpnext.data.writer.SequenceWriter``) and the label job's Parquet sink
+(``pipeline.sinks.parquet_sink``) both call :func:`scan_table`, so a new column is added here once.
+Checking the arrays (shapes, finiteness, label range) is the caller's business; this only lays them out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+
+
+def _list(values: np.ndarray, type_: pa.DataType) -> pa.Array:
+    """A one-row list array holding ``values``."""
+    values = np.ascontiguousarray(values)
+    return pa.ListArray.from_arrays(pa.array([0, len(values)], type=pa.int32()), pa.array(values, type=type_))
+
+
+def _optional_list(values: np.ndarray | None, type_: pa.DataType) -> pa.Array:
+    """``values`` as a one-row list array, or a null row."""
+    return pa.nulls(1, type=pa.list_(type_)) if values is None else _list(values, type_)
+
+
+def scan_table(
+    schema: pa.Schema,
+    *,
+    dataset: str,
+    sequence: str,
+    frame_index: int,
+    timestamp_ns: int,
+    frame_id: str,
+    points: np.ndarray,
+    topic: str | None = None,
+    log_time_ns: int | None = None,
+    pose: np.ndarray | None = None,
+    ring: np.ndarray | None = None,
+    time: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
+    scores: np.ndarray | None = None,
+) -> pa.Table:
+    """A one-row table in ``schema`` (a ``scan_schema``): ``points`` (N, 4) x, y, z, intensity; the
+    optional per-point arrays (N,) ``ring``, ``time`` (s), ``labels`` (class ids), ``scores``; ``pose``
+    a 4x4 matrix. Missing values are nulls."""
+    f32 = pa.float32()
+    pose_arr = (
+        pa.nulls(1, type=schema.field("pose").type)
+        if pose is None
+        else pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(pose, np.float64).reshape(16)), 16)
+    )
+    columns = {
+        "dataset": pa.array([dataset], pa.string()),
+        "sequence": pa.array([sequence], pa.string()),
+        "frame_index": pa.array([int(frame_index)], pa.int64()),
+        "timestamp_ns": pa.array([int(timestamp_ns)], pa.int64()),
+        "frame_id": pa.array([str(frame_id)], pa.string()),
+        "topic": pa.array([topic], pa.string()),
+        "log_time_ns": pa.array([None if log_time_ns is None else int(log_time_ns)], pa.int64()),
+        "pose": pose_arr,
+        "x": _list(points[:, 0], f32),
+        "y": _list(points[:, 1], f32),
+        "z": _list(points[:, 2], f32),
+        "intensity": _list(points[:, 3], f32),
+        "ring": _optional_list(ring, pa.uint16()),
+        "time": _optional_list(time, f32),
+        "label": _optional_list(labels, pa.uint8()),
+        "score": _optional_list(scores, f32),
+    }
+    return pa.Table.from_arrays([columns[f.name] for f in schema], schema=schema)
