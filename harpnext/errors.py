@@ -33,3 +33,7 @@ class UnknownNameError(InputError, KeyError):
 
     def __str__(self) -> str:
         return HarpnextError.__str__(self)
+
+
+class RunExistsError(InputError):
+    """A training run folder already holds a run (and resuming was not asked for)."""

@@ -6,11 +6,67 @@ Several processes (GPUs, nodes) with the same command line under ``torchrun``.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
+from typing import Any
 
 import typer
 
-from harpnext.errors import InputError
+from harpnext.errors import InputError, RunExistsError
+from pipeline.progress import ProgressBar
+
+
+class TrainDisplay:
+    """What ``harpnext train`` shows of a run (a ``harpnext.train.loop.TrainReporter``): a bar per
+    epoch on a terminal, else a line every ``log_every`` iterations (default 10); a line per epoch;
+    notes; nothing but warnings with ``--quiet``."""
+
+    def __init__(self, quiet: bool, log_every: int) -> None:
+        self.quiet = quiet
+        self.bar: ProgressBar | None = None
+        self.log_every = log_every or (0 if sys.stderr.isatty() else 10)
+
+    def _display(self, description: str, total: int) -> ProgressBar:
+        if self.bar is None:
+            self.bar = ProgressBar(
+                description,
+                total,
+                quiet=self.quiet,
+                extra=("{task.fields[info]}",),
+                fields={"info": ""},
+                transient=False,
+            )
+        else:
+            self.bar.start(description, total)
+        return self.bar
+
+    def note(self, message: str) -> None:
+        if not self.quiet:
+            typer.echo(f"note: {message}", err=True)
+
+    def epoch_started(self, epoch: int, epochs: int, batches: int) -> None:
+        self._display(f"epoch {epoch}/{epochs}", batches)
+
+    def iteration(self, epoch: int, index: int, batches: int, loss: float, lr: float) -> None:
+        if self.bar is None:  # epoch_started comes first
+            return
+        info = f"loss {loss:.3f} lr {lr:.2e}"
+        if self.bar.active:
+            self.bar.advance(info=info)
+        elif self.log_every and (index + 1) % self.log_every == 0:
+            self.bar.print(f"epoch {epoch} iter {index + 1}/{batches} {info}")
+
+    def epoch_finished(self, record: dict[str, Any], epochs: int) -> None:
+        from harpnext.train.loop import epoch_summary
+
+        if self.bar is not None:
+            self.bar.print(epoch_summary(record, epochs))
+        elif not self.quiet:
+            typer.echo(epoch_summary(record, epochs), err=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _parse_overrides(items: list[str]) -> dict:
@@ -30,7 +86,8 @@ def _parse_overrides(items: list[str]) -> dict:
 def train_command(
     dataset: Path = typer.Argument(
         ...,
-        help="Dataset folder (manifest.json + Parquet scans, from `harpnext convert` or `harpnext synth --dataset`).",
+        help="Dataset folder (manifest.json + Parquet scans, from `harpnext convert` or "
+        "`harpnext synth --dataset`).",
     ),
     output: Path = typer.Option(
         ..., "-o", "--output", help="Run folder (checkpoint, metrics.jsonl, best.safetensors)."
@@ -64,7 +121,8 @@ def train_command(
     scans_per_epoch: int | None = typer.Option(
         None,
         "--scans-per-epoch",
-        help="An epoch is this many scans, a new seeded draw from the split each epoch (shorter epochs on big datasets).",
+        help="An epoch is this many scans, a new seeded draw from the split each epoch "
+        "(shorter epochs on big datasets).",
     ),
     max_val_scans: int | None = typer.Option(
         None, "--max-val-scans", help="Validate on a subset of this many scans."
@@ -159,7 +217,14 @@ def train_command(
     )
     if export is not None and export.exists() and export.is_dir():
         raise InputError(f"--export {export} is a folder; give a file name ending in .safetensors")
-    result = train(config, resume=resume)
+    display = TrainDisplay(quiet, log_every)
+    try:
+        result = train(config, resume=resume, reporter=display)
+    except RunExistsError as exc:
+        exc.hint = "use --resume to continue it or choose another folder"
+        raise
+    finally:
+        display.close()
     if export is not None and result.best_weights is not None:
         from harpnext.train.loop import export_run_weights
 
