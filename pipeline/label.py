@@ -37,6 +37,7 @@ from pipeline.pointcloud import (
     is_pointcloud_schema,
     xyz_intensity,
 )
+from pipeline.progress import ProgressBar
 from pipeline.sinks import (
     LabelledScan,
     McapSink,
@@ -246,51 +247,22 @@ def resolve_weights(weights: Path | None) -> tuple[Path, bool]:
     raise WeightsError("no weights given and no bundled demo weights in this install; pass --weights PATH")
 
 
-class _Progress:
-    """A rich progress bar on stderr (fraction of the log read, scans, scans/s, ETA), or nothing."""
+class _Progress(ProgressBar):
+    """The label job's bar (``pipeline.progress``): fraction of the log read, scans, scans/s, ETA."""
 
     def __init__(self, enabled: bool):
-        self.bar = None
-        self.stopped = False
-        if not enabled:
-            return
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            Progress,
-            TaskProgressColumn,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
-        self.bar = Progress(
-            TextColumn("labelling"),
-            BarColumn(),
-            TaskProgressColumn(),
-            TextColumn("{task.fields[scans]} scans, {task.fields[rate]:.1f} scans/s"),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
+        super().__init__(
+            "labelling",
+            1.0,
+            show=enabled,
+            count=False,
+            extra=("{task.fields[scans]} scans, {task.fields[rate]:.1f} scans/s", "ETA"),
+            fields={"scans": 0, "rate": 0.0},
             transient=False,
         )
-        self.task = self.bar.add_task("label", total=1.0, scans=0, rate=0.0)
-        self.bar.start()
 
-    def print(self, text: str) -> None:
-        if self.bar is not None:
-            self.bar.console.print(text, markup=False, highlight=False)
-        else:
-            print(text, file=sys.stderr)
-
-    def update(self, fraction: float | None, scans: int, elapsed: float) -> None:
-        if self.bar is not None:
-            extra = {} if fraction is None else {"completed": fraction}
-            self.bar.update(self.task, scans=scans, rate=scans / elapsed if elapsed > 0 else 0.0, **extra)
-
-    def close(self) -> None:
-        if self.bar is not None and not self.stopped:
-            self.stopped = True
-            self.bar.stop()
+    def report(self, fraction: float | None, scans: int, elapsed: float) -> None:
+        self.update(fraction, scans=scans, rate=scans / elapsed if elapsed > 0 else 0.0)
 
 
 def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
@@ -372,7 +344,7 @@ class _WriteThread(threading.Thread):
                 s.class_counts += np.bincount(pred.labels, minlength=256)
         s.timings["encode_write"] += time.perf_counter() - t0
         if any(pred is not None for _, pred in job):  # progress: what is written, not what is read
-            self.progress.update(job[-1][0].position, s.scans, time.perf_counter() - self.t_start)
+            self.progress.report(job[-1][0].position, s.scans, time.perf_counter() - self.t_start)
 
     def submit(self, job: list) -> None:
         if self.error is not None:
@@ -559,7 +531,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
                     flush()
         flush()
         writer.finish()
-        progress.update(1.0, summary.scans, time.perf_counter() - t_start)
+        progress.report(1.0, summary.scans, time.perf_counter() - t_start)
         while not notes.empty():
             say(notes.get())
         missing = sorted(plan.named - set(plan.seen_topics))

@@ -7,38 +7,12 @@ PATH is a dataset folder (scored on a whole split) or a log with a ``<topic>/gro
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import typer
 
 from harpnext.errors import InputError
-
-
-def _bar(enabled: bool, total: int | None, label: str):
-    """A rich progress bar on a terminal (None otherwise)."""
-    if not enabled or not sys.stderr.isatty():
-        return None
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    bar = Progress(
-        TextColumn(label),
-        BarColumn(),
-        MofNCompleteColumn() if total else TextColumn(""),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=True,
-    )
-    bar.start()
-    bar.add_task(label, total=total or 1.0)
-    return bar
+from pipeline.progress import ProgressBar
 
 
 def evaluate(
@@ -70,7 +44,8 @@ def evaluate(
     labels: bool = typer.Option(
         False,
         "--labels",
-        help="Score the labels already in a log written by `harpnext label` (<topic>/labelled vs <topic>/ground_truth); runs no network.",
+        help="Score the labels already in a log written by `harpnext label` "
+        "(<topic>/labelled vs <topic>/ground_truth); runs no network.",
     ),
     labelled_suffix: str = typer.Option(
         "/labelled", "--labelled-suffix", help="With --labels: suffix of the labelled topics."
@@ -118,27 +93,19 @@ def evaluate(
 
         total = len(ScanDataset(path, split))
         total = min(total, max_scans) if max_scans else total
-        bar = _bar(not quiet, total, f"evaluate {split}")
-        step = (lambda k, n: bar.update(bar.task_ids[0], completed=k)) if bar else None
-        try:
+        with ProgressBar(f"evaluate {split}", total, quiet=quiet) as bar:
+            step = (lambda k, n: bar.update(completed=k)) if bar.active else None
             report = evaluate_dataset(seg, path, split, batch_size, workers, max_scans, on_scan=step)
-        finally:
-            if bar:
-                bar.stop()
     else:
         from pipeline.evaluate_log import LogPairing, log_pairs
 
         pairing = LogPairing()
-        bar = _bar(not quiet, None, "evaluate log")
-        prog = (lambda f: bar.update(bar.task_ids[0], completed=f or 0.0)) if bar else None
-        try:
+        with ProgressBar("evaluate log", 1.0, quiet=quiet, count=False) as bar:
+            prog = (lambda f: bar.update(completed=f or 0.0)) if bar.active else None
             pairs = log_pairs(path, seg.preset.intensity_max, topic, pairing, prog)
             if max_scans:
                 pairs = _take(pairs, max_scans)
             report = evaluate_pairs(seg, pairs, batch_size, source=str(path))
-        finally:
-            if bar:
-                bar.stop()
         for note in pairing.notes:
             say(note)
         report.extra.update(

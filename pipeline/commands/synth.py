@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import sys
 import time
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated
 
@@ -12,6 +11,7 @@ import typer
 
 from harpnext.errors import InputError
 from pipeline.errors import OutputExistsError
+from pipeline.progress import ProgressBar
 
 
 def synth(
@@ -49,7 +49,8 @@ def synth(
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress or summary output")] = False,
 ) -> None:
-    """Simulate a drive: a rotating LiDAR ray-cast against a street world, every point labelled (nuScenes-16)."""
+    """Simulate a drive: a rotating LiDAR ray-cast against a street world, every point labelled
+    (nuScenes-16)."""
     from pipeline.synth.drive import Drive
     from pipeline.synth.mcap_log import write_drive_mcap
     from pipeline.synth.sensor import SENSORS
@@ -84,7 +85,8 @@ def synth(
             if ds_writer.has_sequence(split, sequence) and not overwrite:
                 if not quiet:
                     typer.echo(
-                        f"{dataset}: {split}/{sequence} already written; skipping it (--overwrite replaces it)",
+                        f"{dataset}: {split}/{sequence} already written; skipping it "
+                        "(--overwrite replaces it)",
                         err=True,
                     )
             else:  # the sequence file appears only if the whole drive was written
@@ -92,7 +94,7 @@ def synth(
             if seq_writer is None and output is None:  # nothing left to write
                 ds_writer.finish()
                 return
-        progress = stack.enter_context(_progress(scans, quiet))
+        progress = stack.enter_context(ProgressBar("simulating", scans, quiet=quiet))
 
         def on_scan(scan) -> None:
             nonlocal total_points
@@ -108,7 +110,7 @@ def synth(
                     time=scan.time,
                     pose=scan.sensor_pose,
                 )
-            progress()
+            progress.advance()
 
         if output is not None:
             write_drive_mcap(output, drive, on_scan=on_scan)
@@ -125,27 +127,6 @@ def synth(
             f"seed {seed}) -> {where} in {elapsed:.1f} s ({elapsed / scans:.3f} s/scan)",
             err=True,
         )
-
-
-@contextmanager
-def _progress(total: int, quiet: bool):
-    """A progress bar on stderr when it is a terminal; yields the function that advances it."""
-    if quiet or not sys.stderr.isatty():
-        yield lambda: None
-        return
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=True,
-    ) as bar:
-        task = bar.add_task("simulating", total=total)
-        yield lambda: bar.advance(task)
 
 
 def register(app: typer.Typer) -> None:

@@ -1,4 +1,5 @@
-"""What the dataset converters share: frame/sequence jobs, file validation, the worker pool, progress, summary.
+"""What the dataset converters share: frame/sequence jobs, file validation, the worker pool, progress,
+summary.
 
 A converter turns its dataset's layout into ``SequenceJob``s (one per scene / sequence, with the paths and
 pose of every frame) in the main process; workers then read one frame at a time (memory stays flat) and
@@ -24,6 +25,7 @@ import pyarrow.parquet as pq
 from harpnext.data import DatasetWriter
 from harpnext.data.labelsets import LabelSet
 from harpnext.errors import InputError
+from pipeline.progress import ProgressBar
 
 META_SKIPPED = "harpnext.convert.skipped"
 
@@ -173,56 +175,6 @@ def _resumed(writer: DatasetWriter, job: SequenceJob) -> SequenceResult:
     )
 
 
-class Progress:
-    """A rich bar on a terminal stderr; plain lines per finished sequence otherwise; nothing if quiet."""
-
-    def __init__(self, total: int, quiet: bool):
-        self.quiet = quiet
-        self._bar = None
-        if not quiet and sys.stderr.isatty():
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                TextColumn,
-                TimeRemainingColumn,
-            )
-            from rich.progress import Progress as RichProgress
-
-            self._bar = RichProgress(
-                TextColumn("{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeRemainingColumn(),
-                console=Console(stderr=True),
-                transient=True,
-            )
-            self._bar.start()
-            self._task = self._bar.add_task("converting scans", total=total)
-
-    def advance(self, n: int = 1) -> None:
-        if self._bar is not None:
-            self._bar.advance(self._task, n)
-
-    def say(self, text: str) -> None:
-        if self.quiet:
-            return
-        if self._bar is not None:
-            self._bar.console.print(text, markup=False, highlight=False)
-        else:
-            print(text, file=sys.stderr, flush=True)
-
-    def warn(self, text: str) -> None:
-        if self._bar is not None:
-            self._bar.console.print(f"warning: {text}", markup=False, highlight=False)
-        else:
-            warn(text)
-
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.stop()
-
-
 def warn(text: str) -> None:
     """Warnings always reach stderr (``--quiet`` silences progress only)."""
     print(f"warning: {text}", file=sys.stderr, flush=True)
@@ -247,15 +199,15 @@ def run_jobs(
             results.append(_resumed(writer, job))
         else:
             todo.append(job)
-    progress = Progress(sum(len(j.frames) for j in todo), quiet)
+    progress = ProgressBar("converting scans", sum(len(j.frames) for j in todo), quiet=quiet)
     if results:
-        progress.say(f"{len(results)} sequence(s) already converted in {out}: skipping them")
+        progress.print(f"{len(results)} sequence(s) already converted in {out}: skipping them")
 
     def finished(result: SequenceResult) -> None:
         results.append(result)
         for frame, reason in result.skipped:
             progress.warn(f"{result.sequence} frame {frame} skipped: {reason}")
-        progress.say(
+        progress.print(
             f"{result.split}/{result.sequence}: {result.scans} scans"
             + (f", {len(result.skipped)} skipped" if result.skipped else "")
         )
@@ -301,7 +253,7 @@ def _run_pool(todo, out, labelset, dataset, frame_id, load, workers, progress, f
     pool.shutdown(wait=True)
 
 
-def _drain(q, progress: Progress) -> None:
+def _drain(q, progress: ProgressBar) -> None:
     while True:
         try:
             progress.advance(q.get_nowait())
@@ -326,8 +278,8 @@ def format_summary(title: str, results: list[SequenceResult], manifest: dict) ->
     skipped = sum(len(r.skipped) for r in results)
     resumed = sum(r.resumed for r in results)
     lines.append(
-        f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans {skipped:>6} skipped"
-        + (f" ({resumed} sequences from an earlier run)" if resumed else "")
+        f"  total    {len(results):>5} sequences {sum(r.scans for r in results):>8} scans "
+        f"{skipped:>6} skipped" + (f" ({resumed} sequences from an earlier run)" if resumed else "")
     )
     hist = manifest.get("histogram", {})
     labelled = sum(hist.values()) + manifest.get("ignored", 0)
@@ -352,7 +304,8 @@ def parse_names(values: list[str] | None) -> list[str] | None:
 
 
 def iter_json_array(path: Path, chunk_size: int = 1 << 20) -> Iterator[dict]:
-    """Stream the objects of a top-level JSON array without loading the whole file (nuScenes tables are GBs)."""
+    """Stream the objects of a top-level JSON array without loading the whole file (nuScenes tables are
+    GBs)."""
     decoder = json.JSONDecoder()
     whitespace = " \t\r\n"
     with open(path, encoding="utf-8") as f:
