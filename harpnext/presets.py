@@ -36,7 +36,7 @@ class Preset:
     stem_channels: tuple[int, ...] = (64, 128, 128)
     head_channels: tuple[int, ...] = (128, 256, 128, 64)
     se_reduction: int = 16
-    bn_eps: float = 1e-3
+    bn_eps: float = 1e-3  # eps and momentum of every BatchNorm of the network (HARPNeXt applies them)
     bn_momentum: float = 0.01
     ignore_index: int = 255
     extra: dict = field(default_factory=dict, compare=False, hash=False)

@@ -8,6 +8,7 @@ from torch import nn
 from harpnext.model.backbone import FusionBackbone
 from harpnext.model.encoder import FeaturesEncoder
 from harpnext.model.head import AuxiliaryHeads, FusionHead
+from harpnext.model.layers import set_batchnorm
 from harpnext.model.preprocess import PointBatch
 from harpnext.presets import Preset, get_preset
 
@@ -23,6 +24,7 @@ class HARPNeXt(nn.Module):
         self.backbone = FusionBackbone(p)
         self.head = FusionHead(p.channels, p.head_channels, p.num_classes)
         self.aux_heads = AuxiliaryHeads(p.channels, p.num_classes)
+        set_batchnorm(self, eps=p.bn_eps, momentum=p.bn_momentum)
 
     def forward(
         self, batch: PointBatch, with_aux: bool = True
