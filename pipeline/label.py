@@ -247,11 +247,11 @@ def resolve_weights(weights: Path | None) -> tuple[Path, bool]:
     raise WeightsError("no weights given and no bundled demo weights in this install; pass --weights PATH")
 
 
-class _Progress(ProgressBar):
+class _Progress:
     """The label job's bar (``pipeline.progress``): fraction of the log read, scans, scans/s, ETA."""
 
     def __init__(self, enabled: bool):
-        super().__init__(
+        self.bar = ProgressBar(
             "labelling",
             1.0,
             show=enabled,
@@ -261,8 +261,14 @@ class _Progress(ProgressBar):
             transient=False,
         )
 
-    def report(self, fraction: float | None, scans: int, elapsed: float) -> None:
-        self.update(fraction, scans=scans, rate=scans / elapsed if elapsed > 0 else 0.0)
+    def print(self, text: str) -> None:
+        self.bar.print(text)
+
+    def update(self, fraction: float | None, scans: int, elapsed: float) -> None:
+        self.bar.update(fraction, scans=scans, rate=scans / elapsed if elapsed > 0 else 0.0)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
@@ -344,7 +350,7 @@ class _WriteThread(threading.Thread):
                 s.class_counts += np.bincount(pred.labels, minlength=256)
         s.timings["encode_write"] += time.perf_counter() - t0
         if any(pred is not None for _, pred in job):  # progress: what is written, not what is read
-            self.progress.report(job[-1][0].position, s.scans, time.perf_counter() - self.t_start)
+            self.progress.update(job[-1][0].position, s.scans, time.perf_counter() - self.t_start)
 
     def submit(self, job: list) -> None:
         if self.error is not None:
@@ -531,7 +537,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
                     flush()
         flush()
         writer.finish()
-        progress.report(1.0, summary.scans, time.perf_counter() - t_start)
+        progress.update(1.0, summary.scans, time.perf_counter() - t_start)
         while not notes.empty():
             say(notes.get())
         missing = sorted(plan.named - set(plan.seen_topics))
