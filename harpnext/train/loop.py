@@ -33,7 +33,7 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
 import torch
@@ -683,6 +683,8 @@ def train(
     if resume:
         _load_checkpoint(r)
     r.model = wrap_model(model, d, device)
+    if d.enabled:  # SyncBatchNorm conversion makes a new module: the network is the one DDP holds
+        r.core = cast(torch.nn.Module, r.model.module)
     if d.main:
         _prepare_folder(r, resume)
     was_deterministic = torch.are_deterministic_algorithms_enabled()
