@@ -192,8 +192,8 @@ CHILD = """
 import json, resource, sys, time
 from pathlib import Path
 from pipeline.label import LabelOptions, run_label
-o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]), device=sys.argv[4],
-                 batch_size=int(sys.argv[5]), overwrite=True, quiet=True)
+o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]),
+                 device=sys.argv[4], batch_size=int(sys.argv[5]), overwrite=True, quiet=True)
 s = run_label(o)
 print(json.dumps({"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_per_s, "timings": s.timings,
                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))

@@ -7,7 +7,7 @@ readers) do not pay for importing torch.
 from __future__ import annotations
 
 from importlib import import_module
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from harpnext.presets import NUSCENES, PRESETS, SEMANTICKITTI, Preset, get_preset
 from harpnext.version import __version__
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from harpnext.model.network import HARPNeXt, count_parameters
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'harpnext' has no attribute {name!r}")

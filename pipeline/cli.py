@@ -85,11 +85,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         code = 130
-    except Exception as exc:  # a bug: say so in one line
+    except Exception as exc:  # noqa: BLE001 - the last resort: any bug becomes one line and exit 3
         if debug:
             traceback.print_exc()
         print(
-            f"internal error: {exc.__class__.__name__}: {_one_line(exc)} (rerun with --debug for a traceback)",
+            f"internal error: {exc.__class__.__name__}: {_one_line(exc)} "
+            "(rerun with --debug for a traceback)",
             file=sys.stderr,
         )
         code = EXIT_INTERNAL

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -87,8 +88,17 @@ def load_scans(path: str | Path, preset: Preset) -> list[np.ndarray]:
     return [raw.reshape(-1, width)[:, :4].copy()]
 
 
-def _time_ours(model, scans, preset, device, precision, warmup):
-    pre, inf, labels = [], [], []
+def _time_ours(
+    model: torch.nn.Module,
+    scans: list[np.ndarray],
+    preset: Preset,
+    device: torch.device,
+    precision: str,
+    warmup: int,
+) -> tuple[list[float], list[float], list[np.ndarray]]:
+    pre: list[float] = []
+    inf: list[float] = []
+    labels: list[np.ndarray] = []
     autocast = (
         contextlib.nullcontext()
         if precision == "fp32"
@@ -112,8 +122,10 @@ def _time_ours(model, scans, preset, device, precision, warmup):
     return pre, inf, labels
 
 
-def _time_classical(scans, preset, device, warmup):
-    times = []
+def _time_classical(
+    scans: list[np.ndarray], preset: Preset, device: torch.device, warmup: int
+) -> list[float]:
+    times: list[float] = []
     for i, scan in enumerate(scans):
         _sync(device)
         t0 = time.perf_counter()
@@ -211,7 +223,10 @@ def format_table(results: list[dict]) -> str:
     ]
     rows = []
     for r in results:
-        ms = lambda k: f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"  # noqa: E731
+
+        def ms(k: str, r: dict[str, Any] = r) -> str:
+            return f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"
+
         vs = (
             f"{r['speedup_vs_fp32']:.2f}x, {100 * r['label_agreement_vs_fp32']:.2f}% agree"
             if "speedup_vs_fp32" in r
@@ -236,7 +251,10 @@ def format_table(results: list[dict]) -> str:
             ]
         )
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
-    line = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=False)) + " |"  # noqa: E731
+
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.ljust(w) for c, w in zip(cells, widths, strict=False)) + " |"
+
     out = [line(head), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
     out += [line(row) for row in rows]
     out.append(

@@ -36,6 +36,11 @@ class LabelSet:
         return table
 
 
+def _rgb(values: list[int]) -> tuple[int, int, int]:
+    r, g, b = (int(v) for v in values)
+    return r, g, b
+
+
 @cache
 def get_labelset(name: str) -> LabelSet:
     """Load a label set by name (``nuscenes16`` or ``semantickitti19``)."""
@@ -49,7 +54,7 @@ def get_labelset(name: str) -> LabelSet:
     return LabelSet(
         name=data["name"],
         class_names=tuple(c["name"] for c in classes),
-        colors=tuple(tuple(int(v) for v in c["color"]) for c in classes),
+        colors=tuple(_rgb(c["color"]) for c in classes),
         raw_to_class=raw,
         ignore_index=int(data.get("ignore_index", IGNORE_INDEX)),
     )

@@ -145,7 +145,12 @@ class ScanDataset:
 
     def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         table = self._read(index, [*POINT_COLUMNS, "label"])
-        cols = [_flat(table.column(c)) for c in POINT_COLUMNS]
+        cols: list[np.ndarray] = []
+        for name in POINT_COLUMNS:
+            col = _flat(table.column(name))
+            if col is None:
+                raise InputError(f"{self.root}: scan {index} has a null {name} column")
+            cols.append(col)
         points = np.empty((cols[0].shape[0], 4), dtype=np.float32)
         for k, col in enumerate(cols):
             points[:, k] = col

@@ -63,10 +63,10 @@ def scan_schema(
         fields.append(
             pa.field(f["name"], _arrow_type(f["type"]), nullable=f["nullable"], metadata=meta or None)
         )
-    meta = {"harpnext.schema": spec["name"], "harpnext.schema_version": str(spec["version"])}
+    schema_meta = {"harpnext.schema": spec["name"], "harpnext.schema_version": str(spec["version"])}
     if labelset is not None:
-        meta["harpnext.labelset"] = labelset
+        schema_meta["harpnext.labelset"] = labelset
     if class_names is not None:
-        meta["harpnext.class_names"] = json.dumps(list(class_names))
-    meta.update(extra_metadata or {})
-    return pa.schema(fields, metadata=meta)
+        schema_meta["harpnext.class_names"] = json.dumps(list(class_names))
+    schema_meta.update(extra_metadata or {})
+    return pa.schema(fields, metadata=schema_meta)

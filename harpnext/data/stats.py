@@ -17,7 +17,8 @@ class SequenceStats:
     points: int = 0
     labelled_scans: int = 0
     ignored: int = 0
-    histogram: np.ndarray = field(default=None)  # type: ignore[assignment]
+    # None: zeros of num_classes, made in __post_init__ (a mutable default cannot be shared)
+    histogram: np.ndarray = field(default=None)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         if self.histogram is None:

@@ -9,14 +9,23 @@ prediction; they are left out of the score and counted in ``unscored_points``.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import torch.utils.data
 
 from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError
 from harpnext.evaluation.metrics import ConfusionMeter, SegmentationScores
+
+if TYPE_CHECKING:
+    from harpnext.data import ScanDataset
+    from harpnext.inference.segmenter import Segmenter
+
+ScanPair = tuple[np.ndarray, np.ndarray]
 
 
 @dataclass
@@ -45,7 +54,7 @@ class EvaluationReport:
 class ScoreAccumulator:
     """Feeds predictions and truth of scans into a confusion matrix."""
 
-    def __init__(self, num_classes: int, class_names, ignore_index: int = 255):
+    def __init__(self, num_classes: int, class_names: Sequence[str], ignore_index: int = 255):
         self.meter = ConfusionMeter(num_classes, ignore_index)
         self.class_names = tuple(class_names)
         self.ignore_index = ignore_index
@@ -68,14 +77,15 @@ class ScoreAccumulator:
         self.meter.update(truth.astype(np.int64), np.where(predicted, pred, 0).astype(np.int64), predicted)
         self.scans += 1
 
-    def report(self, source: str, seconds: float, **extra) -> EvaluationReport:
+    def report(self, source: str, seconds: float, **extra: Any) -> EvaluationReport:
+        """The scores so far, with what they were computed over."""
         return EvaluationReport(
             self.meter.scores(self.class_names), self.scans, self.unscored, seconds, source, extra
         )
 
 
 def evaluate_pairs(
-    segmenter,
+    segmenter: Segmenter,
     pairs: Iterable[tuple[np.ndarray, np.ndarray]],
     batch_size: int = 4,
     source: str = "",
@@ -105,7 +115,7 @@ def evaluate_pairs(
 
 def evaluate_labels(
     pairs: Iterable[tuple[np.ndarray, np.ndarray]],
-    class_names,
+    class_names: Sequence[str],
     ignore_index: int = 255,
     source: str = "",
 ) -> EvaluationReport:
@@ -117,13 +127,13 @@ def evaluate_labels(
     return acc.report(source, time.perf_counter() - t0)
 
 
-def _first(batch):
+def _first(batch: list[ScanPair]) -> ScanPair:
     return batch[0]
 
 
 def evaluate_dataset(
-    segmenter,
-    root,
+    segmenter: Segmenter,
+    root: str | Path,
     split: str = "val",
     batch_size: int = 4,
     workers: int = 0,
@@ -147,8 +157,11 @@ def evaluate_dataset(
     labelled = ds.manifest["splits"][split].get("labelled_scans", None)
     if labelled == 0:
         raise InputError(f"{root}: split {split!r} has no labels to score against")
+    pairs: Iterator[ScanPair]
     if workers > 0:  # read Parquet in worker processes, in order
-        reader = DataLoader(_IndexedScans(ds, n), batch_size=1, num_workers=workers, collate_fn=_first)
+        reader: DataLoader[ScanPair] = DataLoader(
+            _IndexedScans(ds, n), batch_size=1, num_workers=workers, collate_fn=_first
+        )
         pairs = iter(reader)
     else:
         pairs = (ds[i] for i in range(n))
@@ -163,14 +176,14 @@ def evaluate_dataset(
     return report
 
 
-class _IndexedScans:
+class _IndexedScans(torch.utils.data.Dataset[ScanPair]):
     """The first n scans of a ScanDataset as a map-style dataset (picklable for workers)."""
 
-    def __init__(self, ds, n: int):
+    def __init__(self, ds: ScanDataset, n: int):
         self.ds, self.n = ds, n
 
     def __len__(self) -> int:
         return self.n
 
-    def __getitem__(self, i: int):
+    def __getitem__(self, i: int) -> ScanPair:
         return self.ds[i]

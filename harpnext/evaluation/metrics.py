@@ -97,7 +97,13 @@ class ConfusionMeter:
         self.ignore_index = ignore_index
         self.matrix = torch.zeros(num_classes, num_classes, dtype=torch.int64)
 
-    def update(self, truth, pred, mask=None) -> None:
+    def update(
+        self,
+        truth: torch.Tensor | np.ndarray,
+        pred: torch.Tensor | np.ndarray,
+        mask: torch.Tensor | np.ndarray | None = None,
+    ) -> None:
+        """Add the (truth, prediction) counts of one batch of points (``mask``: the points to count)."""
         self.matrix += confusion_matrix(truth, pred, self.num_classes, self.ignore_index, mask)
 
     def merge(self, other: torch.Tensor) -> None:

@@ -76,7 +76,7 @@ def read_official_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
         obj = torch.load(Path(path), map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise WeightsError(f"{path}: no such file") from None
-    except Exception as exc:  # corrupt file or forbidden pickle content
+    except Exception as exc:  # noqa: BLE001 - torch.load raises many types for corrupt or forbidden pickles
         raise WeightsError(
             f"{path}: not a readable PyTorch checkpoint ({' '.join(str(exc).split())[:200]})"
         ) from None

@@ -10,6 +10,7 @@ import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -40,11 +41,11 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise InputError("--device cuda asked for, but no CUDA device is available")
+        raise InputError("device cuda asked for, but no CUDA device is available")
     return torch.device(device)
 
 
-def _as_points(scan, index: int) -> torch.Tensor:
+def _as_points(scan: np.ndarray | torch.Tensor | Sequence[Sequence[float]], index: int) -> torch.Tensor:
     t = torch.as_tensor(scan)
     if t.ndim != 2 or t.shape[1] < 4:
         raise InputError(
@@ -101,7 +102,7 @@ class Segmenter:
         """Rebuild the folded inference copy after changing ``model``'s weights in place."""
         self._folded = None
 
-    def _autocast(self):
+    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
         if self.precision == "fp32":
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=PRECISIONS[self.precision])
@@ -141,8 +142,8 @@ class Segmenter:
         labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
         cuts = np.cumsum(sizes.numpy())[:-1]
         return [
-            Prediction(l, s)
-            for l, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
+            Prediction(lab, s)
+            for lab, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
         ]
 
     @torch.inference_mode()

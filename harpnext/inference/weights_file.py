@@ -83,7 +83,7 @@ def read_metadata(path: str | Path) -> dict[str, str]:
     try:
         with safe_open(str(path), framework="pt") as fh:
             meta = dict(fh.metadata() or {})
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - safetensors raises untyped errors for foreign or corrupt files
         hint = (
             " (an official .pth checkpoint? convert it with `harpnext weights import`)"
             if path.suffix in (".pth", ".pt")
@@ -117,7 +117,7 @@ def load_weights(
         )
     try:
         state = load_file(str(path), device="cpu")
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - safetensors raises untyped errors for a corrupt file
         raise WeightsError(f"{path}: corrupt weights file: {' '.join(str(exc).split())[:160]}") from None
     state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
     return state, meta

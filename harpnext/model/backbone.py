@@ -6,6 +6,8 @@ and the point features together, and the final fusion concatenates every scale.
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -53,7 +55,7 @@ class FusionBackbone(nn.Module):
         super().__init__()
         c = preset.channels
         stem = (preset.pixel_channels, *preset.stem_channels)
-        self.pixel_stem = nn.Sequential(*(ConvBNAct(a, b) for a, b in zip(stem[:-1], stem[1:], strict=False)))
+        self.pixel_stem = nn.Sequential(*(ConvBNAct(a, b) for a, b in itertools.pairwise(stem)))
         self.point_stem = LinearBNReLU(stem[-1] + preset.encoder_channels[-1], c)
         self.fusion_stem = ConvBNAct(2 * c, c)
         self.strides = tuple(preset.strides)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from torch import nn
 
 from harpnext.model.layers import bn2d
@@ -19,7 +20,7 @@ class SqueezeExcite(nn.Module):
         self.expand = nn.Conv2d(hidden, channels, 1, bias=True)
         self.gate = nn.Hardsigmoid(inplace=True)
 
-    def forward(self, x):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x * self.gate(self.expand(self.act(self.reduce(self.pool(x)))))
 
 
@@ -49,11 +50,13 @@ class ConvSENeXt(nn.Module):
             groups=channels,
             bias=bias,
         )
-        self.dw_norm = bn2d(channels)
+        # the norms are nn.Identity and skip a single conv once folded (bn_folding)
+        self.dw_norm: nn.Module = bn2d(channels)
         self.dw_act = nn.Hardswish(inplace=True)
         self.pw = nn.Conv2d(channels, channels, 1, bias=bias)
-        self.pw_norm = bn2d(channels)
+        self.pw_norm: nn.Module = bn2d(channels)
         self.se = SqueezeExcite(channels, se_reduction)
+        self.skip: nn.Module
         if stride != 1:
             self.skip = nn.Sequential(
                 nn.Conv2d(channels, channels, 1, stride=stride, bias=False), bn2d(channels)
@@ -62,7 +65,7 @@ class ConvSENeXt(nn.Module):
             self.skip = nn.Identity()
         self.out_act = nn.Hardswish(inplace=True)
 
-    def forward(self, x):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.dw_act(self.dw_norm(self.dw(x)))
         y = self.se(self.pw_norm(self.pw(y)))
         return self.out_act(y + self.skip(x))

@@ -8,6 +8,7 @@ it). The folded copy computes the same function with fewer memory passes; traini
 from __future__ import annotations
 
 import copy
+from typing import cast
 
 import torch
 from torch import nn
@@ -18,12 +19,16 @@ from harpnext.model.layers import ConvBNAct, LinearBNReLU
 from harpnext.model.network import HARPNeXt
 
 
-def _bn_affine(bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
+def _bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """Scale and shift of an eval-mode BatchNorm: BN(x) = scale * x + shift."""
+    bn = _batchnorm(bn)
+    if bn.running_var is None or bn.running_mean is None:
+        raise TypeError("expected a BatchNorm with running statistics")
     scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
     return scale, bn.bias - bn.running_mean * scale
 
 
-def _fold_prenorm(bn: nn.BatchNorm1d, linear: nn.Linear) -> nn.Linear:
+def _fold_prenorm(bn: nn.Module, linear: nn.Linear) -> nn.Linear:
     """Linear(BN(x)) as one Linear: W' = W diag(s), b' = b + W t."""
     scale, shift = _bn_affine(bn)
     fused = nn.Linear(linear.in_features, linear.out_features, bias=True)
@@ -34,29 +39,36 @@ def _fold_prenorm(bn: nn.BatchNorm1d, linear: nn.Linear) -> nn.Linear:
     return fused
 
 
+def _batchnorm(module: nn.Module) -> nn.modules.batchnorm._BatchNorm:
+    if not isinstance(module, nn.modules.batchnorm._BatchNorm):
+        raise TypeError(f"expected a BatchNorm, got {type(module).__name__}")
+    return module
+
+
 @torch.no_grad()
 def fold_batchnorm(model: HARPNeXt) -> HARPNeXt:
     """An eval-mode copy of ``model`` with no BatchNorm left; the original is untouched."""
     folded = copy.deepcopy(model).eval()
     encoder = folded.encoder
-    first = encoder.mlp[0]
+    first = cast(LinearBNReLU, encoder.mlp[0])  # the encoder's layout (harpnext.model.encoder)
     first.linear = _fold_prenorm(encoder.prenorm, first.linear)
     encoder.prenorm = nn.Identity()
     folded.eval()
     for module in folded.modules():
         if isinstance(module, LinearBNReLU):
-            module.linear = fuse_linear_bn_eval(module.linear, module.norm)
+            module.linear = fuse_linear_bn_eval(module.linear, _batchnorm(module.norm))
             module.norm = nn.Identity()
         elif isinstance(module, ConvBNAct):
-            module.conv = fuse_conv_bn_eval(module.conv, module.norm)
+            module.conv = fuse_conv_bn_eval(module.conv, _batchnorm(module.norm))
             module.norm = nn.Identity()
         elif isinstance(module, ConvSENeXt):
-            module.dw = fuse_conv_bn_eval(module.dw, module.dw_norm)
+            module.dw = fuse_conv_bn_eval(module.dw, _batchnorm(module.dw_norm))
             module.dw_norm = nn.Identity()
-            module.pw = fuse_conv_bn_eval(module.pw, module.pw_norm)
+            module.pw = fuse_conv_bn_eval(module.pw, _batchnorm(module.pw_norm))
             module.pw_norm = nn.Identity()
             if isinstance(module.skip, nn.Sequential):
-                module.skip = fuse_conv_bn_eval(module.skip[0], module.skip[1])
+                conv = cast(nn.Conv2d, module.skip[0])  # the strided skip: conv + BN (harpnext.model.blocks)
+                module.skip = fuse_conv_bn_eval(conv, _batchnorm(module.skip[1]))
     leftover = [name for name, m in folded.named_modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
     if leftover:
         raise RuntimeError(f"BatchNorm layers left unfolded: {leftover}")

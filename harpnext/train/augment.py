@@ -129,7 +129,7 @@ def range_interpolation(
     order = np.lexsort((np.arange(n), depth, pix))  # by pixel, then depth, then index
     first = np.ones(n, dtype=bool)
     first[1:] = pix[order][1:] != pix[order][:-1]
-    grid = np.full(height * width, -1, dtype=np.int64)
+    grid: np.ndarray = np.full(height * width, -1, dtype=np.int64)
     grid[pix[order][first]] = order[first]
     grid = grid.reshape(height, width)
     left, centre, right = grid[:, :-2], grid[:, 1:-1], grid[:, 2:]

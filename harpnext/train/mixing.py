@@ -164,10 +164,10 @@ def instance_cutmix(
     for c in np.unique(inst_class):  # at most a handful of classes
         ids = np.flatnonzero(inst_class == c)
         chosen.append(rng.permutation(ids)[:max_instances])
-    chosen = np.concatenate(chosen)
+    chosen_ids = np.concatenate(chosen)
     k = len(inst_class)
     selected = np.zeros(k, dtype=bool)
-    selected[chosen] = True
+    selected[chosen_ids] = True
     keep = selected[inst]
     idx, inst = idx[keep], inst[keep]
     pts = other[idx].astype(np.float64)

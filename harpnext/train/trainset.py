@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -18,6 +19,9 @@ from torch.utils.data import Dataset, Sampler
 
 from harpnext.presets import Preset, get_preset
 from harpnext.train.augment import AugmentConfig, augment_scan
+
+if TYPE_CHECKING:
+    from harpnext.data import ScanDataset
 
 
 def clean_scan(points: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -38,7 +42,7 @@ class TrainScans(Dataset):
 
     def __init__(
         self,
-        scans,
+        scans: ScanDataset,
         preset: str | Preset,
         augment: AugmentConfig | None = None,
         seed: int = 0,
@@ -59,7 +63,7 @@ class TrainScans(Dataset):
         points, labels = self.scans[int(self.indices[k])]
         return clean_scan(points, labels)
 
-    def __getitem__(self, key) -> dict:
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, Any]:
         epoch, k = key if isinstance(key, tuple) else (0, key)
         rng = np.random.default_rng([self.seed, int(epoch), int(k)])
         points, labels = self._load(k)

@@ -65,7 +65,8 @@ def convert_nuscenes(
     workers: Workers = 1,
     quiet: Quiet = False,
 ) -> None:
-    """Convert nuScenes lidarseg keyframes (LIDAR_TOP) into 16-class labelled scans, split by the official lists."""
+    """Convert nuScenes lidarseg keyframes (LIDAR_TOP) into 16-class labelled scans, split by the official
+    lists."""
     started = time.monotonic()
     _check_out(root, output)
     plan = nuscenes.plan(root, version=version, scenes=parse_names(scenes))
@@ -103,7 +104,8 @@ def convert_semantickitti(
     workers: Workers = 1,
     quiet: Quiet = False,
 ) -> None:
-    """Convert SemanticKITTI into 19-class labelled scans: train 00-07,09,10; val 08; test 11-21 (unlabelled)."""
+    """Convert SemanticKITTI into 19-class labelled scans: train 00-07,09,10; val 08; test 11-21
+    (unlabelled)."""
     started = time.monotonic()
     _check_out(root, output)
     plan = semantickitti.plan(root, sequences=parse_names(sequences))

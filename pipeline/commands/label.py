@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from harpnext.errors import InputError
 from harpnext.presets import PRESETS
 
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -82,7 +83,7 @@ def label(
         raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")
     try:
         output_format(output)
-    except Exception as exc:
+    except InputError as exc:
         raise typer.BadParameter(str(exc), param_hint="--output") from None
     run_label(
         LabelOptions(

@@ -1,4 +1,5 @@
-"""nuScenes (lidarseg) -> harpnext dataset: keyframe LIDAR_TOP sweeps of each scene, labels mapped to 16 classes.
+"""nuScenes (lidarseg) -> harpnext dataset: keyframe LIDAR_TOP sweeps of each scene, labels mapped to 16
+classes.
 
 Reads the real layout without nuscenes-devkit:
 ``ROOT/<version>/{scene,sample,sample_data,calibrated_sensor,ego_pose,sensor,lidarseg,category}.json``,

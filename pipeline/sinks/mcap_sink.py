@@ -36,6 +36,9 @@ def labelled_suffix(suffix: str) -> Callable[[str], str]:
     return lambda topic: topic.rstrip("/") + suffix
 
 
+DEFAULT_TOPIC_NAME = labelled_suffix("/labelled")
+
+
 class McapSink:
     """Writes an MCAP at ``path`` atomically; nothing appears there unless :meth:`commit` runs."""
 
@@ -47,7 +50,7 @@ class McapSink:
         library: str,
         compression: str = "zstd",
         overwrite: bool = False,
-        topic_name: Callable[[str], str] = labelled_suffix("/labelled"),
+        topic_name: Callable[[str], str] = DEFAULT_TOPIC_NAME,
         chunk_size: int = 4 * 1024 * 1024,
     ):
         if compression not in COMPRESSION:

@@ -49,7 +49,7 @@ class McapSource:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         try:
-            self._f = open(self.path, "rb")  # read-only: the input is never modified
+            self._f = open(self.path, "rb")  # noqa: SIM115 - held open until close(); read-only, never modified
         except OSError as exc:
             raise LogError(f"{self.path}: cannot open: {exc.strerror or exc}") from exc
         self._size = os.fstat(self._f.fileno()).st_size

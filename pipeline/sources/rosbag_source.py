@@ -8,6 +8,7 @@ Messages come in time order, with log time = publish time = the bag's receive ti
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -63,10 +64,9 @@ class _BagSource:
 
     def close(self) -> None:
         if self._reader is not None:
-            try:
+            # closing a broken bag must not mask the real error, whatever the reader raises
+            with contextlib.suppress(Exception):
                 self._reader.close()
-            except Exception:  # noqa: BLE001 - closing a broken bag must not mask the real error
-                pass
             self._reader = None
 
     def __enter__(self):

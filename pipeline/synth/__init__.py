@@ -1,4 +1,5 @@
-"""The LiDAR simulator behind ``harpnext synth``: a procedural street, ray-cast by a spinning multi-beam sensor.
+"""The LiDAR simulator behind ``harpnext synth``: a procedural street, ray-cast by a spinning multi-beam
+sensor.
 
 ``Drive(seed, scans, sensor)`` builds the world and yields labelled revolutions (``SimScan``);
 ``write_drive_mcap`` records them as a ROS 2 MCAP log. Modules: ``sensor`` (beam models), ``scene`` and

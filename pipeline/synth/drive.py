@@ -20,7 +20,8 @@ from pipeline.synth.world import Street, generate_street
 START_TIME_NS = 1_717_243_200_000_000_000  # 2024-06-01 12:00:00 UTC: logs start at a fixed, plausible time
 LIDAR_OFFSET = np.array([0.95, 0.0, 0.0])  # sensor ahead of base_link (rear axle); height from the sensor
 # The ego car's roof around the sensor (2.2 x 1.2 m, 0.4 m below it; windscreen and rear window fall away
-# beyond): its returns are real points, which nuScenes labels vehicle.ego, i.e. ignore (255) in the 16 classes.
+# beyond): its returns are real points, which nuScenes labels vehicle.ego, i.e. ignore (255) in the 16
+# classes.
 EGO_LENGTH, EGO_WIDTH, EGO_ROOF_DROP, EGO_CENTER_X = 2.2, 1.2, 0.4, 0.0
 IGNORE = 255
 
@@ -30,7 +31,10 @@ def add_ego_body(hits: Hits, sensor: SensorModel, refl: float = 0.2) -> Hits:
     down = np.flatnonzero(sensor.directions[:, 2] < -0.05)
     d = sensor.directions[down]
     roof = sensor.mount_height - EGO_ROOF_DROP
-    rep = lambda v: np.broadcast_to(np.asarray(v, np.float64), (len(d), 3))  # noqa: E731
+
+    def rep(v: object) -> np.ndarray:
+        return np.broadcast_to(np.asarray(v, np.float64), (len(d), 3))
+
     t, n = hit_boxes(
         np.zeros((len(d), 3)),
         d,

@@ -56,7 +56,8 @@ class Ground:
         return inside & (np.abs(y) > self.road_half)
 
     def intersect(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """Distance along each ray (R,3 origins and directions) to the ground; inf where it never gets there."""
+        """Distance along each ray (R,3 origins and directions) to the ground; inf where it never gets
+        there."""
         oz, dz = o[:, 2], d[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(dz < -1e-9, -oz / dz, np.inf)

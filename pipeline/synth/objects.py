@@ -232,9 +232,13 @@ def construction_vehicle(
         f.box(0.6, 0.75, 3.1, 3.2, 1.0, 0.95, L, yellow)
         f.box(-1.7, 0.0, 0.9, 2.4, 0.5, 2.6, L, 0.1)  # counterweight
         # boom stepping up and out, then the stick down to the bucket
-        for i, (dx, z0, z1) in enumerate(
-            [(1.6, 1.8, 2.6), (2.4, 2.5, 3.4), (3.2, 3.1, 3.9), (4.0, 2.2, 3.9), (4.4, 0.9, 2.4)]
-        ):
+        for dx, z0, z1 in [
+            (1.6, 1.8, 2.6),
+            (2.4, 2.5, 3.4),
+            (3.2, 3.1, 3.9),
+            (4.0, 2.2, 3.9),
+            (4.4, 0.9, 2.4),
+        ]:
             f.box(dx, -0.2, z0, z1, 0.9, 0.45, L, yellow)
         f.box(4.6, -0.2, 0.0, 0.9, 1.0, 1.1, L, 0.12)  # bucket
         return 6.0
@@ -383,7 +387,10 @@ def traffic_cone(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, 
     h = rng.uniform(0.5, 0.75)
     orange = rng.uniform(0.25, 0.4)
     f.box(0.0, 0.0, 0.0, 0.04, 0.38, 0.38, CONE, 0.1)
-    r = lambda zz: 0.17 - (0.17 - 0.03) * zz / h  # noqa: E731  radius at height zz
+
+    def r(zz: float) -> float:  # radius at height zz
+        return 0.17 - (0.17 - 0.03) * zz / h
+
     f.frustum(0.0, 0.0, 0.04, r(0.04), r(0.4 * h), 0.4 * h - 0.04, CONE, orange)
     f.frustum(0.0, 0.0, 0.4 * h, r(0.4 * h), r(0.65 * h), 0.25 * h, CONE, RETRO * 0.9)
     f.frustum(0.0, 0.0, 0.65 * h, r(0.65 * h), 0.03, 0.35 * h, CONE, orange)
@@ -516,7 +523,8 @@ def tree(
     z: float = 0.0,
     scale: float = 1.0,
 ) -> None:
-    """A trunk (frustum) with a canopy of 1-3 overlapping ellipsoids; all vegetation, as nuScenes labels it."""
+    """A trunk (frustum) with a canopy of 1-3 overlapping ellipsoids; all vegetation, as nuScenes labels
+    it."""
     s = scale * rng.uniform(0.7, 1.3)
     trunk_h = rng.uniform(1.8, 3.5) * s
     r = rng.uniform(0.1, 0.28) * s

@@ -129,8 +129,9 @@ def _pairs(c_from, n_col, r_from, n_ring, columns: int) -> tuple[np.ndarray, np.
 def passes_through(
     ray: np.ndarray, prim: np.ndarray, kind: int, porosity: np.ndarray, salt: int
 ) -> np.ndarray:
-    """Which (ray, primitive) hits a porous surface lets through: a hash of ray, primitive uid and ``salt`` (the
-    revolution), compared with the porosity, so it is deterministic and independent of the pair order."""
+    """Which (ray, primitive) hits a porous surface lets through: a hash of ray, primitive uid and
+    ``salt`` (the revolution), compared with the porosity, so it is deterministic and independent of
+    the pair order."""
     h = (
         ray.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
         ^ (prim.astype(np.uint64) + np.uint64(kind << 40)) * np.uint64(0xC2B2AE3D27D4EB4F)
@@ -152,10 +153,11 @@ def cast(
     salt: int = 0,
     rotation: np.ndarray | None = None,
 ) -> Hits:
-    """Cast one revolution. ``origins`` (R,3) per-ray sensor positions (the ego moves during a turn), ``yaw`` the
-    sensor heading, ``t_world`` the time at which moving objects are frozen for this revolution, ``salt`` picks
-    which rays slip through porous surfaces (foliage, glass). ``rotation`` (3x3 sensor -> world, default: the
-    yaw alone) adds the body's pitch and roll; the angular windows widen by that tilt."""
+    """Cast one revolution. ``origins`` (R,3) per-ray sensor positions (the ego moves during a turn),
+    ``yaw`` the sensor heading, ``t_world`` the time at which moving objects are frozen for this
+    revolution, ``salt`` picks which rays slip through porous surfaces (foliage, glass). ``rotation``
+    (3x3 sensor -> world, default: the yaw alone) adds the body's pitch and roll; the angular windows
+    widen by that tilt."""
     if rotation is None:
         c, s = np.cos(yaw), np.sin(yaw)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -1,4 +1,5 @@
-"""ROS 2 message definitions (ros2msg text, as ``ros2 bag record`` stores them) and builders for the drive log."""
+"""ROS 2 message definitions (ros2msg text, as ``ros2 bag record`` stores them) and builders for the drive
+log."""
 
 from __future__ import annotations
 

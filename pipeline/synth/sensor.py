@@ -82,7 +82,8 @@ class SensorModel:
 
     @cached_property
     def ring_gain(self) -> np.ndarray:
-        """Per-laser intensity gain (uncalibrated lasers differ by some percent), (beams,), fixed per model."""
+        """Per-laser intensity gain (uncalibrated lasers differ by some percent), (beams,), fixed per
+        model."""
         rng = np.random.default_rng(zlib.crc32(self.name.encode()))
         return rng.uniform(0.85, 1.15, self.beams).astype(np.float32)
 

@@ -465,7 +465,7 @@ def _guaranteed(b, rng, occ, lay: _Layout, starts: list[float]) -> None:
                 np.pi / 2,
                 z=sw_h,
             )
-        for k in range(int(rng.integers(2, 5))):
+        for _ in range(int(rng.integers(2, 5))):
             v = float(rng.choice([0.0, 1.3, -1.3])) * float(rng.uniform(0.7, 1.2))
             obj.pedestrian(
                 b,

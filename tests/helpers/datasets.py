@@ -1,4 +1,5 @@
-"""Tiny nuScenes and SemanticKITTI trees in the exact real on-disk formats, plus what they should convert to."""
+"""Tiny nuScenes and SemanticKITTI trees in the exact real on-disk formats, plus what they should convert
+to."""
 
 from __future__ import annotations
 
@@ -112,7 +113,8 @@ def make_nuscenes(
     with_lidarseg: bool = True,
     points_override: dict[tuple[str, int], np.ndarray] | None = None,
 ) -> dict:
-    """Write ``root/<version>/*.json``, ``samples/LIDAR_TOP/*.pcd.bin``, sweeps and ``lidarseg/<version>/*.bin``.
+    """Write ``root/<version>/*.json``, ``samples/LIDAR_TOP/*.pcd.bin``, sweeps and
+    ``lidarseg/<version>/*.bin``.
 
     ``scenes`` maps scene name -> number of keyframes. Returns the truth: per (scene, keyframe) the raw
     points (N,5), raw labels, expected pose, timestamp (us) and the file paths.

@@ -117,7 +117,7 @@ def _check_output(inp_msgs, out, clouds, kind, weights):
         assert m[0] == src[0] + "/labelled" and m[1:6] == src[1:6]  # schema, encoding, log/publish time, seq
         c = clouds[src[0]][seen[src[0]]]
         seen[src[0]] += 1
-        fields, step, raw, width = _decode_labelled(kind, m[6])
+        fields, _step, raw, width = _decode_labelled(kind, m[6])
         assert width == c.width and raw.shape[0] == c.n
         assert [f for f, _ in fields] == [f[0] for f in c.layout.fields] + ["label", "score"]
         label_off, score_off = fields[-2][1], fields[-1][1]
@@ -269,7 +269,7 @@ def test_labels_do_not_depend_on_the_batch(tmp_path, weights):
         assert _label(inp, out, weights, "--batch-size", b) == 0
         outs.append([m for m in read_mcap(out)["messages"] if m[0].endswith("/labelled")])
     for a, b in zip(*outs, strict=False):
-        fa, step, ra, _ = _decode_labelled("ros2", a[6])
+        fa, _step, ra, _ = _decode_labelled("ros2", a[6])
         _, _, rb, _ = _decode_labelled("ros2", b[6])
         np.testing.assert_array_equal(ra[:, : fa[-2][1] + 1], rb[:, : fa[-2][1] + 1])  # points and labels
         np.testing.assert_allclose(ra[:, -4:].copy().view("<f4"), rb[:, -4:].copy().view("<f4"), atol=1e-5)

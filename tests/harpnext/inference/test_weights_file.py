@@ -66,7 +66,7 @@ def test_shape_mismatch_is_refused(tmp_path):
     del state["aux_heads.heads.0.bias"]
     path = tmp_path / "bad.safetensors"
     save_weights(state, path, "nuscenes")
-    with pytest.raises(WeightsError, match="missing.*aux_heads.heads.0.bias.*another shape"):
+    with pytest.raises(WeightsError, match=r"missing.*aux_heads\.heads\.0\.bias.*another shape"):
         Segmenter.from_weights(path, device="cpu")
 
 

@@ -97,7 +97,10 @@ def test_range_interpolation_fills_gaps_between_neighbours():
 def test_range_interpolation_hand_case():
     # three points on one ring at columns c, c+2 and far away: one new point between the first two
     w = 1920
-    col_yaw = lambda c: -((c + 0.5) / w * 2 - 1) * math.pi
+
+    def col_yaw(c: float) -> float:
+        return -((c + 0.5) / w * 2 - 1) * math.pi
+
     pts = np.array(
         [
             [10 * math.cos(col_yaw(c)), 10 * math.sin(col_yaw(c)), 0.0, i]
@@ -171,7 +174,7 @@ def test_instance_cutmix_places_instances_on_surface():
     r = np.linalg.norm(added[:, :2], axis=1)
     assert r.min() > 5 and r.max() < 16
     # at most 3 instances per class -> at most 6 distinct 2 m cells of points
-    _, inst, cls = mixing.grid_instances(b, lb, np.array([1, 5]))
+    _, _inst, cls = mixing.grid_instances(b, lb, np.array([1, 5]))
     assert len(cls) > 6
 
 
@@ -182,7 +185,9 @@ def test_pipeline_applies_every_augmentation_with_its_probability():
     cfg = AugmentConfig(
         **{
             **cfg.to_dict(),
-            **dict.fromkeys(("frustum_mix", "polarmix", "cutmix", "instance_copy", "range_interp", "keep"), 1.0),
+            **dict.fromkeys(
+                ("frustum_mix", "polarmix", "cutmix", "instance_copy", "range_interp", "keep"), 1.0
+            ),
         }
     )
     la2 = np.where(la < 3, 8, la).astype(np.uint8)  # some road for cutmix

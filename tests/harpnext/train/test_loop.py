@@ -1,5 +1,6 @@
 """End-to-end training: a short deterministic run learns, resume is bit-for-bit, the CLI works."""
 
+import itertools
 import json
 from pathlib import Path
 
@@ -145,7 +146,7 @@ def test_schedule_warmup_then_cosine():
     mid = 40 + (799 - 40) / 2
     assert s(int(mid)) == pytest.approx((1e-3 + 1e-5) / 2, rel=0.01)
     values = [s(i) for i in range(40, 800)]
-    assert all(x >= y for x, y in zip(values, values[1:], strict=False))
+    assert all(x >= y for x, y in itertools.pairwise(values))
 
 
 def test_cli_train_and_evaluate(tiny, tmp_path, capsys):

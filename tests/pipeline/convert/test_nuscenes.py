@@ -1,4 +1,5 @@
-"""``harpnext convert nuscenes``: tiny real-format trees converted through the CLI, read back with ScanDataset."""
+"""``harpnext convert nuscenes``: tiny real-format trees converted through the CLI, read back with
+ScanDataset."""
 
 from __future__ import annotations
 
@@ -221,7 +222,7 @@ def test_real_nuscenes_sweep_in_built_tables(tmp_path):
     make_nuscenes(root, {"scene-0061": 1}, with_lidarseg=False, points_override={("scene-0061", 0): data})
     assert main(["convert", "nuscenes", str(root), "-o", str(out), "-q"]) == 0
     ds = ScanDataset(out, "train")
-    points, labels = ds[0]
+    points, _labels = ds[0]
     assert points.shape == (34688, 4)
     np.testing.assert_array_equal(points, data[:, :4])
     scan = ds.read_scan(0)

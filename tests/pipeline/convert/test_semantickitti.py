@@ -1,4 +1,5 @@
-"""``harpnext convert semantickitti``: tiny real-format trees converted through the CLI, read back with ScanDataset."""
+"""``harpnext convert semantickitti``: tiny real-format trees converted through the CLI, read back with
+ScanDataset."""
 
 from __future__ import annotations
 

@@ -89,7 +89,7 @@ def test_real_ros2_bag_without_message_definitions():
     bag = shared / "samples" / "velodyne-vlp16" / "1673400471837873222" if shared else None
     if bag is None or not bag.is_dir():
         pytest.skip("shared samples not present")
-    src, recs = _read(bag)
+    _src, recs = _read(bag)
     assert len(recs) == 4 and {r.channel.topic for r in recs} == {"/velodyne_packets"}
     assert recs[0].channel.schema.name == "velodyne_msgs/msg/VelodyneScan"
     assert all(len(r.data) > 100_000 for r in recs)

@@ -1,4 +1,5 @@
-"""``harpnext synth``: the ROS 2 MCAP it writes, read back with mcap / mcap_ros2 and rosbags, and its errors."""
+"""``harpnext synth``: the ROS 2 MCAP it writes, read back with mcap / mcap_ros2 and rosbags, and its
+errors."""
 
 from __future__ import annotations
 
@@ -79,7 +80,10 @@ def test_pointcloud2_layout_and_ground_truth_alignment(log_path):
             "label",
         ]
         assert truth.fields[-1].datatype == 2 and truth.fields[-1].offset == 22 and truth.point_step == 23
-        stamp = lambda m: (m.header.stamp.sec, m.header.stamp.nanosec)  # noqa: E731
+
+        def stamp(m):
+            return (m.header.stamp.sec, m.header.stamp.nanosec)
+
         assert stamp(truth) == stamp(cloud)
         assert truth.width == cloud.width
         a, b = cloud_array(cloud), cloud_array(truth)

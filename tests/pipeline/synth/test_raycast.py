@@ -61,7 +61,10 @@ def _brute_force(street, sensor, origins, rot, t_world, salt):
         centers = p.centers_at(t_world)
         near = np.flatnonzero(np.linalg.norm(centers - mid, axis=1) < 40.0)
         for k in near:
-            rep = lambda a: np.repeat(a[k][None], len(dirs), 0)  # noqa: E731
+
+            def rep(a: np.ndarray, k: int = k) -> np.ndarray:
+                return np.repeat(a[k][None], len(dirs), 0)
+
             if p.kind == BOX:
                 t, _ = hit_boxes(origins, dirs, rep(centers), rep(p.size), rep(p.yaw))
             elif p.kind == ELLIPSOID:
