@@ -43,6 +43,7 @@ from pipeline.pointcloud import (
     is_pointcloud_schema,
     xyz_intensity,
 )
+from pipeline.progress import ProgressBar
 from pipeline.sinks import (
     LabelledScan,
     McapSink,
@@ -55,9 +56,9 @@ from pipeline.sinks.atomic_folder import check_output_folder
 from pipeline.sinks.base import FOLDER_FORMATS
 from pipeline.sinks.folder_sinks import open_folder_sink, pose_lookup
 from pipeline.sources import MessageRecord, Record, open_source
-from pipeline.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
 from pipeline.sources.containers import is_bag_folder
 from pipeline.tf_messages import tf_poses_for
+from pipeline.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
 
 _END = object()
 
@@ -306,50 +307,27 @@ def resolve_weights(weights: Path | None) -> tuple[Path, bool]:
 
 
 class _Progress:
-    """A rich progress bar on stderr (fraction of the log read, scans, scans/s, ETA), or nothing."""
+    """The label job's bar (``pipeline.progress``): fraction of the log read, scans, scans/s, ETA."""
 
     def __init__(self, enabled: bool):
-        self.bar = None
-        self.stopped = False
-        if not enabled:
-            return
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            Progress,
-            TaskProgressColumn,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
-        self.bar = Progress(
-            TextColumn("labelling"),
-            BarColumn(),
-            TaskProgressColumn(),
-            TextColumn("{task.fields[scans]} scans, {task.fields[rate]:.1f} scans/s"),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
+        self.bar = ProgressBar(
+            "labelling",
+            1.0,
+            show=enabled,
+            count=False,
+            extra=("{task.fields[scans]} scans, {task.fields[rate]:.1f} scans/s", "ETA"),
+            fields={"scans": 0, "rate": 0.0},
             transient=False,
         )
-        self.task = self.bar.add_task("label", total=1.0, scans=0, rate=0.0)
-        self.bar.start()
 
     def print(self, text: str) -> None:
-        if self.bar is not None:
-            self.bar.console.print(text, markup=False, highlight=False)
-        else:
-            print(text, file=sys.stderr)
+        self.bar.print(text)
 
     def update(self, fraction: float | None, scans: int, elapsed: float) -> None:
-        if self.bar is not None:
-            extra = {} if fraction is None else {"completed": fraction}
-            self.bar.update(self.task, scans=scans, rate=scans / elapsed if elapsed > 0 else 0.0, **extra)
+        self.bar.update(fraction, scans=scans, rate=scans / elapsed if elapsed > 0 else 0.0)
 
     def close(self) -> None:
-        if self.bar is not None and not self.stopped:
-            self.stopped = True
-            self.bar.stop()
+        self.bar.close()
 
 
 def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
@@ -578,9 +556,7 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
     else:
         check_output(out, opts.overwrite)
     # opened before the weights load, so that a useless input is refused first
-    source = open_source(
-        inp, salvage=opts.salvage, sensor_metadata=opts.sensor_metadata, fields=opts.fields
-    )
+    source = open_source(inp, salvage=opts.salvage, sensor_metadata=opts.sensor_metadata, fields=opts.fields)
     progress = _Progress(
         bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
     )
@@ -679,9 +655,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             daemon=True,
         )
         thread.start()
-        writer = _WriteThread(
-            sink, summary, progress, t_start, opts.review_scans, opts.low_score_threshold
-        )
+        writer = _WriteThread(sink, summary, progress, t_start, opts.review_scans, opts.low_score_threshold)
         writer.start()
     except BaseException:
         stop.set()

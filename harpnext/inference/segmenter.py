@@ -10,6 +10,7 @@ import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -45,11 +46,11 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise InputError("--device cuda asked for, but no CUDA device is available")
+        raise InputError("device cuda asked for, but no CUDA device is available")
     return torch.device(device)
 
 
-def _as_points(scan: np.ndarray | torch.Tensor, index: int) -> torch.Tensor:
+def _as_points(scan: np.ndarray | torch.Tensor | Sequence[Sequence[float]], index: int) -> torch.Tensor:
     t = torch.as_tensor(scan)
     if t.ndim != 2 or t.shape[1] < 4:
         raise InputError(
@@ -114,7 +115,7 @@ class Segmenter:
         """Rebuild the folded inference copy after changing ``model``'s weights in place."""
         self._folded = None
 
-    def _autocast(self) -> contextlib.AbstractContextManager:
+    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
         if self.precision == "fp32":
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=PRECISIONS[self.precision])

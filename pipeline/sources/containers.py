@@ -21,8 +21,9 @@ SALVAGE_HINT = "rerun with --salvage to keep every complete message before the d
 
 
 INPUT_KINDS = (
-    "an MCAP file, ROS 1 bag, ROS 2 bag folder, LiDAR pcap, scan file(s) (.bin, .pcd.bin, .pcd, .ply, .las/.laz, "
-    ".npy/.npz; a file, folder or glob), a dataset folder (manifest.json) or a scan-schema .parquet"
+    "an MCAP file, ROS 1 bag, ROS 2 bag folder, LiDAR pcap, scan file(s) (.bin, .pcd.bin, .pcd, .ply, "
+    ".las/.laz, .npy/.npz; a file, folder or glob), a dataset folder (manifest.json) or a scan-schema "
+    ".parquet"
 )
 
 

@@ -8,6 +8,7 @@ Messages come in time order, with log time = publish time = the bag's receive ti
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -79,16 +80,14 @@ class _BagSource:
 
     def close(self) -> None:
         for reader in getattr(self, "_stale", []):
-            try:
+            # closing a stale reader must not mask the real error, whatever it raises
+            with contextlib.suppress(Exception):
                 reader.close()
-            except Exception:  # noqa: BLE001 - closing a stale reader must not mask the real error
-                pass
         self._stale = []
         if self._reader is not None:
-            try:
+            # closing a broken bag must not mask the real error, whatever the reader raises
+            with contextlib.suppress(Exception):
                 self._reader.close()
-            except Exception:  # noqa: BLE001 - closing a broken bag must not mask the real error
-                pass
             self._reader = None
         if self._shadow is not None:
             import shutil

@@ -97,7 +97,10 @@ def test_range_interpolation_fills_gaps_between_neighbours():
 def test_range_interpolation_hand_case():
     # three points on one ring at columns c, c+2 and far away: one new point between the first two
     w = 1920
-    col_yaw = lambda c: -((c + 0.5) / w * 2 - 1) * math.pi
+
+    def col_yaw(c: float) -> float:
+        return -((c + 0.5) / w * 2 - 1) * math.pi
+
     pts = np.array(
         [
             [10 * math.cos(col_yaw(c)), 10 * math.sin(col_yaw(c)), 0.0, i]

@@ -88,7 +88,7 @@ def test_ros2_bag_with_corrupt_database(tmp_path):
 
 def test_real_ros2_bag_without_message_definitions():
     bag = shared_path(VLP16_BAG)
-    src, recs = _read(bag)
+    _src, recs = _read(bag)
     assert len(recs) == 4 and {r.channel.topic for r in recs} == {"/velodyne_packets"}
     assert recs[0].channel.schema.name == "velodyne_msgs/msg/VelodyneScan"
     assert all(len(r.data) > 100_000 for r in recs)
