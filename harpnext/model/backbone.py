@@ -6,6 +6,8 @@ and the point features together, and the final fusion concatenates every scale.
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -53,7 +55,7 @@ class FusionBackbone(nn.Module):
         super().__init__()
         c = preset.channels
         stem = (preset.pixel_channels, *preset.stem_channels)
-        self.pixel_stem = nn.Sequential(*(ConvBNAct(a, b) for a, b in zip(stem[:-1], stem[1:], strict=False)))
+        self.pixel_stem = nn.Sequential(*(ConvBNAct(a, b) for a, b in itertools.pairwise(stem)))
         self.point_stem = LinearBNReLU(stem[-1] + preset.encoder_channels[-1], c)
         self.fusion_stem = ConvBNAct(2 * c, c)
         self.strides = tuple(preset.strides)
@@ -70,7 +72,7 @@ class FusionBackbone(nn.Module):
         b, h, w = batch.batch_size, batch.height, batch.width
         x = self.pixel_stem(pixels)
         points = self.point_stem(torch.cat([pixels_to_points(x, batch.pixel), point_feats], dim=1))
-        previous = points_to_pixels(points, batch.pixel, b, h, w)
+        previous = points_to_pixels(points, batch.pixel, b, h, w, nonnegative=True)
         x = self.fusion_stem(torch.cat([previous, x], dim=1))
         maps, point_list = [x], [points]
         scale = 1
@@ -79,7 +81,7 @@ class FusionBackbone(nn.Module):
             pixel = batch.pixel_at_stride(scale)
             x, points = stage(x, points, previous, pixel)
             if i + 1 < len(self.stages):
-                previous = points_to_pixels(points, pixel, b, h // scale, w // scale)
+                previous = points_to_pixels(points, pixel, b, h // scale, w // scale, nonnegative=True)
             maps.append(x)
             point_list.append(points)
         full = [maps[0]] + [

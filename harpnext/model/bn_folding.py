@@ -60,4 +60,9 @@ def fold_batchnorm(model: HARPNeXt) -> HARPNeXt:
     leftover = [name for name, m in folded.named_modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
     if leftover:
         raise RuntimeError(f"BatchNorm layers left unfolded: {leftover}")
+    # Pixel maps are channels-last (see mapping.py): store the conv weights that way too, so no
+    # convolution reorders its weights on every call.
+    for module in folded.modules():
+        if isinstance(module, nn.Conv2d):
+            module.weight = nn.Parameter(module.weight.contiguous(memory_format=torch.channels_last))
     return folded.eval()

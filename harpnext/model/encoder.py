@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import nn
 
@@ -26,7 +28,7 @@ class FeaturesEncoder(nn.Module):
         super().__init__()
         self.prenorm = bn1d(in_channels)
         widths = (in_channels, *channels[:-1])
-        self.mlp = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:], strict=False))
+        self.mlp = nn.ModuleList(LinearBNReLU(a, b) for a, b in itertools.pairwise(widths))
         self.out = nn.Linear(channels[-2], channels[-1], bias=True)
         self.compress = nn.Linear(channels[-1], pixel_channels, bias=True)
 

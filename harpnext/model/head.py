@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import nn
 
@@ -19,7 +21,7 @@ class FusionHead(nn.Module):
     def __init__(self, in_channels: int, channels: tuple[int, ...], num_classes: int):
         super().__init__()
         widths = (in_channels, *channels)
-        self.mlps = nn.ModuleList(LinearBNReLU(a, b) for a, b in zip(widths[:-1], widths[1:], strict=False))
+        self.mlps = nn.ModuleList(LinearBNReLU(a, b) for a, b in itertools.pairwise(widths))
         self.classifier = nn.Linear(channels[-1], num_classes)
 
     def forward(

@@ -1,29 +1,59 @@
 """Point <-> pixel feature maps with native torch scatter/gather (no torch_scatter, no sparse tensors).
 
-Pixel maps are (B, C, H, W) tensors; points index them with the linear pixel index of
+Pixel maps are (B, C, H, W) tensors stored channels-last (the memory of a (B, H, W, C) array): a
+per-pixel row of C features is contiguous, so scattering points into a map and gathering them
+back are plain row operations with no layout copy, and the convolutions (oneDNN on the CPU, cuDNN
+on CUDA) run channels-last natively. Points index a map with the linear pixel index of
 ``PointBatch.pixel_at_stride``. Empty pixels read as zero.
 """
 
 from __future__ import annotations
 
+import warnings
+
 import torch
+
+# index_reduce is marked beta but is stable in practice (CPU and CUDA kernels since torch 1.13, with
+# autograd); it takes the 1-D point->pixel index directly and runs ~4x faster than an expanded-index
+# scatter_reduce on the CPU. Silence only its "beta" notice.
+warnings.filterwarnings("ignore", message=r"index_reduce\(\) is in beta", category=UserWarning)
 
 
 def points_to_pixels(
-    features: torch.Tensor, pixel: torch.Tensor, batch_size: int, height: int, width: int
+    features: torch.Tensor,
+    pixel: torch.Tensor,
+    batch_size: int,
+    height: int,
+    width: int,
+    *,
+    nonnegative: bool = False,
 ) -> torch.Tensor:
-    """Per-pixel max of point features -> (B, C, H, W), zero where no point falls."""
+    """Per-pixel max of point features -> (B, C, H, W) channels-last, zero where no point falls.
+
+    The map starts from the dtype's lowest value and the reduction includes it, then untouched
+    pixels are set to zero: the same result as a zero-initialised ``include_self=False`` max.
+    ``index_reduce`` with the 1-D index is the fast path; under ONNX export the same reduction is
+    written as ``scatter_reduce``, which the exporter maps onto ``ScatterElements(max)``. With
+    ``nonnegative`` (features after a ReLU) the map simply starts from zero, which gives the same
+    result without the masking pass.
+    """
     n, c = features.shape
-    flat = features.new_zeros(batch_size * height * width, c)
-    flat = flat.scatter_reduce(
-        0, pixel.unsqueeze(1).expand(n, c), features, reduce="amax", include_self=False
-    )
+    lowest = 0.0 if nonnegative else torch.finfo(features.dtype).min
+    flat = features.new_full((batch_size * height * width, c), lowest)
+    if torch.onnx.is_in_onnx_export():
+        index = pixel.unsqueeze(1).expand(n, c)
+        flat = flat.scatter_reduce(0, index, features, reduce="amax", include_self=True)
+    else:
+        flat = flat.index_reduce(0, pixel, features, "amax", include_self=True)
+    if not nonnegative:
+        flat = flat.masked_fill(flat == lowest, 0.0)
     return flat.view(batch_size, height, width, c).permute(0, 3, 1, 2)
 
 
 def pixels_to_points(pixels: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:
     """Gather a (B, C, H, W) map at each point's linear pixel index -> (N, C).
 
+    A channels-last map flattens to (B*H*W, C) as a view; any other layout is copied once.
     ``index_select`` (backward: index_add) rather than advanced indexing, whose backward is not
     deterministic on the CPU.
     """
