@@ -1,7 +1,8 @@
 """Benchmark of ``harpnext label``: where the time goes, the I/O floor, and memory vs log length.
 
     python benchmarks/bench_label.py [--scans 4] [--points 30000] [--factor 10] [--device auto]
-                                     [--batch-size 4] [--weights PATH] [--json OUT]
+                                     [--batch-size N] [--compression zstd lz4 none] [--weights PATH]
+                                     [--json OUT]
 
 1. Writes a synthetic ROS 2 MCAP (PointCloud2, 32-byte points with padding, ring and time, plus
    a small String topic) of ``--scans`` scans, and one ``--factor`` times longer.
@@ -95,15 +96,16 @@ def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
         w.finish()
 
 
-def mcap_copy(src: Path, dst: Path) -> float:
-    """The I/O floor: read every record with the mcap library and write it to a zstd MCAP."""
+def mcap_copy(src: Path, dst: Path, compression: str = "zstd") -> float:
+    """The I/O floor: read every record with the mcap library and write it with ``compression``."""
     from mcap.reader import make_reader
-    from mcap.writer import Writer
+    from mcap.writer import CompressionType, Writer
 
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
     t0 = time.perf_counter()
     with open(src, "rb") as fi, open(dst, "wb") as fo:
         r = make_reader(fi)
-        w = Writer(fo)
+        w = Writer(fo, compression=kind[compression])
         w.start(profile=r.get_header().profile, library="copy")
         schemas, channels = {}, {}
         for sch, ch, m in r.iter_messages(log_time_order=False):
@@ -118,13 +120,30 @@ def mcap_copy(src: Path, dst: Path) -> float:
     return time.perf_counter() - t0
 
 
-def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
+def write_labelled(items, results, profile: str, out: Path, compression: str) -> float:
+    """Encode every labelled cloud and write it with every record: the job's sink on its own."""
+    from pipeline.sinks import LabelledScan, McapSink
+
+    t0 = time.perf_counter()
+    sink = McapSink(out, profile=profile, library="bench", overwrite=True, compression=compression)
+    it_results = iter(results)
+    for it in items:
+        sink.copy(it.record)
+        if it.points is not None:
+            lab, sc = next(it_results)
+            sink.add_scan(
+                LabelledScan(it.record, it.cloud, it.topic.codec, it.points, lab, sc, it.frame_index)
+            )
+    sink.commit({"bench": "1"})
+    return time.perf_counter() - t0
+
+
+def stage_times(log: Path, out: Path, seg, batch_size: int, compression: str = "zstd") -> dict[str, float]:
     """Each stage of the job on its own, in this thread."""
     import torch
 
     from harpnext.model.preprocess import preprocess
     from pipeline.label import TopicPlan
-    from pipeline.sinks import LabelledScan, McapSink
     from pipeline.sources import open_source
 
     def sync():
@@ -152,7 +171,7 @@ def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
             batch = preprocess(pts[valid], torch.bincount(scan_of[valid], minlength=len(chunk)), seg.preset)
             sync()
             t1 = time.perf_counter()
-            logits = seg.model(batch, with_aux=False)["logits"]
+            logits = seg.inference_model(batch, with_aux=False)["logits"]
             score, label = torch.softmax(logits.float(), 1).max(1)
             label, score = label.to(torch.uint8).cpu().numpy(), score.cpu().numpy()
             sync()
@@ -168,19 +187,14 @@ def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
                 lab[v], sc[v] = label[off : off + k], score[off : off + k]
                 off += k
                 results.append((lab, sc))
+    encode_write = write_labelled(items, results, profile, out, compression)
     t0 = time.perf_counter()
-    sink = McapSink(out, profile=profile, library="bench", overwrite=True)
-    it_results = iter(results)
-    for it in items:
-        sink.copy(it.record)
-        if it.points is not None:
-            lab, sc = next(it_results)
-            sink.add_scan(
-                LabelledScan(it.record, it.cloud, it.topic.codec, it.points, lab, sc, it.frame_index)
-            )
-    sink.commit({"bench": "1"})
-    encode_write = time.perf_counter() - t0
+    for i in range(0, len(scans), batch_size):
+        seg.predict([c.points for c in scans[i : i + batch_size]])
+    predict = time.perf_counter() - t0
+    STATE["last"] = (items, results, profile)
     return {
+        "predict_call": predict,
         "read_decode": read_decode,
         "preprocess": pre,
         "network": net,
@@ -188,22 +202,24 @@ def stage_times(log: Path, out: Path, seg, batch_size: int) -> dict[str, float]:
     }
 
 
+STATE: dict = {}  # the last stage_times run's decoded records and labels, to re-encode
+
 CHILD = """
 import json, resource, sys, time
 from pathlib import Path
 from pipeline.label import LabelOptions, run_label
-o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]), device=sys.argv[4],
-                 batch_size=int(sys.argv[5]), overwrite=True, quiet=True)
+o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]),
+                 device=sys.argv[4], batch_size=int(sys.argv[5]) or None, overwrite=True, quiet=True)
 s = run_label(o)
 print(json.dumps({"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_per_s, "timings": s.timings,
                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 
-def run_job(log: Path, out: Path, weights: Path, device: str, batch_size: int) -> dict:
+def run_job(log: Path, out: Path, weights: Path, device: str, batch_size: int | None) -> dict:
     """The real job in a fresh process, so its peak RSS is its own."""
     res = subprocess.run(
-        [sys.executable, "-c", CHILD, str(log), str(out), str(weights), device, str(batch_size)],
+        [sys.executable, "-c", CHILD, str(log), str(out), str(weights), device, str(batch_size or 0)],
         capture_output=True,
         text=True,
         check=False,
@@ -219,7 +235,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--points", type=int, default=30_000)
     ap.add_argument("--factor", type=int, default=10)
     ap.add_argument("--device", default="auto")
-    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--batch-size", type=int, default=None, help="default: the job's own choice")
+    ap.add_argument(
+        "--compression",
+        nargs="+",
+        default=["zstd", "lz4", "none"],
+        help="I/O ratio for each (first: the job's)",
+    )
     ap.add_argument("--weights", type=Path)
     ap.add_argument("--workdir", type=Path)
     ap.add_argument("--json", type=Path, help="also write the figures here")
@@ -238,9 +260,30 @@ def main(argv: list[str] | None = None) -> dict:
         fresh = Segmenter("nuscenes", device="cpu")
         save_weights(fresh.model, args.weights, fresh.preset)
     seg = Segmenter.from_weights(args.weights, device=args.device)
+    from harpnext.inference.batch_size import auto_batch_size
+
+    batch_size = args.batch_size or auto_batch_size(seg.device, seg.preset, seg.precision)
     seg.predict([np.zeros((100, 4), np.float32) + 5])  # warm-up (allocator, kernels)
-    stages = stage_times(short, work / "stages.mcap", seg, args.batch_size)
-    floor = min(mcap_copy(short, work / "copy.mcap") for _ in range(2))
+    stages = stage_times(short, work / "stages.mcap", seg, batch_size, args.compression[0])
+    floor = min(mcap_copy(short, work / "copy.mcap", args.compression[0]) for _ in range(2))
+    io_by = {}
+    for comp in args.compression:  # encode+write and the plain copy with the same compression
+        st = (
+            stages
+            if comp == args.compression[0]
+            else stage_times(short, work / "s.mcap", seg, batch_size, comp)
+        )
+        cp = (
+            floor
+            if comp == args.compression[0]
+            else min(mcap_copy(short, work / "c.mcap", comp) for _ in range(2))
+        )
+        io_by[comp] = {
+            "io_s": st["read_decode"] + st["encode_write"],
+            "encode_write_s": st["encode_write"],
+            "mcap_copy_s": cp,
+            "ratio": (st["read_decode"] + st["encode_write"]) / cp,
+        }
     one = run_job(short, work / "out1.mcap", args.weights, args.device, args.batch_size)
     ten = run_job(long, work / "out10.mcap", args.weights, args.device, args.batch_size)
     io = stages["read_decode"] + stages["encode_write"]
@@ -248,19 +291,21 @@ def main(argv: list[str] | None = None) -> dict:
         "device": str(seg.device),
         "scans": args.scans,
         "points": args.points,
-        "batch_size": args.batch_size,
+        "batch_size": batch_size,
         "log_mib": short.stat().st_size / 2**20,
         "stages_s": stages,
         "mcap_copy_s": floor,
         "io_ratio_to_mcap_copy": io / floor,
+        "io_by_compression": io_by,
         "job_1x": one,
         f"job_{args.factor}x": ten,
         "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"],
+        "job_per_scan_vs_predict": (ten["wall_s"] / ten["scans"]) / (stages["predict_call"] / args.scans),
     }
-    total = sum(stages.values())
+    total = sum(v for k, v in stages.items() if k != "predict_call")
     print(
         f"harpnext label benchmark: {args.scans} scans x {args.points:,} points "
-        f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, batch {args.batch_size}, "
+        f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, batch {batch_size}, "
         f"torch threads {__import__('torch').get_num_threads()}"
     )
     print(f"{'stage':<28}{'seconds':>10}{'share':>8}{'ms/scan':>10}")
@@ -273,6 +318,11 @@ def main(argv: list[str] | None = None) -> dict:
         v = stages[name]
         print(f"{label:<28}{v:>10.3f}{v / total:>8.1%}{1000 * v / args.scans:>10.1f}")
     print(f"{'plain mcap copy (I/O floor)':<28}{floor:>10.3f}")
+    print(f"{'compression':<12}{'our I/O s':>10}{'encode+write s':>16}{'mcap copy s':>13}{'ratio':>8}")
+    for comp, v in io_by.items():
+        print(
+            f"{comp:<12}{v['io_s']:>10.3f}{v['encode_write_s']:>16.3f}{v['mcap_copy_s']:>13.3f}{v['ratio']:>7.2f}x"
+        )
     print(f"read+decode+encode+write = {fig['io_ratio_to_mcap_copy']:.2f} x the plain mcap copy")
     print(f"{'job':<10}{'scans':>7}{'wall s':>9}{'scans/s':>9}{'peak RSS MiB':>14}")
     for name, j in (("1x", one), (f"{args.factor}x", ten)):
@@ -280,6 +330,10 @@ def main(argv: list[str] | None = None) -> dict:
             f"{name:<10}{j['scans']:>7}{j['wall_s']:>9.2f}{j['scans_per_s']:>9.2f}{j['peak_rss_mib']:>14.1f}"
         )
     print(f"peak RSS {args.factor}x / 1x = {fig['rss_ratio']:.3f}")
+    print(
+        f"job per scan ({args.factor}x log) = {fig['job_per_scan_vs_predict']:.2f} x Segmenter.predict "
+        "per scan (1.00: the job runs at the network's pace)"
+    )
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2))
     return fig

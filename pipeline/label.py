@@ -60,7 +60,7 @@ class LabelOptions:
     preset: str | None = None
     device: str = "auto"
     precision: str = "fp32"
-    batch_size: int = 4
+    batch_size: int | None = None  # None: harpnext.inference.batch_size.auto_batch_size
     topics: tuple[str, ...] = ()
     labelled_suffix: str = "/labelled"
     compression: str = "zstd"
@@ -431,7 +431,7 @@ def _harpnext_metadata(
 def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
     """Label every LiDAR scan of ``opts.input`` into ``opts.output``; raises typed errors on bad input."""
     t_start = time.perf_counter()
-    if opts.batch_size < 1:
+    if opts.batch_size is not None and opts.batch_size < 1:
         raise InputError("--batch-size must be at least 1")
     fmt = output_format(opts.output)
     inp, out = Path(opts.input), Path(opts.output)
@@ -459,6 +459,14 @@ def run_label(opts: LabelOptions, segmenter=None) -> LabelSummary:
             )
         else:
             weights = Path(opts.weights or "in-memory")
+        if opts.batch_size is None:
+            from dataclasses import replace
+
+            from harpnext.inference.batch_size import auto_batch_size
+
+            opts = replace(
+                opts, batch_size=auto_batch_size(segmenter.device, segmenter.preset, segmenter.precision)
+            )
         return _run(opts, fmt, source, segmenter, weights, progress, say, t_start)
     finally:
         progress.close()

@@ -87,18 +87,27 @@ def load_scans(path: str | Path, preset: Preset) -> list[np.ndarray]:
     return [raw.reshape(-1, width)[:, :4].copy()]
 
 
-def _time_ours(model, scans, preset, device, precision, warmup):
+def _batches(scans: list[np.ndarray], batch_size: int, count: int) -> list[list[np.ndarray]]:
+    """``count`` batches of ``batch_size`` scans, cycling through ``scans``."""
+    return [[scans[(i * batch_size + j) % len(scans)] for j in range(batch_size)] for i in range(count)]
+
+
+def _time_ours(model, batches, preset, device, precision, warmup):
+    """Per batch: upload + device pre-processing, then inference (forward + argmax), in ms."""
     pre, inf, labels = [], [], []
     autocast = (
         contextlib.nullcontext()
         if precision == "fp32"
         else torch.autocast(device_type=device.type, dtype=PRECISIONS[precision])
     )
-    for i, scan in enumerate(scans):
+    for i, scans in enumerate(batches):
+        host = torch.from_numpy(np.concatenate(scans) if len(scans) > 1 else scans[0])
+        if device.type == "cuda":
+            host = host.pin_memory()
         _sync(device)
         t0 = time.perf_counter()
-        points = torch.from_numpy(scan).to(device)
-        batch = preprocess(points, [points.shape[0]], preset)
+        points = host.to(device, non_blocking=True)
+        batch = preprocess(points, [len(s) for s in scans], preset)
         _sync(device)
         t1 = time.perf_counter()
         with torch.inference_mode(), autocast:
@@ -112,13 +121,16 @@ def _time_ours(model, scans, preset, device, precision, warmup):
     return pre, inf, labels
 
 
-def _time_classical(scans, preset, device, warmup):
+def _time_classical(batches, preset, device, warmup):
     times = []
-    for i, scan in enumerate(scans):
+    for i, scans in enumerate(batches):
         _sync(device)
         t0 = time.perf_counter()
-        inputs = classical_preprocess(scan, preset)
-        moved = [torch.from_numpy(v).to(device) for v in inputs.values()]
+        moved = [
+            torch.from_numpy(v).to(device)
+            for scan in scans
+            for v in classical_preprocess(scan, preset).values()
+        ]
         _sync(device)
         if i >= warmup:
             times.append((time.perf_counter() - t0) * 1e3)
@@ -134,8 +146,12 @@ def run_benchmark(
     warmup: int = 3,
     scans: list[np.ndarray] | None = None,
     model: HARPNeXt | None = None,
+    batch_size: int = 1,
 ) -> dict:
-    """Benchmark one preset on one device; returns the figures as a JSON-ready dict."""
+    """Benchmark one preset on one device; returns the figures as a JSON-ready dict.
+
+    With ``batch_size`` > 1 every timed step is one call on that many scans (times are per call;
+    ``scans_per_s`` is the throughput)."""
     preset = get_preset(preset)
     dev = resolve_device(device)
     model = (model or HARPNeXt(preset)).to(dev).eval()
@@ -143,8 +159,8 @@ def run_benchmark(
     model = fold_batchnorm(model)  # what the Segmenter runs
     if scans is None:
         scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
-    sequence = [scans[i % len(scans)] for i in range(warmup + num_scans)]
-    macs = count_macs(model, torch.from_numpy(sequence[0]).to(dev), preset)
+    sequence = _batches(scans, batch_size, warmup + num_scans)
+    macs = count_macs(model, torch.from_numpy(sequence[0][0]).to(dev), preset)
     rate = matmul_gflops(dev)
 
     if dev.type == "cuda":
@@ -162,14 +178,16 @@ def run_benchmark(
 
     total = [a + b for a, b in zip(pre, inf, strict=False)]
     inference = _stats(inf)
-    achieved = 2 * macs / (inference["median"] / 1e3) / 1e9
+    achieved = 2 * macs * batch_size / (inference["median"] / 1e3) / 1e9
     result = {
         "preset": preset.name,
         "device": str(dev) if dev.type != "cuda" else torch.cuda.get_device_name(dev),
         "precision": precision,
         "threads": torch.get_num_threads(),
         "scans": num_scans,
-        "points_per_scan": int(np.median([len(s) for s in sequence])),
+        "batch_size": batch_size,
+        "scans_per_s": round(batch_size * 1e3 / float(np.median(total)), 1),
+        "points_per_scan": int(np.median([len(s) for b in sequence for s in b])),
         "params": params,
         "macs": macs,
         "preprocess_ms": _stats(pre),
@@ -197,6 +215,7 @@ def format_table(results: list[dict]) -> str:
         "preset",
         "device",
         "prec",
+        "batch",
         "params (M)",
         "MACs (G)",
         "pre-proc ms",
@@ -205,13 +224,14 @@ def format_table(results: list[dict]) -> str:
         "memory MB",
         "classical pre ms",
         "pre speed-up",
+        "scans/s",
         "matmul GF/s",
         "achieved",
         "vs fp32",
     ]
     rows = []
     for r in results:
-        ms = lambda k: f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"  # noqa: E731
+        ms = lambda k, r=r: f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"  # noqa: E731
         vs = (
             f"{r['speedup_vs_fp32']:.2f}x, {100 * r['label_agreement_vs_fp32']:.2f}% agree"
             if "speedup_vs_fp32" in r
@@ -222,6 +242,7 @@ def format_table(results: list[dict]) -> str:
                 r["preset"],
                 r["device"],
                 r["precision"],
+                str(r.get("batch_size", 1)),
                 f"{r['params'] / 1e6:.3f}",
                 f"{r['macs'] / 1e9:.1f}",
                 ms("preprocess_ms"),
@@ -230,6 +251,7 @@ def format_table(results: list[dict]) -> str:
                 f"{r['peak_memory_mb']:.0f}",
                 ms("classical_preprocess_ms"),
                 f"{r['preprocess_speedup']:.2f}x",
+                f"{r.get('scans_per_s', 0):.1f}",
                 f"{r['matmul_gflops']:.0f}",
                 f"{r['achieved_fraction']:.2f}",
                 vs,
@@ -240,7 +262,7 @@ def format_table(results: list[dict]) -> str:
     out = [line(head), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
     out += [line(row) for row in rows]
     out.append(
-        "times: median / p90 over the timed scans; 'achieved' = 2*MACs/inference time as a fraction of "
-        "the fp32 matmul rate measured in this run"
+        "times: median / p90 per call (one call = 'batch' scans); MACs per scan; 'achieved' = "
+        "2*MACs*batch/inference time as a fraction of the fp32 matmul rate measured in this run"
     )
     return "\n".join(out)

@@ -25,6 +25,7 @@ def bench(
     weights: Path | None = typer.Option(
         None, help="Weights file (default: a fresh network; timing does not depend on weights)."
     ),
+    batch_size: int = typer.Option(1, "--batch-size", "-b", min=1, help="Scans per timed call."),
     threads: int | None = typer.Option(None, help="torch CPU threads (default: torch's choice)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON (a list, one object per preset)."),
 ) -> None:
@@ -52,7 +53,9 @@ def bench(
             if not input_file.is_file():
                 raise InputError(f"{input_file}: no such file")
             data = load_scans(input_file, p)
-        results.append(run_benchmark(p, device, precision, scans, warmup, scans=data, model=model))
+        results.append(
+            run_benchmark(p, device, precision, scans, warmup, scans=data, model=model, batch_size=batch_size)
+        )
         if not as_json:
             typer.echo(f"{name}: done", err=True)
     typer.echo(json.dumps(results, indent=2) if as_json else format_table(results))

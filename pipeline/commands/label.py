@@ -39,7 +39,13 @@ def label(
     ),
     device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
     precision: str = typer.Option("fp32", "--precision", help="fp32, bf16 or fp16 inference."),
-    batch_size: int = typer.Option(4, "--batch-size", "-b", min=1, help="Scans per network call."),
+    batch_size: int | None = typer.Option(
+        None,
+        "--batch-size",
+        "-b",
+        min=1,
+        help="Scans per network call (default: 1 on a CPU; on CUDA what the free memory holds, <= 16).",
+    ),
     topic: list[str] | None = typer.Option(
         None,
         "--topic",
