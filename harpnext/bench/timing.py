@@ -7,7 +7,6 @@ as a fraction of it, and the ratio of the classical CPU pre-processing to ours.
 
 from __future__ import annotations
 
-import contextlib
 import time
 from pathlib import Path
 
@@ -92,14 +91,11 @@ def _batches(scans: list[np.ndarray], batch_size: int, count: int) -> list[list[
     return [[scans[(i * batch_size + j) % len(scans)] for j in range(batch_size)] for i in range(count)]
 
 
-def _time_ours(model, batches, preset, device, precision, warmup):
-    """Per batch: upload + device pre-processing, then inference (forward + argmax), in ms."""
+def _time_ours(model, batches, preset, device, warmup):
+    """Per batch: upload + device pre-processing, then inference (forward + argmax), in ms.
+
+    ``model`` is the folded inference copy in the precision timed (as the Segmenter runs it)."""
     pre, inf, labels = [], [], []
-    autocast = (
-        contextlib.nullcontext()
-        if precision == "fp32"
-        else torch.autocast(device_type=device.type, dtype=PRECISIONS[precision])
-    )
     for i, scans in enumerate(batches):
         host = torch.from_numpy(np.concatenate(scans) if len(scans) > 1 else scans[0])
         if device.type == "cuda":
@@ -110,7 +106,7 @@ def _time_ours(model, batches, preset, device, precision, warmup):
         batch = preprocess(points, [len(s) for s in scans], preset)
         _sync(device)
         t1 = time.perf_counter()
-        with torch.inference_mode(), autocast:
+        with torch.inference_mode():
             pred = model(batch, with_aux=False)["logits"].argmax(dim=1)
         _sync(device)
         t2 = time.perf_counter()
@@ -156,7 +152,8 @@ def run_benchmark(
     dev = resolve_device(device)
     model = (model or HARPNeXt(preset)).to(dev).eval()
     params = count_parameters(model)
-    model = fold_batchnorm(model)  # what the Segmenter runs
+    base = model
+    model = fold_batchnorm(base, PRECISIONS[precision])  # what the Segmenter runs
     if scans is None:
         scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
     sequence = _batches(scans, batch_size, warmup + num_scans)
@@ -169,7 +166,7 @@ def run_benchmark(
     else:
         _reset_peak_rss()
         base = _rss_kb("VmRSS")
-    pre, inf, labels = _time_ours(model, sequence, preset, dev, precision, warmup)
+    pre, inf, labels = _time_ours(model, sequence, preset, dev, warmup)
     if dev.type == "cuda":
         peak_mb = (torch.cuda.max_memory_allocated(dev) - base) / 2**20
     else:
@@ -201,7 +198,7 @@ def run_benchmark(
         "achieved_fraction": round(achieved / rate, 3),
     }
     if precision != "fp32":
-        _, inf32, labels32 = _time_ours(model, sequence, preset, dev, "fp32", warmup)
+        _, inf32, labels32 = _time_ours(fold_batchnorm(base), sequence, preset, dev, warmup)
         agree = np.concatenate([a == b for a, b in zip(labels, labels32, strict=False)]).mean()
         result["fp32_inference_ms"] = _stats(inf32)
         result["speedup_vs_fp32"] = round(float(np.median(inf32) / np.median(inf)), 2)

@@ -94,7 +94,7 @@ class Segmenter:
         """``model`` with every BatchNorm folded in (built on first use; see ``refresh``)."""
         if self._folded is None:
             self.model.eval()
-            self._folded = fold_batchnorm(self.model)
+            self._folded = fold_batchnorm(self.model, PRECISIONS[self.precision])
         return self._folded
 
     def refresh(self) -> None:
@@ -102,9 +102,8 @@ class Segmenter:
         self._folded = None
 
     def _autocast(self):
-        if self.precision == "fp32":
-            return contextlib.nullcontext()
-        return torch.autocast(device_type=self.device.type, dtype=PRECISIONS[self.precision])
+        """No autocast: ``inference_model`` already holds its weights in the chosen precision."""
+        return contextlib.nullcontext()
 
     def _forward_valid(self, points: torch.Tensor, sizes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Network on one concatenated batch; returns (logits of valid points, valid mask)."""

@@ -35,8 +35,14 @@ def _fold_prenorm(bn: nn.BatchNorm1d, linear: nn.Linear) -> nn.Linear:
 
 
 @torch.no_grad()
-def fold_batchnorm(model: HARPNeXt) -> HARPNeXt:
-    """An eval-mode copy of ``model`` with no BatchNorm left; the original is untouched."""
+def fold_batchnorm(model: HARPNeXt, dtype: torch.dtype = torch.float32) -> HARPNeXt:
+    """An eval-mode copy of ``model`` with no BatchNorm left, its weights in ``dtype``; the original
+    is untouched.
+
+    A bf16 / fp16 copy runs without autocast: autocast re-casts every weight on every call (on the
+    CPU those casts and the activation casts were ~25% of a bf16 forward pass). The folding itself
+    is done in float32 before the cast. The encoder casts its input features to the weights' dtype.
+    """
     folded = copy.deepcopy(model).eval()
     encoder = folded.encoder
     first = encoder.mlp[0]
@@ -62,6 +68,7 @@ def fold_batchnorm(model: HARPNeXt) -> HARPNeXt:
         raise RuntimeError(f"BatchNorm layers left unfolded: {leftover}")
     # Pixel maps are channels-last (see mapping.py): store the conv weights that way too, so no
     # convolution reorders its weights on every call.
+    folded = folded.to(dtype)
     for module in folded.modules():
         if isinstance(module, nn.Conv2d):
             module.weight = nn.Parameter(module.weight.contiguous(memory_format=torch.channels_last))

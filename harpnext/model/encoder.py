@@ -33,7 +33,7 @@ class FeaturesEncoder(nn.Module):
         self.compress = nn.Linear(channels[-1], pixel_channels, bias=True)
 
     def forward(self, batch: PointBatch) -> tuple[list[torch.Tensor], torch.Tensor]:
-        x = self.prenorm(batch.features)
+        x = self.prenorm(batch.features.to(self.out.weight.dtype))  # a no-op in float32
         point_feats = []
         for layer in self.mlp:
             x = layer(x)
