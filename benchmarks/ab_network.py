@@ -1,0 +1,118 @@
+"""Side-by-side A/B of the inference network: an older checkout's model code against this one.
+
+    git worktree add /tmp/harpnext-base <commit>
+    PYTHONPATH=. python benchmarks/ab_network.py --base /tmp/harpnext-base [--preset nuscenes]
+                                                 [--precision fp32|bf16] [--reps 5]
+
+Both networks get the same weights (the official checkpoint of the reference case) and the same
+scan, and run interleaved in one process (ABAB..., then BABA...), so a loaded machine slows both
+alike. Prints the median process CPU time and wall time of each and their ratio per repetition,
+and each network's logits against the official ones. The base runs bf16 under autocast when its
+``fold_batchnorm`` takes no dtype (the code before the bf16 change); this checkout runs its bf16
+folded copy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import inspect
+import re
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def load_base(checkout: Path):
+    """The base checkout's ``harpnext/model`` as a separate package ``basemodel``."""
+    root = Path(tempfile.mkdtemp(prefix="ab-base-"))
+    shutil.copytree(checkout / "harpnext" / "model", root / "basemodel")
+    for f in (root / "basemodel").glob("*.py"):
+        f.write_text(re.sub(r"harpnext\.model\.", "basemodel.", f.read_text()))
+    sys.path.insert(0, str(root))
+    import basemodel.bn_folding as folding
+    import basemodel.network as network
+    import basemodel.preprocess as pre
+
+    return network, folding, pre
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--base", type=Path, required=True, help="an older checkout of this repository")
+    ap.add_argument("--preset", default="nuscenes")
+    ap.add_argument("--precision", choices=["fp32", "bf16"], default="fp32")
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument(
+        "--reference", type=Path, default=Path(__file__).resolve().parents[1] / "../shared/reference"
+    )
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    from harpnext.inference.official_import import convert_official_state, read_official_checkpoint
+    from harpnext.model.bn_folding import fold_batchnorm
+    from harpnext.model.network import HARPNeXt
+    from harpnext.model.preprocess import preprocess
+
+    b_net, b_fold, b_pre = load_base(args.base)
+    folder = args.reference / args.preset
+    data = np.load(folder / "case.npz")
+    new = HARPNeXt(args.preset).eval()
+    state = convert_official_state(
+        read_official_checkpoint(folder / "official_state_dict.pt"), new.state_dict()
+    )
+    new.load_state_dict(state)
+    old = b_net.HARPNeXt(args.preset).eval()
+    old.load_state_dict(state)
+    bf16 = args.precision == "bf16"
+    f_new = fold_batchnorm(new, torch.bfloat16) if bf16 else fold_batchnorm(new)
+    base_takes_dtype = "dtype" in inspect.signature(b_fold.fold_batchnorm).parameters
+    f_old = (
+        b_fold.fold_batchnorm(old, torch.bfloat16)
+        if bf16 and base_takes_dtype
+        else b_fold.fold_batchnorm(old)
+    )
+    old_autocast = bf16 and not base_takes_dtype
+    pts = torch.from_numpy(data["points"])
+    batch_new = preprocess(pts, [len(pts)], new.preset)
+    batch_old = b_pre.preprocess(pts, [len(pts)], old.preset)
+
+    def run(which: int) -> torch.Tensor:
+        if which == 0:
+            ctx = torch.autocast("cpu", dtype=torch.bfloat16) if old_autocast else contextlib.nullcontext()
+            with ctx:
+                return f_old(batch_old, with_aux=False)["logits"].float()
+        return f_new(batch_new, with_aux=False)["logits"].float()
+
+    ref = data["logits"]
+    cpu: list[list[float]] = [[], []]
+    wall: list[list[float]] = [[], []]
+    with torch.inference_mode():
+        for which, name in ((0, "base"), (1, "this checkout")):
+            out = run(which).numpy()
+            rel = np.abs(out - ref).max() / np.abs(ref).max()
+            agree = (out.argmax(1) == ref.argmax(1)).mean()
+            print(f"{name}: max |logits - official| / max |official| = {rel:.2e}, labels agree {agree:.4f}")
+        for r in range(args.reps):
+            for which in (0, 1) if r % 2 == 0 else (1, 0):
+                c0, t0 = time.process_time(), time.perf_counter()
+                run(which)
+                cpu[which].append(time.process_time() - c0)
+                wall[which].append(time.perf_counter() - t0)
+    for label, t in (("CPU time", cpu), ("wall", wall)):
+        a, b = np.median(t[0]), np.median(t[1])
+        reps = [round(x / y, 2) for x, y in zip(t[0], t[1], strict=True)]
+        print(
+            f"{args.preset} {args.precision} {label}: base {a * 1e3:.0f} ms, this {b * 1e3:.0f} ms, "
+            f"base/this {a / b:.2f} (per repetition {reps})"
+        )
+
+
+if __name__ == "__main__":
+    main()
