@@ -191,16 +191,22 @@ def label_job(device: torch.device, quick: bool, work: Path) -> dict:
         spans.append(start.elapsed_time(end) / 1e3)
         return res
 
+    from harpnext.inference.batch_size import auto_batch_size
+
     seg.predict = timed  # type: ignore[method-assign]
-    opts = LabelOptions(input=log, output=work / "out.mcap", device=str(device), overwrite=True, quiet=True)
+    batch_size = auto_batch_size(seg.device, seg.preset, seg.precision)  # the job's own default
+    opts = LabelOptions(
+        input=log, output=work / "out.mcap", device=str(device), batch_size=batch_size, overwrite=True, quiet=True
+    )
     summary = run_label(opts, segmenter=seg)
-    busy = float(sum(spans))
+    busy = float(sum(spans))  # CUDA: GPU time from upload to labels back; CPU: time in predict
     return {
         "scans": summary.scans,
         "points_per_scan": 30_000,
         "batch_size": opts.batch_size,
         "wall_s": round(summary.wall_s, 3),
-        "scans_per_s": round(summary.scans / summary.wall_s, 2),
+        "scans_per_s": round(summary.scans / summary.wall_s, 3),
+        "wall_vs_network_calls": round(summary.wall_s / busy, 3) if busy else None,
         "network_busy_s": round(busy, 3),
         "network_busy_share": round(busy / summary.wall_s, 3),
         "timings": {k: round(v, 3) for k, v in summary.timings.items()},

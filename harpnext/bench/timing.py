@@ -183,7 +183,7 @@ def run_benchmark(
         "threads": torch.get_num_threads(),
         "scans": num_scans,
         "batch_size": batch_size,
-        "scans_per_s": round(batch_size * 1e3 / float(np.median(total)), 1),
+        "scans_per_s": round(batch_size * 1e3 / float(np.median(total)), 2),
         "points_per_scan": int(np.median([len(s) for b in sequence for s in b])),
         "params": params,
         "macs": macs,
