@@ -196,7 +196,12 @@ def label_job(device: torch.device, quick: bool, work: Path) -> dict:
     seg.predict = timed  # type: ignore[method-assign]
     batch_size = auto_batch_size(seg.device, seg.preset, seg.precision)  # the job's own default
     opts = LabelOptions(
-        input=log, output=work / "out.mcap", device=str(device), batch_size=batch_size, overwrite=True, quiet=True
+        input=log,
+        output=work / "out.mcap",
+        device=str(device),
+        batch_size=batch_size,
+        overwrite=True,
+        quiet=True,
     )
     summary = run_label(opts, segmenter=seg)
     busy = float(sum(spans))  # CUDA: GPU time from upload to labels back; CPU: time in predict
