@@ -245,7 +245,7 @@ def amp_train_step(device: torch.device) -> dict:
     return {
         "dtype": str(dtype).split(".")[-1],
         "scans": 2,
-        "loss": round(float(loss), 4),
+        "loss": round(float(loss.detach()), 4),
         "step_s": round(time.perf_counter() - t0, 3),
         "params_finite": bool(finite),
     }
