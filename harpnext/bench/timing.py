@@ -152,8 +152,8 @@ def run_benchmark(
     dev = resolve_device(device)
     model = (model or HARPNeXt(preset)).to(dev).eval()
     params = count_parameters(model)
-    base = model
-    model = fold_batchnorm(base, PRECISIONS[precision])  # what the Segmenter runs
+    unfolded = model
+    model = fold_batchnorm(unfolded, PRECISIONS[precision])  # what the Segmenter runs
     if scans is None:
         scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
     sequence = _batches(scans, batch_size, warmup + num_scans)
@@ -198,7 +198,7 @@ def run_benchmark(
         "achieved_fraction": round(achieved / rate, 3),
     }
     if precision != "fp32":
-        _, inf32, labels32 = _time_ours(fold_batchnorm(base), sequence, preset, dev, warmup)
+        _, inf32, labels32 = _time_ours(fold_batchnorm(unfolded), sequence, preset, dev, warmup)
         agree = np.concatenate([a == b for a, b in zip(labels, labels32, strict=False)]).mean()
         result["fp32_inference_ms"] = _stats(inf32)
         result["speedup_vs_fp32"] = round(float(np.median(inf32) / np.median(inf)), 2)
