@@ -2,7 +2,8 @@
 
 ``harpnext export LOG --to pcd|segments -o DIR [--review K]`` hands scans to annotators (it runs
 the hidden ``scans`` subcommand); other exports are subcommands of the group (``harpnext export
-NAME ...``). A first argument that is not a subcommand name is taken as a LOG. A new export is
+NAME ...``), e.g. ``harpnext export onnx WEIGHTS -o model.onnx``. A first argument that is not a
+subcommand name is taken as a LOG. A new export is
 one more ``@export_app.command("NAME")`` (here or in a module that imports ``export_app``).
 """
 
@@ -65,6 +66,30 @@ def scans(
     for s in done:
         typer.echo(f"{s.name}  mean score {s.mean_score:.3f}  low {s.low_score_share:.1%}")
     typer.echo(f"{len(done)} scan(s) -> {output}")
+
+
+@export_app.command("onnx", no_args_is_help=True)
+def export_onnx_cmd(
+    weights: Path = typer.Argument(..., help="Our safetensors weights file."),
+    output: Path = typer.Option(..., "-o", "--output", help="ONNX file to write."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output file."),
+) -> None:
+    """Write the BN-folded network as ONNX (opset 18): input ``points`` (N, 4) float32 x, y, z,
+    intensity of one scan, N dynamic; output ``logits`` (N, classes). Pre-processing (projection,
+    pixel means, features) is inside the graph; drop non-finite and all-zero points beforehand."""
+    from harpnext.errors import InputError
+    from harpnext.inference.onnx_export import export_onnx
+    from harpnext.inference.weights_file import check_state_fits, load_weights
+    from harpnext.model.network import HARPNeXt
+
+    if output.exists() and not overwrite:
+        raise InputError(f"{output} exists; pass --overwrite to replace it")
+    state, meta = load_weights(weights)
+    model = HARPNeXt(meta["preset"])
+    check_state_fits(state, model, str(weights))
+    model.load_state_dict(state)
+    export_onnx(model, output)
+    typer.echo(f"wrote {output} (preset {meta['preset']}, input points (N, 4), output logits (N, classes))")
 
 
 def register(app: typer.Typer) -> None:

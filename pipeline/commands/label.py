@@ -61,7 +61,13 @@ def label(
         "--precision",
         help="auto (fp16 on CUDA, bf16 on CPUs with AMX/AVX-512 BF16, else fp32), fp32, bf16 or fp16.",
     ),
-    batch_size: int = typer.Option(4, "--batch-size", "-b", min=1, help="Scans per network call."),
+    batch_size: int | None = typer.Option(
+        None,
+        "--batch-size",
+        "-b",
+        min=1,
+        help="Scans per network call (default: 1 on a CPU; on CUDA what the free memory holds, <= 16).",
+    ),
     topic: list[str] | None = typer.Option(
         None,
         "--topic",
