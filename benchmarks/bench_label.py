@@ -28,8 +28,11 @@ from pathlib import Path
 import numpy as np
 
 
-def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
-    """A ROS 2 MCAP of ``scans`` PointCloud2 messages at 10 Hz and a 2 Hz String topic."""
+def write_log(path: Path, scans: int, points: int, seed: int = 0, vary: float = 0.0) -> None:
+    """A ROS 2 MCAP of ``scans`` PointCloud2 messages at 10 Hz and a 2 Hz String topic.
+
+    With ``vary`` > 0 each scan's point count is drawn uniformly from ``points * (1 +- vary)``.
+    """
     from mcap_ros2.writer import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -61,7 +64,10 @@ def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
             ts.generate_msgdef("sensor_msgs/msg/PointCloud2", ros_version=2)[0],
         )
         st = w.register_msgdef("std_msgs/msg/String", "string data\n")
+        mean_points = points
         for i in range(scans):
+            if vary > 0:
+                points = int(rng.integers(int(mean_points * (1 - vary)), int(mean_points * (1 + vary)) + 1))
             ring = rng.integers(0, 32, points)
             el = np.deg2rad(-30 + ring * 40 / 31)
             az = rng.uniform(-np.pi, np.pi, points)
@@ -192,8 +198,8 @@ CHILD = """
 import json, resource, sys, time
 from pathlib import Path
 from pipeline.label import LabelOptions, run_label
-o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]), device=sys.argv[4],
-                 batch_size=int(sys.argv[5]), overwrite=True, quiet=True)
+o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]),
+                 device=sys.argv[4], batch_size=int(sys.argv[5]), overwrite=True, quiet=True)
 s = run_label(o)
 print(json.dumps({"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_per_s, "timings": s.timings,
                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))

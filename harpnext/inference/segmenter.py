@@ -2,6 +2,13 @@
 
 The whole batch goes to the device once as one concatenated tensor; filtering, projection,
 network and softmax run there; one copy brings labels and scores back.
+
+Memory does not grow with the number of distinct point counts seen: the network runs on the shape
+ladder of ``harpnext.model.preprocess.ladder_size`` (padding masked out: a padded batch gives the
+same labels and, within float rounding, the same logits as an unpadded one), so the per-shape
+kernel state the CPU's bf16/fp16 matmuls keep, and the blocks the CUDA caching allocator holds,
+stay a small fixed set however long the log. ``shape_ladder=False`` turns it off (for comparison
+and debugging).
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from harpnext.errors import InputError
 from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt
-from harpnext.model.preprocess import preprocess
+from harpnext.model.preprocess import ladder_size, preprocess
 from harpnext.presets import Preset, get_preset
 
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -63,6 +70,8 @@ class Segmenter:
         precision: str = "fp32",
         model: HARPNeXt | None = None,
         weights_sha256: str | None = None,
+        *,
+        shape_ladder: bool = True,
     ):
         if precision not in PRECISIONS:
             raise InputError(f"unknown precision {precision!r}; choose fp32, bf16 or fp16")
@@ -72,6 +81,7 @@ class Segmenter:
         self.model = (model or HARPNeXt(self.preset)).to(self.device).eval()
         self._folded: HARPNeXt | None = None
         self.weights_sha256 = weights_sha256
+        self.shape_ladder = shape_ladder
         self.class_names = get_labelset(self.preset.labelset).class_names
 
     @classmethod
@@ -81,13 +91,22 @@ class Segmenter:
         device: str | torch.device = "auto",
         precision: str = "fp32",
         preset: Preset | str | None = None,
+        *,
+        shape_ladder: bool = True,
     ) -> Segmenter:
         """Load our safetensors weights file (see ``harpnext.inference.weights_file``)."""
         state, meta = load_weights(path, preset)
         model = HARPNeXt(meta["preset"])
         check_state_fits(state, model, str(path))
         model.load_state_dict(state)
-        return cls(meta["preset"], device, precision, model=model, weights_sha256=file_sha256(path))
+        return cls(
+            meta["preset"],
+            device,
+            precision,
+            model=model,
+            weights_sha256=file_sha256(path),
+            shape_ladder=shape_ladder,
+        )
 
     @property
     def inference_model(self) -> HARPNeXt:
@@ -113,12 +132,14 @@ class Segmenter:
         points = torch.nan_to_num(points, nan=0.0, posinf=0.0, neginf=0.0)
         scan_of_point = torch.repeat_interleave(torch.arange(sizes.numel(), device=points.device), sizes)
         valid_sizes = torch.bincount(scan_of_point[valid], minlength=sizes.numel())
-        batch = preprocess(points[valid], valid_sizes, self.preset)
-        if batch.points.shape[0] == 0:
+        kept = points[valid]
+        if kept.shape[0] == 0:
             return points.new_zeros(0, self.preset.num_classes), valid
+        padded = ladder_size(kept.shape[0]) if self.shape_ladder else None
+        batch = preprocess(kept, valid_sizes, self.preset, padded_size=padded)
         with self._autocast():
             logits = self.inference_model(batch, with_aux=False)["logits"]
-        return logits.float(), valid
+        return logits[: batch.num_real].float(), valid
 
     @torch.inference_mode()
     def predict(self, scans: Sequence[np.ndarray | torch.Tensor]) -> list[Prediction]:
@@ -141,8 +162,8 @@ class Segmenter:
         labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
         cuts = np.cumsum(sizes.numpy())[:-1]
         return [
-            Prediction(l, s)
-            for l, s in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
+            Prediction(lab, sc)
+            for lab, sc in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), strict=False)
         ]
 
     @torch.inference_mode()

@@ -1,8 +1,18 @@
 """Device-side pre-processing (the paper's Fig. 2): raw points in, network inputs out.
 
 Raw (x, y, z, intensity) of a whole batch travel to the device once, concatenated, with per-scan
-sizes (offset batching, no padding). Depth, projection, pixel index and per-pixel cluster means are
-computed there with torch only: no numpy and no host round trip.
+sizes (offset batching). Depth, projection, pixel index and per-pixel cluster means are computed
+there with torch only: no numpy and no host round trip.
+
+Shape ladder: the per-point layers see one (N, C) matrix per batch, and the CPU's bf16/fp16 kernels
+(oneDNN brgemm) build and keep per-shape state for every new N (about 8 MB on the tiny preset, more
+on nuScenes). A log whose scans all differ in point count would grow without bound, so
+``preprocess(..., padded_size=ladder_size(n))`` rounds the point count up to a few fixed sizes
+(``ladder_size``: 8 steps per octave, at most 12.5 % padding). The padding rows are copies of the
+batch's last real point: same scan, pixel and features at every layer, so a per-pixel max is
+unchanged, the pixel was occupied already, and the cluster means and ``pixel_count`` are computed
+from real points only. Every per-point layer is row-wise and BatchNorm runs in eval mode, so no real
+point's result depends on the padding; callers read the first ``num_points`` rows.
 """
 
 from __future__ import annotations
@@ -29,6 +39,12 @@ class PointBatch:
     batch_size: int
     height: int
     width: int
+    num_points: int = -1  # real points: rows from here on are padding (copies); -1: no padding
+
+    @property
+    def num_real(self) -> int:
+        """Rows that are real points (the rest, if any, are ``padded_size`` copies)."""
+        return self.points.shape[0] if self.num_points < 0 else self.num_points
 
     def pixel_at_stride(self, stride: int) -> torch.Tensor:
         """Linear pixel index of every point in the range image downsampled by ``stride``."""
@@ -44,10 +60,37 @@ def batch_index(sizes: torch.Tensor, device: torch.device | str) -> torch.Tensor
     return torch.repeat_interleave(torch.arange(sizes.numel(), device=device), sizes)
 
 
-def preprocess(points: torch.Tensor, sizes: torch.Tensor | list[int], preset: Preset) -> PointBatch:
+#: smallest ladder step: below 2,048 points every multiple of 256 is a rung
+LADDER_MIN_STEP = 256
+#: rungs per octave (a power of two): padding is at most 1 / LADDER_STEPS_PER_OCTAVE of the count
+LADDER_STEPS_PER_OCTAVE = 8
+
+
+def ladder_size(n: int) -> int:
+    """``n`` rounded up to the shape ladder: a multiple of 2**(floor(log2 n) - 3), at least 256.
+
+    Between 16,384 and 32,768 points the step is 2,048 (26,000 runs as 26,624, 27,000 as 28,672);
+    a sensor whose point count varies by +-10 % touches two or three sizes, and every count up to
+    2**24 maps to one of 112.
+    """
+    if n <= 0:
+        return 0
+    step = max(LADDER_MIN_STEP, (1 << max(n.bit_length() - 1, 0)) // LADDER_STEPS_PER_OCTAVE)
+    return -(-n // step) * step
+
+
+def preprocess(
+    points: torch.Tensor,
+    sizes: torch.Tensor | list[int],
+    preset: Preset,
+    *,
+    padded_size: int | None = None,
+) -> PointBatch:
     """Project a concatenated batch of raw points and build the 8 per-point encoder inputs.
 
     ``points`` must be finite with non-zero depth; the Segmenter filters others out beforehand.
+    With ``padded_size`` larger than the point count, the batch is padded to that many rows with
+    copies of the last point (see the module docstring); ``num_points`` keeps the real count.
     """
     if points.ndim != 2 or points.shape[1] < 4:
         raise ValueError(f"points must be (N, 4) x, y, z, intensity; got {tuple(points.shape)}")
@@ -66,6 +109,15 @@ def preprocess(points: torch.Tensor, sizes: torch.Tensor | list[int], preset: Pr
     sums = torch.zeros(num_pixels, 3, dtype=xyz.dtype, device=device).index_add_(0, pixel, xyz)
     mean = sums[pixel] / count[pixel].unsqueeze(1).to(xyz.dtype)
     features = torch.cat([points, depth.unsqueeze(1), xyz - mean], dim=1)
+    n = points.shape[0]
+    num_points = -1
+    if padded_size is not None and padded_size > n > 0:
+        num_points = n
+        fill = torch.full((padded_size - n,), n - 1, dtype=torch.long, device=device)
+        take = torch.cat([torch.arange(n, device=device), fill])
+        points, batch, rows, cols, pixel, features = (
+            t.index_select(0, take) for t in (points, batch, rows, cols, pixel, features)
+        )
     return PointBatch(
         points=points,
         batch=batch,
@@ -77,4 +129,5 @@ def preprocess(points: torch.Tensor, sizes: torch.Tensor | list[int], preset: Pr
         batch_size=batch_size,
         height=h,
         width=w,
+        num_points=num_points,
     )

@@ -1,0 +1,120 @@
+"""Memory benchmark of ``harpnext label``: peak memory against log length, per precision and format.
+
+    python benchmarks/bench_memory.py [--scans 10,100,1000] [--points 34000] [--vary 0.1]
+                                      [--precisions fp32,bf16,fp16] [--formats mcap,parquet]
+                                      [--batch-size 4] [--device auto] [--no-ladder] [--quick]
+                                      [--json OUT]
+
+Writes one synthetic ROS 2 MCAP per log length (PointCloud2 scans whose point counts are drawn
+from ``points * (1 +- vary)``, so nearly every scan has a point count of its own), then labels
+each log in each precision and output format in a fresh subprocess, so each peak is its own, and
+prints a table: peak RSS (``ru_maxrss``) and, on CUDA, ``torch.cuda.max_memory_allocated``.
+Flat memory means the longest log's peak is within 10 % of the second longest's.
+``--no-ladder`` runs the same jobs with the Segmenter's shape ladder off (for comparison).
+``--quick``: 10 and 40 scans of 6,000 points, fp32 and bf16, MCAP only.
+Without ``--weights`` a fresh random network is used (memory does not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_label import write_log  # the benchmarks folder is not a package
+
+CHILD = """
+import json, resource, sys
+from pathlib import Path
+import torch
+from harpnext import Segmenter
+from pipeline.label import LabelOptions, run_label
+log, out, weights, device, precision, batch, ladder = sys.argv[1:8]
+seg = Segmenter.from_weights(Path(weights), device=device, precision=precision, shape_ladder=ladder == "1")
+o = LabelOptions(input=Path(log), output=Path(out), weights=Path(weights), device=device, precision=precision,
+                 batch_size=int(batch), overwrite=True, quiet=True)
+s = run_label(o, segmenter=seg)
+cuda = torch.cuda.max_memory_allocated() / 2**20 if seg.device.type == "cuda" else None
+print(json.dumps({"scans": s.scans, "points": s.points, "wall_s": s.wall_s, "device": str(seg.device),
+                  "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "cuda_max_allocated_mib": cuda}))
+"""
+
+
+def run_job(
+    log: Path, out: Path, weights: Path, device: str, precision: str, batch: int, ladder: bool
+) -> dict:
+    """One labelling job in a fresh Python process; its peak RSS and CUDA peak."""
+    args = [str(log), str(out), str(weights), device, precision, str(batch), "1" if ladder else "0"]
+    res = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise SystemExit(f"job failed ({log.name}, {precision}): {res.stderr.strip()[-2000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scans", default="10,100,1000", help="comma-separated log lengths")
+    ap.add_argument("--points", type=int, default=34_000, help="mean points per scan (nuScenes: ~34k)")
+    ap.add_argument("--vary", type=float, default=0.1, help="point counts drawn from points * (1 +- vary)")
+    ap.add_argument("--precisions", default="fp32,bf16,fp16")
+    ap.add_argument("--formats", default="mcap,parquet")
+    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--weights", type=Path)
+    ap.add_argument("--no-ladder", action="store_true", help="turn the Segmenter's shape ladder off")
+    ap.add_argument("--quick", action="store_true", help="10 and 40 scans of 6,000 points, fp32+bf16, MCAP")
+    ap.add_argument("--workdir", type=Path)
+    ap.add_argument("--json", type=Path, help="also write the rows here")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.scans, args.points, args.precisions, args.formats = "10,40", 6_000, "fp32,bf16", "mcap"
+    lengths = [int(s) for s in args.scans.split(",")]
+    work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-memory-"))
+    work.mkdir(parents=True, exist_ok=True)
+    if args.weights is None:
+        from harpnext import Segmenter
+        from harpnext.inference.weights_file import save_weights
+
+        args.weights = work / "random.safetensors"
+        fresh = Segmenter("nuscenes", device="cpu")
+        save_weights(fresh.model, args.weights, fresh.preset)
+    logs = {}
+    for n in lengths:
+        logs[n] = work / f"log{n}.mcap"
+        write_log(logs[n], n, args.points, seed=n, vary=args.vary)
+    rows = []
+    head = f"{'precision':<10}{'format':<9}{'scans':>7}{'points':>12}{'wall s':>9}"
+    print(f"{head}{'peak RSS MiB':>14}{'CUDA MiB':>10}")
+    for precision in args.precisions.split(","):
+        for fmt in args.formats.split(","):
+            for n in lengths:
+                out = work / f"out{n}-{precision}.{fmt}"
+                job = run_job(
+                    logs[n], out, args.weights, args.device, precision, args.batch_size, not args.no_ladder
+                )
+                out.unlink(missing_ok=True)
+                row = {"precision": precision, "format": fmt, "ladder": not args.no_ladder, **job}
+                rows.append(row)
+                peak = job["cuda_max_allocated_mib"]
+                cuda = "-" if peak is None else f"{peak:.0f}"
+                print(
+                    f"{precision:<10}{fmt:<9}{job['scans']:>7}{job['points']:>12,}{job['wall_s']:>9.1f}"
+                    f"{job['peak_rss_mib']:>14.0f}{cuda:>10}",
+                    flush=True,
+                )
+            if len(lengths) >= 2:
+                last, prev = rows[-1]["peak_rss_mib"], rows[-2]["peak_rss_mib"]
+                print(f"  {precision} {fmt}: peak {lengths[-1]} / {lengths[-2]} scans = {last / prev:.3f}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
