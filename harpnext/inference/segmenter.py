@@ -51,7 +51,7 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
     return torch.device(device)
 
 
-def _as_points(scan, index: int) -> torch.Tensor:
+def _as_points(scan: np.ndarray | torch.Tensor, index: int) -> torch.Tensor:
     t = torch.as_tensor(scan)
     if t.ndim != 2 or t.shape[1] < 4:
         raise InputError(
@@ -120,7 +120,7 @@ class Segmenter:
         """Rebuild the folded inference copy after changing ``model``'s weights in place."""
         self._folded = None
 
-    def _autocast(self):
+    def _autocast(self) -> contextlib.AbstractContextManager:
         if self.precision == "fp32":
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=PRECISIONS[self.precision])
