@@ -9,6 +9,11 @@ same labels and, within float rounding, the same logits as an unpadded one), so 
 kernel state the CPU's bf16/fp16 matmuls keep, and the blocks the CUDA caching allocator holds,
 stay a small fixed set however long the log. ``shape_ladder=False`` turns it off (for comparison
 and debugging).
+
+On the CPU the network runs one scan at a time within a batch (``scans_per_forward=None``: one on
+the CPU, the whole batch on CUDA): its full-resolution pixel maps dominate the peak (several
+hundred MB per nuScenes scan in fp32), the CPU gains nothing from a larger convolution batch, and
+a scan's result does not depend on its batch mates, so the peak stops growing with the batch size.
 """
 
 from __future__ import annotations
@@ -72,6 +77,7 @@ class Segmenter:
         weights_sha256: str | None = None,
         *,
         shape_ladder: bool = True,
+        scans_per_forward: int | None = None,
     ):
         if precision not in PRECISIONS:
             raise InputError(f"unknown precision {precision!r}; choose fp32, bf16 or fp16")
@@ -82,6 +88,7 @@ class Segmenter:
         self._folded: HARPNeXt | None = None
         self.weights_sha256 = weights_sha256
         self.shape_ladder = shape_ladder
+        self.scans_per_forward = scans_per_forward
         self.class_names = get_labelset(self.preset.labelset).class_names
 
     @classmethod
@@ -152,13 +159,18 @@ class Segmenter:
         if self.device.type == "cuda":
             host = host.pin_memory()
         points = host.to(self.device, non_blocking=True)
-        logits, valid = self._forward_valid(points, sizes.to(self.device))
         labels = torch.full((points.shape[0],), IGNORE_INDEX, dtype=torch.uint8, device=self.device)
         scores = torch.zeros(points.shape[0], dtype=torch.float32, device=self.device)
-        if logits.shape[0]:
-            best, idx = torch.softmax(logits, dim=1).max(dim=1)
-            labels[valid] = idx.to(torch.uint8)
-            scores[valid] = best
+        step = self.scans_per_forward or (len(tensors) if self.device.type == "cuda" else 1)
+        offsets = [0, *np.cumsum(sizes.numpy()).tolist()]
+        for first in range(0, len(tensors), step):
+            last = min(first + step, len(tensors))
+            a, b = offsets[first], offsets[last]
+            logits, valid = self._forward_valid(points[a:b], sizes[first:last].to(self.device))
+            if logits.shape[0]:
+                best, idx = torch.softmax(logits, dim=1).max(dim=1)
+                labels[a:b][valid] = idx.to(torch.uint8)
+                scores[a:b][valid] = best
         labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
         cuts = np.cumsum(sizes.numpy())[:-1]
         return [

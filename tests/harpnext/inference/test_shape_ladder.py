@@ -57,9 +57,12 @@ def test_padding_changes_nothing(model, precision):
         assert float(np.abs(a - b).max()) <= 1e-6 * scale, (precision, n)
     sizes = [7, 300, 1001, 2049, 2600]
     batch = [_scan(n, seed=10 + i) for i, n in enumerate(sizes)]
-    for p, q in zip(on.predict(batch), off.predict(batch), strict=True):
-        np.testing.assert_array_equal(p.labels, q.labels)
-        np.testing.assert_allclose(p.scores, q.scores, rtol=1e-6, atol=1e-7)
+    # the whole batch in one padded forward (as on CUDA) and scan by scan (the CPU default)
+    whole = Segmenter(TINY_PRESET, device="cpu", precision=precision, model=model, scans_per_forward=8)
+    for p, q, r in zip(on.predict(batch), off.predict(batch), whole.predict(batch), strict=True):
+        for other in (q, r):
+            np.testing.assert_array_equal(p.labels, other.labels)
+            np.testing.assert_allclose(p.scores, other.scores, rtol=1e-6, atol=1e-7)
 
 
 def _rss_mb() -> float:
