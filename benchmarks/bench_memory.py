@@ -11,7 +11,7 @@ each log in each precision and output format in a fresh subprocess, so each peak
 prints a table: peak RSS (``ru_maxrss``) and, on CUDA, ``torch.cuda.max_memory_allocated``.
 Flat memory means the longest log's peak is within 10 % of the second longest's.
 ``--no-ladder`` runs the same jobs with the Segmenter's shape ladder off (for comparison).
-``--quick``: 10 and 40 scans of 6,000 points, fp32 and bf16, MCAP only.
+``--quick``: 10 and 40 scans of 6,000 points, fp32 and bf16, MCAP only (explicit options win).
 Without ``--weights`` a fresh random network is used (memory does not depend on the weights).
 """
 
@@ -59,21 +59,26 @@ def run_job(
 
 def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scans", default="10,100,1000", help="comma-separated log lengths")
-    ap.add_argument("--points", type=int, default=34_000, help="mean points per scan (nuScenes: ~34k)")
+    ap.add_argument("--scans", help="comma-separated log lengths (10,100,1000)")
+    ap.add_argument("--points", type=int, help="mean points per scan (34,000: nuScenes-sized)")
     ap.add_argument("--vary", type=float, default=0.1, help="point counts drawn from points * (1 +- vary)")
-    ap.add_argument("--precisions", default="fp32,bf16,fp16")
-    ap.add_argument("--formats", default="mcap,parquet")
+    ap.add_argument("--precisions", help="fp32,bf16,fp16")
+    ap.add_argument("--formats", help="mcap,parquet")
     ap.add_argument("--batch-size", type=int, default=4)
     ap.add_argument("--device", default="auto")
     ap.add_argument("--weights", type=Path)
     ap.add_argument("--no-ladder", action="store_true", help="turn the Segmenter's shape ladder off")
-    ap.add_argument("--quick", action="store_true", help="10 and 40 scans of 6,000 points, fp32+bf16, MCAP")
+    ap.add_argument(
+        "--quick", action="store_true", help="defaults 10 and 40 scans of 6,000 points, fp32+bf16, MCAP"
+    )
     ap.add_argument("--workdir", type=Path)
     ap.add_argument("--json", type=Path, help="also write the rows here")
     args = ap.parse_args(argv)
-    if args.quick:
-        args.scans, args.points, args.precisions, args.formats = "10,40", 6_000, "fp32,bf16", "mcap"
+    quick = ("10,40", 6_000, "fp32,bf16", "mcap")
+    full = ("10,100,1000", 34_000, "fp32,bf16,fp16", "mcap,parquet")
+    for name, q, f in zip(("scans", "points", "precisions", "formats"), quick, full, strict=True):
+        if getattr(args, name) is None:  # an explicit option wins over --quick
+            setattr(args, name, q if args.quick else f)
     lengths = [int(s) for s in args.scans.split(",")]
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-memory-"))
     work.mkdir(parents=True, exist_ok=True)
