@@ -29,8 +29,11 @@ from pathlib import Path
 import numpy as np
 
 
-def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
-    """A ROS 2 MCAP of ``scans`` PointCloud2 messages at 10 Hz and a 2 Hz String topic."""
+def write_log(path: Path, scans: int, points: int, seed: int = 0, vary: float = 0.0) -> None:
+    """A ROS 2 MCAP of ``scans`` PointCloud2 messages at 10 Hz and a 2 Hz String topic.
+
+    With ``vary`` > 0 each scan's point count is drawn uniformly from ``points * (1 +- vary)``.
+    """
     from mcap_ros2.writer import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -62,7 +65,10 @@ def write_log(path: Path, scans: int, points: int, seed: int = 0) -> None:
             ts.generate_msgdef("sensor_msgs/msg/PointCloud2", ros_version=2)[0],
         )
         st = w.register_msgdef("std_msgs/msg/String", "string data\n")
+        mean_points = points
         for i in range(scans):
+            if vary > 0:
+                points = int(rng.integers(int(mean_points * (1 - vary)), int(mean_points * (1 + vary)) + 1))
             ring = rng.integers(0, 32, points)
             el = np.deg2rad(-30 + ring * 40 / 31)
             az = rng.uniform(-np.pi, np.pi, points)

@@ -2,6 +2,18 @@
 
 The whole batch goes to the device once as one concatenated tensor; filtering, projection,
 network and softmax run there; one copy brings labels and scores back.
+
+Memory does not grow with the number of distinct point counts seen: the network runs on the shape
+ladder of ``harpnext.model.preprocess.ladder_size`` (padding masked out: a padded batch gives the
+same labels and, within float rounding, the same logits as an unpadded one), so the per-shape
+kernel state the CPU's bf16/fp16 matmuls keep, and the blocks the CUDA caching allocator holds,
+stay a small fixed set however long the log. ``shape_ladder=False`` turns it off (for comparison
+and debugging).
+
+On the CPU the network runs one scan at a time within a batch (``scans_per_forward=None``: one on
+the CPU, the whole batch on CUDA): its full-resolution pixel maps dominate the peak (several
+hundred MB per nuScenes scan in fp32), the CPU gains nothing from a larger convolution batch, and
+a scan's result does not depend on its batch mates, so the peak stops growing with the batch size.
 """
 
 from __future__ import annotations
@@ -21,7 +33,7 @@ from harpnext.inference.precision import resolve_precision
 from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt
-from harpnext.model.preprocess import preprocess
+from harpnext.model.preprocess import ladder_size, preprocess
 from harpnext.model.projection import point_depth
 from harpnext.presets import Preset, get_preset
 
@@ -69,6 +81,9 @@ class Segmenter:
         precision: str = "fp32",
         model: HARPNeXt | None = None,
         weights_sha256: str | None = None,
+        *,
+        shape_ladder: bool = True,
+        scans_per_forward: int | None = None,
     ):
         if precision not in PRECISIONS and precision != "auto":
             raise InputError(f"unknown precision {precision!r}; choose auto, fp32, bf16 or fp16")
@@ -79,6 +94,8 @@ class Segmenter:
         self.model = (model or HARPNeXt(self.preset)).to(self.device).eval()
         self._folded: HARPNeXt | None = None
         self.weights_sha256 = weights_sha256
+        self.shape_ladder = shape_ladder
+        self.scans_per_forward = scans_per_forward
         self.class_names = get_labelset(self.preset.labelset).class_names
 
     @classmethod
@@ -88,6 +105,8 @@ class Segmenter:
         device: str | torch.device = "auto",
         precision: str = "fp32",
         preset: Preset | str | None = None,
+        *,
+        shape_ladder: bool = True,
     ) -> Segmenter:
         """Load our safetensors weights file (see ``harpnext.inference.weights_file``).
 
@@ -101,7 +120,14 @@ class Segmenter:
         model = HARPNeXt(meta["preset"])
         check_state_fits(state, model, str(path))
         model.load_state_dict(state)
-        return cls(meta["preset"], device, precision, model=model, weights_sha256=file_sha256(path))
+        return cls(
+            meta["preset"],
+            device,
+            precision,
+            model=model,
+            weights_sha256=file_sha256(path),
+            shape_ladder=shape_ladder,
+        )
 
     @property
     def inference_model(self) -> HARPNeXt:
@@ -129,12 +155,14 @@ class Segmenter:
         points = torch.nan_to_num(points, nan=0.0, posinf=0.0, neginf=0.0)
         scan_of_point = torch.repeat_interleave(torch.arange(sizes.numel(), device=points.device), sizes)
         valid_sizes = torch.bincount(scan_of_point[valid], minlength=sizes.numel())
-        batch = preprocess(points[valid], valid_sizes, self.preset)
-        if batch.points.shape[0] == 0:
+        kept = points[valid]
+        if kept.shape[0] == 0:
             return points.new_zeros(0, self.preset.num_classes), valid
+        padded = ladder_size(kept.shape[0]) if self.shape_ladder else None
+        batch = preprocess(kept, valid_sizes, self.preset, padded_size=padded)
         with self._autocast():
             logits = self.inference_model(batch, with_aux=False)["logits"]
-        return logits.float(), valid
+        return logits[: batch.num_real].float(), valid
 
     @torch.inference_mode()
     def predict(
@@ -152,20 +180,25 @@ class Segmenter:
         if self.device.type == "cuda":
             host = host.pin_memory()
         points = host.to(self.device, non_blocking=True)
-        logits, valid = self._forward_valid(points, sizes.to(self.device))
         labels = torch.full((points.shape[0],), IGNORE_INDEX, dtype=torch.uint8, device=self.device)
         scores = torch.zeros(points.shape[0], dtype=torch.float32, device=self.device)
         entropy = (
             torch.ones(points.shape[0], dtype=torch.float32, device=self.device) if uncertainty else None
         )
-        if logits.shape[0]:
-            probs = torch.softmax(logits, dim=1)
-            best, idx = probs.max(dim=1)
-            labels[valid] = idx.to(torch.uint8)
-            scores[valid] = best
-            if entropy is not None:
-                ent = -(probs * torch.log(probs.clamp_min(1e-12))).sum(dim=1)
-                entropy[valid] = ent / float(np.log(max(probs.shape[1], 2)))
+        step = self.scans_per_forward or (len(tensors) if self.device.type == "cuda" else 1)
+        offsets = [0, *np.cumsum(sizes.numpy()).tolist()]
+        for first in range(0, len(tensors), step):
+            last = min(first + step, len(tensors))
+            a, b = offsets[first], offsets[last]
+            logits, valid = self._forward_valid(points[a:b], sizes[first:last].to(self.device))
+            if logits.shape[0]:
+                probs = torch.softmax(logits, dim=1)
+                best, idx = probs.max(dim=1)
+                labels[a:b][valid] = idx.to(torch.uint8)
+                scores[a:b][valid] = best
+                if entropy is not None:
+                    ent = -(probs * torch.log(probs.clamp_min(1e-12))).sum(dim=1)
+                    entropy[a:b][valid] = ent / float(np.log(max(probs.shape[1], 2)))
         labels_np, scores_np = labels.cpu().numpy(), scores.cpu().numpy()
         cuts = np.cumsum(sizes.numpy())[:-1]
         ents = np.split(entropy.cpu().numpy(), cuts) if entropy is not None else [None] * len(tensors)
