@@ -70,6 +70,10 @@ def fleet(
         help="An undecodable message: skip (copy it through unlabelled, count and list it; the "
         "fleet's default) or fail (the whole log is quarantined).",
     ),
+    sensor_metadata: Path | None = LABEL_OPTIONS["sensor_metadata"],
+    color: bool = LABEL_OPTIONS["color"],
+    uncertainty: bool = LABEL_OPTIONS["uncertainty"],
+    low_score: float = LABEL_OPTIONS["low_score"],
     quiet: bool = LABEL_OPTIONS["quiet"],
 ) -> None:
     """Label every log of SOURCES into OUT; rerun the same command to finish an interrupted fleet."""
@@ -106,6 +110,10 @@ def fleet(
         intensity_scale=intensity_scale,
         salvage=salvage,
         bad_messages=bad_messages,
+        sensor_metadata=sensor_metadata,
+        color=color,
+        uncertainty=uncertainty,
+        low_score_threshold=low_score,
         quiet=True,
     )
     opts = FleetOptions(

@@ -103,6 +103,10 @@ def output_settings(template: LabelOptions, fmt: str) -> dict:
         "intensity_scale": template.intensity_scale,
         "salvage": template.salvage,
         "bad_messages": template.bad_messages,
+        "sensor_metadata": str(template.sensor_metadata) if template.sensor_metadata else None,
+        "color": template.color,
+        "uncertainty": template.uncertainty,
+        "low_score_threshold": template.low_score_threshold,
     }
 
 
