@@ -18,3 +18,13 @@ torch.set_num_threads(int(os.environ.get("HARPNEXT_TEST_THREADS", 0)) or max(1, 
 def shared() -> Path:
     """The shared folder; skips without it (fails under CI=true: see tests.helpers.shared)."""
     return shared_path()
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One intra-op thread for a module (``pytestmark = pytest.mark.usefixtures(...)``): on the
+    shared 2-core CI machine a small forward pass costs less CPU that way."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -80,18 +80,16 @@ def fleet(
     from pipeline.fleet.run import FleetOptions, run_fleet
     from pipeline.label import LabelOptions
 
-    label_cmd._choice(device if not device.startswith("cuda:") else "cuda", label_cmd.DEVICES, "--device")
-    label_cmd._choice(precision, ("fp32", "bf16", "fp16"), "--precision")
-    label_cmd._choice(compression, label_cmd.COMPRESSIONS, "--compression")
+    label_cmd.check_label_choices(
+        device=device,
+        precision=precision,
+        compression=compression,
+        bad_messages=bad_messages,
+        preset=preset,
+        labelled_suffix=labelled_suffix,
+    )
     label_cmd._choice(fmt, ("mcap", "parquet"), "--format")
     label_cmd._choice(engine, ("local", "ray"), "--engine")
-    label_cmd._choice(bad_messages, ("fail", "skip"), "--bad-messages")
-    if preset is not None:
-        from harpnext.presets import PRESETS
-
-        label_cmd._choice(preset, tuple(PRESETS), "--preset")
-    if not labelled_suffix:
-        raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")
     if engine == "ray":
         from pipeline.fleet.ray_engine import import_ray
 

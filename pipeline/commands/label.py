@@ -11,12 +11,32 @@ from harpnext.presets import PRESETS
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
 def _choice(value: str | None, choices, name: str) -> str | None:
     if value is not None and value not in choices:
         raise typer.BadParameter(f"{value!r} is not one of {', '.join(choices)}", param_hint=name)
     return value
+
+
+def check_label_choices(
+    *,
+    device: str,
+    precision: str,
+    compression: str,
+    bad_messages: str,
+    preset: str | None,
+    labelled_suffix: str,
+) -> None:
+    """The usage checks of the options ``label`` and ``fleet`` share (exit 2 on a bad value)."""
+    _choice(device if not device.startswith("cuda:") else "cuda", DEVICES, "--device")
+    _choice(precision, PRECISIONS, "--precision")
+    _choice(compression, COMPRESSIONS, "--compression")
+    _choice(bad_messages, ("fail", "skip"), "--bad-messages")
+    _choice(preset, tuple(PRESETS), "--preset")
+    if not labelled_suffix:
+        raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")
 
 
 def label(
@@ -130,13 +150,14 @@ def label(
     from pipeline.label import LabelOptions, run_label
     from pipeline.sinks import output_format
 
-    _choice(device if not device.startswith("cuda:") else "cuda", DEVICES, "--device")
-    _choice(precision, ("auto", "fp32", "bf16", "fp16"), "--precision")
-    _choice(compression, COMPRESSIONS, "--compression")
-    _choice(bad_messages, ("fail", "skip"), "--bad-messages")
-    _choice(preset, tuple(PRESETS), "--preset")
-    if not labelled_suffix:
-        raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")
+    check_label_choices(
+        device=device,
+        precision=precision,
+        compression=compression,
+        bad_messages=bad_messages,
+        preset=preset,
+        labelled_suffix=labelled_suffix,
+    )
     try:
         output_format(output, output_format_name)
     except InputError as exc:

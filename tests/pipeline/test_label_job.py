@@ -39,15 +39,7 @@ PC2 = "sensor_msgs/msg/PointCloud2"
 N = 600  # points per test scan: small, the network's cost is per range image anyway
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """One intra-op thread: on the shared 2-core CI a forward pass costs less CPU that way."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -26,15 +26,7 @@ from tests.helpers.logs import (
 )
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """One intra-op thread: on the shared 2-core CI a forward pass costs less CPU that way."""
-    import torch
-
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 CLOUDS = {"/points": [make_cloud("plain", 60, seed=i) for i in range(12)]}
