@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from harpnext.inference.segmenter import Prediction
 from harpnext.presets import get_preset
@@ -93,7 +94,8 @@ class RuleSegmenter:
         self.preset = get_preset(preset)
         self.class_names = get_labelset(self.preset.labelset).class_names
         self.weights_sha256 = "0" * 64
-        self.device = "cpu"
+        self.device = torch.device("cpu")
+        self.precision = "fp32"
 
     def predict(self, scans, *, uncertainty: bool = False) -> list[Prediction]:
         out = []

@@ -91,7 +91,10 @@ def test_pose_column_matches_the_simulators_truth(drive, tmp_path, capsys):
 
     seg = Segmenter.from_weights(make_weights(tmp_path / "w.safetensors"), device="cpu")
     out = tmp_path / "o.parquet"
-    run_label(LabelOptions(input=drive / "d.mcap", output=out, topics=("/lidar/points",), quiet=True), seg)
+    run_label(
+        LabelOptions(input=drive / "d.mcap", output=out, topics=("/lidar/points",), quiet=True),
+        segmenter=seg,
+    )
     got, truth = ScanDataset(out, "x"), ScanDataset(drive / "ds", "train")
     poses = {got.read_scan(i)["timestamp_ns"]: got.read_scan(i)["pose"] for i in range(len(got))}
     assert len(poses) == len(truth) == 2

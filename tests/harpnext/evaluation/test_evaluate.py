@@ -112,8 +112,10 @@ def test_topic_option_and_errors(drive, tmp_path, capsys):
 def test_labelled_log_scores_like_labelling_on_the_fly(drive, tmp_path, capsys):
     log, _, weights = drive
     labelled = tmp_path / "labelled.mcap"
-    assert main(["label", str(log), "-o", str(labelled), "-w", str(weights), "-q"]) == 0
-    on_the_fly = _json(capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q"])
+    # the same precision on both sides (label's default is auto, which is bf16 on AMX CPUs)
+    args = ["-w", str(weights), "--precision", "fp32"]
+    assert main(["label", str(log), "-o", str(labelled), *args, "-q"]) == 0
+    on_the_fly = _json(capsys, ["evaluate", str(log), *args, "--json", "-q"])
     stored = _json(capsys, ["evaluate", str(labelled), "--labels", "--json", "-q"])
     assert stored["scans"] == 2 and stored["points"] == on_the_fly["points"]
     assert stored["miou"] == pytest.approx(on_the_fly["miou"], abs=1e-9)

@@ -25,7 +25,6 @@ from tests.helpers.logs import (
     write_ros2_mcap,
 )
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
