@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import click
 import typer
 from typer.core import TyperGroup
 
@@ -21,7 +20,7 @@ SCANS = "scans"
 class ExportGroup(TyperGroup):
     """A group that falls back to the hidden ``scans`` subcommand when its first argument is a LOG."""
 
-    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
         first = next((a for a in args if not a.startswith("-")), None)
         if (
             first is not None
