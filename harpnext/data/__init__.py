@@ -1,4 +1,4 @@
-"""The dataset on disk: Parquet files of labelled scans (one row group per scan) plus a manifest.
+"""The dataset on disk: Parquet files of labelled scans (one row per scan) plus a manifest.
 
 ``DatasetWriter`` writes ``root/<split>/<sequence>.parquet`` and ``root/manifest.json``;
 ``ScanDataset`` reads scan i of a split without loading the others.

@@ -1,9 +1,12 @@
 """Random access to the scans of one split of a dataset written by ``DatasetWriter``.
 
-The index (which file and row group holds scan i) comes from the manifest and the Parquet footers;
-no point data is read until a scan is asked for, and then only that scan's row group. Parquet files
-are opened lazily and per process, so the dataset pickles into ``torch.utils.data.DataLoader``
-workers, each of which opens its own handles.
+One row is one scan; a row group may hold several scans (the label job's Parquet sink groups them,
+``DatasetWriter`` files and older files hold one scan per row group). The index (which file, row
+group and row within it hold scan i) comes from the manifest and the Parquet footers; no point data
+is read until a scan is asked for, and then only the row group holding it. The last row group read
+is kept, so reading a group's scans in turn reads it once. Parquet files are opened lazily and per
+process, so the dataset pickles into ``torch.utils.data.DataLoader`` workers, each of which opens
+its own handles.
 """
 
 from __future__ import annotations
@@ -92,29 +95,29 @@ class ScanDataset:
         except KeyError as exc:
             raise InputError(str(exc.args[0])) from None
         self.files: list[str] = [entry["path"] for entry in splits[split]["files"]]
-        counts = [self._row_groups(p) for p in self.files]
+        #: per file, the first row (scan) of each row group, then the file's row count
+        self._group_starts = [self._group_offsets(p) for p in self.files]
+        counts = [int(starts[-1]) for starts in self._group_starts]
         self._offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int64)
         self._handles: OrderedDict[int, pq.ParquetFile] = OrderedDict()
+        self._last: tuple[tuple[int, int, tuple[str, ...] | None], pa.Table] | None = None
         self._pid = os.getpid()
 
-    def _row_groups(self, relative: str) -> int:
-        """Row-group count of one file from its footer; each row group must hold exactly one scan."""
+    def _group_offsets(self, relative: str) -> np.ndarray:
+        """First row of each row group of one file, then its row count, from its footer."""
         path = self.root / relative
         try:
             meta = pq.read_metadata(path)
         except (OSError, pa.ArrowException) as exc:
             raise InputError(f"{path}: cannot read Parquet footer ({exc})") from None
-        for g in range(meta.num_row_groups):
-            if meta.row_group(g).num_rows != 1:
-                raise InputError(
-                    f"{path}: row group {g} holds {meta.row_group(g).num_rows} rows, expected 1 scan"
-                )
-        return meta.num_row_groups
+        rows = [meta.row_group(g).num_rows for g in range(meta.num_row_groups)]
+        return np.concatenate([[0], np.cumsum(rows, dtype=np.int64)]).astype(np.int64)
 
     # -- pickling: drop open handles; each process (DataLoader worker) opens its own
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_handles"] = OrderedDict()
+        state["_last"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -124,7 +127,7 @@ class ScanDataset:
     def __len__(self) -> int:
         return int(self._offsets[-1])
 
-    def _locate(self, index: int) -> tuple[int, int]:
+    def _locate(self, index: int) -> tuple[int, int, int]:
         n = len(self)
         i = int(index)
         if i < 0:
@@ -132,16 +135,20 @@ class ScanDataset:
         if not 0 <= i < n:
             raise IndexError(f"scan index {index} out of range for split {self.split!r} of {n} scans")
         f = int(np.searchsorted(self._offsets, i, side="right") - 1)
-        return f, i - int(self._offsets[f])
+        row = i - int(self._offsets[f])
+        starts = self._group_starts[f]
+        group = int(np.searchsorted(starts, row, side="right") - 1)
+        return f, group, row - int(starts[group])
 
-    def locate(self, index: int) -> tuple[str, int]:
-        """(file relative to root, row group) holding scan ``index``."""
-        f, group = self._locate(index)
-        return self.files[f], group
+    def locate(self, index: int) -> tuple[str, int, int]:
+        """(file relative to root, row group, row within that group) holding scan ``index``."""
+        f, group, row = self._locate(index)
+        return self.files[f], group, row
 
     def _file(self, f: int) -> pq.ParquetFile:
         if self._pid != os.getpid():  # forked worker: never share the parent's file handles
             self._handles = OrderedDict()
+            self._last = None
             self._pid = os.getpid()
         handle = self._handles.get(f)
         if handle is None:
@@ -159,11 +166,20 @@ class ScanDataset:
         return handle
 
     def _read(self, index: int, columns: list[str] | None) -> pa.Table:
-        f, group = self._locate(index)
-        try:
-            return self._file(f).read_row_group(group, columns=columns)
-        except (OSError, pa.ArrowException) as exc:
-            raise InputError(f"{self.root / self.files[f]}: cannot read scan {group} ({exc})") from None
+        """The one-row table of scan ``index`` (a zero-copy slice of its row group)."""
+        f, group, row = self._locate(index)
+        key = (f, group, None if columns is None else tuple(columns))
+        if self._last is not None and self._last[0] == key and self._pid == os.getpid():
+            table = self._last[1]
+        else:
+            try:
+                table = self._file(f).read_row_group(group, columns=columns)
+            except (OSError, pa.ArrowException) as exc:
+                raise InputError(
+                    f"{self.root / self.files[f]}: cannot read row group {group} ({exc})"
+                ) from None
+            self._last = (key, table)
+        return table.slice(row, 1)
 
     def __getitem__(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         table = self._read(index, [*POINT_COLUMNS, "label"])
@@ -202,6 +218,7 @@ class ScanDataset:
         for handle in self._handles.values():
             handle.close()
         self._handles.clear()
+        self._last = None
 
     def __repr__(self) -> str:
         return (

@@ -1,4 +1,6 @@
-"""Write a dataset on disk: one Parquet file per (split, sequence), one row group per scan, plus a manifest.
+"""Write a dataset on disk: one Parquet file per (split, sequence), one row per scan, plus a manifest.
+
+This writer puts each scan in its own row group (readers accept several scans per row group too).
 
 Each sequence file is written to a temporary file beside its target and renamed into place when the
 sequence closes, so a file that exists is complete; this is what makes converters resumable. Several
@@ -223,7 +225,10 @@ class DatasetWriter:
 
 
 def read_file_stats(path: Path, labelset: LabelSet) -> tuple[SequenceStats, int]:
-    """Stats and row-group count of one finished sequence file, from its footer only."""
+    """Stats and scan (row) count of one finished sequence file, from its footer only.
+
+    One row is one scan; ``DatasetWriter`` writes one scan per row group, but a file with several
+    scans per row group (e.g. the label job's Parquet output) is just as valid."""
     try:
         meta = pq.read_metadata(path)
     except (OSError, pa.ArrowException) as exc:
@@ -236,11 +241,9 @@ def read_file_stats(path: Path, labelset: LabelSet) -> tuple[SequenceStats, int]
     if raw is None:
         raise InputError(f"{path}: no {META_STATS} footer metadata; not written by DatasetWriter")
     stats = SequenceStats.from_json(raw, labelset.num_classes)
-    if stats.scans != meta.num_row_groups:
-        raise InputError(
-            f"{path}: footer says {stats.scans} scans but the file has {meta.num_row_groups} row groups"
-        )
-    return stats, meta.num_row_groups
+    if stats.scans != meta.num_rows:
+        raise InputError(f"{path}: footer says {stats.scans} scans but the file has {meta.num_rows} rows")
+    return stats, meta.num_rows
 
 
 def build_manifest(root: Path, labelset: LabelSet, dataset: str) -> dict[str, Any]:

@@ -172,7 +172,7 @@ def _resumed(writer: DatasetWriter, job: SequenceJob) -> SequenceResult:
     return SequenceResult(
         job.split,
         job.sequence,
-        meta.num_row_groups,
+        meta.num_rows,  # scans: one row per scan, whatever the row grouping
         int(stats.get("points", 0)),
         skipped,
         resumed=True,

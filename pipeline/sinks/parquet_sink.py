@@ -1,4 +1,10 @@
-"""Parquet sink: one row per labelled scan in the scan schema, one row group per scan.
+"""Parquet sink: one row per labelled scan in the scan schema, several scans per row group.
+
+Scans are buffered and written together, up to ``scans_per_group`` scans per row group (fewer when
+the buffered points reach ``points_per_group``, so the buffer stays small). Arrow's ``ParquetWriter``
+keeps every row group's footer metadata (about 15 KB with our columns) in memory until the file is
+closed: one row group per scan grew an hour-long drive's label job by about half a gigabyte, grouping
+divides that by the group size. One row is still one scan; readers index (row group, row in group).
 
 The schema comes from ``harpnext.data.scan_schema.scan_schema`` (the one definition the dataset
 converters use too); its metadata and the ``label`` field's metadata carry the class names.
@@ -14,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harpnext.data.scan_schema import scan_schema
@@ -21,6 +28,11 @@ from harpnext.data.scan_table import scan_table
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
 from pipeline.sources.records import Record
+
+#: most scans buffered into one row group
+SCANS_PER_GROUP = 32
+#: a row group is written early once the buffered scans hold this many points (bounds the buffer)
+POINTS_PER_GROUP = 4_000_000
 
 
 def _optional_column(scan: LabelledScan, kind: str) -> np.ndarray | None:
@@ -48,7 +60,11 @@ class ParquetSink:
         overwrite: bool = False,
         compression: str = "zstd",
         pose_for: Callable[[LabelledScan], np.ndarray | None] | None = None,
+        scans_per_group: int = SCANS_PER_GROUP,
+        points_per_group: int = POINTS_PER_GROUP,
     ):
+        if scans_per_group < 1 or points_per_group < 1:
+            raise ValueError("scans_per_group and points_per_group must be at least 1")
         self.path = Path(path)
         #: sensor-to-world 4x4 of a scan (from /tf or the dataset), or None; ``pose`` stays null without it
         self.pose_for = pose_for
@@ -61,6 +77,10 @@ class ParquetSink:
             self._file.file, self.schema, compression=None if compression == "none" else compression
         )
         self.rows = 0
+        self.scans_per_group = scans_per_group
+        self.points_per_group = points_per_group
+        self._pending: list[pa.Table] = []  # one-row tables not yet written
+        self._pending_points = 0
         self.labelled_topics: dict[str, str] = {}  # rows, not topics: nothing is renamed
 
     @property
@@ -91,15 +111,29 @@ class ParquetSink:
             low_score_share=scan.low_score_share,
             entropy=scan.entropy,
         )
-        self._writer.write_table(table)  # one call, one row group: random access to one scan
+        self._pending.append(table)
+        self._pending_points += int(scan.points.shape[0])
         self.rows += 1
+        if len(self._pending) >= self.scans_per_group or self._pending_points >= self.points_per_group:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Write the buffered scans as one row group."""
+        if not self._pending:
+            return
+        table = pa.concat_tables(self._pending)
+        self._pending = []
+        self._pending_points = 0
+        self._writer.write_table(table, row_group_size=table.num_rows)
 
     def commit(self, metadata: dict[str, str]) -> None:
+        self._flush()
         self._writer.close()
         self._file.commit()
 
     def abort(self) -> None:
         # the file is thrown away: whatever closing the half-written writer raises does not matter
+        self._pending = []
         with contextlib.suppress(Exception):
             self._writer.close()
         self._file.abort()

@@ -222,7 +222,7 @@ def test_parquet_output_follows_the_scan_schema(tmp_path, weights):
     out = tmp_path / "scans.parquet"
     assert _label(inp, out, weights, "-b", "3") == 0
     f = pq.ParquetFile(out)
-    assert f.metadata.num_row_groups == 3 and f.metadata.num_rows == 3  # one row group per scan
+    assert f.metadata.num_row_groups == 1 and f.metadata.num_rows == 3  # one row per scan, grouped
     schema = scan_schema("nuscenes16")
     assert f.schema_arrow.names == schema.names
     assert [fl.type for fl in f.schema_arrow] == [fl.type for fl in schema]
@@ -248,8 +248,8 @@ def test_parquet_output_follows_the_scan_schema(tmp_path, weights):
         else:  # 0..1 floats: scaled to nuScenes' 0..255
             np.testing.assert_allclose(inten, c.intensity * 255, rtol=1e-5)
     assert rows[0]["time"] is not None and rows[1]["time"] is None
-    # random access to one scan reads one row group
-    one = f.read_row_group(2).to_pylist()[0]
+    # random access to one scan reads the row group holding it
+    one = f.read_row_group(0).slice(2, 1).to_pylist()[0]
     assert one["frame_index"] == 1 and one["topic"] == "/points"
 
 

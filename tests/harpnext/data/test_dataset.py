@@ -133,7 +133,7 @@ def test_reads_one_row_group_and_opens_files_lazily(dataset, monkeypatch):
     monkeypatch.setattr(pq.ParquetFile, "read", lambda *a, **k: pytest.fail("whole-file read"))
     np.testing.assert_array_equal(ds[1][1], truth["train"][1]["labels"])
     assert calls == [1]
-    assert ds.locate(3) == ("train/b.parquet", 0)
+    assert ds.locate(3) == ("train/b.parquet", 0, 0)
     with pytest.raises(InputError):
         ds[3]
 

@@ -124,7 +124,7 @@ def test_mcap_sink_abort_leaves_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]
 
 
-def test_parquet_sink_one_row_group_per_scan(tmp_path):
+def test_parquet_sink_one_row_per_scan(tmp_path):
     inp = tmp_path / "in.mcap"
     clouds = [make_cloud("padded", 64, seed=i) for i in range(3)]
     write_ros2_mcap(inp, {"/points": clouds}, chatter=0)
@@ -142,8 +142,8 @@ def test_parquet_sink_one_row_group_per_scan(tmp_path):
             sink.add_scan(scan)
     sink.commit({})
     f = pq.ParquetFile(tmp_path / "s.parquet")
-    assert f.metadata.num_row_groups == 3
-    row = f.read_row_group(1).to_pylist()[0]
+    assert f.metadata.num_rows == 3 and f.metadata.num_row_groups == 1  # several scans per row group
+    row = f.read_row_group(0).to_pylist()[1]
     assert row["frame_index"] == 1 and row["label"] == [3] * 64 and row["score"] == [0.25] * 64
     np.testing.assert_array_equal(
         np.array(row["time"], np.float32), np.linspace(0, 0.1, 64, dtype=np.float32)
