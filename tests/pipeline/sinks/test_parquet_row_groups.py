@@ -11,6 +11,7 @@ from pipeline.labelled_log import iter_frames, open_labelled
 from pipeline.pointcloud import codec_for, xyz_intensity
 from pipeline.sinks import LabelledScan, ParquetSink
 from pipeline.sources import MessageRecord, open_source
+from pipeline.sources.dataset_source import DatasetSource
 from tests.helpers.logs import make_cloud, write_ros2_mcap
 
 SCANS = 70
@@ -121,3 +122,20 @@ def test_abort_drops_the_buffered_scans(tmp_path, scans):
         sink.add_scan(scan)
     sink.abort()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_grouped_parquet_as_an_input_yields_every_scan_in_order(tmp_path, scans):
+    path = tmp_path / "s.parquet"
+    _write(path, scans, scans_per_group=32)
+    with DatasetSource(path) as src:
+        records = [r for r in src.records() if isinstance(r, MessageRecord)]
+        assert len(records) == SCANS
+        for k, (rec, scan) in enumerate(zip(records, scans, strict=True)):
+            ch = rec.channel
+            cloud = codec_for(ch.schema.name, ch.schema.encoding, ch.schema.data, ch.message_encoding).decode(
+                rec.data
+            )
+            assert cloud.stamp_ns == scan.cloud.stamp_ns
+            xyz = np.stack([cloud.column(k) for k in "xyz"], 1).astype(np.float32)
+            np.testing.assert_array_equal(xyz, scan.points[:, :3])
+            np.testing.assert_array_equal(src.scan_meta(ch.topic, k).labels, scan.labels)
