@@ -557,38 +557,40 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
         check_output(out, opts.overwrite)
     # opened before the weights load, so that a useless input is refused first
     source = open_source(inp, salvage=opts.salvage, sensor_metadata=opts.sensor_metadata, fields=opts.fields)
-    progress = _Progress(
-        bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
-    )
-    say = progress.print if not opts.quiet else (lambda text: None)
-    for note in getattr(source, "notes", ()):  # quirks of the input that were worked around
-        say(f"note: {note}")
-    try:
-        if segmenter is None:
-            from harpnext import Segmenter
+    try:  # the source is closed whatever happens from here on
+        progress = _Progress(
+            bool(opts.progress) if opts.progress is not None else (not opts.quiet and sys.stderr.isatty())
+        )
+        say = progress.print if not opts.quiet else (lambda text: None)
+        for note in getattr(source, "notes", ()):  # quirks of the input that were worked around
+            say(f"note: {note}")
+        try:
+            if segmenter is None:
+                from harpnext import Segmenter
 
-            weights, demo = resolve_weights(opts.weights)
-            segmenter = Segmenter.from_weights(
-                weights, device=opts.device, precision=opts.precision, preset=opts.preset
-            )
-            say(
-                f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "
-                f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}, "
-                f"precision {segmenter.precision}"
-            )
-        else:
-            weights = Path(opts.weights or "in-memory")
-        if opts.batch_size is None:
-            from dataclasses import replace
+                weights, demo = resolve_weights(opts.weights)
+                segmenter = Segmenter.from_weights(
+                    weights, device=opts.device, precision=opts.precision, preset=opts.preset
+                )
+                say(
+                    f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "
+                    f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}, "
+                    f"precision {segmenter.precision}"
+                )
+            else:
+                weights = Path(opts.weights or "in-memory")
+            if opts.batch_size is None:
+                from dataclasses import replace
 
-            from harpnext.inference.batch_size import auto_batch_size
+                from harpnext.inference.batch_size import auto_batch_size
 
-            opts = replace(
-                opts, batch_size=auto_batch_size(segmenter.device, segmenter.preset, segmenter.precision)
-            )
-        return _run(opts, fmt, source, segmenter, weights, progress, say, t_start)
+                opts = replace(
+                    opts, batch_size=auto_batch_size(segmenter.device, segmenter.preset, segmenter.precision)
+                )
+            return _run(opts, fmt, source, segmenter, weights, progress, say, t_start)
+        finally:
+            progress.close()
     finally:
-        progress.close()
         source.close()
 
 
