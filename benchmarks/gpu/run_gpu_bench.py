@@ -11,8 +11,10 @@ Runs offline in well under 8 minutes on one GPU and writes one JSON file, then p
    replayed as a CUDA graph at a fixed point count (shapes are static there);
 3. the label job (``pipeline.label.run_label``) on a simulated drive: scans/s and the share of wall
    time the GPU was busy (CUDA events around every network call);
-4. one AMP training step (forward, loss, scaled backward, optimizer step);
-5. the pytest tests marked ``cuda``, if any.
+4. memory (issue 13): CUDA max allocated and RSS after 100 and after 1,000 nuScenes-sized scans of
+   varying point counts, per precision (flat: ratio <= 1.10);
+5. one AMP training step (forward, loss, scaled backward, optimizer step);
+6. the pytest tests marked ``cuda``, if any.
 
 ``--device cpu --quick`` runs the same code paths on the CPU (CPU vs CPU parity, small counts): the
 dry run that proves the script works before it travels.
@@ -43,6 +45,7 @@ from harpnext.model.projection import nearest_winner, spherical_projection  # no
 from harpnext.presets import get_preset  # noqa: E402
 
 PRESETS = ("nuscenes", "semantickitti")
+MEMORY_PRECISIONS = ("fp32", "fp16", "bf16")
 
 
 def sync(device: torch.device) -> None:
@@ -218,6 +221,68 @@ def label_job(device: torch.device, quick: bool, work: Path) -> dict:
     }
 
 
+def current_rss_mib() -> float:
+    """This process's resident set now (not the peak), from /proc/self/statm."""
+    import os
+
+    pages = int(Path("/proc/self/statm").read_text().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def memory(device: torch.device, quick: bool) -> list[dict]:
+    """Issue 13 on this device: memory after a short and a 10x longer run of varying point counts.
+
+    Per precision, ``Segmenter.predict`` (default batch size, shape ladder on) on scans of
+    ``34,000 +- 10 %`` points, each count new; CUDA ``max_memory_allocated`` and the process RSS are
+    read after the first ``n`` scans and again after ``10 n``. Flat: the long/short ratio <= 1.10.
+    """
+    from harpnext.inference.batch_size import auto_batch_size
+
+    rng = np.random.default_rng(0)
+    short = 8 if quick else 100
+    points = 6_000 if quick else 34_000
+    base = generate_scan(get_preset("nuscenes"), seed=2)
+    out = []
+    for precision in MEMORY_PRECISIONS:
+        seg = Segmenter("nuscenes", device=device, precision=precision)
+        batch = auto_batch_size(seg.device, seg.preset, seg.precision)
+
+        def run(n: int, seg: Segmenter = seg, batch: int = batch) -> None:
+            for _ in range(0, n, batch):
+                sizes = rng.integers(int(points * 0.9), int(points * 1.1), batch)
+                seg.predict([base[rng.integers(0, len(base), k)] for k in sizes])
+
+        run(batch)  # warm-up
+        if device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(device)
+        run(short)
+        first = (
+            torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda" else 0.0,
+            current_rss_mib(),
+        )
+        run(9 * short)
+        last = (
+            torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda" else 0.0,
+            current_rss_mib(),
+        )
+        out.append(
+            {
+                "precision": precision,
+                "batch_size": batch,
+                "scans": [short, 10 * short],
+                "points": f"{points} +- 10 %",
+                "cuda_max_allocated_mib": [round(first[0], 1), round(last[0], 1)],
+                "rss_mib": [round(first[1], 1), round(last[1], 1)],
+                "cuda_ratio": round(last[0] / first[0], 3) if first[0] else None,
+                "rss_ratio": round(last[1] / first[1], 3),
+            }
+        )
+        del seg
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
+    return out
+
+
 def amp_train_step(device: torch.device) -> dict:
     """One mixed-precision training step with the real loss on a generated, randomly labelled scan."""
     from harpnext.train.losses import harpnext_loss
@@ -289,6 +354,7 @@ def main(argv: list[str] | None = None) -> dict:
         "bench": lambda: timings(device, args.quick),
         "cuda_graph": lambda: cuda_graph(device, args.quick),
         "label_job": lambda: label_job(device, args.quick, Path(tempfile.mkdtemp(prefix="gpu-bench-"))),
+        "memory": lambda: memory(device, args.quick),
         "amp_train_step": lambda: amp_train_step(device),
         "cuda_tests": lambda: cuda_tests(device),
     }
@@ -321,6 +387,12 @@ def print_report(report: dict) -> None:
         print(format_table(report["bench"]))
     for g in report.get("cuda_graph", []) if isinstance(report.get("cuda_graph"), list) else []:
         print("cuda graph", json.dumps(g))
+    for m in report.get("memory", []) if isinstance(report.get("memory"), list) else []:
+        print(
+            f"memory {m['precision']:<5} {m['scans'][0]} -> {m['scans'][1]} scans: CUDA max allocated "
+            f"{m['cuda_max_allocated_mib'][0]} -> {m['cuda_max_allocated_mib'][1]} MiB ({m['cuda_ratio']}), "
+            f"RSS {m['rss_mib'][0]} -> {m['rss_mib'][1]} MiB ({m['rss_ratio']})"
+        )
     for key in ("label_job", "amp_train_step", "cuda_tests"):
         if key in report:
             print(key, json.dumps(report[key]))
