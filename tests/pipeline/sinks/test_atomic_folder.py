@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from harpnext.errors import InputError
@@ -83,3 +85,29 @@ def test_abort_removes_the_temporary_and_keeps_the_old_folder(tmp_path):
     assert folder.done
     assert _names(tmp_path) == ["out"] and _names(target) == ["old.label"]
     folder.abort()  # twice is harmless
+
+
+def _failing_rmdir(*args, **kwargs):
+    raise PermissionError("rmdir refused")
+
+
+def test_commit_succeeds_when_the_replaced_folder_cannot_be_deleted(tmp_path, monkeypatch):
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "old.label").write_bytes(b"old")
+    folder = AtomicFolder(target, overwrite=True)
+    (folder.tmp / "new.label").write_bytes(b"new")
+    monkeypatch.setattr(os, "rmdir", _failing_rmdir)
+    folder.commit()  # the new folder is in place: a leftover of the old one is not an error
+    monkeypatch.undo()
+    assert folder.done and _names(target) == ["new.label"]
+    left = [n for n in _names(tmp_path) if n != "out"]
+    assert len(left) == 1 and left[0].startswith(".out.tmp-")
+
+
+def test_abort_never_raises_when_the_temporary_cannot_be_deleted(tmp_path, monkeypatch):
+    folder = AtomicFolder(tmp_path / "out")
+    monkeypatch.setattr(os, "rmdir", _failing_rmdir)
+    folder.abort()  # runs on the error path: it must not hide the first error behind its own
+    monkeypatch.undo()
+    assert folder.done and not (tmp_path / "out").exists()

@@ -46,6 +46,7 @@ def _decode(summary, topic, data):
 def test_labelled_suffix_names_topics():
     assert labelled_suffix("/labelled")("/points") == "/points/labelled"
     assert labelled_suffix("_seg")("/lidar/top/") == "/lidar/top_seg"
+    assert labelled_suffix("/labelled")("/lidar/X") == "/lidar/X/labelled"  # only slashes are stripped
     assert DEFAULT_TOPIC_NAME("/a//") == "/a/labelled"
 
 
@@ -200,17 +201,20 @@ def test_an_input_topic_named_like_a_labelled_topic_is_refused(tmp_path):
     sink.copy(scan.record)
     sink.add_scan(scan)
     late = ChannelInfo(9, "/points/labelled", "cdr", STRING)
-    with pytest.raises(
-        LogError, match=r"^input topic /points/labelled has the name of a labelled output topic; "
-    ):
+    with pytest.raises(LogError) as info:
         sink.copy(MessageRecord(late, 5, 5, 0, b"x"))
+    assert str(info.value) == (
+        "input topic /points/labelled has the name of a labelled output topic; "
+        "choose another --labelled-suffix"
+    )
     sink.abort()
     sink = _sink(tmp_path / "b.mcap")
     sink.copy(MessageRecord(late, 5, 5, 0, b"x"))
-    with pytest.raises(
-        LogError, match=r"^labelled topic /points/labelled already exists in the input; choose"
-    ):
+    with pytest.raises(LogError) as info:
         sink.add_scan(scan)
+    assert str(info.value) == (
+        "labelled topic /points/labelled already exists in the input; choose another --labelled-suffix"
+    )
     sink.abort()
     assert list(tmp_path.iterdir()) == []
 

@@ -38,10 +38,12 @@ def test_the_sink_needs_nuscenes_weights_and_a_converted_dataset(tmp_path):
     with pytest.raises(InputError, match="needs nuscenes weights; these predict semantickitti19"):
         NuScenesLidarsegSink(tmp_path / "o", source=DatasetLike(), labelset="semantickitti19")
     for source in (LogLike(), object()):
-        with pytest.raises(
-            InputError, match=r"needs a converted nuScenes dataset as input \(harpnext convert"
-        ):
+        with pytest.raises(InputError) as info:
             _sink(tmp_path / "o", source)
+        assert str(info.value) == (
+            "the nuScenes lidarseg layout needs a converted nuScenes dataset as input "
+            "(harpnext convert nuscenes ... -o DS), which carries each scan's lidar token"
+        )
     assert list(tmp_path.iterdir()) == []
 
 

@@ -60,8 +60,9 @@ def test_a_group_closes_when_it_reaches_either_limit_exactly(tmp_path):
     assert _groups(tmp_path / "n.parquet") == [2, 2, 1]
     _write(tmp_path / "p.parquet", scans, scans_per_group=32, points_per_group=8)
     assert _groups(tmp_path / "p.parquet") == [2, 2, 1]  # 8 points reached after two scans, counted afresh
-    _write(tmp_path / "q.parquet", scans, scans_per_group=32, points_per_group=9)
-    assert _groups(tmp_path / "q.parquet") == [3, 2]
+    more = scans + [labelled_scan([0] * 4, sequence=i, frame_index=i) for i in range(5, 7)]
+    _write(tmp_path / "q.parquet", more, scans_per_group=32, points_per_group=9)
+    assert _groups(tmp_path / "q.parquet") == [3, 3, 1]  # each group's points start again at zero
     _write(tmp_path / "d.parquet", scans)  # defaults: one group
     assert _groups(tmp_path / "d.parquet") == [5]
     assert [r["frame_index"] for r in pq.read_table(tmp_path / "p.parquet").to_pylist()] == [0, 1, 2, 3, 4]
@@ -219,3 +220,11 @@ def test_abort_after_a_written_group_keeps_the_old_file(tmp_path):
     sink.abort()
     assert path.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["s.parquet"]
     sink.abort()  # twice is harmless
+
+
+def test_abort_after_the_output_stream_broke_still_removes_the_temporary(tmp_path):
+    sink = _sink(tmp_path / "s.parquet", scans_per_group=1)
+    sink.add_scan(labelled_scan([1]))
+    sink._file.file.close()  # the stream under the writer is gone (as after a failed write): close() raises
+    sink.abort()
+    assert list(tmp_path.iterdir()) == []

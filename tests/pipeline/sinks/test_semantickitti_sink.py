@@ -55,8 +55,9 @@ def test_submission_table_refuses_a_labelset_without_submission_ids(monkeypatch)
 def test_the_sink_needs_semantickitti_weights_and_a_scan_source(tmp_path):
     with pytest.raises(InputError, match=r"needs semantickitti weights .*these weights predict nuscenes16"):
         SemanticKittiSink(tmp_path / "out", source=MetaSource(), labelset="nuscenes16")
-    with pytest.raises(InputError, match="written for scan files or dataset inputs, not logs"):
+    with pytest.raises(InputError) as info:
         SemanticKittiSink(tmp_path / "out", source=object(), labelset="semantickitti19")
+    assert str(info.value) == "the SemanticKITTI layout is written for scan files or dataset inputs, not logs"
     assert list(tmp_path.iterdir()) == []
 
 
@@ -89,12 +90,14 @@ def test_label_files_hold_raw_ids_at_the_scans_paths(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
-def test_without_scan_meta_the_topic_and_frame_index_name_the_file(tmp_path):
+@pytest.mark.parametrize(("topic", "sequence"), [("/velodyne/", "velodyne"), ("/Xylo/", "Xylo")])
+def test_without_scan_meta_the_topic_and_frame_index_name_the_file(tmp_path, topic, sequence):
     out = tmp_path / "out"
     sink = SemanticKittiSink(out, source=MetaSource(), labelset="semantickitti19")
-    sink.add_scan(labelled_scan([1, 2], topic="/velodyne/", sequence=3, frame_index=42))
+    sink.add_scan(labelled_scan([1, 2], topic=topic, sequence=3, frame_index=42))
     sink.commit({})
-    got = np.fromfile(out / "sequences" / "velodyne" / "predictions" / "000042.label", dtype="<u4")
+    assert [p.name for p in (out / "sequences").iterdir()] == [sequence]  # only the slashes are stripped
+    got = np.fromfile(out / "sequences" / sequence / "predictions" / "000042.label", dtype="<u4")
     raw = _raw_ids("semantickitti19")
     np.testing.assert_array_equal(got, [raw[1], raw[2]])
 
