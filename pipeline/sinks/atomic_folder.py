@@ -37,7 +37,12 @@ class AtomicFolder:
         if self.path.exists():
             old = temp_path_for(self.path)
             os.replace(self.path, old)
-        os.replace(self.tmp, self.path)
+        try:
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            if old is not None:  # put the previous output back rather than leave it hidden
+                os.replace(old, self.path)
+            raise
         self.done = True
         fsync_path(self.path.parent)
         if old is not None:

@@ -111,3 +111,26 @@ def test_abort_never_raises_when_the_temporary_cannot_be_deleted(tmp_path, monke
     folder.abort()  # runs on the error path: it must not hide the first error behind its own
     monkeypatch.undo()
     assert folder.done and not (tmp_path / "out").exists()
+
+
+def test_a_failed_commit_puts_the_previous_output_back(tmp_path, monkeypatch):
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "old.label").write_bytes(b"old")
+    folder = AtomicFolder(target, overwrite=True)
+    (folder.tmp / "new.label").write_bytes(b"new")
+    real_replace = os.replace
+
+    def replace(src, dst):  # the old folder moves aside, then the new one cannot move in
+        if os.fspath(src) == os.fspath(folder.tmp):
+            raise OSError("disk went away")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(OSError, match="disk went away"):
+        folder.commit()
+    monkeypatch.undo()
+    assert not folder.done
+    assert (target / "old.label").read_bytes() == b"old"  # the previous output is where it was
+    folder.abort()
+    assert _names(tmp_path) == ["out"] and _names(target) == ["old.label"]
