@@ -445,7 +445,7 @@ def _load_checkpoint(r: _Run) -> None:
     r.optimizer.load_state_dict(state["optimizer"])
     r.scaler.load_state_dict(state["scaler"])
     r.start_epoch, r.step, r.best = state["epoch"], state["step"], state["best_miou"]
-    r.history = state.get("history", [])
+    r.history = json.loads(state.get("history", "[]"))
     set_rng_state(state["rng"])
 
 
@@ -609,8 +609,8 @@ def end_epoch(
             "step": r.step,
             "best_miou": r.best,
             "rng": rng_state(),
-            "history": r.history,
-            "config": r.config.to_dict(),
+            "history": json.dumps(r.history),  # JSON text: the checkpoint stays weights_only-loadable
+            "config": json.dumps(r.config.to_dict()),
         },
         r.folder / CHECKPOINT,
     )

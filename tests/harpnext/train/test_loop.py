@@ -124,11 +124,13 @@ def test_resume_is_bit_for_bit(tiny, tmp_path):
     b, _ = load_weights(tmp_path / "b" / "last.safetensors")
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
-    ca = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
-    cb = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
+    # the checkpoint is plain tensors and values: it loads with weights_only=True and no allow-list
+    ca = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
+    cb = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
     sa, sb = ca["optimizer"]["state"], cb["optimizer"]["state"]
     assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
-    assert [h["loss"] for h in ca["history"]] == [h["loss"] for h in cb["history"]]
+    ha, hb = json.loads(ca["history"]), json.loads(cb["history"])
+    assert len(ha) == 2 and [h["loss"] for h in ha] == [h["loss"] for h in hb]
     # fine-tuning starts from given weights: at a vanishing learning rate they barely move
     tuned = train(
         TrainConfig(
