@@ -123,3 +123,21 @@ def test_nearest_point_wins_deterministically():
     occupied = winner >= 0
     assert torch.equal(depth[winner[occupied]], depth[perm][winner_p[occupied]])
     assert torch.equal(nearest_winner(pixel, depth, pixels + 5), winner)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float16])
+def test_nearest_winner_accepts_any_float_depth(dtype):
+    # depths of another float type than the default work as float32 does: the per-pixel minimum is
+    # built in the depth's own dtype
+    pixel = torch.tensor([2, 0, 2, 2, 0])
+    depth = torch.tensor([3.0, 1.5, 2.0, 2.0, 4.0], dtype=dtype)
+    assert nearest_winner(pixel, depth, 4).tolist() == [1, -1, 2, -1]
+
+
+def test_nearest_winner_stays_on_the_inputs_device():
+    # every intermediate tensor is made on the inputs' device (a CPU one next to a CUDA input
+    # fails); the meta device checks that without a GPU, as it refuses to mix devices too
+    pixel = torch.tensor([2, 0, 2], device="meta")
+    depth = torch.tensor([3.0, 1.5, 2.0], device="meta")
+    winner = nearest_winner(pixel, depth, 4)
+    assert winner.device.type == "meta" and winner.dtype == torch.int64 and winner.shape == (4,)
