@@ -184,7 +184,9 @@ def test_tensor_dtypes_on_disk_and_after_loading(tmp_path):
     loaded, meta = load_weights(half)
     assert meta["dtype"] == "float16" and meta["preset"] == "nuscenes"
     assert loaded["w"].dtype == torch.float32 and torch.equal(loaded["w"], weight.detach().half().float())
-    assert torch.equal(loaded["count"], torch.tensor(5)) and loaded["mask"].tolist() == [True, False]
+    # integer and bool tensors keep their dtype
+    assert loaded["count"].dtype == torch.int64 and loaded["count"].item() == 5
+    assert loaded["mask"].dtype == torch.bool and loaded["mask"].tolist() == [True, False]
     full = save_weights(state, tmp_path / "f.safetensors", get_preset("nuscenes"))
     assert load_file(str(full))["w"].dtype == torch.float32
     assert read_metadata(full)["dtype"] == "float32"
@@ -313,13 +315,14 @@ def test_check_state_fits_names_the_problems():
     model = Many()
     check_state_fits(model.state_dict(), model)  # fits: no error
     state = {k: v for k, v in model.state_dict().items() if k not in ("p.p0", "p.p1", "p.p2", "p.p3", "p.p7")}
-    state.update({"q.b": torch.zeros(1), "q.a": torch.zeros(1)})
+    state.update({f"q.{c}": torch.zeros(1) for c in "ebdca"})
     for k in ("p.p4", "p.p5", "p.p6"):
         state[k] = torch.zeros(2, int(k[-1]) + 1)
     with pytest.raises(WeightsError) as err:
         check_state_fits(state, model)
     assert str(err.value) == (
-        "weights do not fit the network: 5 missing (p.p0, p.p1, p.p2, p.p3); 2 unexpected (q.a, q.b); "
+        "weights do not fit the network: 5 missing (p.p0, p.p1, p.p2, p.p3); "
+        "5 unexpected (q.a, q.b, q.c, q.d); "
         "3 of another shape (p.p4 (2, 5) != (5, 2), p.p5 (2, 6) != (6, 2), p.p6 (2, 7) != (7, 2))"
     )
     one = dict(model.state_dict())
