@@ -72,6 +72,9 @@ def test_two_workers_quarantine_then_resume(tmp_path, weights, capsys):
     # the same command again: nothing relabelled, the quarantined log is still reported (exit 1)
     stamps = _stamps(out, logs)
     assert _fleet(weights, src, "-o", out, "-q") == 1
+    err = capsys.readouterr().err  # quiet: no summary, but the failure and why
+    assert err.startswith("error: 1 of 4 logs not done; see ") and "labelled" not in err
+    assert f"quarantined: {src / 'broken.mcap'}:" in err
     assert _stamps(out, logs) == stamps
     again = {r["rel"]: r for r in pq.read_table(out / "_harpnext" / "manifest.parquet").to_pylist()}
     assert again["broken.mcap"]["finished_at"] == broken["finished_at"]  # not even tried again
