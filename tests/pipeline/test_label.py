@@ -811,8 +811,8 @@ def test_weights_are_loaded_and_named_when_no_segmenter_is_given(tmp_path, capsy
             )
         err = capsys.readouterr().err
         assert (
-            f"weights: {DEMO_WEIGHTS}{demo}, preset nuscenes, sha256 {sha}, device cpu, precision {precision}\n"
-            in err
+            f"weights: {DEMO_WEIGHTS}{demo}, preset nuscenes, sha256 {sha}, "
+            f"device cpu, precision {precision}\n" in err
         )
     with pytest.raises(WeightsError, match="not 'semantickitti'"):
         run_label(
