@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import queue
+import re
 import threading
 import time
 from pathlib import Path
@@ -508,6 +509,19 @@ def test_bad_messages_value_is_checked_before_any_output(tmp_path, seg):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]
 
 
+def _raw_mcap(path: Path, schemaless_topics: list[str]) -> None:
+    """An MCAP (mcap library writer) holding one schemaless JSON message per topic, or nothing."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        for topic in schemaless_topics:
+            ch = w.register_channel(topic, message_encoding="json", schema_id=0)
+            w.add_message(ch, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+
+
 def test_missing_topic_and_nothing_to_label(tmp_path, seg):
     inp = tmp_path / "in.mcap"
     _log(inp, n=1)
@@ -515,14 +529,28 @@ def test_missing_topic_and_nothing_to_label(tmp_path, seg):
         run_label(_opts(inp, tmp_path / "a.mcap", topics=("/nope", "/also")), segmenter=seg)
     assert str(err.value) == f"topic(s) not in {inp}: /also, /nope (topics: /chatter, /points)"
     chatter = tmp_path / "chatter.mcap"
-    write_ros2_mcap(chatter, {}, chatter=2)
+    write_ros2_mcap(chatter, {"/gt": [make_cloud(GT, 10, seed=1)]}, chatter=2)  # /gt: labels already
     with pytest.raises(LogError) as err:
         run_label(_opts(chatter, tmp_path / "b.mcap"), segmenter=seg)
     assert str(err.value) == (
         f"{chatter}: no point clouds to label (sensor_msgs/PointCloud2, foxglove.PointCloud, "
-        "velodyne_msgs/VelodyneScan or Ouster PacketMsg packets); topics: /chatter (std_msgs/msg/String)"
+        "velodyne_msgs/VelodyneScan or Ouster PacketMsg packets); "
+        "topics: /chatter (std_msgs/msg/String), /gt (sensor_msgs/msg/PointCloud2)"
     )
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["chatter.mcap", "in.mcap"]
+    empty = tmp_path / "empty.mcap"
+    _raw_mcap(empty, [])
+    with pytest.raises(LogError) as err:
+        run_label(_opts(empty, tmp_path / "c.mcap", topics=("/x",)), segmenter=seg)
+    assert str(err.value) == f"topic(s) not in {empty}: /x (topics: none)"
+    with pytest.raises(LogError) as err:
+        run_label(_opts(empty, tmp_path / "c.mcap"), segmenter=seg)
+    assert str(err.value).endswith("Ouster PacketMsg packets); topics: none")
+    raw = tmp_path / "raw.mcap"
+    _raw_mcap(raw, ["/raw"])
+    with pytest.raises(LogError) as err:
+        run_label(_opts(raw, tmp_path / "d.mcap"), segmenter=seg)
+    assert str(err.value).endswith("Ouster PacketMsg packets); topics: /raw (schemaless)")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["chatter.mcap", "empty.mcap", "in.mcap", "raw.mcap"]
 
 
 # ------------------------------------------------------------------------------------- whole small jobs
@@ -551,7 +579,7 @@ def test_mcap_job_batches_orders_and_records_everything(tmp_path, seg, monkeypat
     assert s.class_names == get_labelset("nuscenes16").class_names
     assert s.bad_messages == [] and s.damage == [] and s.salvaged_at is None and s.review == []
     assert [(u.topic, u.log_time_ns) for u in s.scan_uncertainty] == lidar
-    assert all(0.0 < v <= s.wall_s for v in s.timings.values())
+    assert all(0.0 < v <= s.wall_s for v in s.timings.values()) and s.wall_s < 60.0
     meta = res["metadata"]["harpnext"]
     ls = get_labelset("nuscenes16")
     assert meta == {
@@ -750,7 +778,9 @@ def test_progress_bar_ends_at_the_scan_count(tmp_path, seg, capsys):
     capsys.readouterr()
     run_label(_opts(inp, tmp_path / "o.mcap", quiet=True, progress=True), segmenter=seg)
     err = capsys.readouterr().err
-    assert "labelling" in err and "100%" in err and "3 scans" in err
+    (line,) = [ln for ln in err.splitlines() if ln.startswith("labelling ")]
+    assert re.search(r" 100% 3 scans, \d+\.\d scans/s ETA ", line), line
+    assert " 3 scans, 0.0 scans/s" not in line  # the rate is scans per second since the start
     run_label(_opts(inp, tmp_path / "p.mcap", quiet=True, progress=None), segmenter=seg)
     assert capsys.readouterr().err == ""  # stderr is no terminal here
 
@@ -989,7 +1019,10 @@ def test_progress_rate_is_zero_before_any_time_passed(capsys):
         bar = _Progress(True)
         bar.update(0.25, 4, elapsed)
         bar.close()
-        assert f"4 scans, {rate} scans/s" in capsys.readouterr().err
+        assert f" 25% 4 scans, {rate} scans/s ETA " in capsys.readouterr().err
+    bar = _Progress(True)  # before the first update
+    bar.close()
+    assert " 0% 0 scans, 0.0 scans/s ETA " in capsys.readouterr().err
 
 
 class MinimalSegmenter:
@@ -1033,3 +1066,14 @@ def test_velodyne_packets_are_assembled_and_described(tmp_path, seg):
         run_label(_opts(inp, tmp_path / "m.mcap", sensor_metadata=missing), segmenter=seg)
     assert str(err.value).startswith(f"{missing}: cannot read the sensor metadata")
     assert not (tmp_path / "m.mcap").exists()
+
+
+def test_write_thread_defaults_and_kind(items):
+    sink = RecordingSink()
+    w = _WriteThread(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
+    assert w.name == "harpnext-write" and w.daemon  # never keeps a failed job's process alive
+    w.start()
+    w.submit([(items[0], _prediction([1, 2, 2, 3, 3, 3], [0.2, 0.4, 0.5, 0.6, 0.8, 1.0]))])
+    w.finish()
+    assert w.summary.review == []  # review_scans 0: nothing kept
+    assert sink.scans[0].low_score_share == pytest.approx(2 / 6)  # default threshold 0.5
