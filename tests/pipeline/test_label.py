@@ -11,6 +11,7 @@ import dataclasses
 import json
 import queue
 import re
+import sys
 import threading
 import time
 from pathlib import Path
@@ -411,7 +412,7 @@ def test_decode_loop_puts_every_record_then_the_end(tmp_path):
     assert [it.points is not None for it in items[:-1]] == [True, False, True]
     positions = [it.position for it in items[:-1]]
     assert all(0.0 < p <= 1.0 for p in positions) and positions == sorted(positions)
-    assert timings["read_decode"] > 0.0
+    assert 0.0 < timings["read_decode"] < 60.0
 
 
 def test_decode_loop_hands_errors_over_and_stops_on_request(tmp_path):
@@ -1059,6 +1060,8 @@ def test_velodyne_packets_are_assembled_and_described(tmp_path, seg):
     assert s.scans == 1 and s.topics == {"/velodyne_packets": 1}
     res = read_mcap(tmp_path / "o.mcap")
     assert [m[0] for m in res["messages"]].count("/velodyne_packets/labelled") == 1
+    copied = [m for m in res["messages"] if not m[0].endswith("/labelled")]
+    assert copied == read_mcap(inp)["messages"]  # the packets copied once, the assembled cloud not at all
     meta = res["metadata"]["harpnext"]
     assert json.loads(meta["sensors"])["/velodyne_packets"]["model"] == "VLP16"
     missing = tmp_path / "missing.json"
@@ -1077,3 +1080,37 @@ def test_write_thread_defaults_and_kind(items):
     w.finish()
     assert w.summary.review == []  # review_scans 0: nothing kept
     assert sink.scans[0].low_score_share == pytest.approx(2 / 6)  # default threshold 0.5
+
+
+def test_fields_say_what_the_columns_of_scan_files_are(tmp_path, seg):
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    np.random.default_rng(2).normal(scale=8.0, size=(20, 5)).astype(np.float32).tofile(folder / "000000.bin")
+    five = run_label(_opts(folder, tmp_path / "a.mcap", fields="x,y,z,intensity,_"), segmenter=seg)
+    assert five.points == 20
+    assert run_label(_opts(folder, tmp_path / "b.mcap"), segmenter=seg).points == 25  # read as 4 columns
+
+
+def test_progress_follows_the_terminal_unless_quiet(tmp_path, seg, capsys, monkeypatch):
+    inp = tmp_path / "in.mcap"
+    _log(inp, n=1, chatter=0)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    run_label(_opts(inp, tmp_path / "a.mcap", quiet=False, progress=None), segmenter=seg)
+    assert "labelling " in capsys.readouterr().err
+    run_label(_opts(inp, tmp_path / "b.mcap", quiet=True, progress=None), segmenter=seg)
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("kind", ["protobuf", "json"])
+def test_foxglove_clouds_are_planned_from_their_schema(tmp_path, kind):
+    from tests.helpers.logs import write_foxglove_json_mcap, write_foxglove_protobuf_mcap
+
+    path = tmp_path / f"{kind}.mcap"
+    writer = write_foxglove_protobuf_mcap if kind == "protobuf" else write_foxglove_json_mcap
+    writer(path, {"/fox": [make_cloud("plain", 24, seed=1)]})
+    plan, _ = _plan(topics=("/fox",))
+    (item,) = [plan.prepare(r) for r in _records(path)]
+    assert item.points is not None and item.points.shape == (24, 4)
+    np.testing.assert_allclose(
+        item.points[:, 3], np.nan_to_num(item.cloud.column("intensity")) * 255, rtol=1e-6
+    )
