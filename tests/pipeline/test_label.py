@@ -674,6 +674,7 @@ def test_parquet_job_carries_the_job_metadata(tmp_path, seg):
     assert table.num_rows == 3 and s.messages == 3 and s.scans == 3
     assert table.column("dataset").to_pylist() == ["drive"] * 3
     assert table.column("topic").to_pylist() == ["/points"] * 3
+    assert table.column("frame_index").to_pylist() == [0, 1, 2]
     meta = {k.decode(): v.decode() for k, v in pq.read_schema(out).metadata.items()}
     assert {k: meta.get(k) for k in JOB_KEYS} == {
         "harpnext.preset": "nuscenes",
