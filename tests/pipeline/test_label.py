@@ -1115,3 +1115,33 @@ def test_foxglove_clouds_are_planned_from_their_schema(tmp_path, kind):
     np.testing.assert_allclose(
         item.points[:, 3], np.nan_to_num(item.cloud.column("intensity")) * 255, rtol=1e-6
     )
+
+
+def test_input_quirks_worked_around_are_noted(tmp_path, seg, capsys):
+    from tests.helpers.logs import write_ros2_bag
+
+    bag = tmp_path / "bag"
+    write_ros2_bag(bag, {"/points": [make_cloud("plain", 24, seed=1)]}, chatter=0)
+    meta = bag / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("serialization_format: cdr", "serialization_format: ''"))
+    capsys.readouterr()
+    s = run_label(_opts(bag, tmp_path / "o.mcap", quiet=False, progress=False), segmenter=seg)
+    assert s.scans == 1
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == (
+        f"note: {bag}: metadata.yaml gives no serialization_format for 2 topic(s) (/points, /chatter); "
+        "read as cdr, as the ROS 2 tools do"
+    )
+
+
+def test_parquet_poses_come_from_the_tf_tree(tmp_path, seg):
+    from harpnext.data import ScanDataset
+    from pipeline.cli import main
+
+    log, ds = tmp_path / "d.mcap", tmp_path / "ds"
+    assert main(["synth", "-n", "1", "--sensor", "vlp16", "-o", str(log), "--dataset", str(ds), "-q"]) == 0
+    out = tmp_path / "o.parquet"
+    assert run_label(_opts(log, out, topics=("/lidar/points",)), segmenter=seg).scans == 1
+    (pose,) = pq.read_table(out).column("pose").to_pylist()
+    truth = ScanDataset(ds, "train").read_scan(0)["pose"]
+    np.testing.assert_allclose(np.asarray(pose).reshape(4, 4), np.asarray(truth).reshape(4, 4), atol=1e-9)
