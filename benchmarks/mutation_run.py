@@ -42,7 +42,7 @@ MODULES: dict[str, list[str]] = {
     ],
     "pipeline/pointcloud.py": ["tests/pipeline/test_pointcloud.py"],
     "pipeline/sinks/": ["tests/pipeline/sinks/"],
-    "pipeline/label.py": ["tests/pipeline/test_label_job.py"],
+    "pipeline/label.py": ["tests/pipeline/test_label.py", "tests/pipeline/test_label_plan.py"],
 }
 
 
@@ -70,6 +70,7 @@ def configure(dst: Path, module: str, selection: list[str]) -> None:
         f"paths_to_mutate = {json.dumps([module])}\n"
         f"pytest_add_cli_args_test_selection = {json.dumps(selection)}\n"
         'also_copy = ["schemas", "tests", "harpnext", "pipeline"]\n'
+        "timeout_multiplier = 5.0\n"  # a loaded machine must not turn slow kills into timeouts
     )
     path.write_text(text[:start] + block + text[end:])
 
