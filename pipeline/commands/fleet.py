@@ -142,13 +142,12 @@ def fleet(
             f"{result.workers} {result.engine} worker(s)",
             err=True,
         )
-        for r in bad:
-            typer.echo(f"  {r.status}: {r.input}: {r.error}", err=True)
-        typer.echo(f"  manifest: {result.manifest}\n  report: {result.report}", err=True)
     elif bad:  # --quiet hides progress and the summary, never why the exit status is 1
         typer.echo(f"error: {len(bad)} of {len(result.records)} logs not done; see {result.report}", err=True)
-        for r in bad:
-            typer.echo(f"  {r.status}: {r.input}: {r.error}", err=True)
+    for r in bad:
+        typer.echo(f"  {r.status}: {r.input}: {r.error}", err=True)
+    if not quiet:
+        typer.echo(f"  manifest: {result.manifest}\n  report: {result.report}", err=True)
     if bad:
         raise typer.Exit(1)
 
