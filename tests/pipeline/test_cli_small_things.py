@@ -13,6 +13,7 @@ import numpy as np
 
 from harpnext import Segmenter
 from pipeline.cli import _command, main
+from tests.helpers.signals import default_sigint
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -69,6 +70,7 @@ def test_ctrl_c_prints_one_line_and_exits_130(tmp_path):
         stdout=subprocess.DEVNULL,
         env=env,
         text=True,
+        preexec_fn=default_sigint,
     )
     first = proc.stderr.readline()  # the weights line: labelling has begun
     assert first.startswith("weights:"), first

@@ -22,6 +22,7 @@ import pytest
 from pipeline.cli import main
 from tests.helpers.datasets import make_semantickitti
 from tests.helpers.logs import Layout, make_cloud, make_weights, read_mcap, write_ros2_mcap
+from tests.helpers.signals import default_sigint
 
 INT8 = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "i1", 12, 1)], 16)
 
@@ -176,7 +177,11 @@ def test_ctrl_c_during_label_exits_130_and_leaves_nothing(tmp_path, weights):
     cmd = [sys.executable, "-m", "pipeline", "label", str(inp), "-o", str(out), "--weights", str(weights)]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[3])}
     proc = subprocess.Popen(
-        [*cmd, "--device", "cpu", "-q"], stderr=subprocess.PIPE, stdout=subprocess.PIPE, env=env
+        [*cmd, "--device", "cpu", "-q"],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        env=env,
+        preexec_fn=default_sigint,
     )
     deadline = time.monotonic() + 120
     while not any(out_dir.iterdir()) and proc.poll() is None and time.monotonic() < deadline:
