@@ -897,8 +897,10 @@ class RecordingSink:
         self.scans: list = []
         self.fail_on_copy = fail_on_copy
         self.gate = gate
+        self.entered = threading.Event()  # set once the write thread is inside copy()
 
     def copy(self, record) -> None:
+        self.entered.set()
         if self.gate is not None:
             self.gate.wait(5.0)
         if self.fail_on_copy:
@@ -1000,6 +1002,7 @@ def test_write_thread_close_drops_what_is_queued(items):
     w = _WriteThread(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
     w.start()
     w.submit([(items[1], None)])  # held in copy() until the gate opens
+    assert sink.entered.wait(5.0)  # the thread has taken the first batch before close() is called
     w.submit([(items[1], None)])  # queued behind it
     threading.Timer(0.1, gate.set).start()
     w.close()
