@@ -7,6 +7,7 @@ and the point features together, and the final fusion concatenates every scale.
 from __future__ import annotations
 
 import itertools
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -14,7 +15,7 @@ from torch import nn
 
 from harpnext.model.blocks import ConvSENeXt
 from harpnext.model.layers import ConvBNAct, LinearBNReLU
-from harpnext.model.mapping import pixels_to_points, points_to_pixels
+from harpnext.model.mapping import PixelGather, points_to_pixels
 from harpnext.model.preprocess import PointBatch
 from harpnext.presets import Preset
 
@@ -39,7 +40,7 @@ class FusionStage(nn.Module):
         """x: pixel map, points: point features, previous: point-derived map of the previous scale,
         pixel: each point's linear index at this stage's resolution."""
         x = self.block(x)
-        points = self.point_update(torch.cat([pixels_to_points(x, pixel), points], dim=1))
+        points = self.point_update.forward_parts([PixelGather(x, pixel), points])
         previous = F.interpolate(
             previous, size=x.shape[2:], mode="bilinear", align_corners=self.align_corners
         )
@@ -71,7 +72,7 @@ class FusionBackbone(nn.Module):
         upsampled to full resolution (for the auxiliary heads)."""
         b, h, w = batch.batch_size, batch.height, batch.width
         x = self.pixel_stem(pixels)
-        points = self.point_stem(torch.cat([pixels_to_points(x, batch.pixel), point_feats], dim=1))
+        points = self.point_stem.forward_parts([PixelGather(x, batch.pixel), point_feats])
         previous = points_to_pixels(points, batch.pixel, b, h, w, nonnegative=True)
         x = self.fusion_stem(torch.cat([previous, x], dim=1))
         maps, point_list = [x], [points]
@@ -89,5 +90,6 @@ class FusionBackbone(nn.Module):
             for m in maps[1:]
         ]
         fused_pixels = self.pixel_fuse(torch.cat(full, dim=1))
-        fused_points = self.point_fuse(torch.cat(point_list, dim=1))
+        first, second = cast(LinearBNReLU, self.point_fuse[0]), self.point_fuse[1]
+        fused_points = second(first.forward_parts(point_list))
         return fused_pixels, fused_points, full

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import itertools
+from typing import cast
 
 import torch
 from torch import nn
 
 from harpnext.model.layers import LinearBNReLU
-from harpnext.model.mapping import pixels_to_points
+from harpnext.model.mapping import PixelGather
 
 
 class FusionHead(nn.Module):
@@ -27,8 +28,9 @@ class FusionHead(nn.Module):
     def forward(
         self, fused_pixels: torch.Tensor, pixel: torch.Tensor, residuals: list[torch.Tensor]
     ) -> torch.Tensor:
-        x = pixels_to_points(fused_pixels, pixel)
-        for layer, residual in zip(self.mlps, residuals, strict=False):
+        first = cast(LinearBNReLU, self.mlps[0])
+        x = first.forward_parts([PixelGather(fused_pixels, pixel)]) + residuals[0]
+        for layer, residual in zip(self.mlps[1:], residuals[1:], strict=False):
             x = layer(x) + residual
         return self.classifier(x)
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import nn
 
+from harpnext.model.mapping import PixelGather
 from harpnext.presets import Preset
 
 # A layer built on its own gets the presets' default BatchNorm settings; ``HARPNeXt`` then sets every
@@ -42,6 +45,49 @@ class LinearBNReLU(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.act(self.norm(self.linear(x)))
+
+    def forward_parts(self, parts: Sequence[torch.Tensor | PixelGather]) -> torch.Tensor:
+        """``forward`` of the column-wise concatenation of ``parts``, without building it."""
+        return self.act(self.norm(linear_of_parts(self.linear, parts)))
+
+
+def linear_of_parts(linear: nn.Linear, parts: Sequence[torch.Tensor | PixelGather]) -> torch.Tensor:
+    """``linear(torch.cat(parts, dim=1))`` as a sum of one product per part.
+
+    The weight is split by input columns, so no concatenated copy of the inputs is written (on
+    the CPU such a copy cost as much as a third of the matmul it feeds). A ``PixelGather`` part is
+    multiplied on the map before its gather when the map has fewer rows than there are points.
+    The terms are summed in a different order than one matmul's: results agree to rounding.
+    """
+    weight, bias = linear.weight, linear.bias
+    columns: list[tuple[torch.Tensor | PixelGather, torch.Tensor]] = []
+    start = 0
+    for part in parts:
+        width = part.pixels.shape[1] if isinstance(part, PixelGather) else part.shape[1]
+        columns.append((part, weight[:, start : start + width].t()))
+        start += width
+    if start != linear.in_features:
+        raise ValueError(f"parts have {start} columns in all, the layer takes {linear.in_features}")
+    out: torch.Tensor | None = None
+    for part, w in sorted(columns, key=lambda pw: not isinstance(pw[0], PixelGather)):
+        if isinstance(part, PixelGather):  # gathered rows are a fresh tensor: the others add into it
+            b, c, h, wd = part.pixels.shape
+            rows = part.pixels.permute(0, 2, 3, 1).reshape(b * h * wd, c)
+            if rows.shape[0] < part.pixel.shape[0]:
+                term = _affine(rows, w, bias if out is None else None).index_select(0, part.pixel)
+            else:
+                term = _affine(rows.index_select(0, part.pixel), w, bias if out is None else None)
+            out = term if out is None else out.add_(term)
+        elif out is None:
+            out = _affine(part, w, bias)
+        else:
+            out = out.addmm_(part, w)
+    assert out is not None  # the parts cover in_features > 0 columns
+    return out
+
+
+def _affine(rows: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    return torch.mm(rows, w) if bias is None else torch.addmm(bias, rows, w)
 
 
 class ConvBNAct(nn.Module):

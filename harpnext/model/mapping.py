@@ -10,6 +10,7 @@ on CUDA) run channels-last natively. Points index a map with the linear pixel in
 from __future__ import annotations
 
 import warnings
+from typing import NamedTuple
 
 import torch
 
@@ -59,3 +60,15 @@ def pixels_to_points(pixels: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:
     """
     b, c, h, w = pixels.shape
     return pixels.permute(0, 2, 3, 1).reshape(b * h * w, c).index_select(0, pixel)
+
+
+class PixelGather(NamedTuple):
+    """The rows of a (B, C, H, W) map at each point's linear pixel index, not yet gathered.
+
+    ``pixels_to_points(pixels, pixel)`` is the (N, C) tensor this stands for. A layer that is
+    linear per row may apply itself to the map's B*H*W rows first and gather its output, which
+    is the same function and cheaper whenever the map has fewer pixels than there are points.
+    """
+
+    pixels: torch.Tensor
+    pixel: torch.Tensor
