@@ -218,9 +218,7 @@ def _grid(
     return np.ndarray(shape=(height, width), dtype=dt, buffer=buf, strides=(row_step, point_step))
 
 
-def labelled_layout(
-    cloud: Cloud, label_name: str = "label", score_name: str = "score"
-) -> tuple[int, int, int]:
+def labelled_layout(cloud: Cloud) -> tuple[int, int, int]:
     """(label offset, score offset, new point_step): label after the old point, score 4-aligned."""
     label_off = cloud.point_step
     score_off = (label_off + 1 + 3) // 4 * 4

@@ -56,12 +56,16 @@ class SegmentationScores:
     class_names: tuple[str, ...]
     points: int
 
+    def __post_init__(self) -> None:
+        if len(self.iou) != len(self.class_names):
+            raise ValueError(f"{len(self.iou)} IoU values for {len(self.class_names)} class names")
+
     def to_dict(self) -> dict:
         """JSON-ready: ``miou``, ``oacc``, ``iou`` as {class name: IoU or None}, ``points``."""
         return {
             "miou": self.miou,
             "oacc": self.oacc,
-            "iou": dict(zip(self.class_names, self.iou, strict=False)),
+            "iou": dict(zip(self.class_names, self.iou, strict=True)),
             "points": self.points,
         }
 
@@ -123,9 +127,9 @@ def format_iou_table(scores: SegmentationScores, title: str = "HARP-NeXt") -> st
     names = ["mIoU"] + [ABBREVIATIONS.get(n, n.replace("_", " ")) for n in scores.class_names]
     values = [scores.miou, *list(scores.iou)]
     cells = ["-" if v is None else f"{100 * v:.1f}" for v in values]
-    width = [max(len(n), len(v)) for n, v in zip(names, cells, strict=False)]
+    width = [max(len(n), len(v)) for n, v in zip(names, cells, strict=True)]
     first = max(len("Method"), len(title))
-    head = "Method".ljust(first) + " | " + " | ".join(n.rjust(w) for n, w in zip(names, width, strict=False))
+    head = "Method".ljust(first) + " | " + " | ".join(n.rjust(w) for n, w in zip(names, width, strict=True))
     rule = "-" * first + "-+-" + "-+-".join("-" * w for w in width)
-    row = title.ljust(first) + " | " + " | ".join(v.rjust(w) for v, w in zip(cells, width, strict=False))
+    row = title.ljust(first) + " | " + " | ".join(v.rjust(w) for v, w in zip(cells, width, strict=True))
     return "\n".join([head, rule, row])

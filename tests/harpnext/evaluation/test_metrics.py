@@ -9,6 +9,7 @@ import torch
 
 from harpnext.evaluation.metrics import (
     ConfusionMeter,
+    SegmentationScores,
     confusion_matrix,
     format_iou_table,
     scores_from_confusion,
@@ -158,3 +159,10 @@ def test_table_short_title_is_padded_to_the_method_heading():
         "-------+------+------+------------\n"
         "ours   | 58.3 | 50.0 |        66.7"
     )
+
+
+def test_scores_refuse_class_names_that_do_not_match_the_matrix():
+    with pytest.raises(ValueError, match="3 IoU values for 2 class names"):
+        scores_from_confusion(np.eye(3), ["a", "b"])
+    with pytest.raises(ValueError, match="2 IoU values for 3 class names"):
+        SegmentationScores(miou=None, oacc=None, iou=[None, None], class_names=("a", "b", "c"), points=0)
