@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from pipeline.errors import LogError
-from pipeline.scanfiles import SCAN_SUFFIXES, format_of, read_scan_file
+from pipeline.scanfiles import SCAN_SUFFIXES, ScanPoints, format_of, read_scan_file
 from pipeline.scanfiles.formats import parse_fields
 from pipeline.sources.cloud_message import cloud_channel, pointcloud2_cdr
 from pipeline.sources.records import MessageRecord, Record
@@ -90,6 +90,10 @@ class ScanFilesSource:
         self._done = 0
         self._meta: dict[tuple[str, int], ScanMeta] = {}
         self.fields_from: str = ""
+        # read the first file now: a wrong layout is refused before anyone loads weights for it
+        self._first: ScanPoints | None = None
+        if self.paths:
+            self._first = read_scan_file(self.paths[0], fields=self.fields)
 
     def scan_meta(self, topic: str, index: int) -> ScanMeta | None:
         return self._meta.get((topic, index))
@@ -97,8 +101,9 @@ class ScanFilesSource:
     def records(self) -> Iterator[Record]:
         channels: dict[str, int] = {}
         counts: dict[str, int] = {}
-        for path in self.paths:
-            scan = read_scan_file(path, fields=self.fields)
+        for i, path in enumerate(self.paths):
+            first, self._first = self._first, None  # read once: a second pass re-reads the file
+            scan = first if i == 0 and first is not None else read_scan_file(path, fields=self.fields)
             self.fields_from = scan.fields_from
             topic = _topic(path)
             cid = channels.setdefault(topic, len(channels) + 1)

@@ -189,3 +189,22 @@ def test_info_on_scan_files_and_dataset(tmp_path):
     w.finish()
     info = inspect_log(tmp_path / "ds")
     assert info["container"] == "dataset" and info["topics"][0]["topic"] == "/val/08"
+
+
+def test_a_scan_file_of_the_wrong_layout_is_refused_before_the_weights_load(tmp_path, capsys):
+    bad = tmp_path / "000000.bin"
+    bad.write_bytes(np.zeros(5, np.float32).tobytes())  # 5 floats: not a whole x,y,z,intensity point
+    out = tmp_path / "o.parquet"
+    # the weights file does not exist either: the scan's error must come first
+    assert main(["label", str(bad), "-o", str(out), "--weights", str(tmp_path / "none.safetensors")]) == 1
+    err = capsys.readouterr().err
+    assert "20 bytes is not a whole number of 4-float32 points" in err and "weights" not in err
+    assert not out.exists() and bad.read_bytes() == bytes(20)
+
+
+def test_scan_files_read_again_on_a_second_pass(tmp_path):
+    _kitti_tree(tmp_path / "in", frames=2)
+    with open_source(tmp_path / "in") as src:
+        first = [r.data for r in src.records()]
+        again = [r.data for r in src.records()]
+    assert len(first) == 2 and first == again and first[0] != first[1]
