@@ -37,3 +37,7 @@ class UnknownNameError(InputError, KeyError):
 
 class RunExistsError(InputError):
     """A training run folder already holds a run (and resuming was not asked for)."""
+
+
+class CompileError(HarpnextError):
+    """``torch.compile`` could not build the network on this machine (no C++ compiler, no Triton)."""

@@ -91,6 +91,7 @@ class LabelOptions:
     sensor_metadata: Path | None = None  # Ouster metadata JSON for packet logs and pcaps
     format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
     fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
+    compile: bool = False  # the network through torch.compile (harpnext.inference.compiled)
 
 
 @dataclass
@@ -570,7 +571,11 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
 
                 weights, demo = resolve_weights(opts.weights)
                 segmenter = Segmenter.from_weights(
-                    weights, device=opts.device, precision=opts.precision, preset=opts.preset
+                    weights,
+                    device=opts.device,
+                    precision=opts.precision,
+                    preset=opts.preset,
+                    compile_network=opts.compile,
                 )
                 say(
                     f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "

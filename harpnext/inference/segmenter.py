@@ -29,6 +29,7 @@ import torch
 
 from harpnext.data.labelsets import IGNORE_INDEX, get_labelset
 from harpnext.errors import InputError
+from harpnext.inference.compiled import CompiledNetwork
 from harpnext.inference.precision import resolve_precision
 from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
 from harpnext.model.bn_folding import fold_batchnorm
@@ -84,6 +85,7 @@ class Segmenter:
         *,
         shape_ladder: bool = True,
         scans_per_forward: int | None = None,
+        compile_network: bool = False,
     ):
         if precision not in PRECISIONS and precision != "auto":
             raise InputError(f"unknown precision {precision!r}; choose auto, fp32, bf16 or fp16")
@@ -96,6 +98,9 @@ class Segmenter:
         self.weights_sha256 = weights_sha256
         self.shape_ladder = shape_ladder
         self.scans_per_forward = scans_per_forward
+        #: run the folded network through ``torch.compile`` (``harpnext.inference.compiled``)
+        self.compile_network = compile_network
+        self._compiled: CompiledNetwork | None = None
         self.class_names = get_labelset(self.preset.labelset).class_names
 
     @classmethod
@@ -107,6 +112,7 @@ class Segmenter:
         preset: Preset | str | None = None,
         *,
         shape_ladder: bool = True,
+        compile_network: bool = False,
     ) -> Segmenter:
         """Load our safetensors weights file (see ``harpnext.inference.weights_file``).
 
@@ -127,6 +133,7 @@ class Segmenter:
             model=model,
             weights_sha256=file_sha256(path),
             shape_ladder=shape_ladder,
+            compile_network=compile_network,
         )
 
     @property
@@ -140,6 +147,7 @@ class Segmenter:
     def refresh(self) -> None:
         """Rebuild the folded inference copy after changing ``model``'s weights in place."""
         self._folded = None
+        self._compiled = None
 
     def _autocast(self) -> contextlib.AbstractContextManager[Any]:
         """No autocast: ``inference_model`` already holds its weights in the chosen precision."""
@@ -161,7 +169,12 @@ class Segmenter:
         padded = ladder_size(kept.shape[0]) if self.shape_ladder else None
         batch = preprocess(kept, valid_sizes, self.preset, padded_size=padded)
         with self._autocast():
-            logits = self.inference_model(batch, with_aux=False)["logits"]
+            if self.compile_network:
+                if self._compiled is None:
+                    self._compiled = CompiledNetwork(self.inference_model)
+                logits = self._compiled.logits(batch)
+            else:
+                logits = self.inference_model(batch, with_aux=False)["logits"]
         return logits[: batch.num_real].float(), valid
 
     @torch.inference_mode()

@@ -74,6 +74,7 @@ def fleet(
     color: bool = LABEL_OPTIONS["color"],
     uncertainty: bool = LABEL_OPTIONS["uncertainty"],
     low_score: float = LABEL_OPTIONS["low_score"],
+    compile_network: bool = LABEL_OPTIONS["compile_network"],
     quiet: bool = LABEL_OPTIONS["quiet"],
 ) -> None:
     """Label every log of SOURCES into OUT; rerun the same command to finish an interrupted fleet."""
@@ -113,6 +114,7 @@ def fleet(
         uncertainty=uncertainty,
         low_score_threshold=low_score,
         quiet=True,
+        compile=compile_network,
     )
     opts = FleetOptions(
         sources=list(sources),

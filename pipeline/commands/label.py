@@ -138,6 +138,13 @@ def label(
     uncertainty: bool = typer.Option(
         False, "--uncertainty", help="Also write each point's softmax entropy (0..1) as an 'entropy' field."
     ),
+    compile_network: bool = typer.Option(
+        False,
+        "--compile",
+        help="Run the network through torch.compile: measured 1.05-1.07x faster per fp32 scan and "
+        "1.16-1.40x per bf16 scan on a 2-core CPU once built, but each new point-count size compiles "
+        "first (15-60 s on 2 cores); for long jobs. Needs a C++ compiler (CPU) or Triton (CUDA).",
+    ),
     low_score: float = typer.Option(
         0.5,
         "--low-score",
@@ -185,6 +192,7 @@ def label(
             low_score_threshold=low_score,
             format=output_format_name,
             fields=fields,
+            compile=compile_network,
         )
     )
 

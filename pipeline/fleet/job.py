@@ -76,7 +76,11 @@ class Worker:
 
         weights, _ = resolve_weights(template.weights)
         self.segmenter = Segmenter.from_weights(
-            weights, device=template.device, precision=template.precision, preset=template.preset
+            weights,
+            device=template.device,
+            precision=template.precision,
+            preset=template.preset,
+            compile_network=template.compile,
         )
         self.template = replace(template, weights=weights, quiet=True, progress=False, overwrite=True)
         self.store = Store(out_root)
