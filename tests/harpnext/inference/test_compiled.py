@@ -58,15 +58,15 @@ def test_compiled_predictions_match_eager():
     )
 
 
-def test_a_backend_that_cannot_build_is_a_compile_error(monkeypatch):
+def test_a_backend_that_cannot_build_is_a_compile_error():
     import torch._dynamo
     import torch._inductor.config as inductor_config
 
     torch._dynamo.reset()
-    monkeypatch.setattr(inductor_config.cpp, "cxx", ("/nonexistent/harpnext-test-c++",))
-    monkeypatch.setattr(inductor_config, "fx_graph_cache", False)  # no kernels from an earlier build
     _, compiled = _pair()
-    with pytest.raises(CompileError) as err:
+    # no C++ compiler, and no kernels from an earlier build in the on-disk cache
+    no_compiler = {"cpp.cxx": ("/nonexistent/harpnext-test-c++",), "fx_graph_cache": False}
+    with inductor_config.patch(no_compiler), pytest.raises(CompileError) as err:
         compiled.predict([_scan(200, 3)])
     assert isinstance(err.value, HarpnextError)
     assert str(err.value).startswith("torch.compile could not build the network here (")

@@ -195,7 +195,7 @@ def test_ctrl_c_during_label_exits_130_and_leaves_nothing(tmp_path, weights):
     assert inp.read_bytes() == before
 
 
-def test_compile_reaches_the_network_and_a_failed_build_is_one_line(tmp_path, weights, capsys, monkeypatch):
+def test_compile_reaches_the_network_and_a_failed_build_is_one_line(tmp_path, weights, capsys):
     """With no C++ compiler, ``--compile`` fails in the build (exit 1, one line, no output);
     the same job without it needs no compiler. Nothing is compiled for real here (see
     tests/harpnext/inference/test_compiled.py for that)."""
@@ -203,15 +203,15 @@ def test_compile_reaches_the_network_and_a_failed_build_is_one_line(tmp_path, we
     import torch._inductor.config as inductor_config
 
     torch._dynamo.reset()
-    monkeypatch.setattr(inductor_config.cpp, "cxx", ("/nonexistent/harpnext-test-c++",))
-    monkeypatch.setattr(inductor_config, "fx_graph_cache", False)
+    no_compiler = {"cpp.cxx": ("/nonexistent/harpnext-test-c++",), "fx_graph_cache": False}
     inp = tmp_path / "in.mcap"
     write_ros2_mcap(inp, {"/points": [make_cloud("plain", 300, nan_every=0)]}, chatter=0)
     out = tmp_path / "o.parquet"
-    assert _label(inp, out, weights, "--precision", "fp32", "--compile") == 1
-    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
-    assert err[-1].startswith("error: torch.compile could not build the network here (")
-    assert err[-1].endswith("; run without --compile") and not any("Traceback" in e for e in err)
-    assert not out.exists() and not list(tmp_path.glob(".o.parquet.tmp-*"))
-    assert _label(inp, out, weights, "--precision", "fp32") == 0 and out.is_file()
+    with inductor_config.patch(no_compiler):
+        assert _label(inp, out, weights, "--precision", "fp32", "--compile") == 1
+        err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+        assert err[-1].startswith("error: torch.compile could not build the network here (")
+        assert err[-1].endswith("; run without --compile") and not any("Traceback" in e for e in err)
+        assert not out.exists() and not list(tmp_path.glob(".o.parquet.tmp-*"))
+        assert _label(inp, out, weights, "--precision", "fp32") == 0 and out.is_file()
     torch._dynamo.reset()
