@@ -14,7 +14,9 @@ Runs offline in well under 8 minutes on one GPU and writes one JSON file, then p
 4. memory (issue 13): CUDA max allocated and RSS after 100 and after 1,000 nuScenes-sized scans of
    varying point counts, per precision (flat: ratio <= 1.10);
 5. one AMP training step (forward, loss, scaled backward, optimizer step);
-6. the pytest tests marked ``cuda``, if any.
+6. ``--compile``: eager against ``torch.compile`` Segmenters on one nuScenes scan (compile seconds,
+   median ms per scan of each, label agreement);
+7. the pytest tests marked ``cuda``, if any.
 
 ``--device cpu --quick`` runs the same code paths on the CPU (CPU vs CPU parity, small counts): the
 dry run that proves the script works before it travels.
@@ -316,6 +318,37 @@ def amp_train_step(device: torch.device) -> dict:
     }
 
 
+def compiled(device: torch.device, quick: bool) -> dict:
+    """``Segmenter(compile_network=True)`` against eager on one scan: what ``--compile`` buys here."""
+    precision = "fp16" if device.type == "cuda" else "fp32"
+    torch.manual_seed(0)
+    eager = Segmenter("nuscenes", device=device, precision=precision)
+    comp = Segmenter("nuscenes", device=device, precision=precision, model=eager.model, compile_network=True)
+    scan = generate_scan(get_preset("nuscenes"), seed=5)
+    t0 = time.perf_counter()
+    first = comp.predict([scan])[0]
+    compile_s = time.perf_counter() - t0
+    ref = eager.predict([scan])[0]
+    times: list[list[float]] = [[], []]
+    for r in range(3 if quick else 30):
+        for which in (0, 1) if r % 2 == 0 else (1, 0):
+            sync(device)
+            t0 = time.perf_counter()
+            (eager, comp)[which].predict([scan])
+            sync(device)
+            times[which].append((time.perf_counter() - t0) * 1e3)
+    e, c = float(np.median(times[0])), float(np.median(times[1]))
+    return {
+        "precision": precision,
+        "points": len(scan),
+        "compile_s": round(compile_s, 1),
+        "eager_predict_ms": round(e, 3),
+        "compiled_predict_ms": round(c, 3),
+        "eager_over_compiled": round(e / c, 2),
+        "labels_agree": round(float((first.labels == ref.labels).mean()), 5),
+    }
+
+
 def cuda_tests(device: torch.device) -> dict:
     """pytest -m cuda, when a CUDA device is there (the tests decide what they need)."""
     if device.type != "cuda":
@@ -356,6 +389,7 @@ def main(argv: list[str] | None = None) -> dict:
         "label_job": lambda: label_job(device, args.quick, Path(tempfile.mkdtemp(prefix="gpu-bench-"))),
         "memory": lambda: memory(device, args.quick),
         "amp_train_step": lambda: amp_train_step(device),
+        "compiled": lambda: compiled(device, args.quick),
         "cuda_tests": lambda: cuda_tests(device),
     }
     for name, run in sections.items():
@@ -393,7 +427,7 @@ def print_report(report: dict) -> None:
             f"{m['cuda_max_allocated_mib'][0]} -> {m['cuda_max_allocated_mib'][1]} MiB ({m['cuda_ratio']}), "
             f"RSS {m['rss_mib'][0]} -> {m['rss_mib'][1]} MiB ({m['rss_ratio']})"
         )
-    for key in ("label_job", "amp_train_step", "cuda_tests"):
+    for key in ("label_job", "amp_train_step", "compiled", "cuda_tests"):
         if key in report:
             print(key, json.dumps(report[key]))
     print(f"total {report.get('total_s')} s; JSON: every figure above")
