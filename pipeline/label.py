@@ -581,6 +581,7 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
                     f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {segmenter.preset.name}, "
                     f"sha256 {(segmenter.weights_sha256 or '')[:12]}, device {segmenter.device}, "
                     f"precision {segmenter.precision}"
+                    + (", compiled (each new scan size builds first: up to a minute)" if opts.compile else "")
                 )
             else:
                 weights = Path(opts.weights or "in-memory")

@@ -34,14 +34,15 @@ def points_to_pixels(
     The map starts from the dtype's lowest value and the reduction includes it, then untouched
     pixels are set to zero: the same result as a zero-initialised ``include_self=False`` max.
     ``index_reduce`` with the 1-D index is the fast path; under ONNX export the same reduction is
-    written as ``scatter_reduce``, which the exporter maps onto ``ScatterElements(max)``. With
-    ``nonnegative`` (features after a ReLU) the map simply starts from zero, which gives the same
-    result without the masking pass.
+    written as ``scatter_reduce``, which the exporter maps onto ``ScatterElements(max)``, and
+    under ``torch.compile`` too (Inductor lowers it; tracing ``index_reduce`` printed its C++
+    "beta" warning past the Python filter). With ``nonnegative`` (features after a ReLU) the map
+    simply starts from zero, which gives the same result without the masking pass.
     """
     n, c = features.shape
     lowest = 0.0 if nonnegative else torch.finfo(features.dtype).min
     flat = features.new_full((batch_size * height * width, c), lowest)
-    if torch.onnx.is_in_onnx_export():
+    if torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling():
         index = pixel.unsqueeze(1).expand(n, c)
         flat = flat.scatter_reduce(0, index, features, reduce="amax", include_self=True)
     else:
