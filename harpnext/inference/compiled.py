@@ -3,7 +3,7 @@
 Inductor fuses the element-wise tails (bias, Hardswish, the attention product) into generated
 kernels and, with ``freezing``, folds the weights in as constants and pre-packs them for oneDNN.
 Measured side by side on 2 CPU cores on the nuScenes reference scan (``benchmarks/compile_speed.py``):
-1.05-1.07x in fp32, 1.16-1.40x in bf16 (README, "Speed work").
+1.00-1.07x in fp32 (within the noise), 1.16-1.40x in bf16 (README, "Speed work").
 
 Shapes are compiled static: every rung of the shape ladder (``harpnext.model.preprocess``) that a
 log touches compiles once (15-60 s of 2 CPU cores for a nuScenes scan); Inductor keeps its

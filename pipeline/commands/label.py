@@ -141,9 +141,9 @@ def label(
     compile_network: bool = typer.Option(
         False,
         "--compile",
-        help="Run the network through torch.compile: measured 1.05-1.07x faster per fp32 scan and "
-        "1.16-1.40x per bf16 scan on a 2-core CPU once built, but each new point-count size compiles "
-        "first (15-60 s on 2 cores); for long jobs. Needs a C++ compiler (CPU) or Triton (CUDA).",
+        help="Run the network through torch.compile: measured 1.16-1.40x faster per bf16 scan on a "
+        "2-core CPU once built (fp32: within the noise), but each new point-count size compiles first "
+        "(15-60 s on 2 cores); for long jobs. Needs a C++ compiler (CPU) or Triton (CUDA).",
     ),
     low_score: float = typer.Option(
         0.5,
