@@ -19,6 +19,21 @@ CAR, DRIVEABLE, SIDEWALK, MANMADE, VEGETATION = (
 #: the nuScenes network on a small range image, so a CPU test trains in seconds
 TINY_PRESET = replace(NUSCENES, height=16, width=96, interp_width=192)
 
+#: every width and the range image shrunk further (8 x 32 pixels, 8 channels): a network that runs in
+#: milliseconds, and compiles in seconds, for tests of the code around it (still named "nuscenes")
+MICRO_SIZES = {
+    "height": 8,
+    "width": 32,
+    "interp_width": 64,
+    "channels": 8,
+    "encoder_channels": (8, 8, 8, 8),
+    "stem_channels": (8, 8, 8),
+    "head_channels": (8, 8, 8, 8),
+    "pixel_channels": 4,
+    "se_reduction": 2,
+}
+MICRO_PRESET = replace(TINY_PRESET, **MICRO_SIZES)
+
 
 def ring_scan(
     rng: np.random.Generator,

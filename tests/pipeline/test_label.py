@@ -52,21 +52,10 @@ from tests.helpers.logs import (
     read_mcap_layout,
     write_ros2_mcap,
 )
-from tests.helpers.training import TINY_PRESET
+from tests.helpers.training import MICRO_PRESET, MICRO_SIZES
 
-SMALL = {
-    "height": 8,
-    "width": 32,
-    "interp_width": 64,
-    "channels": 8,
-    "encoder_channels": (8, 8, 8, 8),
-    "stem_channels": (8, 8, 8),
-    "head_channels": (8, 8, 8, 8),
-    "pixel_channels": 4,
-    "se_reduction": 2,
-}
-MICRO_NUSCENES = dataclasses.replace(TINY_PRESET, **SMALL)  # still named "nuscenes" (nuscenes16)
-MICRO_KITTI = dataclasses.replace(SEMANTICKITTI, **SMALL)  # still named "semantickitti"
+MICRO_NUSCENES = MICRO_PRESET  # still named "nuscenes" (nuscenes16)
+MICRO_KITTI = dataclasses.replace(SEMANTICKITTI, **MICRO_SIZES)  # still named "semantickitti"
 SHA = "c0ffee" * 10 + "abcd"
 GT = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("label", "u1", 12, 1)], 16)
 I_FIELD = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("i", "f4", 12, 1)], 16)

@@ -3,28 +3,13 @@ backend cannot build (no C++ compiler). Compiles a micro network (8 x 32 pixels,
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 
 from harpnext import Segmenter
 from harpnext.errors import CompileError, HarpnextError
-from tests.helpers.training import TINY_PRESET
-
-MICRO = dataclasses.replace(
-    TINY_PRESET,
-    height=8,
-    width=32,
-    interp_width=64,
-    channels=8,
-    encoder_channels=(8, 8, 8, 8),
-    stem_channels=(8, 8, 8),
-    head_channels=(8, 8, 8, 8),
-    pixel_channels=4,
-    se_reduction=2,
-)
+from tests.helpers.training import MICRO_PRESET as MICRO
 
 
 def _scan(n: int, seed: int) -> np.ndarray:
