@@ -17,10 +17,12 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from harpnext.bench.classical import classical_preprocess
 from harpnext.bench.scangen import generate_scan
+from harpnext.errors import InputError
 from harpnext.inference.segmenter import PRECISIONS, resolve_device
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt, count_parameters
 from harpnext.model.preprocess import preprocess
+from harpnext.model.projection import point_depth
 from harpnext.presets import Preset, get_preset
 
 
@@ -76,15 +78,37 @@ def count_macs(model: HARPNeXt, points: torch.Tensor, preset: Preset) -> int:
 
 
 def load_scans(path: str | Path, preset: Preset) -> list[np.ndarray]:
-    """Scans from a file: .bin (4 or 5 float32 per point), .npy (N, >=4) or .npz with ``points``."""
+    """Scans from a file: .bin (4 or 5 float32 per point), .npy (N, >=4) or .npz with ``points``.
+
+    Points the Segmenter would leave out (non-finite, zero depth) are dropped, since the timed path
+    feeds pre-processing directly; ``InputError`` for a file that holds no usable scan.
+    """
     path = Path(path)
-    if path.suffix == ".npz":
-        return [np.load(path)["points"][:, :4].astype(np.float32)]
-    if path.suffix == ".npy":
-        return [np.load(path)[:, :4].astype(np.float32)]
-    raw = np.fromfile(path, dtype=np.float32)
-    width = 5 if preset.name == "nuscenes" and raw.size % 5 == 0 else 4
-    return [raw.reshape(-1, width)[:, :4].copy()]
+    try:
+        if path.suffix in (".npz", ".npy"):
+            loaded = np.load(path, allow_pickle=False)
+            if path.suffix == ".npz":
+                if "points" not in loaded:
+                    raise InputError(f"{path}: an .npz without a 'points' array")
+                loaded = loaded["points"]
+            points = np.asarray(loaded)
+        else:
+            raw = np.fromfile(path, dtype=np.float32)
+            width = 5 if preset.name == "nuscenes" and raw.size % 5 == 0 else 4
+            if raw.size % width:
+                raise InputError(f"{path}: {raw.size * 4} bytes is not a whole number of 4-float32 points")
+            points = raw.reshape(-1, width)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable scan file ({exc})") from None
+    if points.ndim != 2 or points.shape[1] < 4 or not np.issubdtype(points.dtype, np.number):
+        shape = f"{points.shape} {points.dtype}"
+        raise InputError(f"{path}: points must be an (N, >=4) numeric array, not {shape}")
+    points = points[:, :4].astype(np.float32)
+    depth = point_depth(torch.from_numpy(points[:, :3])).numpy()  # float32, as the Segmenter has it
+    keep = np.isfinite(points).all(axis=1) & (depth > 0) & np.isfinite(depth)
+    if not keep.any():
+        raise InputError(f"{path}: no finite point with non-zero depth")
+    return [np.ascontiguousarray(points[keep])]
 
 
 def _batches(scans: list[np.ndarray], batch_size: int, count: int) -> list[list[np.ndarray]]:

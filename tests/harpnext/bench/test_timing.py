@@ -86,3 +86,33 @@ def test_classical_and_device_preprocessing_agree():
     np.testing.assert_array_equal(ours.rows.numpy(), ref["rows"])
     np.testing.assert_array_equal(ours.cols.numpy(), ref["cols"])
     np.testing.assert_allclose(ours.features.numpy(), ref["features"], atol=1e-4)
+
+
+def test_load_scans_drops_what_the_segmenter_leaves_out_and_refuses_unusable_files(tmp_path):
+    from harpnext.bench.timing import load_scans
+    from harpnext.errors import InputError
+
+    kitti, nus = get_preset("semantickitti"), get_preset("nuscenes")
+    rows = [[1, 2, 3, 0.5], [np.nan, 0, 0, 1], [0, 0, 0, 1], [3e38, 3e38, 0, 1], [4, 0, 0, 2]]
+    pts = np.array(rows, np.float32)
+    np.save(tmp_path / "a.npy", pts)
+    (got,) = load_scans(tmp_path / "a.npy", kitti)
+    np.testing.assert_array_equal(got, pts[[0, 4]])  # NaN, zero depth and overflowing depth dropped
+    np.savez(tmp_path / "b.npz", points=np.hstack([pts, np.ones((5, 1), np.float32)]))
+    np.testing.assert_array_equal(load_scans(tmp_path / "b.npz", kitti)[0], pts[[0, 4]])
+    np.hstack([pts, np.zeros((5, 1), np.float32)]).tofile(tmp_path / "c.bin")  # 25 floats: 5 per point
+    np.testing.assert_array_equal(load_scans(tmp_path / "c.bin", nus)[0], pts[[0, 4]])
+    np.savez(tmp_path / "none.npz", other=pts)
+    np.save(tmp_path / "flat.npy", np.zeros(8, np.float32))
+    np.save(tmp_path / "nan.npy", np.full((3, 4), np.nan, np.float32))
+    np.zeros(7, np.float32).tofile(tmp_path / "seven.bin")
+    (tmp_path / "junk.npy").write_bytes(b"not numpy")
+    for name, message in (
+        ("none.npz", "an .npz without a 'points' array"),
+        ("flat.npy", r"points must be an \(N, >=4\) numeric array, not \(8,\) float32"),
+        ("nan.npy", "no finite point with non-zero depth"),
+        ("seven.bin", "28 bytes is not a whole number of 4-float32 points"),
+        ("junk.npy", "not a readable scan file"),
+    ):
+        with pytest.raises(InputError, match=message):
+            load_scans(tmp_path / name, kitti)
