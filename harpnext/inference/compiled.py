@@ -27,7 +27,6 @@ class CompiledNetwork:
     """Calls ``network(batch, with_aux=False)["logits"]`` through ``torch.compile``."""
 
     def __init__(self, network: HARPNeXt):
-        self.network = network
         self._compiled: Any = torch.compile(network, dynamic=False)
 
     def logits(self, batch: PointBatch) -> torch.Tensor:
