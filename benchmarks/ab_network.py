@@ -54,6 +54,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    from harpnext.inference.allocator import retain_freed_memory
+
+    retain_freed_memory()  # as the harpnext command line does (harpnext/inference/allocator.py)
 
     from harpnext.inference.official_import import convert_official_state, read_official_checkpoint
     from harpnext.model.bn_folding import fold_batchnorm

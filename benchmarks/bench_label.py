@@ -254,6 +254,9 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
 
     from harpnext import Segmenter
+    from harpnext.inference.allocator import retain_freed_memory
+
+    retain_freed_memory()  # as the harpnext command line does (harpnext/inference/allocator.py)
     from harpnext.inference.weights_file import save_weights
 
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-label-"))

@@ -33,7 +33,9 @@ import json, resource, sys
 from pathlib import Path
 import torch
 from harpnext import Segmenter
+from harpnext.inference.allocator import retain_freed_memory
 from pipeline.label import LabelOptions, run_label
+retain_freed_memory()  # as the harpnext command line does
 log, out, weights, device, precision, batch, ladder = sys.argv[1:8]
 seg = Segmenter.from_weights(Path(weights), device=device, precision=precision, shape_ladder=ladder == "1")
 o = LabelOptions(input=Path(log), output=Path(out), weights=Path(weights), device=device, precision=precision,

@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    from harpnext.inference.allocator import retain_freed_memory
+
+    retain_freed_memory()  # as the harpnext command line does (harpnext/inference/allocator.py)
     case = args.input or REFERENCE / args.preset / "case.npz"
     if case.is_file():
         points = np.load(case)["points"].astype(np.float32)

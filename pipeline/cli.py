@@ -53,6 +53,9 @@ def _root(
     version: bool = typer.Option(False, "--version", help="Print the version and exit."),
 ) -> None:
     """harpnext: label LiDAR logs with HARP-NeXt. Add --debug to any command for a traceback on error."""
+    from harpnext.inference.allocator import retain_freed_memory
+
+    retain_freed_memory()  # every command that runs the network reuses its freed buffers (allocator.py)
     if version:
         from harpnext.version import __version__
 

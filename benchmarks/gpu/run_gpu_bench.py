@@ -373,6 +373,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--skip", nargs="*", default=[], help="sections to leave out")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
+    from harpnext.inference.allocator import retain_freed_memory
+
+    retain_freed_memory()  # as the harpnext command line does (harpnext/inference/allocator.py)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("no CUDA device here; use --device cpu --quick for the dry run")
     report: dict = {

@@ -7,6 +7,7 @@ as a fraction of it, and the ratio of the classical CPU pre-processing to ours.
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -69,10 +70,20 @@ def matmul_gflops(device: torch.device, n: int = 2048, repeat: int = 5) -> float
     return 2 * n**3 / float(np.median(times)) / 1e9
 
 
+def _fused_linear_flops(x_shape: Any, w_shape: Any, *args: Any, out_shape: Any = None, **kwargs: Any) -> int:
+    """FLOPs of oneDNN's fused CPU linear (``harpnext.model.layers.linear``): 2 per multiply-add."""
+    return 2 * math.prod(x_shape[:-1]) * x_shape[-1] * w_shape[0]
+
+
 def count_macs(model: HARPNeXt, points: torch.Tensor, preset: Preset) -> int:
-    """Multiply-accumulates of one inference forward pass, counted by torch's FLOP counter."""
+    """Multiply-accumulates of one inference forward pass, counted by torch's FLOP counter.
+
+    The counter knows aten's matmuls and convolutions; the fused oneDNN linear the CPU inference
+    path calls is taught to it here, so the count is the same on every device.
+    """
     batch = preprocess(points, [points.shape[0]], preset)
-    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+    custom = {torch.ops.mkldnn._linear_pointwise: _fused_linear_flops}
+    with FlopCounterMode(display=False, custom_mapping=custom) as counter, torch.inference_mode():
         model(batch, with_aux=False)
     return int(counter.get_total_flops() // 2)
 

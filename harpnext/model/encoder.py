@@ -7,7 +7,7 @@ import itertools
 import torch
 from torch import nn
 
-from harpnext.model.layers import LinearBNReLU, bn1d
+from harpnext.model.layers import LinearBNReLU, bn1d, linear
 from harpnext.model.mapping import points_to_pixels
 from harpnext.model.preprocess import PointBatch
 
@@ -38,7 +38,7 @@ class FeaturesEncoder(nn.Module):
         for layer in self.mlp:
             x = layer(x)
             point_feats.append(x)
-        x = self.out(x)
+        x = linear(x, self.out.weight, self.out.bias)
         point_feats.append(x)
         pixels = points_to_pixels(x, batch.pixel, batch.batch_size, batch.height, batch.width)
         occupied = (batch.pixel_count > 0).view(batch.batch_size, 1, batch.height, batch.width)

@@ -8,7 +8,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from harpnext.model.layers import LinearBNReLU
+from harpnext.model.layers import LinearBNReLU, add_residual
 from harpnext.model.mapping import PixelGather
 
 
@@ -29,9 +29,9 @@ class FusionHead(nn.Module):
         self, fused_pixels: torch.Tensor, pixel: torch.Tensor, residuals: list[torch.Tensor]
     ) -> torch.Tensor:
         first = cast(LinearBNReLU, self.mlps[0])
-        x = first.forward_parts([PixelGather(fused_pixels, pixel)]) + residuals[0]
+        x = add_residual(first.forward_parts([PixelGather(fused_pixels, pixel)]), residuals[0])
         for layer, residual in zip(self.mlps[1:], residuals[1:], strict=False):
-            x = layer(x) + residual
+            x = add_residual(layer(x), residual)
         return self.classifier(x)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from harpnext.model.mapping import PixelGather
@@ -44,6 +45,8 @@ class LinearBNReLU(nn.Module):
         self.act = nn.ReLU(inplace=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if isinstance(self.norm, nn.Identity) and onednn_inference(x):  # folded: one fused call
+            return linear(x, self.linear.weight, self.linear.bias, relu=True)
         return self.act(self.norm(self.linear(x)))
 
     def forward_parts(self, parts: Sequence[torch.Tensor | PixelGather]) -> torch.Tensor:
@@ -51,43 +54,78 @@ class LinearBNReLU(nn.Module):
         return self.act(self.norm(linear_of_parts(self.linear, parts)))
 
 
-def linear_of_parts(linear: nn.Linear, parts: Sequence[torch.Tensor | PixelGather]) -> torch.Tensor:
-    """``linear(torch.cat(parts, dim=1))`` as a sum of one product per part.
+def onednn_inference(x: torch.Tensor) -> bool:
+    """Whether ``linear`` may run ``x`` through oneDNN's fused CPU kernel.
+
+    Only for inference (no autograd) on the CPU, in float32 or in bf16 where oneDNN has bf16
+    kernels, and neither under ONNX export nor under ``torch.compile``, which see plain ops.
+    """
+    if x.device.type != "cpu" or torch.is_grad_enabled() or not torch.backends.mkldnn.is_available():
+        return False
+    if torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling():
+        return False
+    if x.dtype == torch.bfloat16:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return x.dtype == torch.float32
+
+
+def linear(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, *, relu: bool = False
+) -> torch.Tensor:
+    """``x @ weight.T + bias``, then ReLU when ``relu``: ``F.linear`` with the ReLU fused in.
+
+    On the CPU in inference this is one oneDNN matmul whose bias and ReLU run in its epilogue:
+    ``addmm`` first writes the broadcast bias into a fresh output (a full memory pass, page faults
+    included) and the ReLU is another, which together cost as much as the matmul on tall point
+    matrices (30k points x 128-256 channels). Elsewhere it is ``F.linear`` and an in-place ReLU.
+    """
+    if onednn_inference(x):
+        return torch.ops.mkldnn._linear_pointwise(
+            x, weight.contiguous(), bias, "relu" if relu else "none", [], ""
+        )
+    y = F.linear(x, weight, bias)
+    return torch.relu_(y) if relu else y
+
+
+def add_residual(x: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
+    """``x + residual``, written into ``x`` when no autograd records it (no fresh output to fault in)."""
+    return x + residual if torch.is_grad_enabled() else x.add_(residual)
+
+
+def linear_of_parts(layer: nn.Linear, parts: Sequence[torch.Tensor | PixelGather]) -> torch.Tensor:
+    """``layer(torch.cat(parts, dim=1))`` as a sum of one product per part.
 
     The weight is split by input columns, so no concatenated copy of the inputs is written (on
     the CPU such a copy cost as much as a third of the matmul it feeds). A ``PixelGather`` part is
     multiplied on the map before its gather when the map has fewer rows than there are points.
     The terms are summed in a different order than one matmul's: results agree to rounding.
     """
-    weight, bias = linear.weight, linear.bias
+    weight, bias = layer.weight, layer.bias
     columns: list[tuple[torch.Tensor | PixelGather, torch.Tensor]] = []
     start = 0
     for part in parts:
         width = part.pixels.shape[1] if isinstance(part, PixelGather) else part.shape[1]
-        columns.append((part, weight[:, start : start + width].t()))
+        columns.append((part, weight[:, start : start + width]))
         start += width
-    if start != linear.in_features:
-        raise ValueError(f"parts have {start} columns in all, the layer takes {linear.in_features}")
+    if start != layer.in_features:
+        raise ValueError(f"parts have {start} columns in all, the layer takes {layer.in_features}")
     out: torch.Tensor | None = None
     for part, w in sorted(columns, key=lambda pw: not isinstance(pw[0], PixelGather)):
         if isinstance(part, PixelGather):  # gathered rows are a fresh tensor: the others add into it
             b, c, h, wd = part.pixels.shape
             rows = part.pixels.permute(0, 2, 3, 1).reshape(b * h * wd, c)
+            first_bias = bias if out is None else None
             if rows.shape[0] < part.pixel.shape[0]:
-                term = _affine(rows, w, bias if out is None else None).index_select(0, part.pixel)
+                term = linear(rows, w, first_bias).index_select(0, part.pixel)
             else:
-                term = _affine(rows.index_select(0, part.pixel), w, bias if out is None else None)
+                term = linear(rows.index_select(0, part.pixel), w, first_bias)
             out = term if out is None else out.add_(term)
         elif out is None:
-            out = _affine(part, w, bias)
+            out = linear(part, w, bias)
         else:
-            out = out.addmm_(part, w)
+            out = out.addmm_(part, w.t())
     assert out is not None  # the parts cover in_features > 0 columns
     return out
-
-
-def _affine(rows: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-    return torch.mm(rows, w) if bias is None else torch.addmm(bias, rows, w)
 
 
 class ConvBNAct(nn.Module):

@@ -40,6 +40,9 @@ def _init(template: LabelOptions, out_root: str, fmt: str, devices, threads: int
 
     import torch
 
+    from harpnext.inference.allocator import retain_freed_memory
+
+    retain_freed_memory()
     torch.set_num_threads(max(threads, 1))
     try:
         device = devices.get_nowait()

@@ -36,6 +36,9 @@ class _LabelActor:
     def __init__(self, template: LabelOptions, out_root: str, fmt: str, threads: int):
         import torch
 
+        from harpnext.inference.allocator import retain_freed_memory
+
+        retain_freed_memory()
         torch.set_num_threads(max(threads, 1))
         self.error: str | None = None
         self.worker: Worker | None = None

@@ -54,10 +54,12 @@ def test_bench_json_keys_and_consistency(capsys, tmp_path):
     assert r["preset"] == "nuscenes" and r["device"] == "cpu" and r["params"] == 5_381_392
     assert r["points_per_scan"] == 4000
     # MACs: the bench's figure equals an independent count of one forward pass of the plain
-    # (unfolded) network on the same scan: folding BatchNorm adds no multiply-accumulates
+    # (unfolded) network on the same scan: folding BatchNorm adds no multiply-accumulates. With
+    # autograd on, every layer runs as plain aten ops (no fused oneDNN linear), which the counter
+    # knows without help.
     model = HARPNeXt(get_preset("nuscenes")).eval()
     batch = preprocess(torch.from_numpy(scan), [len(scan)], get_preset("nuscenes"))
-    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+    with FlopCounterMode(display=False) as counter, torch.enable_grad():
         model(batch, with_aux=False)
     assert r["macs"] == counter.get_total_flops() // 2
     # the speed-up of our pre-processing is the ratio of the two medians it reports

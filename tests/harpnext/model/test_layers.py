@@ -1,12 +1,17 @@
-"""``linear_of_parts``: a Linear of concatenated (and gathered) inputs without the concatenation."""
+"""``linear_of_parts`` (a Linear of concatenated and gathered inputs without the concatenation) and
+``linear`` (oneDNN's fused CPU linear in inference, plain ops elsewhere)."""
 
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 import torch
+import torch.nn.functional as F
 from torch import nn
+from torch.utils._python_dispatch import TorchDispatchMode
 
-from harpnext.model.layers import LinearBNReLU, linear_of_parts
+from harpnext.model.layers import LinearBNReLU, add_residual, linear, linear_of_parts, onednn_inference
 from harpnext.model.mapping import PixelGather, pixels_to_points
 
 
@@ -15,9 +20,31 @@ def _map(b: int, c: int, h: int, w: int, seed: int) -> torch.Tensor:
     return torch.randn(b, c, h, w, generator=g).contiguous(memory_format=torch.channels_last)
 
 
+class _Ops(TorchDispatchMode):
+    """Records the name of every op dispatched under it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.names: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.names.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
+def _mode(inference: bool) -> contextlib.AbstractContextManager:
+    return torch.inference_mode() if inference else contextlib.nullcontext()
+
+
+@pytest.mark.parametrize("inference", [False, True])  # plain aten ops, oneDNN's fused linear
 @pytest.mark.parametrize("points", [7, 50])  # fewer points than the 24 pixels (gather first), more
 @pytest.mark.parametrize("bias", [True, False])
-def test_equals_the_linear_of_the_concatenation(points, bias):
+def test_equals_the_linear_of_the_concatenation(points, bias, inference):
+    with _mode(inference):
+        _check_parts(points, bias)
+
+
+def _check_parts(points: int, bias: bool) -> None:
     torch.manual_seed(0)
     pixels = _map(2, 3, 3, 4, seed=1)
     index = torch.randint(0, 24, (points,))
@@ -71,3 +98,71 @@ def test_parts_must_cover_the_layer_input():
         linear_of_parts(linear, [torch.zeros(5, 3)])
     with pytest.raises(ValueError, match="parts have 0 columns in all, the layer takes 4"):
         linear_of_parts(linear, [])
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("relu", [False, True])
+@pytest.mark.parametrize("bias", [True, False])
+@pytest.mark.parametrize("rows", [0, 1, 333])
+def test_fused_linear_equals_plain_linear(dtype, relu, bias, rows):
+    torch.manual_seed(0)
+    x = torch.randn(rows, 24).to(dtype)
+    w, b = torch.randn(40, 24).to(dtype), (torch.randn(40).to(dtype) if bias else None)
+    want = F.linear(x, w, b)
+    want = want.relu() if relu else want
+    with torch.inference_mode():
+        fused = onednn_inference(x)
+        with _Ops() as ops:
+            got = linear(x, w, b, relu=relu)
+    assert got.shape == (rows, 40) and got.dtype == dtype
+    tol = 1e-5 if dtype == torch.float32 else 2e-2
+    torch.testing.assert_close(got, want, rtol=tol, atol=tol)
+    assert ("mkldnn._linear_pointwise.default" in ops.names) == fused
+    if dtype == torch.float32:  # fp32 oneDNN on every x86 CPU: the fast path is really the one taken
+        assert fused
+
+
+def test_fused_path_only_where_nothing_else_sees_the_ops():
+    x = torch.randn(4, 3)
+    assert not onednn_inference(x)  # autograd on: training keeps aten ops and their backward
+    with torch.inference_mode():
+        assert onednn_inference(x)
+        assert not onednn_inference(x.half())  # oneDNN fp16 kernels only on some CPUs: plain path
+        assert not onednn_inference(x.double())
+        assert not onednn_inference(x.long())
+    with torch.no_grad():
+        assert onednn_inference(x)
+    # under training the fused op is never dispatched, so gradients flow as before
+    layer = LinearBNReLU(3, 2).train()
+    with _Ops() as ops:
+        layer(x).sum().backward()
+    assert not any("mkldnn" in name for name in ops.names)
+    assert layer.linear.weight.grad is not None
+
+
+def test_folded_layer_runs_one_fused_call():
+    torch.manual_seed(0)
+    layer = LinearBNReLU(6, 5).eval()
+    layer.norm.running_mean.uniform_(-1, 1)
+    layer.norm.running_var.uniform_(0.5, 2)
+    x = torch.randn(20, 6)
+    with torch.inference_mode():
+        want = layer(x)
+        folded = LinearBNReLU(6, 5).eval()
+        folded.linear = torch.nn.utils.fusion.fuse_linear_bn_eval(layer.linear, layer.norm)
+        folded.norm = nn.Identity()
+        with _Ops() as ops:
+            got = folded(x)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    assert ops.names == ["mkldnn._linear_pointwise.default"]
+
+
+def test_residual_is_added_in_place_only_without_autograd():
+    a, r = torch.ones(3, 2), torch.full((3, 2), 2.0)
+    with torch.inference_mode():
+        x = a.clone()
+        assert add_residual(x, r) is x and torch.equal(x, torch.full((3, 2), 3.0))
+    y = torch.ones(3, 2, requires_grad=True).relu()  # ReLU's backward reads its own output
+    out = add_residual(y, r)
+    assert out is not y
+    out.sum().backward()  # an in-place add would have broken this backward
