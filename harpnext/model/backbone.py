@@ -15,7 +15,7 @@ from torch import nn
 
 from harpnext.model.blocks import ConvSENeXt
 from harpnext.model.layers import ConvBNAct, LinearBNReLU
-from harpnext.model.mapping import PixelGather, points_to_pixels
+from harpnext.model.mapping import PixelGather, points_to_pixels_at_stride
 from harpnext.model.preprocess import PointBatch
 from harpnext.presets import Preset
 
@@ -70,10 +70,10 @@ class FusionBackbone(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """Returns the fused full-resolution pixel map, the fused point features, and the stage maps
         upsampled to full resolution (for the auxiliary heads)."""
-        b, h, w = batch.batch_size, batch.height, batch.width
+        h, w = batch.height, batch.width
         x = self.pixel_stem(pixels)
         points = self.point_stem.forward_parts([PixelGather(x, batch.pixel), point_feats])
-        previous = points_to_pixels(points, batch.pixel, b, h, w, nonnegative=True)
+        previous = points_to_pixels_at_stride(points, batch, 1, nonnegative=True)
         x = self.fusion_stem(torch.cat([previous, x], dim=1))
         maps, point_list = [x], [points]
         scale = 1
@@ -82,7 +82,7 @@ class FusionBackbone(nn.Module):
             pixel = batch.pixel_at_stride(scale)
             x, points = stage(x, points, previous, pixel)
             if i + 1 < len(self.stages):
-                previous = points_to_pixels(points, pixel, b, h // scale, w // scale, nonnegative=True)
+                previous = points_to_pixels_at_stride(points, batch, scale, nonnegative=True)
             maps.append(x)
             point_list.append(points)
         full = [maps[0]] + [

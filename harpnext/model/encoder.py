@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from harpnext.model.layers import LinearBNReLU, bn1d, linear
-from harpnext.model.mapping import points_to_pixels
+from harpnext.model.mapping import points_to_pixels_at_stride
 from harpnext.model.preprocess import PointBatch
 
 
@@ -40,7 +40,7 @@ class FeaturesEncoder(nn.Module):
             point_feats.append(x)
         x = linear(x, self.out.weight, self.out.bias)
         point_feats.append(x)
-        pixels = points_to_pixels(x, batch.pixel, batch.batch_size, batch.height, batch.width)
+        pixels = points_to_pixels_at_stride(x, batch, 1)
         occupied = (batch.pixel_count > 0).view(batch.batch_size, 1, batch.height, batch.width)
         pixels = torch.relu(self.compress(pixels.permute(0, 2, 3, 1))).permute(0, 3, 1, 2)
         return point_feats, pixels * occupied.to(pixels.dtype)

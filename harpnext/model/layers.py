@@ -51,7 +51,7 @@ class LinearBNReLU(nn.Module):
 
     def forward_parts(self, parts: Sequence[torch.Tensor | PixelGather]) -> torch.Tensor:
         """``forward`` of the column-wise concatenation of ``parts``, without building it."""
-        return self.act(self.norm(linear_of_parts(self.linear, parts)))
+        return relu_(self.norm(linear_of_parts(self.linear, parts)))
 
 
 def onednn_inference(x: torch.Tensor) -> bool:
@@ -85,6 +85,26 @@ def linear(
         )
     y = F.linear(x, weight, bias)
     return torch.relu_(y) if relu else y
+
+
+def relu_(x: torch.Tensor) -> torch.Tensor:
+    """In-place ReLU; for bf16 / fp16 on the CPU without autograd, a clamp of the bit patterns.
+
+    A 16-bit float is sign-magnitude: read as int16, every value with the sign bit set (the
+    negatives and -0.0) is a negative integer, and clamping those to 0 writes +0.0, which is
+    ReLU for every non-NaN value (a NaN with its sign bit set becomes 0). torch's bf16 ``clamp_min_``
+    converts each element to float and back on the CPU and ran 4x slower than the int16 clamp on
+    (122,880 x 128) point features.
+    """
+    if (
+        x.dtype in (torch.bfloat16, torch.float16)
+        and x.device.type == "cpu"
+        and not torch.is_grad_enabled()
+        and not (torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
+    ):
+        x.view(torch.int16).clamp_min_(0)
+        return x
+    return torch.relu_(x)
 
 
 def add_residual(x: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:

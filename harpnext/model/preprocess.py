@@ -17,10 +17,11 @@ point's result depends on the padding; callers read the first ``num_points`` row
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
+from harpnext.model.pixel_max import MaxLayers, max_layers, use_layers
 from harpnext.model.projection import point_depth, spherical_projection
 from harpnext.presets import Preset
 
@@ -40,11 +41,21 @@ class PointBatch:
     height: int
     width: int
     num_points: int = -1  # real points: rows from here on are padding (copies); -1: no padding
+    _max_layers: MaxLayers | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def num_real(self) -> int:
         """Rows that are real points (the rest, if any, are ``padded_size`` copies)."""
         return self.points.shape[0] if self.num_points < 0 else self.num_points
+
+    def max_layers(self, features: torch.Tensor) -> MaxLayers | None:
+        """The rank layers of the full-resolution pixels (``harpnext.model.pixel_max``), built on
+        first use and kept for the batch's other maxima; None where ``index_reduce`` runs instead."""
+        if not use_layers(features):
+            return None
+        if self._max_layers is None:
+            self._max_layers = max_layers(self.pixel, self.num_real)
+        return self._max_layers
 
     def pixel_at_stride(self, stride: int) -> torch.Tensor:
         """Linear pixel index of every point in the range image downsampled by ``stride``."""
