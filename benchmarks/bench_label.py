@@ -213,19 +213,32 @@ STATE: dict = {}  # the last stage_times run's decoded records and labels, to re
 CHILD = """
 import json, resource, sys, time
 from pathlib import Path
+from harpnext.inference.allocator import retain_freed_memory
 from pipeline.label import LabelOptions, run_label
+retain_freed_memory()  # as the harpnext command line does
 o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]),
-                 device=sys.argv[4], batch_size=int(sys.argv[5]) or None, overwrite=True, quiet=True)
+                 device=sys.argv[4], batch_size=int(sys.argv[5]) or None, precision=sys.argv[6],
+                 overwrite=True, quiet=True)
 s = run_label(o)
 print(json.dumps({"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_per_s, "timings": s.timings,
                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 
-def run_job(log: Path, out: Path, weights: Path, device: str, batch_size: int | None) -> dict:
+def run_job(log: Path, out: Path, weights: Path, device: str, batch_size: int | None, precision: str) -> dict:
     """The real job in a fresh process, so its peak RSS is its own."""
     res = subprocess.run(
-        [sys.executable, "-c", CHILD, str(log), str(out), str(weights), device, str(batch_size or 0)],
+        [
+            sys.executable,
+            "-c",
+            CHILD,
+            str(log),
+            str(out),
+            str(weights),
+            device,
+            str(batch_size or 0),
+            precision,
+        ],
         capture_output=True,
         text=True,
         check=False,
@@ -241,6 +254,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--points", type=int, default=30_000)
     ap.add_argument("--factor", type=int, default=10)
     ap.add_argument("--device", default="auto")
+    ap.add_argument(
+        "--precision",
+        default="auto",
+        help="as harpnext label's (auto: bf16 on CPUs with native bf16); the job and the stages share it",
+    )
     ap.add_argument("--batch-size", type=int, default=None, help="default: the job's own choice")
     ap.add_argument(
         "--compression",
@@ -268,7 +286,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.weights = work / "random.safetensors"
         fresh = Segmenter("nuscenes", device="cpu")
         save_weights(fresh.model, args.weights, fresh.preset)
-    seg = Segmenter.from_weights(args.weights, device=args.device)
+    seg = Segmenter.from_weights(args.weights, device=args.device, precision=args.precision)
     from harpnext.inference.batch_size import auto_batch_size
 
     batch_size = args.batch_size or auto_batch_size(seg.device, seg.preset, seg.precision)
@@ -293,14 +311,15 @@ def main(argv: list[str] | None = None) -> dict:
             "mcap_copy_s": cp,
             "ratio": (st["read_decode"] + st["encode_write"]) / cp,
         }
-    one = run_job(short, work / "out1.mcap", args.weights, args.device, args.batch_size)
-    ten = run_job(long, work / "out10.mcap", args.weights, args.device, args.batch_size)
+    one = run_job(short, work / "out1.mcap", args.weights, args.device, args.batch_size, seg.precision)
+    ten = run_job(long, work / "out10.mcap", args.weights, args.device, args.batch_size, seg.precision)
     io = stages["read_decode"] + stages["encode_write"]
     fig = {
         "device": str(seg.device),
         "scans": args.scans,
         "points": args.points,
         "batch_size": batch_size,
+        "precision": seg.precision,
         "log_mib": short.stat().st_size / 2**20,
         "stages_s": stages,
         "mcap_copy_s": floor,
@@ -310,11 +329,14 @@ def main(argv: list[str] | None = None) -> dict:
         f"job_{args.factor}x": ten,
         "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"],
         "job_per_scan_vs_predict": (ten["wall_s"] / ten["scans"]) / (stages["predict_call"] / args.scans),
+        # the long log's extra scans over the short one's: start-up (weights, first kernels) cancels
+        "job_marginal_per_scan_vs_predict": ((ten["wall_s"] - one["wall_s"]) / (ten["scans"] - one["scans"]))
+        / (stages["predict_call"] / args.scans),
     }
     total = sum(v for k, v in stages.items() if k != "predict_call")
     print(
         f"harpnext label benchmark: {args.scans} scans x {args.points:,} points "
-        f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, batch {batch_size}, "
+        f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, {seg.precision}, batch {batch_size}, "
         f"torch threads {__import__('torch').get_num_threads()}"
     )
     print(f"{'stage':<28}{'seconds':>10}{'share':>8}{'ms/scan':>10}")
@@ -340,8 +362,13 @@ def main(argv: list[str] | None = None) -> dict:
         )
     print(f"peak RSS {args.factor}x / 1x = {fig['rss_ratio']:.3f}")
     print(
-        f"job per scan ({args.factor}x log) = {fig['job_per_scan_vs_predict']:.2f} x Segmenter.predict "
-        "per scan (1.00: the job runs at the network's pace)"
+        f"job per scan ({args.factor}x log, start-up included) = {fig['job_per_scan_vs_predict']:.2f} x "
+        "Segmenter.predict per scan"
+    )
+    print(
+        f"job per extra scan ({args.factor}x log over 1x: start-up cancels) = "
+        f"{fig['job_marginal_per_scan_vs_predict']:.2f} x Segmenter.predict per scan "
+        "(1.00: the job runs at the network's pace)"
     )
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2))

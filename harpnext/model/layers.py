@@ -62,6 +62,8 @@ def onednn_inference(x: torch.Tensor) -> bool:
     """
     if x.device.type != "cpu" or torch.is_grad_enabled() or not torch.backends.mkldnn.is_available():
         return False
+    if torch.is_autocast_enabled("cpu"):  # autocast casts aten's linear, not oneDNN's op
+        return False
     if torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling():
         return False
     if x.dtype == torch.bfloat16:
@@ -142,6 +144,8 @@ def linear_of_parts(layer: nn.Linear, parts: Sequence[torch.Tensor | PixelGather
             out = term if out is None else out.add_(term)
         elif out is None:
             out = linear(part, w, bias)
+        elif torch.is_autocast_enabled(part.device.type):  # in-place ops are not autocast
+            out = torch.addmm(out, part, w.t())
         else:
             out = out.addmm_(part, w.t())
     assert out is not None  # the parts cover in_features > 0 columns

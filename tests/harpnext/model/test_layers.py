@@ -166,3 +166,18 @@ def test_residual_is_added_in_place_only_without_autograd():
     out = add_residual(y, r)
     assert out is not y
     out.sum().backward()  # an in-place add would have broken this backward
+
+
+@pytest.mark.parametrize("grad", [True, False])
+def test_parts_under_autocast(grad):
+    """Mixed-precision training and autocast inference: the accumulation may not be in place."""
+    torch.manual_seed(0)
+    pixels = _map(1, 3, 2, 4, seed=3)
+    index = torch.randint(0, 8, (20,))
+    a, b = torch.randn(20, 4), torch.randn(20, 2)
+    layer = LinearBNReLU(3 + 4 + 2, 5).eval()
+    want = layer(torch.cat([pixels_to_points(pixels, index), a, b], 1))
+    with torch.set_grad_enabled(grad), torch.autocast("cpu", dtype=torch.bfloat16):
+        got = layer.forward_parts([PixelGather(pixels, index), a, b])
+    assert got.dtype == torch.bfloat16
+    torch.testing.assert_close(got.float(), want, rtol=3e-2, atol=3e-2)

@@ -1,4 +1,5 @@
-"""The network: parameter counts, output shapes, gradients reaching every parameter."""
+"""The network: parameter counts, output shapes, gradients reaching every parameter (fp32 and under
+autocast)."""
 
 import numpy as np
 import pytest
@@ -30,17 +31,20 @@ def test_output_shapes(name):
     assert torch.isfinite(out["logits"]).all()
 
 
-def test_one_training_step_reaches_every_parameter():
+@pytest.mark.parametrize("autocast", [False, True])  # fp32; mixed precision (train --precision bf16)
+def test_one_training_step_reaches_every_parameter(autocast):
     preset = get_preset("nuscenes")
     torch.manual_seed(0)
     model = HARPNeXt(preset).train()
     scans = [generate_scan(preset, 4000, seed=3), generate_scan(preset, 3000, seed=4)]
     batch = preprocess(torch.from_numpy(np.concatenate(scans)), [4000, 3000], preset)
     target = torch.randint(0, preset.num_classes, (7000,))
-    out = model(batch)
-    loss = torch.nn.functional.cross_entropy(out["logits"], target)
-    for aux in out["aux"]:
-        loss = loss + aux.mean()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        out = model(batch)
+        loss = torch.nn.functional.cross_entropy(out["logits"].float(), target)
+        for aux in out["aux"]:
+            loss = loss + aux.float().mean()
+    assert out["logits"].dtype == (torch.bfloat16 if autocast else torch.float32)
     loss.backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
     assert missing == []
