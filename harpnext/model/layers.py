@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import platform
 from collections.abc import Sequence
 
 import torch
@@ -54,21 +56,28 @@ class LinearBNReLU(nn.Module):
         return relu_(self.norm(linear_of_parts(self.linear, parts)))
 
 
+@functools.cache
+def _onednn_dtypes() -> frozenset[torch.dtype]:
+    """Dtypes oneDNN's fused linear is used for: x86 CPUs only (where PyTorch's oneDNN build is the
+    one measured), bf16 where the CPU has bf16 instructions."""
+    if platform.machine().lower() not in ("x86_64", "amd64") or not torch.backends.mkldnn.is_available():
+        return frozenset()
+    bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return frozenset({torch.float32, torch.bfloat16} if bf16 else {torch.float32})
+
+
 def onednn_inference(x: torch.Tensor) -> bool:
     """Whether ``linear`` may run ``x`` through oneDNN's fused CPU kernel.
 
-    Only for inference (no autograd) on the CPU, in float32 or in bf16 where oneDNN has bf16
-    kernels, and neither under ONNX export nor under ``torch.compile``, which see plain ops.
+    Only for inference (no autograd) on an x86 CPU, in float32 or in bf16 where the CPU has bf16
+    instructions, outside autocast (which casts aten's linear, not oneDNN's op), and neither under
+    ONNX export nor under ``torch.compile``, which see plain ops.
     """
-    if x.device.type != "cpu" or torch.is_grad_enabled() or not torch.backends.mkldnn.is_available():
+    if x.device.type != "cpu" or torch.is_grad_enabled() or x.dtype not in _onednn_dtypes():
         return False
-    if torch.is_autocast_enabled("cpu"):  # autocast casts aten's linear, not oneDNN's op
+    if torch.is_autocast_enabled("cpu"):
         return False
-    if torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling():
-        return False
-    if x.dtype == torch.bfloat16:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    return x.dtype == torch.float32
+    return not (torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
 
 
 def linear(
