@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from harpnext.model.inference_path import cpu_inference
 from harpnext.model.mapping import PixelGather
 from harpnext.presets import Preset
 
@@ -73,11 +74,7 @@ def onednn_inference(x: torch.Tensor) -> bool:
     instructions, outside autocast (which casts aten's linear, not oneDNN's op), and neither under
     ONNX export nor under ``torch.compile``, which see plain ops.
     """
-    if x.device.type != "cpu" or torch.is_grad_enabled() or x.dtype not in _onednn_dtypes():
-        return False
-    if torch.is_autocast_enabled("cpu"):
-        return False
-    return not (torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
+    return cpu_inference(x) and x.dtype in _onednn_dtypes() and not torch.is_autocast_enabled("cpu")
 
 
 def linear(
@@ -107,12 +104,7 @@ def relu_(x: torch.Tensor) -> torch.Tensor:
     converts each element to float and back on the CPU and ran 4x slower than the int16 clamp on
     (122,880 x 128) point features.
     """
-    if (
-        x.dtype in (torch.bfloat16, torch.float16)
-        and x.device.type == "cpu"
-        and not torch.is_grad_enabled()
-        and not (torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
-    ):
+    if x.dtype in (torch.bfloat16, torch.float16) and cpu_inference(x):
         x.view(torch.int16).clamp_min_(0)
         return x
     return torch.relu_(x)

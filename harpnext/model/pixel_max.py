@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import torch
 
+from harpnext.model.inference_path import cpu_inference
+
 
 @dataclass(frozen=True)
 class MaxLayers:
@@ -55,10 +57,6 @@ def layered_max(features: torch.Tensor, layers: MaxLayers, num_pixels: int) -> t
 
 
 def use_layers(features: torch.Tensor) -> bool:
-    """The layered max runs on the CPU without autograd, outside ONNX export and ``torch.compile``
-    (CUDA's atomics make ``index_reduce`` fast there; training keeps its backward)."""
-    return (
-        features.device.type == "cpu"
-        and not torch.is_grad_enabled()
-        and not (torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
-    )
+    """The layered max runs in CPU inference only (CUDA's atomics make ``index_reduce`` fast there;
+    training keeps its backward)."""
+    return cpu_inference(features)
