@@ -7,7 +7,6 @@ as a fraction of it, and the ratio of the classical CPU pre-processing to ours.
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from harpnext.bench.scangen import generate_scan
 from harpnext.errors import InputError
 from harpnext.inference.segmenter import PRECISIONS, resolve_device
 from harpnext.model.bn_folding import fold_batchnorm
+from harpnext.model.inference_path import plain_ops
 from harpnext.model.network import HARPNeXt, count_parameters
 from harpnext.model.preprocess import preprocess
 from harpnext.model.projection import point_depth
@@ -70,20 +70,15 @@ def matmul_gflops(device: torch.device, n: int = 2048, repeat: int = 5) -> float
     return 2 * n**3 / float(np.median(times)) / 1e9
 
 
-def _fused_linear_flops(x_shape: Any, w_shape: Any, *args: Any, out_shape: Any = None, **kwargs: Any) -> int:
-    """FLOPs of oneDNN's fused CPU linear (``harpnext.model.layers.linear``): 2 per multiply-add."""
-    return 2 * math.prod(x_shape[:-1]) * x_shape[-1] * w_shape[0]
-
-
 def count_macs(model: HARPNeXt, points: torch.Tensor, preset: Preset) -> int:
     """Multiply-accumulates of one inference forward pass, counted by torch's FLOP counter.
 
-    The counter knows aten's matmuls and convolutions; the fused oneDNN linear the CPU inference
-    path calls is taught to it here, so the count is the same on every device.
+    Counted on the plain layers (``plain_ops``): the CPU fast paths run other kernels (a fused
+    oneDNN linear the counter does not know, a Winograd convolution with fewer products), and the
+    figure is the network's, the same on every device.
     """
     batch = preprocess(points, [points.shape[0]], preset)
-    custom = {torch.ops.mkldnn._linear_pointwise: _fused_linear_flops}
-    with FlopCounterMode(display=False, custom_mapping=custom) as counter, torch.inference_mode():
+    with FlopCounterMode(display=False) as counter, torch.inference_mode(), plain_ops():
         model(batch, with_aux=False)
     return int(counter.get_total_flops() // 2)
 

@@ -17,6 +17,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_linear_bn_eval
 from harpnext.model.blocks import ConvSENeXt
 from harpnext.model.layers import ConvBNAct, LinearBNReLU
 from harpnext.model.network import HARPNeXt
+from harpnext.model.winograd import winograd_fits, winograd_weight
 
 
 def _bn_affine(bn: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,4 +85,8 @@ def fold_batchnorm(model: HARPNeXt, dtype: torch.dtype = torch.float32) -> HARPN
     for module in folded.modules():
         if isinstance(module, nn.Conv2d):
             module.weight = nn.Parameter(module.weight.contiguous(memory_format=torch.channels_last))
+    if dtype == torch.float32:  # the widest 3x3 conv runs as Winograd on the CPU (winograd.py)
+        for module in folded.modules():
+            if isinstance(module, ConvBNAct) and winograd_fits(module.conv):
+                module.winograd = winograd_weight(module.conv.weight)
     return folded.eval()

@@ -12,6 +12,7 @@ from torch import nn
 
 from harpnext.model.inference_path import cpu_inference
 from harpnext.model.mapping import PixelGather
+from harpnext.model.winograd import use_winograd, winograd_conv3x3
 from harpnext.presets import Preset
 
 # A layer built on its own gets the presets' default BatchNorm settings; ``HARPNeXt`` then sets every
@@ -167,6 +168,12 @@ class ConvBNAct(nn.Module):
         self.conv = nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False)
         self.norm: nn.Module = bn2d(out_channels)  # nn.Identity once folded (bn_folding)
         self.act = act if act is not None else nn.Hardswish(inplace=True)
+        # the folded weight in Winograd form (``winograd_weight``), set by ``fold_batchnorm`` where
+        # ``use_winograd`` can hold; a buffer, so it follows ``.to(device)``, but not saved
+        self.winograd: torch.Tensor | None
+        self.register_buffer("winograd", None, persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.winograd is not None and use_winograd(self.conv, x):
+            return self.act(winograd_conv3x3(x, self.winograd, self.conv.bias))
         return self.act(self.norm(self.conv(x)))

@@ -1,0 +1,103 @@
+"""Winograd F(4x4, 3x3) convolution for the widest 3x3 convolution on the CPU inference path.
+
+The 640->256 3x3 fusion convolution at full resolution is 40 % of the network's multiply-adds
+(22.6 of 56.2 GMACs on a nuScenes scan), and oneDNN already runs it at the CPU's matmul rate, so
+only fewer multiplications make it faster. Winograd's minimal filtering (Lavin & Gray, 2016)
+computes each 4x4 output tile from a 6x6 input tile with 36 products per channel pair instead of
+144: the input tiles are transformed (``B^T d B``, here one GEMM with the 36x36 Kronecker
+product), multiplied with the transformed weights (``G g G^T``, computed once) as 36 batched
+matmuls, and transformed back (``A^T m A``). PyTorch's oneDNN path offers no Winograd algorithm.
+
+Measured on the 2-core dev machine (fp32, 2 threads): 144 -> 78 ms for nuScenes' 640->256 conv,
+310 -> 170 ms for SemanticKITTI's; the narrower 256->128 and 128->128 convs gained nothing (the
+transforms cost what the products save), so only convs with at least ``MIN_CHANNELS`` inputs
+take this path. Relative error against a float64 convolution: 7e-6 (direct fp32: 1.7e-6).
+fp32 only: the transforms' coefficients (up to 8 and 1/24) cost bf16 too much precision.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from harpnext.model.inference_path import cpu_inference
+
+#: input channels from which a 3x3 conv runs as Winograd (the 640-channel fusion conv of both presets)
+MIN_CHANNELS = 512
+
+_BT = torch.tensor(
+    [
+        [4, 0, -5, 0, 1, 0],
+        [0, -4, -4, 1, 1, 0],
+        [0, 4, -4, -1, 1, 0],
+        [0, -2, -1, 2, 1, 0],
+        [0, 2, -1, -2, 1, 0],
+        [0, 4, 0, -5, 0, 1],
+    ],
+    dtype=torch.float64,
+)
+_G = torch.tensor(
+    [
+        [1 / 4, 0, 0],
+        [-1 / 6, -1 / 6, -1 / 6],
+        [-1 / 6, 1 / 6, -1 / 6],
+        [1 / 24, 1 / 12, 1 / 6],
+        [1 / 24, -1 / 12, 1 / 6],
+        [0, 0, 1],
+    ],
+    dtype=torch.float64,
+)
+_AT = torch.tensor(
+    [[1, 1, 1, 1, 1, 0], [0, 1, -1, 2, -2, 0], [0, 1, 1, 4, 4, 0], [0, 1, -1, 8, -8, 1]],
+    dtype=torch.float64,
+)
+_INPUT = torch.kron(_BT, _BT).float()  # (36, 36): both sides of B^T d B at once
+_OUTPUT = torch.kron(_AT, _AT).float()  # (16, 36): both sides of A^T m A
+
+
+def winograd_weight(weight: torch.Tensor) -> torch.Tensor:
+    """(K, C, 3, 3) conv weight -> (36, C, K) transformed weight ``G g G^T``, float32."""
+    u = torch.einsum("ai,kcij,bj->abck", _G, weight.detach().double(), _G)
+    return u.reshape(36, weight.shape[1], weight.shape[0]).float().contiguous()
+
+
+def winograd_conv3x3(x: torch.Tensor, u: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """``F.conv2d(x, weight, bias, padding=1)`` for float32 ``x`` (B, C, H, W) with H and W
+    multiples of 4, from ``u = winograd_weight(weight)``; the result is channels-last."""
+    b, c, h, w = x.shape
+    k = u.shape[2]
+    padded = F.pad(x.permute(0, 2, 3, 1), (0, 0, 1, 1, 1, 1))  # (B, H+2, W+2, C)
+    th, tw = h // 4, w // 4
+    s_b, s_h, s_w, s_c = padded.stride()
+    tiles = padded.as_strided((6, 6, b, th, tw, c), (s_h, s_w, s_b, 4 * s_h, 4 * s_w, s_c))
+    v = torch.mm(_INPUT, tiles.reshape(36, -1)).view(36, b * th * tw, c)
+    m = torch.bmm(v, u)  # (36, tiles, K): the products, one matmul per tile position
+    y = torch.mm(_OUTPUT, m.view(36, -1)).view(4, 4, b, th, tw, k)
+    y = y.permute(2, 3, 0, 4, 1, 5).reshape(b, h, w, k)
+    if bias is not None:
+        y = y.add_(bias)
+    return y.permute(0, 3, 1, 2)
+
+
+def winograd_fits(conv: nn.Conv2d) -> bool:
+    """A stride-1, padding-1, ungrouped 3x3 conv with at least ``MIN_CHANNELS`` inputs."""
+    return (
+        conv.in_channels >= MIN_CHANNELS
+        and conv.kernel_size == (3, 3)
+        and conv.stride == (1, 1)
+        and conv.padding == (1, 1)
+        and conv.dilation == (1, 1)
+        and conv.groups == 1
+    )
+
+
+def use_winograd(conv: nn.Conv2d, x: torch.Tensor) -> bool:
+    """``winograd_fits(conv)``, on a float32 map whose sides are multiples of 4, in CPU inference."""
+    return (
+        x.dtype == torch.float32
+        and x.shape[2] % 4 == 0
+        and x.shape[3] % 4 == 0
+        and winograd_fits(conv)
+        and cpu_inference(x)
+    )
