@@ -8,11 +8,13 @@ computes each 4x4 output tile from a 6x6 input tile with 36 products per channel
 product), multiplied with the transformed weights (``G g G^T``, computed once) as 36 batched
 matmuls, and transformed back (``A^T m A``). PyTorch's oneDNN path offers no Winograd algorithm.
 
-Measured on the 2-core dev machine (fp32, 2 threads): 144 -> 78 ms for nuScenes' 640->256 conv,
-310 -> 170 ms for SemanticKITTI's; the narrower 256->128 and 128->128 convs gained nothing (the
-transforms cost what the products save), so only convs with at least ``MIN_CHANNELS`` inputs
-take this path. Relative error against a float64 convolution: 7e-6 (direct fp32: 1.7e-6).
-fp32 only: the transforms' coefficients (up to 8 and 1/24) cost bf16 too much precision.
+Measured on the 2-core dev machine (fp32, 2 threads), the whole image at once: 144 -> 78 ms for
+nuScenes' 640->256 conv, 310 -> 170 ms for SemanticKITTI's; in bands of tile rows (as now, for
+memory) 145 -> 87 and 319-404 -> 197-206 ms. The narrower 256->128 and 128->128 convs gained
+nothing (the transforms cost what the products save), so only convs with at least
+``MIN_CHANNELS`` inputs take this path. Relative error against a float64 convolution: 7e-6
+(direct fp32: 1.7e-6). fp32 only: the transforms' coefficients (up to 8 and 1/24) cost bf16 too
+much precision.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from harpnext.model.inference_path import cpu_inference
 
 #: input channels from which a 3x3 conv runs as Winograd (the 640-channel fusion conv of both presets)
 MIN_CHANNELS = 512
+#: transformed input tiles held at once: the image is done in bands of tile rows this size
+CHUNK_BYTES = 16 << 20
 
 _BT = torch.tensor(
     [
@@ -64,20 +68,34 @@ def winograd_weight(weight: torch.Tensor) -> torch.Tensor:
 
 def winograd_conv3x3(x: torch.Tensor, u: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
     """``F.conv2d(x, weight, bias, padding=1)`` for float32 ``x`` (B, C, H, W) with H and W
-    multiples of 4, from ``u = winograd_weight(weight)``; the result is channels-last."""
+    multiples of 4, from ``u = winograd_weight(weight)``; the result is channels-last.
+
+    The image is done a band of tile rows at a time, each band padded on its own, so the
+    transformed tiles (36 per 4x4 output tile and channel, 2.25x the input) never exist for the
+    whole image: the extra memory stays near ``CHUNK_BYTES`` whatever the scan size.
+    """
     b, c, h, w = x.shape
     k = u.shape[2]
-    padded = F.pad(x.permute(0, 2, 3, 1), (0, 0, 1, 1, 1, 1))  # (B, H+2, W+2, C)
-    th, tw = h // 4, w // 4
-    s_b, s_h, s_w, s_c = padded.stride()
-    tiles = padded.as_strided((6, 6, b, th, tw, c), (s_h, s_w, s_b, 4 * s_h, 4 * s_w, s_c))
-    v = torch.mm(_INPUT, tiles.reshape(36, -1)).view(36, b * th * tw, c)
-    m = torch.bmm(v, u)  # (36, tiles, K): the products, one matmul per tile position
-    y = torch.mm(_OUTPUT, m.view(36, -1)).view(4, 4, b, th, tw, k)
-    y = y.permute(2, 3, 0, 4, 1, 5).reshape(b, h, w, k)
+    rows, cols = h // 4, w // 4  # output tiles
+    band = max(1, CHUNK_BYTES // (36 * b * cols * c * x.element_size()))
+    image = x.permute(0, 2, 3, 1)  # (B, H, W, C), a view of the channels-last map
+    out = x.new_empty(b, h, w, k)
+    for r0 in range(0, rows, band):
+        n = min(band, rows - r0)
+        top, bottom = 4 * r0 - 1, 4 * (r0 + n) + 1  # input rows the band's 6x6 tiles read
+        padded = F.pad(
+            image[:, max(top, 0) : min(bottom, h)],
+            (0, 0, 1, 1, int(top < 0), int(bottom > h)),
+        )  # (B, 4n + 2, W + 2, C)
+        s_b, s_h, s_w, s_c = padded.stride()
+        tiles = padded.as_strided((6, 6, b, n, cols, c), (s_h, s_w, s_b, 4 * s_h, 4 * s_w, s_c))
+        v = torch.mm(_INPUT, tiles.reshape(36, -1)).view(36, b * n * cols, c)
+        m = torch.bmm(v, u)  # (36, tiles, K): the products, one matmul per tile position
+        y = torch.mm(_OUTPUT, m.view(36, -1)).view(4, 4, b, n, cols, k)
+        out[:, 4 * r0 : 4 * (r0 + n)] = y.permute(2, 3, 0, 4, 1, 5).reshape(b, 4 * n, w, k)
     if bias is not None:
-        y = y.add_(bias)
-    return y.permute(0, 3, 1, 2)
+        out.add_(bias)
+    return out.permute(0, 3, 1, 2)
 
 
 def winograd_fits(conv: nn.Conv2d) -> bool:

@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from harpnext.model import winograd
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.inference_path import plain_ops
 from harpnext.model.layers import ConvBNAct
@@ -31,9 +32,11 @@ def _close(got: torch.Tensor, want: torch.Tensor, rel: float = 2e-5) -> None:
     assert err < rel, f"relative error {err:.2e}"
 
 
+@pytest.mark.parametrize("band_bytes", [1, 4096, 1 << 30])  # a band per tile row, a few, one
 @pytest.mark.parametrize("bias", [True, False])
-@pytest.mark.parametrize("shape", [(1, 8, 4, 4), (2, 5, 8, 12), (1, 16, 12, 20)])
-def test_equals_the_direct_convolution(shape, bias):
+@pytest.mark.parametrize("shape", [(1, 8, 4, 4), (2, 5, 8, 12), (1, 16, 12, 20), (1, 3, 28, 8)])
+def test_equals_the_direct_convolution(shape, bias, band_bytes, monkeypatch):
+    monkeypatch.setattr(winograd, "CHUNK_BYTES", band_bytes)
     torch.manual_seed(0)
     c = shape[1]
     x = torch.randn(shape).contiguous(memory_format=torch.channels_last)
@@ -43,8 +46,10 @@ def test_equals_the_direct_convolution(shape, bias):
     got = winograd_conv3x3(x, winograd_weight(weight), bias_t)
     _close(got, want)
     assert got.is_contiguous(memory_format=torch.channels_last)
-    # the borders are where a wrong tile offset or padding shows first
-    _close(got[..., 0, :], want[..., 0, :])
+    # the borders (image and bands) are where a wrong tile offset or padding shows first
+    for row in range(shape[2]):
+        _close(got[..., row, :], want[..., row, :])
+    _close(got[..., 0], want[..., 0])
     _close(got[..., -1], want[..., -1])
 
 
