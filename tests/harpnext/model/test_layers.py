@@ -9,27 +9,15 @@ import pytest
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.utils._python_dispatch import TorchDispatchMode
 
 from harpnext.model.layers import LinearBNReLU, add_residual, linear, linear_of_parts, onednn_inference
 from harpnext.model.mapping import PixelGather, pixels_to_points
+from tests.helpers.dispatch import RecordedOps
 
 
 def _map(b: int, c: int, h: int, w: int, seed: int) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     return torch.randn(b, c, h, w, generator=g).contiguous(memory_format=torch.channels_last)
-
-
-class _Ops(TorchDispatchMode):
-    """Records the name of every op dispatched under it."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.names: list[str] = []
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        self.names.append(str(func))
-        return func(*args, **(kwargs or {}))
 
 
 def _mode(inference: bool) -> contextlib.AbstractContextManager:
@@ -112,7 +100,7 @@ def test_fused_linear_equals_plain_linear(dtype, relu, bias, rows):
     want = want.relu() if relu else want
     with torch.inference_mode():
         fused = onednn_inference(x)
-        with _Ops() as ops:
+        with RecordedOps() as ops:
             got = linear(x, w, b, relu=relu)
     assert got.shape == (rows, 40) and got.dtype == dtype
     tol = 1e-5 if dtype == torch.float32 else 2e-2
@@ -134,7 +122,7 @@ def test_fused_path_only_where_nothing_else_sees_the_ops():
         assert onednn_inference(x)
     # under training the fused op is never dispatched, so gradients flow as before
     layer = LinearBNReLU(3, 2).train()
-    with _Ops() as ops:
+    with RecordedOps() as ops:
         layer(x).sum().backward()
     assert not any("mkldnn" in name for name in ops.names)
     assert layer.linear.weight.grad is not None
@@ -151,7 +139,7 @@ def test_folded_layer_runs_one_fused_call():
         folded = LinearBNReLU(6, 5).eval()
         folded.linear = torch.nn.utils.fusion.fuse_linear_bn_eval(layer.linear, layer.norm)
         folded.norm = nn.Identity()
-        with _Ops() as ops:
+        with RecordedOps() as ops:
             got = folded(x)
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
     assert ops.names == ["mkldnn._linear_pointwise.default"]

@@ -6,7 +6,6 @@ import pytest
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.utils._python_dispatch import TorchDispatchMode
 
 from harpnext.model import winograd
 from harpnext.model.bn_folding import fold_batchnorm
@@ -14,16 +13,7 @@ from harpnext.model.inference_path import plain_ops
 from harpnext.model.layers import ConvBNAct
 from harpnext.model.network import HARPNeXt
 from harpnext.model.winograd import MIN_CHANNELS, use_winograd, winograd_conv3x3, winograd_weight
-
-
-class _Ops(TorchDispatchMode):
-    def __init__(self) -> None:
-        super().__init__()
-        self.names: list[str] = []
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        self.names.append(str(func))
-        return func(*args, **(kwargs or {}))
+from tests.helpers.dispatch import RecordedOps
 
 
 def _close(got: torch.Tensor, want: torch.Tensor, rel: float = 2e-5) -> None:
@@ -88,7 +78,7 @@ def test_the_folded_network_runs_its_widest_conv_as_winograd():
     layer = wide[0]
     x = torch.randn(1, 640, 32, 480).contiguous(memory_format=torch.channels_last)
     with torch.inference_mode():
-        with _Ops() as ops:
+        with RecordedOps() as ops:
             got = layer(x)
         assert "aten.bmm.default" in ops.names
         assert not any("convolution" in name for name in ops.names)
