@@ -87,7 +87,8 @@ def fold_batchnorm(model: HARPNeXt, dtype: torch.dtype = torch.float32) -> HARPN
             module.weight = nn.Parameter(module.weight.contiguous(memory_format=torch.channels_last))
     if dtype == torch.float32:  # the widest 3x3 conv runs as Winograd on the CPU (winograd.py)
         for module in folded.modules():
-            on_cpu = isinstance(module, ConvBNAct) and module.conv.weight.device.type == "cpu"
-            if on_cpu and winograd_fits(module.conv):
+            if not isinstance(module, ConvBNAct) or module.conv.weight.device.type != "cpu":
+                continue
+            if winograd_fits(module.conv):
                 module.winograd = winograd_weight(module.conv.weight)
     return folded.eval()
