@@ -15,7 +15,7 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from harpnext.model.pixel_max import MaxLayers, layered_max
+from harpnext.model.pixel_max import layered_max
 from harpnext.model.preprocess import PointBatch
 
 # index_reduce is marked beta but is stable in practice (CPU and CUDA kernels since torch 1.13, with
@@ -32,7 +32,6 @@ def points_to_pixels(
     width: int,
     *,
     nonnegative: bool = False,
-    layers: MaxLayers | None = None,
 ) -> torch.Tensor:
     """Per-pixel max of point features -> (B, C, H, W) channels-last, zero where no point falls.
 
@@ -42,14 +41,10 @@ def points_to_pixels(
     written as ``scatter_reduce``, which the exporter maps onto ``ScatterElements(max)``, and
     under ``torch.compile`` too (Inductor lowers it; tracing ``index_reduce`` printed its C++
     "beta" warning past the Python filter). With ``nonnegative`` (features after a ReLU) the map
-    simply starts from zero, which gives the same result without the masking pass. With
-    ``layers`` (the rank layers of ``pixel``, ``PointBatch.max_layers``) the max is computed
-    layer by layer instead (``harpnext.model.pixel_max``), with the same result.
+    simply starts from zero, which gives the same result without the masking pass.
+    ``points_to_pixels_at_stride`` takes the layered max of the CPU inference path instead.
     """
     n, c = features.shape
-    if layers is not None:
-        flat = layered_max(features, layers, batch_size * height * width)
-        return flat.view(batch_size, height, width, c).permute(0, 3, 1, 2)
     lowest = 0.0 if nonnegative else torch.finfo(features.dtype).min
     flat = features.new_full((batch_size * height * width, c), lowest)
     if torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling():
@@ -67,15 +62,17 @@ def points_to_pixels_at_stride(
 ) -> torch.Tensor:
     """Per-pixel max of point features on the range image downsampled by ``stride``.
 
-    Where the layered max runs (``PointBatch.max_layers``), a map of non-negative features at a
-    stride that divides the image is the ``max_pool2d`` of the full-resolution map: a coarse
-    pixel's max is the max over its fine pixels, and an empty fine pixel's 0 changes no max of
-    non-negative values. Elsewhere it is ``points_to_pixels`` at the stride's pixel index.
+    Where the layered max runs (``PointBatch.max_layers``, same result as ``index_reduce``), a map
+    of non-negative features at a stride that divides the image is the ``max_pool2d`` of the
+    full-resolution map: a coarse pixel's max is the max over its fine pixels, and an empty fine
+    pixel's 0 changes no max of non-negative values. Elsewhere it is ``points_to_pixels`` at the
+    stride's pixel index.
     """
     b, h, w = batch.batch_size, batch.height, batch.width
     layers = batch.max_layers(features)
     if layers is not None and (stride == 1 or (nonnegative and h % stride == 0 and w % stride == 0)):
-        full = points_to_pixels(features, batch.pixel, b, h, w, nonnegative=nonnegative, layers=layers)
+        flat = layered_max(features, layers, b * h * w)
+        full = flat.view(b, h, w, features.shape[1]).permute(0, 3, 1, 2)
         if stride == 1:
             return full
         return F.max_pool2d(full, stride).contiguous(memory_format=torch.channels_last)
