@@ -21,12 +21,10 @@ _plain = contextvars.ContextVar("harpnext_plain_ops", default=False)
 def cpu_inference(x: torch.Tensor) -> bool:
     """``x`` is on the CPU, autograd is off, neither ONNX export nor ``torch.compile`` traces, and
     no ``plain_ops()`` block is open."""
-    return (
-        x.device.type == "cpu"
-        and not torch.is_grad_enabled()
-        and not _plain.get()
-        and not (torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
-    )
+    # tracers first: under torch.compile the context variable below would break the graph
+    if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+        return False
+    return x.device.type == "cpu" and not torch.is_grad_enabled() and not _plain.get()
 
 
 @contextlib.contextmanager

@@ -57,3 +57,21 @@ def test_a_backend_that_cannot_build_is_a_compile_error():
     assert str(err.value).startswith("torch.compile could not build the network here (")
     assert str(err.value).endswith("; run without --compile")
     torch._dynamo.reset()
+
+
+def test_the_folded_network_traces_as_one_graph():
+    """No graph break: the CPU fast paths' checks must not stop Dynamo (they did once, through a
+    context variable, and the compiled network fell back to eager frame by frame)."""
+    import torch._dynamo
+
+    from harpnext.model.preprocess import preprocess
+
+    torch._dynamo.reset()
+    seg = Segmenter(MICRO, device="cpu")
+    batch = preprocess(torch.from_numpy(_scan(300, 4)), [300], seg.preset)
+    traced = torch.compile(seg.inference_model, fullgraph=True, backend="eager", dynamic=False)
+    with torch.inference_mode():
+        got = traced(batch, with_aux=False)["logits"]
+        want = seg.inference_model(batch, with_aux=False)["logits"]
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    torch._dynamo.reset()
