@@ -1,16 +1,18 @@
 """Benchmark of ``harpnext label``: where the time goes, the I/O floor, and memory vs log length.
 
     python benchmarks/bench_label.py [--scans 4] [--points 30000] [--factor 10] [--device auto]
-                                     [--batch-size N] [--compression zstd lz4 none] [--weights PATH]
-                                     [--json OUT]
+                                     [--batch-size N] [--compression zstd lz4 none] [--io-reps 3]
+                                     [--weights PATH] [--json OUT]
 
 1. Writes a synthetic ROS 2 MCAP (PointCloud2, 32-byte points with padding, ring and time, plus
    a small String topic) of ``--scans`` scans, and one ``--factor`` times longer.
 2. Times each stage on the short log, in one thread so the stages do not overlap:
    read+decode (stream source + codec), device pre-processing (upload, filter, projection),
    network (forward + softmax), encode+write (labelled clouds + every record into a zstd MCAP).
-3. Times a plain copy of the same file with the ``mcap`` library (reader -> writer, zstd): the I/O
-   floor, and gives our read+decode+encode+write time as a multiple of it.
+3. Times a plain copy of the same file with the ``mcap`` library (reader -> writer) for each
+   compression: the I/O floor. Our read+decode+encode+write is timed beside it, alternated, the
+   best of ``--io-reps`` runs on each side, and given as a multiple of it, with the bytes each
+   writes (we write every cloud and its labelled copy) and the multiple per byte written.
 4. Runs the real job (``harpnext label``, threaded pipeline) on both logs in fresh processes and
    reports wall time, scans/s and peak RSS; flat memory means the 10x peak is within 10% of the 1x.
 Without ``--weights`` a fresh random network is used (speed does not depend on the weights).
@@ -144,24 +146,57 @@ def write_labelled(items, results, profile: str, out: Path, compression: str) ->
     return time.perf_counter() - t0
 
 
+def read_and_decode(log: Path, intensity_max: float) -> tuple[list, str, float]:
+    """Every record of ``log`` read and every cloud decoded, as the job's reader thread does:
+    (prepared items, the log's profile, seconds)."""
+    from pipeline.label import TopicPlan
+    from pipeline.sources import open_source
+
+    plan = TopicPlan((), intensity_max, None, "/labelled", lambda s: None)
+    t0 = time.perf_counter()
+    with open_source(log) as src:
+        profile = src.profile
+        items = [plan.prepare(r) for r in src.records()]
+    return items, profile, time.perf_counter() - t0
+
+
+def io_figures(log: Path, work: Path, intensity_max: float, compression: str, reps: int) -> dict:
+    """Our I/O path (read + decode, then encode + write of the last ``stage_times`` run's labels)
+    against a plain ``mcap`` copy with the same compression: each side the best of ``reps`` runs,
+    alternated, so both are measured alike. Also the bytes each writes, and the ratio per byte."""
+    results = STATE["last"][1]
+    read = write = copy = float("inf")
+    ours, plain = work / f"io-{compression}.mcap", work / f"copy-{compression}.mcap"
+    for _ in range(reps):
+        items, profile, t = read_and_decode(log, intensity_max)
+        read = min(read, t)
+        write = min(write, write_labelled(items, results, profile, ours, compression))
+        del items
+        copy = min(copy, mcap_copy(log, plain, compression))
+    bytes_ratio = ours.stat().st_size / plain.stat().st_size
+    ratio = (read + write) / copy
+    return {
+        "read_decode_s": read,
+        "encode_write_s": write,
+        "io_s": read + write,
+        "mcap_copy_s": copy,
+        "ratio": ratio,
+        "bytes_ratio": bytes_ratio,
+        "ratio_per_byte": ratio / bytes_ratio,
+    }
+
+
 def stage_times(log: Path, out: Path, seg, batch_size: int, compression: str = "zstd") -> dict[str, float]:
     """Each stage of the job on its own, in this thread."""
     import torch
 
     from harpnext.model.preprocess import preprocess
-    from pipeline.label import TopicPlan
-    from pipeline.sources import open_source
 
     def sync():
         if seg.device.type == "cuda":
             torch.cuda.synchronize()
 
-    plan = TopicPlan((), seg.preset.intensity_max, None, "/labelled", lambda s: None)
-    t0 = time.perf_counter()
-    with open_source(log) as src:
-        profile = src.profile
-        items = [plan.prepare(r) for r in src.records()]
-    read_decode = time.perf_counter() - t0
+    items, profile, read_decode = read_and_decode(log, seg.preset.intensity_max)
     scans = [it for it in items if it.points is not None]
     pre = net = 0.0
     results = []
@@ -266,6 +301,7 @@ def main(argv: list[str] | None = None) -> dict:
         default=["zstd", "lz4", "none"],
         help="I/O ratio for each (first: the job's)",
     )
+    ap.add_argument("--io-reps", type=int, default=3, help="runs of each I/O path; the best counts")
     ap.add_argument("--weights", type=Path)
     ap.add_argument("--workdir", type=Path)
     ap.add_argument("--json", type=Path, help="also write the figures here")
@@ -292,28 +328,12 @@ def main(argv: list[str] | None = None) -> dict:
     batch_size = args.batch_size or auto_batch_size(seg.device, seg.preset, seg.precision)
     seg.predict([np.zeros((100, 4), np.float32) + 5])  # warm-up (allocator, kernels)
     stages = stage_times(short, work / "stages.mcap", seg, batch_size, args.compression[0])
-    floor = min(mcap_copy(short, work / "copy.mcap", args.compression[0]) for _ in range(2))
-    io_by = {}
-    for comp in args.compression:  # encode+write and the plain copy with the same compression
-        st = (
-            stages
-            if comp == args.compression[0]
-            else stage_times(short, work / "s.mcap", seg, batch_size, comp)
-        )
-        cp = (
-            floor
-            if comp == args.compression[0]
-            else min(mcap_copy(short, work / "c.mcap", comp) for _ in range(2))
-        )
-        io_by[comp] = {
-            "io_s": st["read_decode"] + st["encode_write"],
-            "encode_write_s": st["encode_write"],
-            "mcap_copy_s": cp,
-            "ratio": (st["read_decode"] + st["encode_write"]) / cp,
-        }
+    io_by = {
+        comp: io_figures(short, work, seg.preset.intensity_max, comp, args.io_reps)
+        for comp in args.compression
+    }
     one = run_job(short, work / "out1.mcap", args.weights, args.device, args.batch_size, seg.precision)
     ten = run_job(long, work / "out10.mcap", args.weights, args.device, args.batch_size, seg.precision)
-    io = stages["read_decode"] + stages["encode_write"]
     fig = {
         "device": str(seg.device),
         "scans": args.scans,
@@ -322,8 +342,7 @@ def main(argv: list[str] | None = None) -> dict:
         "precision": seg.precision,
         "log_mib": short.stat().st_size / 2**20,
         "stages_s": stages,
-        "mcap_copy_s": floor,
-        "io_ratio_to_mcap_copy": io / floor,
+        "io_ratio_to_mcap_copy": io_by[args.compression[0]]["ratio"],
         "io_by_compression": io_by,
         "job_1x": one,
         f"job_{args.factor}x": ten,
@@ -348,13 +367,20 @@ def main(argv: list[str] | None = None) -> dict:
     ):
         v = stages[name]
         print(f"{label:<28}{v:>10.3f}{v / total:>8.1%}{1000 * v / args.scans:>10.1f}")
-    print(f"{'plain mcap copy (I/O floor)':<28}{floor:>10.3f}")
-    print(f"{'compression':<12}{'our I/O s':>10}{'encode+write s':>16}{'mcap copy s':>13}{'ratio':>8}")
+    print(f"I/O path against a plain mcap copy of the same log, best of {args.io_reps} runs each:")
+    print(
+        f"{'compression':<12}{'read+decode':>12}{'encode+write':>13}{'our I/O s':>10}{'copy s':>8}"
+        f"{'ratio':>8}{'bytes':>7}{'per byte':>9}"
+    )
     for comp, v in io_by.items():
         print(
-            f"{comp:<12}{v['io_s']:>10.3f}{v['encode_write_s']:>16.3f}{v['mcap_copy_s']:>13.3f}{v['ratio']:>7.2f}x"
+            f"{comp:<12}{v['read_decode_s']:>12.3f}{v['encode_write_s']:>13.3f}{v['io_s']:>10.3f}"
+            f"{v['mcap_copy_s']:>8.3f}{v['ratio']:>7.2f}x{v['bytes_ratio']:>6.2f}x{v['ratio_per_byte']:>8.2f}x"
         )
-    print(f"read+decode+encode+write = {fig['io_ratio_to_mcap_copy']:.2f} x the plain mcap copy")
+    print(
+        f"read+decode+encode+write = {fig['io_ratio_to_mcap_copy']:.2f} x the plain mcap copy "
+        f"({args.compression[0]}); 'bytes': what we write over what the copy writes"
+    )
     print(f"{'job':<10}{'scans':>7}{'wall s':>9}{'scans/s':>9}{'peak RSS MiB':>14}")
     for name, j in (("1x", one), (f"{args.factor}x", ten)):
         print(

@@ -7,8 +7,16 @@ its mmap threshold (dynamic, at most 32 MB) with a fresh ``mmap`` and gives them
 every scan; below the threshold, freed memory at the top of the heap is trimmed and faulted in
 again the same way. Profiled, that made fresh-output ops (``cat``, gathers, bias copies) run at a
 fraction of the memory bandwidth. With both thresholds raised, freed blocks stay in the heap and
-the next scan reuses them: the process keeps its peak heap (which it reaches on the first scan
-anyway) and stops paying the kernel for it.
+the next scan reuses them: the process keeps its peak heap and stops paying the kernel for it.
+
+Kept memory is kept per malloc arena, and glibc gives each thread that allocates its own arena (up
+to eight per core): the intra-op worker threads, and in ``harpnext label`` the decode and write
+threads, each held their own high-water mark. Measured on the 2-core dev machine, fp32, 30
+nuScenes-sized scans (34,000 +- 10 % points): the label job peaked at 1,100 MiB with the
+thresholds alone and at 921 MiB with the arenas capped at ``ARENAS`` here (881 MiB with
+``MALLOC_ARENA_MAX=2`` set before the process starts), at the same pace. So the arenas are capped
+too. A caller that frees a large batch of irregular buffers at once (the Parquet sink, after each
+row group) hands the free pages back with :func:`release_freed_memory`.
 
 The settings are process-wide, so the library never applies them on its own: the ``harpnext``
 command line and its fleet workers call :func:`retain_freed_memory` at start, and a program that
@@ -28,24 +36,29 @@ log = logging.getLogger(__name__)
 # mallopt parameters (glibc malloc.h)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
+_M_ARENA_MAX = -8
 #: blocks up to this size come from the heap and are reused; beyond it glibc still maps them
 MMAP_THRESHOLD_BYTES = 1 << 30
 #: free memory at the top of the heap is handed back to the kernel only past this much
 TRIM_THRESHOLD_BYTES = 1 << 30
+#: malloc arenas shared by all threads, so freed blocks kept in one serve every thread
+ARENAS = 2
 #: a user who set glibc's own environment variables keeps them
-_USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES")
+_USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_ARENA_MAX", "GLIBC_TUNABLES")
 
 _applied: bool | None = None
+_libc: ctypes.CDLL | None = None
 
 
 def retain_freed_memory() -> bool:
-    """Raise glibc's mmap and trim thresholds for this process; True when they are set.
+    """Raise glibc's mmap and trim thresholds for this process and cap its malloc arenas at
+    ``ARENAS``; True when all three are set.
 
     Idempotent. Does nothing (False) off Linux, without glibc (musl has no ``mallopt``), when the
     environment already sets glibc's malloc variables or ``GLIBC_TUNABLES``, or when
     ``HARPNEXT_MALLOC=default`` asks for glibc's defaults.
     """
-    global _applied
+    global _applied, _libc
     if _applied is not None:
         return _applied
     _applied = False
@@ -60,8 +73,28 @@ def retain_freed_memory() -> bool:
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
-    _applied = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
-        mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+    _applied = all(
+        bool(mallopt(param, value))
+        for param, value in (
+            (_M_ARENA_MAX, ARENAS),
+            (_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES),
+            (_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES),
+        )
     )
-    log.debug("glibc malloc thresholds raised: %s", _applied)
+    log.debug("glibc malloc thresholds raised and arenas capped: %s", _applied)
+    if _applied:
+        _libc = libc
     return _applied
+
+
+def release_freed_memory() -> None:
+    """Hand the free pages of every arena back to the kernel now (glibc ``malloc_trim``), where
+    :func:`retain_freed_memory` keeps them; nothing otherwise.
+
+    For a caller that has just freed a large batch of buffers of irregular sizes that later work
+    will not reuse as they are: kept, such batches fragment the heap, and each new one can raise the
+    peak. The Parquet sink calls it after each row group (every 32 scans). The next scan faults in
+    again what it needs, once.
+    """
+    if _libc is not None:
+        _libc.malloc_trim(0)

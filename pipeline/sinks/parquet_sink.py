@@ -25,6 +25,7 @@ import pyarrow.parquet as pq
 
 from harpnext.data.scan_schema import scan_schema
 from harpnext.data.scan_table import scan_table
+from harpnext.inference.allocator import release_freed_memory
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
 from pipeline.sources.records import Record
@@ -125,6 +126,8 @@ class ParquetSink:
         self._pending = []
         self._pending_points = 0
         self._writer.write_table(table, row_group_size=table.num_rows)
+        del table
+        release_freed_memory()  # the row group's scans, kept, would fragment the heap (README: Memory)
 
     def commit(self, metadata: dict[str, str]) -> None:
         self._flush()

@@ -139,3 +139,21 @@ def test_grouped_parquet_as_an_input_yields_every_scan_in_order(tmp_path, scans)
             xyz = np.stack([cloud.column(k) for k in "xyz"], 1).astype(np.float32)
             np.testing.assert_array_equal(xyz, scan.points[:, :3])
             np.testing.assert_array_equal(src.scan_meta(ch.topic, k).labels, scan.labels)
+
+
+def test_each_row_group_hands_its_freed_buffers_back(tmp_path, scans, monkeypatch):
+    # kept in the heap, a row group's irregular buffers fragment it (README: Memory), so the sink
+    # releases them once the group is written: after scans 32 and 64, and at the commit
+    import pipeline.sinks.parquet_sink as parquet_sink
+
+    sink = ParquetSink(
+        tmp_path / "s.parquet", dataset="in", labelset="nuscenes16", class_names=[f"c{i}" for i in range(16)]
+    )
+    released: list[tuple[int, int]] = []
+    monkeypatch.setattr(
+        parquet_sink, "release_freed_memory", lambda: released.append((sink.rows, len(sink._pending)))
+    )
+    for scan in scans:
+        sink.add_scan(scan)
+    sink.commit({})
+    assert released == [(32, 0), (64, 0), (SCANS, 0)]
