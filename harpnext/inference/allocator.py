@@ -9,9 +9,9 @@ again the same way. Profiled, that made fresh-output ops (``cat``, gathers, bias
 fraction of the memory bandwidth. With both thresholds raised, freed blocks stay in the heap and
 the next scan reuses them: the process keeps its peak heap and stops paying the kernel for it.
 
-Kept memory is kept per malloc arena, and glibc gives each thread that allocates its own arena (up
-to eight per core): the intra-op worker threads, and in ``harpnext label`` the decode and write
-threads, each held their own high-water mark. Measured on the 2-core dev machine, fp32, 30
+Kept memory is kept per malloc arena, and glibc gives threads their own arenas (up to eight per
+core), so the threads that allocate (in ``harpnext label``, the decode and write threads beside
+the network's) can each hold their own high-water mark. Measured on the 2-core dev machine, fp32, 30
 nuScenes-sized scans (34,000 +- 10 % points): the label job peaked at 1,100 MiB with the
 thresholds alone and at 921 MiB with the arenas capped at ``ARENAS`` here (881 MiB with
 ``MALLOC_ARENA_MAX=2`` set before the process starts), at the same pace. So the arenas are capped
@@ -30,6 +30,7 @@ import ctypes.util
 import logging
 import os
 import sys
+from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ ARENAS = 2
 _USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_ARENA_MAX", "GLIBC_TUNABLES")
 
 _applied: bool | None = None
-_libc: ctypes.CDLL | None = None
+_malloc_trim: Callable[[int], int] | None = None  # glibc's, once retain_freed_memory applied
 
 
 def retain_freed_memory() -> bool:
@@ -58,7 +59,7 @@ def retain_freed_memory() -> bool:
     environment already sets glibc's malloc variables or ``GLIBC_TUNABLES``, or when
     ``HARPNEXT_MALLOC=default`` asks for glibc's defaults.
     """
-    global _applied, _libc
+    global _applied, _malloc_trim
     if _applied is not None:
         return _applied
     _applied = False
@@ -82,8 +83,11 @@ def retain_freed_memory() -> bool:
         )
     )
     log.debug("glibc malloc thresholds raised and arenas capped: %s", _applied)
-    if _applied:
-        _libc = libc
+    trim = getattr(libc, "malloc_trim", None)
+    if _applied and trim is not None:
+        trim.argtypes = [ctypes.c_size_t]
+        trim.restype = ctypes.c_int
+        _malloc_trim = trim
     return _applied
 
 
@@ -96,5 +100,5 @@ def release_freed_memory() -> None:
     peak. The Parquet sink calls it after each row group (every 32 scans). The next scan faults in
     again what it needs, once.
     """
-    if _libc is not None:
-        _libc.malloc_trim(0)
+    if _malloc_trim is not None:
+        _malloc_trim(0)
