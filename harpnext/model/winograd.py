@@ -10,11 +10,12 @@ matmuls, and transformed back (``A^T m A``). PyTorch's oneDNN path offers no Win
 
 Measured on the 2-core dev machine (fp32, 2 threads), the whole image at once: 144 -> 78 ms for
 nuScenes' 640->256 conv, 310 -> 170 ms for SemanticKITTI's; in bands of tile rows (as now, for
-memory) 145 -> 87 and 319-404 -> 197-206 ms. The narrower 256->128 and 128->128 convs gained
-nothing (the transforms cost what the products save), so only convs with at least
-``MIN_CHANNELS`` inputs take this path. Relative error against a float64 convolution: 7e-6
-(direct fp32: 1.7e-6). fp32 only: the transforms' coefficients (up to 8 and 1/24) cost bf16 too
-much precision.
+memory) 145 -> 87 and 319-404 -> 197-206 ms. The narrower 256->128 convs ran 1.2-1.4x faster
+this way in a micro-benchmark but gave 1.01x on the whole network (the 36 batched products are
+small GEMMs, and the transforms are memory-bound passes that cost what the products save), and
+128->128 gained nothing, so only convs with at least ``MIN_CHANNELS`` inputs take this path.
+Relative error against a float64 convolution: 7e-6 (direct fp32: 1.7e-6). fp32 only: the
+transforms' coefficients (up to 8 and 1/24) cost bf16 too much precision.
 """
 
 from __future__ import annotations
