@@ -2,6 +2,7 @@
 
     python benchmarks/bench_label.py [--scans 4] [--points 30000] [--factor 10] [--device auto]
                                      [--batch-size N] [--compression zstd lz4 none] [--io-reps 3]
+                                     [--pace-reps 3] [--threads N]
                                      [--weights PATH] [--json OUT]
 
 1. Writes a synthetic ROS 2 MCAP (PointCloud2, 32-byte points with padding, ring and time, plus
@@ -13,8 +14,12 @@
    compression: the I/O floor. Our read+decode+encode+write is timed beside it, alternated, the
    best of ``--io-reps`` runs on each side, and given as a multiple of it, with the bytes each
    writes (we write every cloud and its labelled copy) and the multiple per byte written.
-4. Runs the real job (``harpnext label``, threaded pipeline) on both logs in fresh processes and
-   reports wall time, scans/s and peak RSS; flat memory means the 10x peak is within 10% of the 1x.
+4. Runs ``--pace-reps`` rounds, each in fresh processes: the long log's scans through
+   ``Segmenter.predict`` one batch after another (decoded first, one warm-up batch), then the real
+   job (``harpnext label``, threaded pipeline) on both logs. A round's pace is the job's wall time
+   per extra scan (long less short: start-up cancels) over ``predict``'s; the median counts and the
+   range shows what the shared machine adds. Peak RSS of both jobs; flat memory means the 10x peak
+   is within 10% of the 1x.
 Without ``--weights`` a fresh random network is used (speed does not depend on the weights).
 """
 
@@ -249,38 +254,108 @@ CHILD = """
 import json, resource, sys, time
 from pathlib import Path
 from harpnext.inference.allocator import retain_freed_memory
-from pipeline.label import LabelOptions, run_label
 retain_freed_memory()  # as the harpnext command line does
-o = LabelOptions(input=Path(sys.argv[1]), output=Path(sys.argv[2]), weights=Path(sys.argv[3]),
-                 device=sys.argv[4], batch_size=int(sys.argv[5]) or None, precision=sys.argv[6],
-                 overwrite=True, quiet=True)
-s = run_label(o)
-print(json.dumps({"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_per_s, "timings": s.timings,
-                  "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+mode, log, out, weights, device, batch, precision, threads = sys.argv[1:9]
+batch = int(batch) or None
+if int(threads):
+    import torch
+    torch.set_num_threads(int(threads))
+if mode == "job":
+    from pipeline.label import LabelOptions, run_label
+    o = LabelOptions(input=Path(log), output=Path(out), weights=Path(weights), device=device,
+                     batch_size=batch, precision=precision, overwrite=True, quiet=True)
+    s = run_label(o)
+    fig = {"wall_s": s.wall_s, "scans": s.scans, "scans_per_s": s.scans_per_s, "timings": s.timings}
+else:  # predict: the same scans, decoded first, through Segmenter.predict one batch after another
+    from harpnext import Segmenter
+    from harpnext.inference.batch_size import auto_batch_size
+    from pipeline.label import TopicPlan
+    from pipeline.sources import open_source
+    seg = Segmenter.from_weights(Path(weights), device=device, precision=precision)
+    plan = TopicPlan((), seg.preset.intensity_max, None, "/labelled", lambda s: None)
+    with open_source(Path(log)) as src:
+        scans = [it.points for it in map(plan.prepare, src.records()) if it.points is not None]
+    batch = batch or auto_batch_size(seg.device, seg.preset, seg.precision)
+    seg.predict(scans[:batch])  # warm-up: the job's first batch pays for its kernels too
+    t0 = time.perf_counter()
+    for i in range(0, len(scans), batch):
+        seg.predict(scans[i : i + batch])
+    t = time.perf_counter() - t0
+    fig = {"predict_s": t, "scans": len(scans), "predict_per_scan_s": t / len(scans)}
+fig["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(fig))
 """
 
 
-def run_job(log: Path, out: Path, weights: Path, device: str, batch_size: int | None, precision: str) -> dict:
-    """The real job in a fresh process, so its peak RSS is its own."""
+def run_child(
+    mode: str,
+    log: Path,
+    out: Path,
+    weights: Path,
+    device: str,
+    batch_size: int | None,
+    precision: str,
+    threads: int = 0,
+) -> dict:
+    """``mode`` "job" (the real job) or "predict" (its scans through ``Segmenter.predict`` alone) in a
+    fresh process, so its peak RSS and its pace are its own."""
     res = subprocess.run(
         [
             sys.executable,
             "-c",
             CHILD,
+            mode,
             str(log),
             str(out),
             str(weights),
             device,
             str(batch_size or 0),
             precision,
+            str(threads),
         ],
         capture_output=True,
         text=True,
         check=False,
     )
     if res.returncode != 0:
-        raise SystemExit(f"job failed: {res.stderr.strip()}")
+        raise SystemExit(f"{mode} failed: {res.stderr.strip()}")
     return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def pace_rounds(
+    short: Path,
+    long: Path,
+    work: Path,
+    weights: Path,
+    device: str,
+    batch_size: int | None,
+    precision: str,
+    reps: int,
+    threads: int = 0,
+) -> list[dict]:
+    """``reps`` rounds, each: ``predict`` on the long log's scans, then the job on the short and
+    the long log, all in fresh processes. A round's ratio is the job's time per extra scan (long
+    less short, so start-up cancels) over ``predict``'s per scan, measured minutes apart on the
+    same machine; the spread over rounds is what the machine adds."""
+    rounds = []
+    for _ in range(reps):
+        pred = run_child(
+            "predict", long, work / "unused.mcap", weights, device, batch_size, precision, threads
+        )
+        one = run_child("job", short, work / "out1.mcap", weights, device, batch_size, precision, threads)
+        ten = run_child("job", long, work / "out10.mcap", weights, device, batch_size, precision, threads)
+        extra = (ten["wall_s"] - one["wall_s"]) / (ten["scans"] - one["scans"])
+        rounds.append(
+            {
+                "predict_per_scan_s": pred["predict_per_scan_s"],
+                "job_extra_per_scan_s": extra,
+                "job_marginal_per_scan_vs_predict": extra / pred["predict_per_scan_s"],
+                "job_per_scan_vs_predict": ten["wall_s"] / ten["scans"] / pred["predict_per_scan_s"],
+                "job_short": one,
+                "job_long": ten,
+            }
+        )
+    return rounds
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -302,13 +377,31 @@ def main(argv: list[str] | None = None) -> dict:
         help="I/O ratio for each (first: the job's)",
     )
     ap.add_argument("--io-reps", type=int, default=3, help="runs of each I/O path; the best counts")
+    ap.add_argument(
+        "--pace-reps",
+        type=int,
+        default=3,
+        help="rounds of predict / short job / long job in fresh processes; the median ratio counts",
+    )
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="torch threads here and in the children (default: torch's own, one per core); fewer "
+        "than the cores leaves the job's decode and write threads a core of their own",
+    )
     ap.add_argument("--weights", type=Path)
     ap.add_argument("--workdir", type=Path)
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args(argv)
 
+    import torch
+
     from harpnext import Segmenter
     from harpnext.inference.allocator import retain_freed_memory
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     retain_freed_memory()  # as the harpnext command line does (harpnext/inference/allocator.py)
     from harpnext.inference.weights_file import save_weights
@@ -332,8 +425,21 @@ def main(argv: list[str] | None = None) -> dict:
         comp: io_figures(short, work, seg.preset.intensity_max, comp, args.io_reps)
         for comp in args.compression
     }
-    one = run_job(short, work / "out1.mcap", args.weights, args.device, args.batch_size, seg.precision)
-    ten = run_job(long, work / "out10.mcap", args.weights, args.device, args.batch_size, seg.precision)
+    rounds = pace_rounds(
+        short,
+        long,
+        work,
+        args.weights,
+        args.device,
+        args.batch_size,
+        seg.precision,
+        args.pace_reps,
+        args.threads,
+    )
+    one = max((r["job_short"] for r in rounds), key=lambda j: j["peak_rss_mib"])
+    ten = max((r["job_long"] for r in rounds), key=lambda j: j["peak_rss_mib"])
+    marginal = sorted(r["job_marginal_per_scan_vs_predict"] for r in rounds)
+    with_start = sorted(r["job_per_scan_vs_predict"] for r in rounds)
     fig = {
         "device": str(seg.device),
         "scans": args.scans,
@@ -347,16 +453,18 @@ def main(argv: list[str] | None = None) -> dict:
         "job_1x": one,
         f"job_{args.factor}x": ten,
         "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"],
-        "job_per_scan_vs_predict": (ten["wall_s"] / ten["scans"]) / (stages["predict_call"] / args.scans),
+        "pace_rounds": rounds,
+        # medians over the rounds; each round's predict and jobs ran minutes apart in fresh processes
+        "job_per_scan_vs_predict": float(np.median(with_start)),
         # the long log's extra scans over the short one's: start-up (weights, first kernels) cancels
-        "job_marginal_per_scan_vs_predict": ((ten["wall_s"] - one["wall_s"]) / (ten["scans"] - one["scans"]))
-        / (stages["predict_call"] / args.scans),
+        "job_marginal_per_scan_vs_predict": float(np.median(marginal)),
+        "job_marginal_range": [marginal[0], marginal[-1]],
     }
     total = sum(v for k, v in stages.items() if k != "predict_call")
     print(
         f"harpnext label benchmark: {args.scans} scans x {args.points:,} points "
         f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, {seg.precision}, batch {batch_size}, "
-        f"torch threads {__import__('torch').get_num_threads()}"
+        f"torch threads {torch.get_num_threads()}"
     )
     print(f"{'stage':<28}{'seconds':>10}{'share':>8}{'ms/scan':>10}")
     for name, label in (
@@ -381,20 +489,29 @@ def main(argv: list[str] | None = None) -> dict:
         f"read+decode+encode+write = {fig['io_ratio_to_mcap_copy']:.2f} x the plain mcap copy "
         f"({args.compression[0]}); 'bytes': what we write over what the copy writes"
     )
-    print(f"{'job':<10}{'scans':>7}{'wall s':>9}{'scans/s':>9}{'peak RSS MiB':>14}")
+    print(
+        f"{'job (largest RSS of the rounds)':<32}{'scans':>7}{'wall s':>9}{'scans/s':>9}{'peak RSS MiB':>14}"
+    )
     for name, j in (("1x", one), (f"{args.factor}x", ten)):
         print(
-            f"{name:<10}{j['scans']:>7}{j['wall_s']:>9.2f}{j['scans_per_s']:>9.2f}{j['peak_rss_mib']:>14.1f}"
+            f"{name:<32}{j['scans']:>7}{j['wall_s']:>9.2f}{j['scans_per_s']:>9.2f}{j['peak_rss_mib']:>14.1f}"
         )
     print(f"peak RSS {args.factor}x / 1x = {fig['rss_ratio']:.3f}")
+    print("pace, each round in fresh processes: predict on the long log's scans, then both jobs")
+    print(f"{'round':<7}{'predict ms/scan':>16}{'job ms/extra scan':>19}{'ratio':>8}{'with start-up':>15}")
+    for i, r in enumerate(rounds, 1):
+        print(
+            f"{i:<7}{1000 * r['predict_per_scan_s']:>16.1f}{1000 * r['job_extra_per_scan_s']:>19.1f}"
+            f"{r['job_marginal_per_scan_vs_predict']:>7.2f}x{r['job_per_scan_vs_predict']:>14.2f}x"
+        )
     print(
         f"job per scan ({args.factor}x log, start-up included) = {fig['job_per_scan_vs_predict']:.2f} x "
-        "Segmenter.predict per scan"
+        "Segmenter.predict per scan (median of the rounds)"
     )
     print(
         f"job per extra scan ({args.factor}x log over 1x: start-up cancels) = "
-        f"{fig['job_marginal_per_scan_vs_predict']:.2f} x Segmenter.predict per scan "
-        "(1.00: the job runs at the network's pace)"
+        f"{fig['job_marginal_per_scan_vs_predict']:.2f} x Segmenter.predict per scan, median of "
+        f"{len(rounds)} rounds (range {marginal[0]:.2f}-{marginal[-1]:.2f}; 1.00: the network's pace)"
     )
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2))
