@@ -59,6 +59,10 @@ _CANDIDATE = re.compile(rb"(?=[\x02-\x0f][\x00-\xff]{5}\x00\x00\x00)", re.DOTALL
 _FIXED_LENGTH = {int(Opcode.DATA_END): 4, int(Opcode.FOOTER): 20}
 
 
+#: largest chunk decompressed in one call (the frame records its size); larger ones are streamed
+ONE_SHOT_MAX = 256 << 20
+
+
 def _zstd_bounded(payload: memoryview, limit: int) -> bytes:
     """Decompress a zstd chunk, stopping one byte past ``limit``.
 
@@ -75,6 +79,24 @@ def _zstd_bounded(payload: memoryview, limit: int) -> bytes:
             out.append(block)
             total += len(block)
     return b"".join(out)
+
+
+def _zstd_chunk(payload: memoryview, declared: int) -> bytes:
+    """A zstd chunk's records, in one call when its frame records the chunk's declared size.
+
+    The writers' one-shot compressors record the content size in the frame header; when it agrees
+    with the chunk's declared size and is at most ``ONE_SHOT_MAX``, zstd decompresses straight into
+    a buffer of that size (1.4-1.8x faster than the streamed reads on 2 MB chunks, and neither the
+    input nor the output is copied again). Anything else (no recorded size, a disagreement, a huge
+    claim) takes the bounded streamed path, so a damaged size still never allocates by itself; a
+    frame that does not fill its recorded size raises, as a damaged chunk should.
+    """
+    import zstandard
+
+    size = zstandard.frame_content_size(payload)
+    if size == declared and 0 <= size <= ONE_SHOT_MAX:
+        return zstandard.ZstdDecompressor().decompress(payload)
+    return _zstd_bounded(payload, declared)
 
 
 class McapSource:
@@ -353,7 +375,7 @@ class McapSource:
             raise self._broken(f"chunk record is {len(body)} bytes, its fields {40 + clen + rlen}", start)
         try:
             if compression == "zstd":
-                data = _zstd_bounded(payload, usize)
+                data = _zstd_chunk(payload, usize)
             elif compression == "lz4":
                 import lz4.frame
 

@@ -153,3 +153,43 @@ def test_header_with_invalid_utf8_is_a_corrupt_log(tmp_path, salvage):
     path.write_bytes(bytes(data))
     with pytest.raises(CorruptLogError, match="unreadable header record"):
         open_source(path, salvage=salvage)
+
+
+def _spy_streamed(monkeypatch):
+    from pipeline.sources import mcap_source
+
+    calls = []
+    streamed = mcap_source._zstd_bounded
+
+    def spy(payload, limit):
+        calls.append(limit)
+        return streamed(payload, limit)
+
+    monkeypatch.setattr(mcap_source, "_zstd_bounded", spy)
+    return mcap_source, calls
+
+
+def test_a_chunk_that_records_its_size_is_decompressed_in_one_call(monkeypatch):
+    import zstandard
+
+    mcap_source, streamed = _spy_streamed(monkeypatch)
+    data = bytes(range(256)) * 3000
+    frame = zstandard.compress(data)  # one-shot, as the mcap writers compress chunks
+    assert mcap_source._zstd_chunk(memoryview(frame), len(data)) == data
+    assert streamed == []
+    with pytest.raises(zstandard.ZstdError):  # a cut frame cannot fill the size it records
+        mcap_source._zstd_chunk(memoryview(frame[:-8]), len(data))
+
+
+def test_a_chunk_without_a_trusted_size_is_streamed_within_its_declared_size(monkeypatch):
+    import zstandard
+
+    mcap_source, streamed = _spy_streamed(monkeypatch)
+    data = bytes(range(256)) * 3000
+    unsized = zstandard.ZstdCompressor(write_content_size=False).compress(data)
+    assert mcap_source._zstd_chunk(memoryview(unsized), len(data)) == data
+    sized = zstandard.compress(data)
+    assert len(mcap_source._zstd_chunk(memoryview(sized), 1000)) == 1001  # disagrees: one byte past
+    monkeypatch.setattr(mcap_source, "ONE_SHOT_MAX", len(data) - 1)  # a claim over the cap
+    assert mcap_source._zstd_chunk(memoryview(sized), len(data)) == data
+    assert streamed == [len(data), 1000, len(data)]
