@@ -47,7 +47,6 @@ from pipeline.progress import ProgressBar
 from pipeline.sinks import (
     LabelledScan,
     McapSink,
-    ParquetSink,
     check_output,
     labelled_suffix,
     output_format,
@@ -642,6 +641,8 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             color_table=color_table(get_labelset(seg_preset.labelset).colors) if opts.color else None,
         )
     else:
+        from pipeline.sinks.parquet_sink import ParquetSink  # pyarrow: only for Parquet output
+
         meta = {
             "harpnext.preset": seg_preset.name,
             "harpnext.weights_sha256": seg.weights_sha256 or "",

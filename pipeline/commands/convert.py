@@ -8,11 +8,11 @@ from typing import Annotated
 
 import typer
 
-from harpnext.data import DatasetWriter
 from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError
-from pipeline.convert import nuscenes, semantickitti
-from pipeline.convert.common import format_summary, parse_names, run_jobs, skipped_entries
+
+# The converters (and pyarrow under them) load when a convert command runs, not whenever the
+# command line starts: `harpnext label` of an MCAP never needs them.
 
 Root = Annotated[
     Path, typer.Argument(help="dataset root folder (read only, never modified)", show_default=False)
@@ -35,6 +35,9 @@ Quiet = Annotated[
 def _finish(
     out: Path, labelset: str, dataset: str, results, source: dict, started: float, title: str
 ) -> None:
+    from harpnext.data import DatasetWriter
+    from pipeline.convert.common import format_summary, skipped_entries
+
     if not results:
         raise InputError("nothing to convert: no scans found")
     writer = DatasetWriter(out, labelset=labelset, dataset=dataset)
@@ -67,6 +70,9 @@ def convert_nuscenes(
 ) -> None:
     """Convert nuScenes lidarseg keyframes (LIDAR_TOP) into 16-class labelled scans, split by the official
     lists."""
+    from pipeline.convert import nuscenes
+    from pipeline.convert.common import parse_names, run_jobs
+
     started = time.monotonic()
     _check_out(root, output)
     plan = nuscenes.plan(root, version=version, scenes=parse_names(scenes))
@@ -106,6 +112,9 @@ def convert_semantickitti(
 ) -> None:
     """Convert SemanticKITTI into 19-class labelled scans: train 00-07,09,10; val 08; test 11-21
     (unlabelled)."""
+    from pipeline.convert import semantickitti
+    from pipeline.convert.common import parse_names, run_jobs
+
     started = time.monotonic()
     _check_out(root, output)
     plan = semantickitti.plan(root, sequences=parse_names(sequences))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from harpnext.data.layout import MANIFEST_NAME
 from pipeline.errors import LogError
 
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
@@ -32,9 +33,13 @@ def is_bag_folder(path: Path) -> bool:
     return path.is_dir() and (path / "metadata.yaml").is_file()
 
 
+def is_dataset_folder(path: Path) -> bool:
+    """A converted dataset (``harpnext convert`` output): a folder with a manifest."""
+    return path.is_dir() and (path / MANIFEST_NAME).is_file()
+
+
 def detect_container(path: Path) -> str:
     """'mcap', 'ros1-bag', 'ros2-bag', 'pcap', 'scan-files', 'dataset' or 'scan-parquet' from the path."""
-    from pipeline.sources.dataset_source import is_dataset_folder, is_scan_parquet
     from pipeline.sources.scan_files import is_glob, is_scan_input
 
     if path.is_dir():
@@ -51,8 +56,11 @@ def detect_container(path: Path) -> str:
         if is_glob(str(path)):
             return "scan-files"
         raise LogError(f"{path}: no such file")
-    if is_scan_parquet(path):
-        return "scan-parquet"
+    if path.suffix == ".parquet":
+        from pipeline.sources.dataset_source import is_scan_parquet
+
+        if is_scan_parquet(path):  # pyarrow loads here, only for a .parquet input
+            return "scan-parquet"
     if is_scan_input(path):
         return "scan-files"
     if path.suffix == ".db3" and (path.parent / "metadata.yaml").is_file():

@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from harpnext.data.layout import MANIFEST_NAME, META_SEQUENCE, META_SPLIT
+from harpnext.data.layout import META_SEQUENCE, META_SPLIT
 from harpnext.errors import InputError
 from pipeline.errors import LogError
 from pipeline.sources.cloud_message import cloud_channel, pointcloud2_cdr
@@ -26,10 +26,6 @@ from pipeline.sources.scan_meta import ScanMeta
 
 #: footer key of a sequence file: JSON {frame_index: nuScenes lidar sample_data token}
 META_TOKENS = "harpnext.lidar_tokens"
-
-
-def is_dataset_folder(path: Path) -> bool:
-    return path.is_dir() and (path / MANIFEST_NAME).is_file()
 
 
 def is_scan_parquet(path: Path) -> bool:

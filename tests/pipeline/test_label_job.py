@@ -519,3 +519,42 @@ def test_cloud_without_z_is_refused_cleanly(tmp_path, weights, capsys):
     assert len(err) == 1 and err[0].startswith("error:") and "'z'" in err[0], err
     _no_leftovers(tmp_path, {"noz.mcap"})
     assert inp.read_bytes() == before
+
+
+_IMPORT_PROBE = """
+import sys
+from pipeline.cli import main
+seen = []
+for out in sys.argv[3:]:
+    code = main(["label", sys.argv[1], "-o", out, "--weights", sys.argv[2], "--device", "cpu", "-q"])
+    seen.append(f"{code}:{'pyarrow' in sys.modules}")
+print(" ".join(seen))
+"""
+
+
+def test_an_mcap_job_never_loads_pyarrow(tmp_path, weights):
+    """pyarrow (~29 MiB resident) loads only for Parquet: a fresh interpreter labels an MCAP into
+    an MCAP without it, then into a Parquet file with it."""
+    import subprocess
+    from pathlib import Path
+
+    inp = tmp_path / "drive.mcap"
+    write_ros2_mcap(inp, {"/points": [make_cloud("padded", N, seed=1)]})
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _IMPORT_PROBE,
+            str(inp),
+            str(weights),
+            str(tmp_path / "a.mcap"),
+            str(tmp_path / "b.parquet"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+        timeout=120,
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["0:False", "0:True"]
