@@ -456,7 +456,7 @@ def main(argv: list[str] | None = None) -> dict:
         "pace_rounds": rounds,
         # medians over the rounds; each round's predict and jobs ran minutes apart in fresh processes
         "job_per_scan_vs_predict": float(np.median(with_start)),
-        # the long log's extra scans over the short one's: start-up (weights, first kernels) cancels
+        # the long log's extra scans over the short one's: start-up (torch import, weights, first kernels) cancels
         "job_marginal_per_scan_vs_predict": float(np.median(marginal)),
         "job_marginal_range": [marginal[0], marginal[-1]],
     }
