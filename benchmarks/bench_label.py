@@ -269,12 +269,11 @@ if mode == "job":
 else:  # predict: the same scans, decoded first, through Segmenter.predict one batch after another
     from harpnext import Segmenter
     from harpnext.inference.batch_size import auto_batch_size
-    from pipeline.label import TopicPlan
-    from pipeline.sources import open_source
+    sys.path.insert(0, sys.argv[9])  # this benchmark's folder
+    from bench_label import read_and_decode
     seg = Segmenter.from_weights(Path(weights), device=device, precision=precision)
-    plan = TopicPlan((), seg.preset.intensity_max, None, "/labelled", lambda s: None)
-    with open_source(Path(log)) as src:
-        scans = [it.points for it in map(plan.prepare, src.records()) if it.points is not None]
+    items = read_and_decode(Path(log), seg.preset.intensity_max)[0]
+    scans = [it.points for it in items if it.points is not None]
     batch = batch or auto_batch_size(seg.device, seg.preset, seg.precision)
     seg.predict(scans[:batch])  # warm-up: the job's first batch pays for its kernels too
     t0 = time.perf_counter()
@@ -312,6 +311,7 @@ def run_child(
             str(batch_size or 0),
             precision,
             str(threads),
+            str(Path(__file__).resolve().parent),
         ],
         capture_output=True,
         text=True,
@@ -456,7 +456,7 @@ def main(argv: list[str] | None = None) -> dict:
         "pace_rounds": rounds,
         # medians over the rounds; each round's predict and jobs ran minutes apart in fresh processes
         "job_per_scan_vs_predict": float(np.median(with_start)),
-        # the long log's extra scans over the short one's: start-up (torch import, weights, first kernels) cancels
+        # the long log's extra scans over the short one's: start-up (torch, weights, first kernels) cancels
         "job_marginal_per_scan_vs_predict": float(np.median(marginal)),
         "job_marginal_range": [marginal[0], marginal[-1]],
     }
