@@ -234,13 +234,8 @@ def stage_times(log: Path, out: Path, seg, batch_size: int, compression: str = "
                 off += k
                 results.append((lab, sc))
     encode_write = write_labelled(items, results, profile, out, compression)
-    t0 = time.perf_counter()
-    for i in range(0, len(scans), batch_size):
-        seg.predict([c.points for c in scans[i : i + batch_size]])
-    predict = time.perf_counter() - t0
     STATE["last"] = (items, results, profile)
-    return {
-        "predict_call": predict,
+    return {  # Segmenter.predict itself is timed in fresh processes, by pace_rounds
         "read_decode": read_decode,
         "preprocess": pre,
         "network": net,
@@ -460,7 +455,7 @@ def main(argv: list[str] | None = None) -> dict:
         "job_marginal_per_scan_vs_predict": float(np.median(marginal)),
         "job_marginal_range": [marginal[0], marginal[-1]],
     }
-    total = sum(v for k, v in stages.items() if k != "predict_call")
+    total = sum(stages.values())
     print(
         f"harpnext label benchmark: {args.scans} scans x {args.points:,} points "
         f"({fig['log_mib']:.1f} MiB MCAP), device {seg.device}, {seg.precision}, batch {batch_size}, "
