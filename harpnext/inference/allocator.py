@@ -21,6 +21,14 @@ row group) hands the free pages back with :func:`release_freed_memory`.
 The settings are process-wide, so the library never applies them on its own: the ``harpnext``
 command line and its fleet workers call :func:`retain_freed_memory` at start, and a program that
 uses :class:`~harpnext.inference.segmenter.Segmenter` directly may do the same.
+
+``mallopt`` caps only the arenas made after it. A process whose threads already hold arenas when
+our code first runs (a Ray actor: Ray's own threads start first) is started with the same settings
+as glibc environment variables instead (:func:`malloc_environment`). Measured with ``harpnext
+fleet --engine ray``, one actor, eight 16-scan bf16 logs: the actor's RSS climbed 577 -> 835 MiB
+with the ``mallopt`` settings alone (glibc's defaults grew alike: 564 -> 756 MiB) and stayed at
+613-629 MiB started with the variables; a local-engine worker, which calls
+:func:`retain_freed_memory` before any other thread exists, stayed at 547 MiB.
 """
 
 from __future__ import annotations
@@ -46,6 +54,8 @@ TRIM_THRESHOLD_BYTES = 1 << 30
 ARENAS = 2
 #: a user who set glibc's own environment variables keeps them
 _USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_ARENA_MAX", "GLIBC_TUNABLES")
+#: ``HARPNEXT_MALLOC`` in a process started with :func:`malloc_environment`'s variables
+FROM_ENVIRONMENT = "environment"
 
 _applied: bool | None = None
 _malloc_trim: Callable[[int], int] | None = None  # glibc's, once retain_freed_memory applied
@@ -56,7 +66,8 @@ def retain_freed_memory() -> bool:
     ``ARENAS``; True when all three are set.
 
     Idempotent. Does nothing (False) off Linux, without glibc (musl has no ``mallopt``), when the
-    environment already sets glibc's malloc variables or ``GLIBC_TUNABLES``, or when
+    environment already sets glibc's malloc variables or ``GLIBC_TUNABLES`` (unless they are the
+    ones :func:`malloc_environment` gave this process: then the same values are set again), or when
     ``HARPNEXT_MALLOC=default`` asks for glibc's defaults.
     """
     global _applied, _malloc_trim
@@ -65,7 +76,8 @@ def retain_freed_memory() -> bool:
     _applied = False
     if not sys.platform.startswith("linux") or os.environ.get("HARPNEXT_MALLOC") == "default":
         return False
-    if any(name in os.environ for name in _USER_SETTINGS):
+    ours = os.environ.get("HARPNEXT_MALLOC") == FROM_ENVIRONMENT  # set by malloc_environment
+    if not ours and any(name in os.environ for name in _USER_SETTINGS):
         return False
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
@@ -89,6 +101,28 @@ def retain_freed_memory() -> bool:
         trim.restype = ctypes.c_int
         _malloc_trim = trim
     return _applied
+
+
+def malloc_environment() -> dict[str, str]:
+    """The environment variables that give a process we start :func:`retain_freed_memory`'s
+    settings from its first allocation, before any thread has an arena of its own.
+
+    For worker processes that run other code before ours (Ray actors). Empty where
+    :func:`retain_freed_memory` would not apply them either: off Linux, with
+    ``HARPNEXT_MALLOC=default``, or when the user set glibc's variables (the child inherits those).
+    ``HARPNEXT_MALLOC`` marks them as ours, so that ``retain_freed_memory`` in the child still
+    counts as applied and :func:`release_freed_memory` works there.
+    """
+    if not sys.platform.startswith("linux") or os.environ.get("HARPNEXT_MALLOC") == "default":
+        return {}
+    if any(name in os.environ for name in _USER_SETTINGS):
+        return {}
+    return {
+        "MALLOC_ARENA_MAX": str(ARENAS),
+        "MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD_BYTES),
+        "MALLOC_TRIM_THRESHOLD_": str(TRIM_THRESHOLD_BYTES),
+        "HARPNEXT_MALLOC": FROM_ENVIRONMENT,
+    }
 
 
 def release_freed_memory() -> None:

@@ -90,9 +90,15 @@ class RayEngine:
         elif gpus_per_worker == 0 and device == "auto":
             device = "cpu"  # an actor without a GPU lease must not grab one Ray did not give it
         self.actor_template = _replace(template, device=device)
-        self.actor_cls = ray.remote(num_cpus=cpus_per_worker, num_gpus=gpus_per_worker, max_restarts=0)(
-            _LabelActor
-        )
+        from harpnext.inference.allocator import malloc_environment
+
+        env = malloc_environment()  # at the actor's start: Ray's threads hold arenas before ours runs
+        self.actor_cls = ray.remote(
+            num_cpus=cpus_per_worker,
+            num_gpus=gpus_per_worker,
+            max_restarts=0,
+            **({"runtime_env": {"env_vars": env}} if env else {}),
+        )(_LabelActor)
         self.threads = max(int(cpus_per_worker), 1)
         self.idle: list[Any] = []
         self.inflight: dict[Any, tuple[Task, Any]] = {}  # object ref -> (task, actor)

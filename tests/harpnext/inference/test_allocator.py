@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from harpnext.inference.allocator import ARENAS
+from harpnext.inference.allocator import ARENAS, malloc_environment
 
 PROBE = """
 import os, sys
@@ -68,6 +68,20 @@ for t in threads:
     t.join()
 print(applied, round(kept))
 """
+
+
+def _edited(script: str, old: str, new: str) -> str:
+    assert old in script, old
+    return script.replace(old, new)
+
+
+# THREADS with retain_freed_memory called only after the eight threads made their first allocation
+EARLY = _edited(
+    _edited(THREADS, "applied = retain_freed_memory()\nturns", "turns"),
+    "for t in threads:\n    t.start()\n",
+    "for t in threads:\n    t.start()\n"
+    "import time\ntime.sleep(0.5)  # each has its arena now\napplied = retain_freed_memory()\n",
+)
 
 
 RELEASE = """
@@ -136,3 +150,31 @@ def test_release_hands_the_kept_blocks_back():
     applied, released = _probe(RELEASE)
     assert applied
     assert released > 80
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt is Linux-only")
+def test_threads_older_than_the_settings_need_them_from_the_environment():
+    # as in a Ray actor: eight threads hold their arenas before retain_freed_memory runs, and mallopt
+    # caps only arenas made after it, so each old arena keeps its own 40 MiB; started with
+    # malloc_environment()'s variables the process has ARENAS arenas from its first allocation
+    env = malloc_environment()
+    assert env["MALLOC_ARENA_MAX"] == str(ARENAS)
+    applied, kept = _probe(EARLY)
+    assert applied and kept > 40 * ARENAS + 10
+    applied, kept = _probe(EARLY, **env)
+    assert applied  # the variables are ours: retain_freed_memory still counts as applied
+    assert kept <= 40 * ARENAS + 10
+    applied, released = _probe(RELEASE, **env)
+    assert applied and released > 80  # so release_freed_memory works in such a process too
+
+
+def test_no_environment_where_the_settings_would_not_apply(monkeypatch):
+    for name in ("MALLOC_ARENA_MAX", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.delenv("HARPNEXT_MALLOC", raising=False)
+    assert malloc_environment() or not sys.platform.startswith("linux")
+    monkeypatch.setenv("MALLOC_ARENA_MAX", "4")  # the user's own: the child inherits it as it is
+    assert malloc_environment() == {}
+    monkeypatch.delenv("MALLOC_ARENA_MAX")
+    monkeypatch.setenv("HARPNEXT_MALLOC", "default")
+    assert malloc_environment() == {}

@@ -81,3 +81,41 @@ def _kill_a_busy_actor(out, run, limit=240.0) -> bool:
                 return True
         time.sleep(0.01)
     return False
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="reads the actors' environment in /proc (Linux)")
+def test_actors_start_with_the_malloc_settings(tmp_path, local_ray):
+    # Ray's own threads hold malloc arenas before the actor's code runs, where mallopt no longer
+    # caps them (an actor's RSS grew ~30 MiB per 16-scan log): the settings go in at the actor's start
+    from harpnext.inference.allocator import malloc_environment
+    from pipeline.fleet.ray_engine import RayEngine
+    from pipeline.label import LabelOptions
+
+    want = malloc_environment()
+    assert want  # nothing in this environment overrides glibc's malloc
+    template = LabelOptions(input=tmp_path, output=tmp_path, weights=make_weights(tmp_path / "w.safetensors"))
+    engine = RayEngine(template, str(tmp_path / "out"), "mcap", workers=1, cpus_per_worker=1.0)
+    try:
+        envs = [_environ(pid) for pid in _actor_pids(b"ray::_LabelActor")]
+    finally:
+        engine.close()
+    assert envs, "no actor process found"
+    for env in envs:
+        assert {k: env.get(k) for k in want} == want
+
+
+def _actor_pids(prefix: bytes) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if (entry / "cmdline").read_bytes().startswith(prefix):
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+def _environ(pid: int) -> dict[str, str]:
+    raw = Path(f"/proc/{pid}/environ").read_bytes()
+    return dict(item.split("=", 1) for item in raw.decode(errors="replace").split("\0") if "=" in item)
