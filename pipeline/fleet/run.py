@@ -140,17 +140,18 @@ def run_fleet(
 ) -> FleetResult:
     """Label every log of ``opts.sources`` into ``opts.output``; returns the records of every input."""
     t0 = time.perf_counter()
-    from harpnext.inference.weights_file import file_sha256
+    from harpnext.inference.weights_file import file_sha256, read_metadata
 
     store = Store(opts.output)
     local_out = None if store.remote else Path(opts.output)
-    if local_out is not None:
-        if local_out.exists() and not local_out.is_dir():
-            raise InputError(f"{local_out}: the output must be a folder")
-        local_out.mkdir(parents=True, exist_ok=True)
-        clean_stale_temps(local_out)  # what a killed run was writing; its log is labelled again below
+    if local_out is not None and local_out.exists() and not local_out.is_dir():
+        raise InputError(f"{local_out}: the output must be a folder")
     logs = discover(opts.sources, fmt=opts.fmt, skip=local_out)
     weights, _ = resolve_weights(template.weights)
+    read_metadata(weights)  # a bad weights file fails here: before the output folder or any worker exists
+    if local_out is not None:
+        local_out.mkdir(parents=True, exist_ok=True)
+        clean_stale_temps(local_out)  # what a killed run was writing; its log is labelled again below
     template = dataclasses.replace(template, weights=weights, review_scans=opts.review_scans)
     wsha = file_sha256(weights)
     shash = settings_hash(output_settings(template, opts.fmt))

@@ -116,3 +116,19 @@ def test_usage_errors_exit_2(tmp_path, weights):
     write_fleet(tmp_path / "in")
     assert _fleet(weights, tmp_path / "in", "-o", tmp_path / "out", "--format", "csv") == 2
     assert _fleet(weights, tmp_path / "in", "-o", tmp_path / "out", "--engine", "spark") == 2
+
+
+def test_bad_input_leaves_no_output_folder(tmp_path, weights, capsys):
+    write_fleet(tmp_path / "in")
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"not a weights file")
+    cases = [
+        (weights, tmp_path / "missing"),  # no such source
+        (garbage, tmp_path / "in"),  # found before a worker loads it
+    ]
+    for i, (w, src) in enumerate(cases):
+        out = tmp_path / f"out{i}"
+        assert _fleet(w, src, "-o", out) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error:"), err
+        assert not out.exists()
