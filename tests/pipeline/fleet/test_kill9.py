@@ -56,9 +56,18 @@ def _wait_for(proc, what, check, limit=240.0):
 
 
 def _children(pid):
+    """Every descendant of ``pid``; threads and processes that end while it looks are passed over."""
     kids = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        for child in (task / "children").read_text().split():
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:  # the process itself is gone
+        return kids
+    for task in tasks:
+        try:
+            children = (task / "children").read_text().split()
+        except FileNotFoundError:  # the thread ended between the listing and the read
+            continue
+        for child in children:
             kids += [int(child), *_children(int(child))]
     return kids
 
