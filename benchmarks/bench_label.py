@@ -2,8 +2,8 @@
 
     python benchmarks/bench_label.py [--scans 4] [--points 30000] [--factor 10] [--device auto]
                                      [--batch-size N] [--compression zstd zstd:3 lz4 none]
-                                     [--io-reps 3] [--pace-reps 3] [--threads N]
-                                     [--compress-threads N]
+                                     [--io-reps 3] [--pace-reps 3] [--paired-reps 5]
+                                     [--threads N] [--compress-threads N]
                                      [--weights PATH] [--json OUT]
 
 1. Writes a synthetic ROS 2 MCAP (PointCloud2, 32-byte points with padding, ring and time, plus
@@ -17,14 +17,21 @@
    writes (we write every cloud and its labelled copy) and the multiple per byte written. A
    compression is ``zstd``, ``lz4`` or ``none``, or with a level, ``zstd:3``; the copy always
    writes at mcap's fixed levels (zstd 3, lz4 0), so ``zstd:3`` is the like-for-like row and
-   ``zstd`` (our default level 1) is what a job writes. Our writer compresses on
-   ``--compress-threads`` threads (default: its own choice, 1 on 2 cores; 0: on the writing thread).
+   ``zstd`` (our default level 1) is what a job writes. Our writer is set up as the job sets it
+   up on this device: on the CPU each full chunk is compressed inline by zstd's own workers, one
+   per torch thread; on CUDA on its pool's threads. ``--compress-threads N`` uses N pool threads
+   with zstd single-threaded instead (0: on the writing thread).
 4. Runs ``--pace-reps`` rounds, each in fresh processes: the long log's scans through
    ``Segmenter.predict`` one batch after another (decoded first, one warm-up batch), then the real
-   job (``harpnext label``, threaded pipeline) on both logs. A round's pace is the job's wall time
+   job (``harpnext label``, as the command runs it) on both logs. A round's pace is the job's wall time
    per extra scan (long less short: start-up cancels) over ``predict``'s; the median counts and the
    range shows what the shared machine adds. Peak RSS of both jobs; flat memory means the 10x peak
-   is within 10% of the 1x.
+   is within 10% of the 1x. Start-up (importing torch, the weights) is in these jobs.
+5. The pace, measured in this process (``--paired-reps``, default 5): the whole job on the long
+   log with the network already loaded, as a fleet worker runs it, over ``predict`` on the same
+   scans, the two alternated seconds apart, for each compression in the job's own I/O mode and
+   for the first compression in the other mode too (on the CPU: decode and write threads beside
+   the network). Each ratio includes opening the log and committing the file; the median counts.
 Without ``--weights`` a fresh random network is used (speed does not depend on the weights).
 """
 
@@ -145,7 +152,13 @@ def split_compression(spec: str) -> tuple[str, int | None]:
 
 
 def write_labelled(
-    items, results, profile: str, out: Path, compression: str, threads: int | None = None
+    items,
+    results,
+    profile: str,
+    out: Path,
+    compression: str,
+    threads: int | None = None,
+    zstd_workers: int = 0,
 ) -> float:
     """Encode every labelled cloud and write it with every record: the job's sink on its own."""
     from pipeline.sinks import LabelledScan, McapSink
@@ -160,6 +173,7 @@ def write_labelled(
         compression=name,
         compression_level=level,
         compress_threads=threads,
+        zstd_workers=zstd_workers,
     )
     it_results = iter(results)
     for it in items:
@@ -188,7 +202,13 @@ def read_and_decode(log: Path, intensity_max: float) -> tuple[list, str, float]:
 
 
 def io_figures(
-    log: Path, work: Path, intensity_max: float, compression: str, reps: int, threads: int | None = None
+    log: Path,
+    work: Path,
+    intensity_max: float,
+    compression: str,
+    reps: int,
+    threads: int | None = None,
+    zstd_workers: int = 0,
 ) -> dict:
     """Our I/O path (read + decode, then encode + write of the last ``stage_times`` run's labels)
     against a plain ``mcap`` copy with the same compression: each side the best of ``reps`` runs,
@@ -200,7 +220,7 @@ def io_figures(
     for _ in range(reps):
         items, profile, t = read_and_decode(log, intensity_max)
         read = min(read, t)
-        write = min(write, write_labelled(items, results, profile, ours, compression, threads))
+        write = min(write, write_labelled(items, results, profile, ours, compression, threads, zstd_workers))
         del items
         copy = min(copy, mcap_copy(log, plain, name))
     bytes_ratio = ours.stat().st_size / plain.stat().st_size
@@ -384,6 +404,57 @@ def pace_rounds(
     return rounds
 
 
+def paired_pace(
+    log: Path, work: Path, seg, batch_size: int, variants: list[tuple[str, bool | None]], reps: int
+) -> dict[str, list[float]]:
+    """Per variant (compression, ``LabelOptions.overlap``), ``reps`` ratios: the whole job on
+    ``log`` (``run_label`` with the loaded network: the log opened, every record read, labelled
+    and written, the file committed) over ``predict`` on the same scans, decoded first. Both run
+    in this process, one after the other, so a ratio compares runs seconds apart: the machine's
+    slow and fast spells, which move the fresh-process rounds by tens of percent, fall on both
+    sides. ``predict`` runs before the first job and after each; a job is set against the mean of
+    the two beside it, and the order of the variants is reversed every other repetition."""
+    from pipeline.label import LabelOptions, run_label
+
+    items = read_and_decode(log, seg.preset.intensity_max)[0]
+    scans = [it.points for it in items if it.points is not None]
+
+    def predict() -> float:
+        t0 = time.perf_counter()
+        for i in range(0, len(scans), batch_size):
+            seg.predict(scans[i : i + batch_size])
+        return time.perf_counter() - t0
+
+    ratios: dict[str, list[float]] = {variant_name(*v): [] for v in variants}
+    before = predict()
+    for rep in range(reps):
+        for comp, overlap in variants if rep % 2 == 0 else variants[::-1]:
+            name, level = split_compression(comp)
+            opts = LabelOptions(
+                input=log,
+                output=work / "paired.mcap",
+                device=str(seg.device),
+                batch_size=batch_size,
+                precision=seg.precision,
+                compression=name,
+                compression_level=level,
+                overwrite=True,
+                quiet=True,
+                overlap=overlap,
+            )
+            t0 = time.perf_counter()
+            run_label(opts, segmenter=seg)
+            job = time.perf_counter() - t0
+            after = predict()
+            ratios[variant_name(comp, overlap)].append(job / ((before + after) / 2))
+            before = after
+    return ratios
+
+
+def variant_name(compression: str, overlap: bool | None) -> str:
+    return compression + {None: "", True: " (I/O threads)", False: " (I/O between batches)"}[overlap]
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scans", type=int, default=4)
@@ -407,14 +478,22 @@ def main(argv: list[str] | None = None) -> dict:
         "--compress-threads",
         type=int,
         default=None,
-        help="our writer's compression threads in the I/O rows (default: its own; 0: inline)",
+        help="our writer's compression pool threads in the I/O rows, zstd single-threaded (default: as "
+        "the job sets it up: on the CPU inline with zstd's own workers; 0: inline, one thread)",
     )
     ap.add_argument("--io-reps", type=int, default=3, help="runs of each I/O path; the best counts")
     ap.add_argument(
         "--pace-reps",
         type=int,
         default=3,
-        help="rounds of predict / short job / long job in fresh processes; the median ratio counts",
+        help="rounds of predict / short job / long job in fresh processes (pace with start-up, RSS)",
+    )
+    ap.add_argument(
+        "--paired-reps",
+        type=int,
+        default=5,
+        help="repetitions of predict / job per compression on the long log in this process, "
+        "alternated; the median ratio is the pace (0: skip)",
     )
     ap.add_argument(
         "--threads",
@@ -454,8 +533,16 @@ def main(argv: list[str] | None = None) -> dict:
     batch_size = args.batch_size or auto_batch_size(seg.device, seg.preset, seg.precision)
     seg.predict([np.zeros((100, 4), np.float32) + 5])  # warm-up (allocator, kernels)
     stages = stage_times(short, work / "stages.mcap", seg, batch_size, args.compression[0])
+    # the writer as the job sets it up on this device (pipeline.label._overlap): on the CPU each
+    # chunk compressed inline by zstd's workers, one per torch thread; else on the pool's threads
+    if args.compress_threads is not None:
+        pool, workers = args.compress_threads, 0
+    elif seg.device.type == "cpu":
+        pool, workers = 0, torch.get_num_threads()
+    else:
+        pool, workers = None, 0
     io_by = {
-        comp: io_figures(short, work, seg.preset.intensity_max, comp, args.io_reps, args.compress_threads)
+        comp: io_figures(short, work, seg.preset.intensity_max, comp, args.io_reps, pool, workers)
         for comp in args.compression
     }
     rounds = pace_rounds(
@@ -470,6 +557,10 @@ def main(argv: list[str] | None = None) -> dict:
         args.threads,
         args.compression[0],
     )
+    # each compression in the job's own mode, and the first one in the other mode too
+    other = seg.device.type == "cpu"  # on the CPU the job's I/O runs between batches: try threads
+    variants = [(c, None) for c in args.compression] + [(args.compression[0], other)]
+    paired = paired_pace(long, work, seg, batch_size, variants, args.paired_reps) if args.paired_reps else {}
     one = max((r["job_short"] for r in rounds), key=lambda j: j["peak_rss_mib"])
     ten = max((r["job_long"] for r in rounds), key=lambda j: j["peak_rss_mib"])
     marginal = sorted(r["job_marginal_per_scan_vs_predict"] for r in rounds)
@@ -484,6 +575,7 @@ def main(argv: list[str] | None = None) -> dict:
         "stages_s": stages,
         "io_ratio_to_mcap_copy": io_by[args.compression[0]]["ratio"],
         "io_by_compression": io_by,
+        "io_writer": {"pool_threads": pool, "zstd_workers": workers},
         "job_1x": one,
         f"job_{args.factor}x": ten,
         "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"],
@@ -493,6 +585,9 @@ def main(argv: list[str] | None = None) -> dict:
         # the long log's extra scans over the short one's: start-up (torch, weights, first kernels) cancels
         "job_marginal_per_scan_vs_predict": float(np.median(marginal)),
         "job_marginal_range": [marginal[0], marginal[-1]],
+        # in this process, job and predict alternated seconds apart: the pace figure
+        "paired_job_vs_predict": {c: float(np.median(v)) for c, v in paired.items()},
+        "paired_rounds": paired,
     }
     total = sum(stages.values())
     print(
@@ -511,10 +606,14 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{label:<28}{v:>10.3f}{v / total:>8.1%}{1000 * v / args.scans:>10.1f}")
     from pipeline.sinks.mcap_writer import default_threads
 
-    threads = default_threads() if args.compress_threads is None else args.compress_threads
+    how = (
+        f"inline, zstd's {workers} worker(s)"
+        if workers
+        else f"on {default_threads() if pool is None else pool} pool thread(s)"
+    )
     print(
         f"I/O path against a plain mcap copy of the same log (mcap's levels: zstd 3, lz4 0), best of "
-        f"{args.io_reps} runs each; our writer compresses on {threads} thread(s):"
+        f"{args.io_reps} runs each; our writer compresses {how}:"
     )
     print(
         f"{'compression':<12}{'read+decode':>12}{'encode+write':>13}{'our I/O s':>10}{'copy s':>8}"
@@ -553,6 +652,22 @@ def main(argv: list[str] | None = None) -> dict:
         f"{fig['job_marginal_per_scan_vs_predict']:.2f} x Segmenter.predict per scan, median of "
         f"{len(rounds)} rounds (range {marginal[0]:.2f}-{marginal[-1]:.2f}; 1.00: the network's pace)"
     )
+    if paired:
+        print(
+            f"pace in this process: the whole job on the {args.factor}x log (network loaded; opened to "
+            f"committed) over Segmenter.predict on its scans, alternated, {args.paired_reps} repetitions"
+        )
+        print(f"{'compression':<28}{'median':>8}{'range':>13}  repetitions")
+        for comp, v in paired.items():
+            print(
+                f"{comp:<28}{np.median(v):>7.3f}x{min(v):>6.3f}-{max(v):.3f}  "
+                + " ".join(f"{x:.3f}" for x in v)
+            )
+        first = args.compression[0]
+        print(
+            f"job per scan ({first}, the job's default) = {fig['paired_job_vs_predict'][first]:.3f} x "
+            "Segmenter.predict per scan (median; 1.00: the network's pace)"
+        )
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2))
     return fig

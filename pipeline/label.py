@@ -1,10 +1,13 @@
-"""The labelling job: Source -> decode thread -> bounded queue -> batches -> Segmenter -> encode -> Sink.
+"""The labelling job: Source -> decode -> batches -> Segmenter -> encode -> Sink.
 
-A background thread reads the log once and decodes the LiDAR messages (numpy views over the
-message bytes, then one (N,4) float32 array per scan). The main thread batches ``batch_size``
-scans and sends them to the device in one call. A write thread encodes and writes every record,
-each labelled cloud right after its source message, in log order, while the next batch runs.
-Memory is bounded by the queue depths and the batch size, never by the log length.
+The log is read once and its LiDAR messages decoded (numpy views over the message bytes, then
+one (N,4) float32 array per scan); ``batch_size`` scans go to the device in one call; every
+record is encoded and written, each labelled cloud right after its source message, in log order.
+Off the CPU (CUDA), a decode thread fills a bounded queue and a write thread writes the last
+batch while the next one runs, so the device never waits on the log. On the CPU, whose cores
+the network's threads already use, the main thread reads, encodes and writes between batches,
+and zstd compresses each chunk with a worker per torch thread (see ``_overlap``). Memory is
+bounded by the queue depths and the batch size, never by the log length.
 
 Intensity scaling (``intensity_scale=None``, the default rule, per topic, decided on its first scan):
 the field is looked up as intensity, i, reflectivity, remission; a uint8/int8 field is taken as
@@ -23,9 +26,10 @@ import queue
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -92,11 +96,13 @@ class LabelOptions:
     format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
     fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
     compile: bool = False  # the network through torch.compile (harpnext.inference.compiled)
+    overlap: bool | None = None  # decode and write on threads of their own; None: off the CPU (_overlap)
 
 
 @dataclass
 class LabelSummary:
-    """What a job did; ``timings`` splits the wall time (read+decode runs on its own thread)."""
+    """What a job did; ``timings``: seconds reading and decoding, in ``Segmenter.predict``, and
+    encoding and writing (on CUDA the first and last run on threads of their own, beside it)."""
 
     output: Path
     scans: int = 0
@@ -341,46 +347,58 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
     return False
 
 
+def _decoded(
+    source: Any, plan: TopicPlan, timings: dict, assembler: ScanAssembler, stop: threading.Event
+) -> Iterator[_Item]:
+    """The log's items in order: each record, then the clouds its packets completed (not copied).
+
+    Adds the time spent reading and decoding to ``timings["read_decode"]`` (not the consumer's).
+    """
+    records = source.records()
+    while not stop.is_set():
+        t0 = time.perf_counter()
+        rec = next(records, _END)
+        if rec is _END:
+            timings["read_decode"] += time.perf_counter() - t0
+            break
+        item = plan.prepare(rec)
+        item.position = source.progress()
+        items = [item]
+        for cloud in assembler.expand(rec):  # clouds from packets, labelled but not copied
+            extra = plan.prepare(cloud)
+            extra.copy, extra.position = False, item.position
+            items.append(extra)
+        timings["read_decode"] += time.perf_counter() - t0
+        yield from items
+    if not stop.is_set():
+        t0 = time.perf_counter()
+        items = []
+        for cloud in assembler.finish():
+            extra = plan.prepare(cloud)
+            extra.copy = False
+            items.append(extra)
+        timings["read_decode"] += time.perf_counter() - t0
+        yield from items
+
+
 def _decode_loop(
     source, plan: TopicPlan, q: queue.Queue, stop: threading.Event, timings: dict, assembler: ScanAssembler
 ) -> None:
-    spent = 0.0
+    """The decode thread: :func:`_decoded`'s items into ``q``, then ``_END`` or the error raised."""
     try:
-        it = source.records()
-        while not stop.is_set():
-            t0 = time.perf_counter()
-            rec = next(it, _END)
-            if rec is _END:
-                spent += time.perf_counter() - t0
-                break
-            item = plan.prepare(rec)
-            item.position = source.progress()
-            assembled = assembler.expand(rec)  # clouds from packets, labelled but not copied
-            spent += time.perf_counter() - t0
+        for item in _decoded(source, plan, timings, assembler, stop):
             if not _put(q, item, stop):
                 return
-            for cloud in assembled:
-                extra = plan.prepare(cloud)
-                extra.copy, extra.position = False, item.position
-                if not _put(q, extra, stop):
-                    return
-        for cloud in assembler.finish() if not stop.is_set() else []:
-            extra = plan.prepare(cloud)
-            extra.copy = False
-            if not _put(q, extra, stop):
-                return
-        timings["read_decode"] = spent
         _put(q, _END, stop)
     except BaseException as exc:  # noqa: BLE001 - handed to the main thread, which decides
-        timings["read_decode"] = spent
         _put(q, exc, stop)
 
 
-class _WriteThread(threading.Thread):
-    """Encodes and writes batches in order on its own thread, so the device never waits on zstd.
+class _Writer:
+    """Encodes and writes batches in order: on its own thread (``threaded``) or in the caller's.
 
-    At most two batches wait for it; an error in the sink is re-raised in the main thread at the
-    next ``submit`` or at ``finish``.
+    Threaded, at most two batches wait for it, so the device never waits on zstd, and an error in
+    the sink is re-raised in the main thread at the next ``submit`` or at ``finish``.
     """
 
     def __init__(
@@ -391,16 +409,21 @@ class _WriteThread(threading.Thread):
         t_start: float,
         review_scans: int = 0,
         threshold: float = 0.5,
+        *,
+        threaded: bool = True,
     ):
-        super().__init__(name="harpnext-write", daemon=True)
         self.threshold = threshold
         self.sink, self.summary, self.progress, self.t_start = sink, summary, progress, t_start
         self.review_scans = review_scans
         self._review: list[tuple[float, int, str, int]] = []  # max-heap by -score, bounded
         self.q: queue.Queue = queue.Queue(maxsize=2)
         self.error: BaseException | None = None
+        self.thread: threading.Thread | None = None
+        if threaded:
+            self.thread = threading.Thread(target=self._run, name="harpnext-write", daemon=True)
+            self.thread.start()
 
-    def run(self) -> None:
+    def _run(self) -> None:
         while True:
             job = self.q.get()
             if job is None:
@@ -457,22 +480,26 @@ class _WriteThread(threading.Thread):
     def submit(self, job: list) -> None:
         if self.error is not None:
             raise self.error
-        self.q.put(job)
+        if self.thread is None:
+            self._write(job)
+        else:
+            self.q.put(job)
 
     def finish(self) -> None:
         """Wait until everything submitted is written; re-raise the sink's error, if any."""
-        self.q.put(None)
-        self.join()
+        if self.thread is not None:
+            self.q.put(None)
+            self.thread.join()
         if self.error is not None:
             raise self.error
         self.summary.review = sorted((-e[0], e[2], e[3]) for e in self._review)
 
     def close(self) -> None:
         """Stop after what is queued (used on the error path); never raises."""
-        if self.is_alive():
+        if self.thread is not None and self.thread.is_alive():
             self.error = self.error or RuntimeError("aborted")
             self.q.put(None)
-            self.join(timeout=30.0)
+            self.thread.join(timeout=30.0)
 
 
 def _harpnext_metadata(
@@ -600,6 +627,29 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
         source.close()
 
 
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
+def _overlap(opts: LabelOptions, seg: Any) -> bool:
+    """Whether decoding and writing run on threads of their own, beside the network.
+
+    ``LabelOptions.overlap`` decides when set. By default they do when the network runs off the
+    CPU (CUDA), where the CPU is free while it computes. On the CPU torch already runs a thread
+    per core (or per core of a fleet worker's share): a decode or write thread can only take a
+    core from one of the network's threads, and the others wait for it at the end of every
+    parallel region, so the network slowed by about the I/O's whole CPU time and more from run
+    to run. There the job reads, encodes and writes between batches instead, and compresses
+    each chunk with zstd's own workers, one per torch thread, so the compression uses every core
+    while the network waits (README, "The label job's pace and its I/O").
+    """
+    if opts.overlap is not None:
+        return opts.overlap
+    return str(getattr(seg, "device", "cpu")) != "cpu"
+
+
 def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummary:
     from harpnext import __version__
 
@@ -627,6 +677,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         note=notes.put,
         topics=set(opts.topics) or None,
     )
+    threaded = _overlap(opts, seg)
     if fmt in FOLDER_FORMATS:
         sink = open_folder_sink(
             fmt, opts.output, source=source, labelset=seg_preset.labelset, overwrite=opts.overwrite
@@ -638,6 +689,8 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             library=f"harpnext {__version__}",
             compression=opts.compression,
             compression_level=opts.compression_level,
+            compress_threads=None if threaded else 0,
+            zstd_workers=0 if threaded else _torch_threads(),
             overwrite=opts.overwrite,
             topic_name=labelled_suffix(opts.labelled_suffix),
             color_table=color_table(get_labelset(seg_preset.labelset).colors) if opts.color else None,
@@ -667,20 +720,39 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
+    decoded = None if threaded else _decoded(source, plan, summary.timings, assembler, stop)
+    thread = None
     try:  # a Ctrl-C while the threads start must not leave the sink's temporary file behind
-        thread = threading.Thread(
-            target=_decode_loop,
-            args=(source, plan, q, stop, summary.timings, assembler),
-            name="harpnext-decode",
-            daemon=True,
+        if threaded:
+            thread = threading.Thread(
+                target=_decode_loop,
+                args=(source, plan, q, stop, summary.timings, assembler),
+                name="harpnext-decode",
+                daemon=True,
+            )
+            thread.start()
+        writer = _Writer(
+            sink,
+            summary,
+            progress,
+            t_start,
+            opts.review_scans,
+            opts.low_score_threshold,
+            threaded=threaded,
         )
-        thread.start()
-        writer = _WriteThread(sink, summary, progress, t_start, opts.review_scans, opts.low_score_threshold)
-        writer.start()
     except BaseException:
         stop.set()
         sink.abort()
         raise
+
+    def next_item() -> Any:  # an _Item, _END or the exception the reading raised
+        if decoded is None:
+            return q.get()
+        try:
+            return next(decoded, _END)
+        except Exception as exc:  # noqa: BLE001 - decided below, as the decode thread's errors are
+            return exc
+
     pending: list[_Item] = []
     n_pending = 0
 
@@ -702,7 +774,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
 
     try:
         while True:
-            item = q.get()
+            item = next_item()
             while not notes.empty():
                 say(notes.get())
             if item is _END:
@@ -773,7 +845,8 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         raise
     finally:
         stop.set()
-        thread.join(timeout=5.0)
+        if thread is not None:
+            thread.join(timeout=5.0)
     summary.wall_s = time.perf_counter() - t_start
     if not opts.quiet:
         progress.close()

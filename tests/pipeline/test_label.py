@@ -21,6 +21,8 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+import pipeline.label as label_module
+import pipeline.sinks.mcap_sink as mcap_sink_module
 from harpnext import Segmenter, __version__
 from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError, WeightsError
@@ -35,7 +37,7 @@ from pipeline.label import (
     _decode_loop,
     _Progress,
     _put,
-    _WriteThread,
+    _Writer,
     resolve_weights,
     run_label,
 )
@@ -409,29 +411,27 @@ def test_decode_loop_hands_errors_over_and_stops_on_request(tmp_path):
     _log(path, n=2, chatter=1)
     plan, _ = _plan(topics=("/chatter",))
     q: queue.Queue = queue.Queue()
-    timings = {"read_decode": -1.0}
+    timings = {"read_decode": 0.0}
     with open_source(path) as src:
         _decode_loop(src, plan, q, threading.Event(), timings, ScanAssembler(note=print))
     items = _drain(q)
     assert isinstance(items[-1], LogError) and "not a supported point cloud" in str(items[-1])
-    assert all(not isinstance(it, LogError) for it in items[:-1]) and timings["read_decode"] >= 0.0
+    assert all(not isinstance(it, LogError) for it in items[:-1]) and timings["read_decode"] > 0.0
     stop = threading.Event()
     stop.set()
-    timings = {"read_decode": -1.0}
+    timings = {"read_decode": 0.0}
     with open_source(path) as src:
         _decode_loop(src, _plan()[0], q, stop, timings, ScanAssembler(note=print))
     assert q.empty() and timings["read_decode"] == 0.0
 
 
 def test_review_keeps_the_lowest_scores():
-    w = _WriteThread(None, LabelSummary(output=Path("o")), _Progress(False), 0.0, review_scans=2)
-    w.start()
+    w = _Writer(None, LabelSummary(output=Path("o")), _Progress(False), 0.0, review_scans=2)
     for score, t in ((0.9, 1), (0.1, 2), (0.5, 3), (0.3, 4), (0.3, 5), (0.95, 6)):
         w._keep_for_review(score, "/p", t)
     w.finish()
     assert w.summary.review == [(0.1, "/p", 2), (0.3, "/p", 4)]  # a tie keeps the first
-    one = _WriteThread(None, LabelSummary(output=Path("o")), _Progress(False), 0.0, review_scans=1)
-    one.start()
+    one = _Writer(None, LabelSummary(output=Path("o")), _Progress(False), 0.0, review_scans=1, threaded=False)
     one._keep_for_review(0.5, "/a", 1)
     one._keep_for_review(0.5, "/b", 2)
     one.finish()
@@ -544,11 +544,12 @@ def test_missing_topic_and_nothing_to_label(tmp_path, seg):
 
 
 # ------------------------------------------------------------------------------------- whole small jobs
-def test_mcap_job_batches_orders_and_records_everything(tmp_path, seg, monkeypatch):
+@pytest.mark.parametrize("overlap", [None, True])  # None: the CPU default, I/O between batches
+def test_mcap_job_batches_orders_and_records_everything(tmp_path, seg, monkeypatch, overlap):
     inp, out = tmp_path / "in.mcap", tmp_path / "o.mcap"
     lidar = _log(inp, n=5, chatter=2)["lidar"]
     spy = PredictSpy(seg, monkeypatch)
-    s = run_label(_opts(inp, out, batch_size=2, compression="lz4"), segmenter=seg)
+    s = run_label(_opts(inp, out, batch_size=2, compression="lz4", overlap=overlap), segmenter=seg)
     assert spy.sizes == [2, 2, 1] and all(kw == {} for _, kw in spy.calls)
     res = read_mcap(out)
     assert res["library"] == f"harpnext {__version__}" and res["profile"] == "ros2"
@@ -723,16 +724,20 @@ def test_skip_bad_messages_lists_them_in_the_metadata(tmp_path, seg):
     assert [m[0] for m in read_mcap(out)["messages"]] == ["/p", "/p/labelled", "/p", "/p", "/p/labelled"]
 
 
-def test_salvage_labels_what_comes_before_the_cut(tmp_path, seg, capsys):
+@pytest.mark.parametrize("overlap", [False, True])
+def test_salvage_labels_what_comes_before_the_cut(tmp_path, seg, capsys, overlap):
     full, cut = tmp_path / "full.mcap", tmp_path / "cut.mcap"
     _log(full, n=4, points=40, chatter=2, chunk_size=256)
     data = full.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(LogError):
-        run_label(_opts(cut, tmp_path / "a.mcap"), segmenter=seg)
+        run_label(_opts(cut, tmp_path / "a.mcap", overlap=overlap), segmenter=seg)
     assert not (tmp_path / "a.mcap").exists()
     capsys.readouterr()
-    s = run_label(_opts(cut, tmp_path / "b.mcap", salvage=True, quiet=False, progress=False), segmenter=seg)
+    s = run_label(
+        _opts(cut, tmp_path / "b.mcap", salvage=True, quiet=False, progress=False, overlap=overlap),
+        segmenter=seg,
+    )
     err = capsys.readouterr().err
     assert s.scans == 2 and len(s.damage) == 1 and s.damage[0].start > 0
     assert s.salvaged_at == f"byte {s.damage[0].start}"
@@ -776,7 +781,8 @@ def test_progress_bar_ends_at_the_scan_count(tmp_path, seg, capsys):
     assert capsys.readouterr().err == ""  # stderr is no terminal here
 
 
-def test_a_sink_error_fails_the_job_and_leaves_nothing(tmp_path, seg):
+@pytest.mark.parametrize("overlap", [False, True])
+def test_a_sink_error_fails_the_job_and_leaves_nothing(tmp_path, seg, overlap):
     inp, out = tmp_path / "in.mcap", tmp_path / "o.mcap"
     write_ros2_mcap(
         inp,
@@ -784,8 +790,50 @@ def test_a_sink_error_fails_the_job_and_leaves_nothing(tmp_path, seg):
         chatter=0,
     )
     with pytest.raises(Exception, match="/points/labelled"):
-        run_label(_opts(inp, out), segmenter=seg)
+        run_label(_opts(inp, out, overlap=overlap), segmenter=seg)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]
+
+
+class CudaLike:
+    """A Segmenter that says it runs on CUDA (it computes on the CPU): what picks the threaded I/O."""
+
+    def __init__(self, seg: Segmenter):
+        self.preset, self.class_names, self.weights_sha256 = seg.preset, seg.class_names, seg.weights_sha256
+        self.predict, self.precision, self.device = seg.predict, seg.precision, torch.device("cuda", 0)
+
+
+def test_the_io_runs_between_batches_on_the_cpu_and_beside_them_off_it(tmp_path, seg, monkeypatch):
+    inp = tmp_path / "in.mcap"
+    _log(inp, n=5, points=300, chatter=3, chunk_size=2048)  # several chunks in and out
+    started: list[str] = []
+    real_start = threading.Thread.start
+
+    def start(self):
+        started.append(self.name)
+        real_start(self)
+
+    monkeypatch.setattr(threading.Thread, "start", start)
+    workers: list[int] = []
+    real_writer = mcap_sink_module.ChunkedWriter
+
+    def writer(*args, **kw):
+        workers.append(kw["zstd_workers"])
+        return real_writer(*args, **kw)
+
+    monkeypatch.setattr(mcap_sink_module, "ChunkedWriter", writer)
+    monkeypatch.setattr(label_module, "_torch_threads", lambda: 3)
+    cpu = run_label(_opts(inp, tmp_path / "cpu.mcap"), segmenter=seg)
+    assert not any(n.startswith("harpnext-") for n in started) and workers == [3]  # zstd's workers
+    cuda = run_label(_opts(inp, tmp_path / "cuda.mcap"), segmenter=CudaLike(seg))
+    assert {"harpnext-decode", "harpnext-write"} <= set(started) and workers == [3, 0]
+    forced = run_label(_opts(inp, tmp_path / "forced.mcap", overlap=True), segmenter=seg)
+    assert workers == [3, 0, 0]
+    a, b, c = (read_mcap(tmp_path / f"{n}.mcap") for n in ("cpu", "cuda", "forced"))
+    assert a["messages"] == b["messages"] == c["messages"] and len(a["messages"]) == 5 + 3 + 5
+    assert a["metadata"]["recording"] == b["metadata"]["recording"]
+    assert (cpu.scans, cpu.points) == (cuda.scans, cuda.points) == (forced.scans, forced.points) == (5, 1500)
+    assert np.array_equal(cpu.class_counts, forced.class_counts)
+    assert read_mcap_layout(tmp_path / "cpu.mcap")["chunk_compression"] == ["zstd"]  # by zstd's workers
 
 
 def test_folder_output_from_scan_files(tmp_path, kitti_seg, seg):
@@ -926,11 +974,13 @@ def _prediction(labels, scores, entropy=None):
     return Prediction(np.asarray(labels, np.uint8), np.asarray(scores, np.float32), entropy)
 
 
-def test_write_thread_writes_in_order_and_counts(items):
+@pytest.mark.parametrize("threaded", [True, False])
+def test_writer_writes_in_order_and_counts(items, threaded):
     sink, progress = RecordingSink(), RecordingProgress()
     summary = LabelSummary(output=Path("o.mcap"))
-    w = _WriteThread(sink, summary, progress, time.perf_counter() - 1.0, review_scans=3, threshold=0.6)
-    w.start()
+    w = _Writer(
+        sink, summary, progress, time.perf_counter() - 1.0, review_scans=3, threshold=0.6, threaded=threaded
+    )
     a, chat, b = items
     ent = np.full(6, 0.25, np.float32)
     pa_ = _prediction([1, 1, 2, 255, 3, 1], [0.5, 0.9, 0.7, 0.0, 0.4, 1.0], ent)
@@ -966,7 +1016,7 @@ def test_write_thread_writes_in_order_and_counts(items):
     assert 0.0 < summary.timings["encode_write"] < 60.0
 
 
-def _wait_for_error(w: _WriteThread) -> None:
+def _wait_for_error(w: _Writer) -> None:
     deadline = time.monotonic() + 5.0
     while w.error is None and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -974,34 +1024,43 @@ def _wait_for_error(w: _WriteThread) -> None:
 
 def test_write_thread_hands_a_sink_error_to_the_caller(items):
     sink = RecordingSink(fail_on_copy=True)
-    w = _WriteThread(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
-    w.start()
+    w = _Writer(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
     w.submit([(items[1], None)])
     _wait_for_error(w)
     with pytest.raises(ValueError, match="disk full"):
         w.submit([(items[1], None)])
     with pytest.raises(ValueError, match="disk full"):
         w.finish()
-    assert not w.is_alive()
+    assert w.thread is not None and not w.thread.is_alive()
+
+
+def test_an_inline_writer_raises_the_sink_error_at_once(items):
+    w = _Writer(
+        RecordingSink(fail_on_copy=True),
+        LabelSummary(output=Path("o")),
+        RecordingProgress(),
+        0.0,
+        threaded=False,
+    )
+    assert w.thread is None
+    with pytest.raises(ValueError, match="disk full"):
+        w.submit([(items[1], None)])
+    w.close()  # nothing to stop
 
 
 def test_write_thread_close_drops_what_is_queued(items):
     gate = threading.Event()
     sink = RecordingSink(gate=gate)
-    w = _WriteThread(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
-    w.start()
+    w = _Writer(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
     w.submit([(items[1], None)])  # held in copy() until the gate opens
     assert sink.entered.wait(5.0)  # the thread has taken the first batch before close() is called
     w.submit([(items[1], None)])  # queued behind it
     threading.Timer(0.1, gate.set).start()
     w.close()
-    assert not w.is_alive() and len(sink.copied) == 1
+    assert w.thread is not None and not w.thread.is_alive() and len(sink.copied) == 1
     assert isinstance(w.error, RuntimeError) and str(w.error) == "aborted"
     w.close()  # a stopped thread: nothing to do
-    kept = _WriteThread(
-        RecordingSink(fail_on_copy=True), LabelSummary(output=Path("o")), RecordingProgress(), 0.0
-    )
-    kept.start()
+    kept = _Writer(RecordingSink(fail_on_copy=True), LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
     kept.submit([(items[1], None)])
     _wait_for_error(kept)
     kept.close()
@@ -1066,9 +1125,9 @@ def test_velodyne_packets_are_assembled_and_described(tmp_path, seg):
 
 def test_write_thread_defaults_and_kind(items):
     sink = RecordingSink()
-    w = _WriteThread(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
-    assert w.name == "harpnext-write" and w.daemon  # never keeps a failed job's process alive
-    w.start()
+    w = _Writer(sink, LabelSummary(output=Path("o")), RecordingProgress(), 0.0)
+    assert w.thread is not None and w.thread.name == "harpnext-write"
+    assert w.thread.daemon  # never keeps a failed job's process alive
     w.submit([(items[0], _prediction([1, 2, 2, 3, 3, 3], [0.2, 0.4, 0.5, 0.6, 0.8, 1.0]))])
     w.finish()
     assert w.summary.review == []  # review_scans 0: nothing kept
