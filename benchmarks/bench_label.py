@@ -17,10 +17,9 @@
    writes (we write every cloud and its labelled copy) and the multiple per byte written. A
    compression is ``zstd``, ``lz4`` or ``none``, or with a level, ``zstd:3``; the copy always
    writes at mcap's fixed levels (zstd 3, lz4 0), so ``zstd:3`` is the like-for-like row and
-   ``zstd`` (our default level 1) is what a job writes. Our writer is set up as the job sets it
-   up on this device: on the CPU each full chunk is compressed inline by zstd's own workers, one
-   per torch thread; on CUDA on its pool's threads. ``--compress-threads N`` uses N pool threads
-   with zstd single-threaded instead (0: on the writing thread).
+   ``zstd`` (our default level 1) is what a job writes. Our writer compresses as the job does on
+   this device: on the CPU inline, on CUDA on its pool's threads; ``--compress-threads N`` sets
+   N pool threads instead (0: inline).
 4. Runs ``--pace-reps`` rounds, each in fresh processes: the long log's scans through
    ``Segmenter.predict`` one batch after another (decoded first, one warm-up batch), then the real
    job (``harpnext label``, as the command runs it) on both logs. A round's pace is the job's wall time
@@ -152,13 +151,7 @@ def split_compression(spec: str) -> tuple[str, int | None]:
 
 
 def write_labelled(
-    items,
-    results,
-    profile: str,
-    out: Path,
-    compression: str,
-    threads: int | None = None,
-    zstd_workers: int = 0,
+    items, results, profile: str, out: Path, compression: str, threads: int | None = None
 ) -> float:
     """Encode every labelled cloud and write it with every record: the job's sink on its own."""
     from pipeline.sinks import LabelledScan, McapSink
@@ -173,7 +166,6 @@ def write_labelled(
         compression=name,
         compression_level=level,
         compress_threads=threads,
-        zstd_workers=zstd_workers,
     )
     it_results = iter(results)
     for it in items:
@@ -202,13 +194,7 @@ def read_and_decode(log: Path, intensity_max: float) -> tuple[list, str, float]:
 
 
 def io_figures(
-    log: Path,
-    work: Path,
-    intensity_max: float,
-    compression: str,
-    reps: int,
-    threads: int | None = None,
-    zstd_workers: int = 0,
+    log: Path, work: Path, intensity_max: float, compression: str, reps: int, threads: int | None = None
 ) -> dict:
     """Our I/O path (read + decode, then encode + write of the last ``stage_times`` run's labels)
     against a plain ``mcap`` copy with the same compression: each side the best of ``reps`` runs,
@@ -220,7 +206,7 @@ def io_figures(
     for _ in range(reps):
         items, profile, t = read_and_decode(log, intensity_max)
         read = min(read, t)
-        write = min(write, write_labelled(items, results, profile, ours, compression, threads, zstd_workers))
+        write = min(write, write_labelled(items, results, profile, ours, compression, threads))
         del items
         copy = min(copy, mcap_copy(log, plain, name))
     bytes_ratio = ours.stat().st_size / plain.stat().st_size
@@ -478,8 +464,8 @@ def main(argv: list[str] | None = None) -> dict:
         "--compress-threads",
         type=int,
         default=None,
-        help="our writer's compression pool threads in the I/O rows, zstd single-threaded (default: as "
-        "the job sets it up: on the CPU inline with zstd's own workers; 0: inline, one thread)",
+        help="our writer's compression threads in the I/O rows (default: as the job on this device: "
+        "inline on the CPU, the writer's own choice on CUDA; 0: inline)",
     )
     ap.add_argument("--io-reps", type=int, default=3, help="runs of each I/O path; the best counts")
     ap.add_argument(
@@ -533,16 +519,14 @@ def main(argv: list[str] | None = None) -> dict:
     batch_size = args.batch_size or auto_batch_size(seg.device, seg.preset, seg.precision)
     seg.predict([np.zeros((100, 4), np.float32) + 5])  # warm-up (allocator, kernels)
     stages = stage_times(short, work / "stages.mcap", seg, batch_size, args.compression[0])
-    # the writer as the job sets it up on this device (pipeline.label._overlap): on the CPU each
-    # chunk compressed inline by zstd's workers, one per torch thread; else on the pool's threads
+    # the writer as the job sets it up on this device (pipeline.label._overlap): on the CPU
+    # compressing inline, between batches; else on its pool's threads
     if args.compress_threads is not None:
-        pool, workers = args.compress_threads, 0
-    elif seg.device.type == "cpu":
-        pool, workers = 0, torch.get_num_threads()
+        pool = args.compress_threads
     else:
-        pool, workers = None, 0
+        pool = 0 if seg.device.type == "cpu" else None
     io_by = {
-        comp: io_figures(short, work, seg.preset.intensity_max, comp, args.io_reps, pool, workers)
+        comp: io_figures(short, work, seg.preset.intensity_max, comp, args.io_reps, pool)
         for comp in args.compression
     }
     rounds = pace_rounds(
@@ -575,7 +559,7 @@ def main(argv: list[str] | None = None) -> dict:
         "stages_s": stages,
         "io_ratio_to_mcap_copy": io_by[args.compression[0]]["ratio"],
         "io_by_compression": io_by,
-        "io_writer": {"pool_threads": pool, "zstd_workers": workers},
+        "io_compress_threads": pool,
         "job_1x": one,
         f"job_{args.factor}x": ten,
         "rss_ratio": ten["peak_rss_mib"] / one["peak_rss_mib"],
@@ -606,11 +590,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{label:<28}{v:>10.3f}{v / total:>8.1%}{1000 * v / args.scans:>10.1f}")
     from pipeline.sinks.mcap_writer import default_threads
 
-    how = (
-        f"inline, zstd's {workers} worker(s)"
-        if workers
-        else f"on {default_threads() if pool is None else pool} pool thread(s)"
-    )
+    how = "inline" if pool == 0 else f"on {default_threads() if pool is None else pool} pool thread(s)"
     print(
         f"I/O path against a plain mcap copy of the same log (mcap's levels: zstd 3, lz4 0), best of "
         f"{args.io_reps} runs each; our writer compresses {how}:"

@@ -5,9 +5,9 @@ one (N,4) float32 array per scan); ``batch_size`` scans go to the device in one 
 record is encoded and written, each labelled cloud right after its source message, in log order.
 Off the CPU (CUDA), a decode thread fills a bounded queue and a write thread writes the last
 batch while the next one runs, so the device never waits on the log. On the CPU, whose cores
-the network's threads already use, the main thread reads, encodes and writes between batches,
-and zstd compresses each chunk with a worker per torch thread (see ``_overlap``). Memory is
-bounded by the queue depths and the batch size, never by the log length.
+the network's threads already use, the main thread reads, encodes, compresses and writes
+between batches (see ``_overlap``). Memory is bounded by the queue depths and the batch size,
+never by the log length.
 
 Intensity scaling (``intensity_scale=None``, the default rule, per topic, decided on its first scan):
 the field is looked up as intensity, i, reflectivity, remission; a uint8/int8 field is taken as
@@ -87,7 +87,7 @@ class LabelOptions:
     overwrite: bool = False
     quiet: bool = False
     progress: bool | None = None  # None: when stderr is a terminal and not quiet
-    queue_size: int = 0  # 0: 4 x batch_size records
+    queue_size: int = 0  # decode queue when the I/O runs on threads (CUDA); 0: 4 x batch_size records
     review_scans: int = 0  # keep the N scans with the lowest mean score in LabelSummary.review
     color: bool = True  # labelled clouds carry class colours (rgb / red, green, blue, alpha)
     uncertainty: bool = False  # labelled clouds / rows carry per-point entropy
@@ -627,23 +627,17 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
         source.close()
 
 
-def _torch_threads() -> int:
-    import torch
-
-    return torch.get_num_threads()
-
-
 def _overlap(opts: LabelOptions, seg: Any) -> bool:
-    """Whether decoding and writing run on threads of their own, beside the network.
+    """Whether decoding and writing (and MCAP chunk compression) run on threads of their own,
+    beside the network.
 
     ``LabelOptions.overlap`` decides when set. By default they do when the network runs off the
     CPU (CUDA), where the CPU is free while it computes. On the CPU torch already runs a thread
-    per core (or per core of a fleet worker's share): a decode or write thread can only take a
-    core from one of the network's threads, and the others wait for it at the end of every
-    parallel region, so the network slowed by about the I/O's whole CPU time and more from run
-    to run. There the job reads, encodes and writes between batches instead, and compresses
-    each chunk with zstd's own workers, one per torch thread, so the compression uses every core
-    while the network waits (README, "The label job's pace and its I/O").
+    per core (or per core of a fleet worker's share): an I/O thread can only take a core from one
+    of the network's threads, whose team then waits for it at the end of every parallel region
+    (the network's calls ran 5-15 % slower inside a threaded job). There the job reads, encodes,
+    compresses and writes on its own thread between batches: no slower than the threads on 2
+    cores, with fewer threads and less memory (README, "The label job's pace and its I/O").
     """
     if opts.overlap is not None:
         return opts.overlap
@@ -689,8 +683,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             library=f"harpnext {__version__}",
             compression=opts.compression,
             compression_level=opts.compression_level,
-            compress_threads=None if threaded else 0,
-            zstd_workers=0 if threaded else _torch_threads(),
+            compress_threads=None if threaded else 0,  # on the CPU: inline, between batches
             overwrite=opts.overwrite,
             topic_name=labelled_suffix(opts.labelled_suffix),
             color_table=color_table(get_labelset(seg_preset.labelset).colors) if opts.color else None,

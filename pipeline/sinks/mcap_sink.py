@@ -49,7 +49,6 @@ class McapSink:
         compression: str = "zstd",
         compression_level: int | None = None,
         compress_threads: int | None = None,
-        zstd_workers: int = 0,
         overwrite: bool = False,
         topic_name: Callable[[str], str] = DEFAULT_TOPIC_NAME,
         chunk_size: int = 4 * 1024 * 1024,
@@ -64,7 +63,6 @@ class McapSink:
             level=compression_level,
             chunk_size=chunk_size,
             threads=compress_threads,
-            zstd_workers=zstd_workers,
         )
         self._writer.start(profile=profile, library=library)
         self._schemas: dict[int, int] = {}

@@ -88,9 +88,8 @@ def default_threads() -> int:
     return max(1, min(4, (os.cpu_count() or 1) // 2))
 
 
-def _compressor(compression: str, level: int | None, workers: int = 0) -> Callable[[bytes], bytes]:
-    """A function compressing one chunk; zstd keeps one compression context per thread, with
-    ``workers`` threads of zstd's own behind it (0: none)."""
+def _compressor(compression: str, level: int | None) -> Callable[[bytes], bytes]:
+    """A function compressing one chunk; zstd keeps one compression context per thread."""
     if compression == "zstd":
         import zstandard
 
@@ -101,7 +100,7 @@ def _compressor(compression: str, level: int | None, workers: int = 0) -> Callab
         def zstd(data: bytes) -> bytes:
             ctx = getattr(local, "ctx", None)
             if ctx is None:
-                ctx = local.ctx = zstandard.ZstdCompressor(level=level, threads=workers)
+                ctx = local.ctx = zstandard.ZstdCompressor(level=level)
             return ctx.compress(data)
 
         return zstd
@@ -141,11 +140,6 @@ class ChunkedWriter:
 
     ``threads`` = 0 compresses on the calling thread; None picks :func:`default_threads`. At most
     ``threads`` + 1 full chunks wait to be written, so memory stays a few chunks whatever the log.
-
-    ``zstd_workers`` > 0 has zstd split each chunk over that many threads of its own while the
-    caller (or the pool thread) waits: what the CPU label job uses, compressing between batches
-    on every core. Any count from 1 up writes the same bytes; 0 (zstd's single-threaded mode,
-    mcap's ``Writer``'s) writes slightly different ones, with the same records.
     """
 
     def __init__(
@@ -156,14 +150,11 @@ class ChunkedWriter:
         level: int | None = None,
         chunk_size: int = 4 * 1024 * 1024,
         threads: int | None = None,
-        zstd_workers: int = 0,
     ):
         self.level = check_compression(compression, level)
-        if zstd_workers < 0:
-            raise ValueError(f"zstd_workers must be 0 or more, not {zstd_workers}")
         self.compression = compression
         self._name = "" if compression == "none" else compression
-        self._compress = _compressor(compression, self.level, zstd_workers)
+        self._compress = _compressor(compression, self.level)
         self._stream = stream
         self._offset = 0
         self._chunk_size = chunk_size

@@ -21,7 +21,6 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-import pipeline.label as label_module
 import pipeline.sinks.mcap_sink as mcap_sink_module
 from harpnext import Segmenter, __version__
 from harpnext.data.labelsets import get_labelset
@@ -813,27 +812,27 @@ def test_the_io_runs_between_batches_on_the_cpu_and_beside_them_off_it(tmp_path,
         real_start(self)
 
     monkeypatch.setattr(threading.Thread, "start", start)
-    workers: list[int] = []
+    threads: list[int | None] = []
     real_writer = mcap_sink_module.ChunkedWriter
 
     def writer(*args, **kw):
-        workers.append(kw["zstd_workers"])
+        threads.append(kw["threads"])
         return real_writer(*args, **kw)
 
     monkeypatch.setattr(mcap_sink_module, "ChunkedWriter", writer)
-    monkeypatch.setattr(label_module, "_torch_threads", lambda: 3)
     cpu = run_label(_opts(inp, tmp_path / "cpu.mcap"), segmenter=seg)
-    assert not any(n.startswith("harpnext-") for n in started) and workers == [3]  # zstd's workers
+    assert not any(n.startswith(("harpnext-", "mcap-compress")) for n in started)  # all in this thread
+    assert threads == [0]
     cuda = run_label(_opts(inp, tmp_path / "cuda.mcap"), segmenter=CudaLike(seg))
-    assert {"harpnext-decode", "harpnext-write"} <= set(started) and workers == [3, 0]
+    assert {"harpnext-decode", "harpnext-write"} <= set(started) and threads == [0, None]
     forced = run_label(_opts(inp, tmp_path / "forced.mcap", overlap=True), segmenter=seg)
-    assert workers == [3, 0, 0]
+    assert threads == [0, None, None]
     a, b, c = (read_mcap(tmp_path / f"{n}.mcap") for n in ("cpu", "cuda", "forced"))
     assert a["messages"] == b["messages"] == c["messages"] and len(a["messages"]) == 5 + 3 + 5
     assert a["metadata"]["recording"] == b["metadata"]["recording"]
     assert (cpu.scans, cpu.points) == (cuda.scans, cuda.points) == (forced.scans, forced.points) == (5, 1500)
     assert np.array_equal(cpu.class_counts, forced.class_counts)
-    assert read_mcap_layout(tmp_path / "cpu.mcap")["chunk_compression"] == ["zstd"]  # by zstd's workers
+    assert (tmp_path / "cpu.mcap").read_bytes() == (tmp_path / "forced.mcap").read_bytes()
 
 
 def test_folder_output_from_scan_files(tmp_path, kitti_seg, seg):

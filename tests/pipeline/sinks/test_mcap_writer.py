@@ -180,40 +180,6 @@ def test_a_compression_failure_reaches_the_caller_and_close_stops_the_threads():
     assert threading.active_count() == before
 
 
-def _big(workers: int, level: int = 1) -> bytes:
-    """Six 1 MiB messages in one chunk: big enough for zstd to split it into several jobs."""
-    rng = np.random.default_rng(5)
-    out = io.BytesIO()
-    w = ChunkedWriter(out, level=level, chunk_size=16 << 20, threads=0, zstd_workers=workers)
-    w.start(profile="", library="test")
-    ch = w.register_channel("/big", "cdr", 0, {})
-    for i in range(6):
-        w.add_message(ch, i, rng.integers(0, 16, 1 << 20, dtype=np.uint8).tobytes(), i)
-    w.finish()
-    return out.getvalue()
-
-
-def _chunks(data: bytes) -> list[Chunk]:
-    return [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records if isinstance(r, Chunk)]
-
-
-@pytest.mark.parametrize("level", [1, 3])
-def test_zstds_own_workers_give_the_same_bytes_whatever_their_count(level):
-    one = _big(1, level)
-    assert _big(2, level) == one == _big(3, level)  # the CPU job uses one worker per torch thread
-    single = _big(0, level)  # zstd's single-threaded mode: other bytes, the same records
-    (chunk,) = _chunks(one)
-    assert zstandard.frame_content_size(chunk.data) == chunk.uncompressed_size > 6 << 20  # one-shot reads
-    assert zstandard.ZstdDecompressor().decompress(chunk.data) == zstandard.ZstdDecompressor().decompress(
-        _chunks(single)[0].data
-    )
-    assert [bytes(m.data) for _, _, m in make_reader(io.BytesIO(one)).iter_messages()] == [
-        bytes(m.data) for _, _, m in make_reader(io.BytesIO(single)).iter_messages()
-    ]
-    with pytest.raises(ValueError, match="zstd_workers must be 0 or more, not -1"):
-        ChunkedWriter(io.BytesIO(), zstd_workers=-1)
-
-
 def test_levels_are_checked():
     assert check_compression("zstd", None) == 1
     assert check_compression("lz4", None) == 0
