@@ -519,12 +519,12 @@ def main(argv: list[str] | None = None) -> dict:
     batch_size = args.batch_size or auto_batch_size(seg.device, seg.preset, seg.precision)
     seg.predict([np.zeros((100, 4), np.float32) + 5])  # warm-up (allocator, kernels)
     stages = stage_times(short, work / "stages.mcap", seg, batch_size, args.compression[0])
-    # the writer as the job sets it up on this device (pipeline.label._overlap): on the CPU
-    # compressing inline, between batches; else on its pool's threads
-    if args.compress_threads is not None:
-        pool = args.compress_threads
-    else:
-        pool = 0 if seg.device.type == "cpu" else None
+    from pipeline.label import io_on_threads
+
+    # the writer as the job sets it up on this device: compressing on its pool's threads when the
+    # job's I/O runs on threads (CUDA), else inline, between batches (the CPU)
+    threaded = io_on_threads(seg)
+    pool = args.compress_threads if args.compress_threads is not None else (None if threaded else 0)
     io_by = {
         comp: io_figures(short, work, seg.preset.intensity_max, comp, args.io_reps, pool)
         for comp in args.compression
@@ -542,8 +542,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.compression[0],
     )
     # each compression in the job's own mode, and the first one in the other mode too
-    other = seg.device.type == "cpu"  # on the CPU the job's I/O runs between batches: try threads
-    variants = [(c, None) for c in args.compression] + [(args.compression[0], other)]
+    variants = [(c, None) for c in args.compression] + [(args.compression[0], not threaded)]
     paired = paired_pace(long, work, seg, batch_size, variants, args.paired_reps) if args.paired_reps else {}
     one = max((r["job_short"] for r in rounds), key=lambda j: j["peak_rss_mib"])
     ten = max((r["job_long"] for r in rounds), key=lambda j: j["peak_rss_mib"])

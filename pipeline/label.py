@@ -6,7 +6,7 @@ record is encoded and written, each labelled cloud right after its source messag
 Off the CPU (CUDA), a decode thread fills a bounded queue and a write thread writes the last
 batch while the next one runs, so the device never waits on the log. On the CPU, whose cores
 the network's threads already use, the main thread reads, encodes, compresses and writes
-between batches (see ``_overlap``). Memory is bounded by the queue depths and the batch size,
+between batches (see :func:`io_on_threads`). Memory is bounded by the queue depths and the batch size,
 never by the log length.
 
 Intensity scaling (``intensity_scale=None``, the default rule, per topic, decided on its first scan):
@@ -96,7 +96,7 @@ class LabelOptions:
     format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
     fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
     compile: bool = False  # the network through torch.compile (harpnext.inference.compiled)
-    overlap: bool | None = None  # decode and write on threads of their own; None: off the CPU (_overlap)
+    overlap: bool | None = None  # decode and write on threads of their own; None: off the CPU (io_on_threads)
 
 
 @dataclass
@@ -627,11 +627,11 @@ def run_label(opts: LabelOptions, *, segmenter=None) -> LabelSummary:
         source.close()
 
 
-def _overlap(opts: LabelOptions, seg: Any) -> bool:
+def io_on_threads(seg: Any, overlap: bool | None = None) -> bool:
     """Whether decoding and writing (and MCAP chunk compression) run on threads of their own,
     beside the network.
 
-    ``LabelOptions.overlap`` decides when set. By default they do when the network runs off the
+    ``overlap`` (``LabelOptions.overlap``) decides when set. By default they do when the network runs off the
     CPU (CUDA), where the CPU is free while it computes. On the CPU torch already runs a thread
     per core (or per core of a fleet worker's share): an I/O thread can only take a core from one
     of the network's threads, whose team then waits for it at the end of every parallel region
@@ -639,8 +639,8 @@ def _overlap(opts: LabelOptions, seg: Any) -> bool:
     compresses and writes on its own thread between batches: no slower than the threads on 2
     cores, with fewer threads and less memory (README, "The label job's pace and its I/O").
     """
-    if opts.overlap is not None:
-        return opts.overlap
+    if overlap is not None:
+        return overlap
     return str(getattr(seg, "device", "cpu")) != "cpu"
 
 
@@ -671,7 +671,7 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         note=notes.put,
         topics=set(opts.topics) or None,
     )
-    threaded = _overlap(opts, seg)
+    threaded = io_on_threads(seg, opts.overlap)
     if fmt in FOLDER_FORMATS:
         sink = open_folder_sink(
             fmt, opts.output, source=source, labelset=seg_preset.labelset, overwrite=opts.overwrite
