@@ -31,6 +31,9 @@
    scans, the two alternated seconds apart, for each compression in the job's own I/O mode and
    for the first compression in the other mode too (on the CPU: decode and write threads beside
    the network). Each ratio includes opening the log and committing the file; the median counts.
+   Beside it, each job's wall time over its own time in ``predict`` (the same seconds, so the
+   machine's drift between runs cancels: what the job adds to the network) and its ``predict``
+   over ``predict`` alone (what the job's I/O costs the network); their product is the ratio.
 Without ``--weights`` a fresh random network is used (speed does not depend on the weights).
 """
 
@@ -151,9 +154,17 @@ def split_compression(spec: str) -> tuple[str, int | None]:
 
 
 def write_labelled(
-    items, results, profile: str, out: Path, compression: str, threads: int | None = None
+    items,
+    results,
+    profile: str,
+    out: Path,
+    compression: str,
+    threads: int | None = None,
+    reserved: tuple[frozenset[int], frozenset[int]] = (frozenset(), frozenset()),
 ) -> float:
-    """Encode every labelled cloud and write it with every record: the job's sink on its own."""
+    """Encode every labelled cloud and write it with every record: the job's sink on its own,
+    keeping the input's ids and copying its chunks whole where the compression matches, as the job
+    does for an MCAP input (``items`` read with ``chunks=True``)."""
     from pipeline.sinks import LabelledScan, McapSink
 
     name, level = split_compression(compression)
@@ -166,6 +177,8 @@ def write_labelled(
         compression=name,
         compression_level=level,
         compress_threads=threads,
+        keep_ids=True,
+        reserved_ids=reserved,
     )
     it_results = iter(results)
     for it in items:
@@ -180,17 +193,25 @@ def write_labelled(
 
 
 def read_and_decode(log: Path, intensity_max: float) -> tuple[list, str, float]:
-    """Every record of ``log`` read and every cloud decoded, as the job's reader thread does:
-    (prepared items, the log's profile, seconds)."""
+    """Every record of the MCAP ``log`` read (its chunks too, whole) and every cloud decoded, as
+    the job does: (prepared items, the log's profile, seconds)."""
     from pipeline.label import TopicPlan
-    from pipeline.sources import open_source
+    from pipeline.sources.mcap_source import McapSource
 
     plan = TopicPlan((), intensity_max, None, "/labelled", lambda s: None)
     t0 = time.perf_counter()
-    with open_source(log) as src:
+    with McapSource(log) as src:
         profile = src.profile
-        items = [plan.prepare(r) for r in src.records()]
+        items = [plan.prepare(r) for r in src.records(chunks=True)]
     return items, profile, time.perf_counter() - t0
+
+
+def summary_ids(log: Path) -> tuple[frozenset[int], frozenset[int]]:
+    """The schema and channel ids ``log``'s summary lists (the sink numbers its own above them)."""
+    from pipeline.sources.mcap_source import McapSource
+
+    with McapSource(log) as src:
+        return src.summary_ids()
 
 
 def io_figures(
@@ -206,7 +227,9 @@ def io_figures(
     for _ in range(reps):
         items, profile, t = read_and_decode(log, intensity_max)
         read = min(read, t)
-        write = min(write, write_labelled(items, results, profile, ours, compression, threads))
+        write = min(
+            write, write_labelled(items, results, profile, ours, compression, threads, summary_ids(log))
+        )
         del items
         copy = min(copy, mcap_copy(log, plain, name))
     bytes_ratio = ours.stat().st_size / plain.stat().st_size
@@ -264,7 +287,9 @@ def stage_times(log: Path, out: Path, seg, batch_size: int, compression: str = "
                 lab[v], sc[v] = label[off : off + k], score[off : off + k]
                 off += k
                 results.append((lab, sc))
-    encode_write = write_labelled(items, results, profile, out, compression, threads=0)  # no overlap
+    encode_write = write_labelled(  # no overlap
+        items, results, profile, out, compression, threads=0, reserved=summary_ids(log)
+    )
     STATE["last"] = (items, results, profile)
     return {  # Segmenter.predict itself is timed in fresh processes, by pace_rounds
         "read_decode": read_decode,
@@ -392,14 +417,16 @@ def pace_rounds(
 
 def paired_pace(
     log: Path, work: Path, seg, batch_size: int, variants: list[tuple[str, bool | None]], reps: int
-) -> dict[str, list[float]]:
+) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
     """Per variant (compression, ``LabelOptions.overlap``), ``reps`` ratios: the whole job on
     ``log`` (``run_label`` with the loaded network: the log opened, every record read, labelled
     and written, the file committed) over ``predict`` on the same scans, decoded first. Both run
     in this process, one after the other, so a ratio compares runs seconds apart: the machine's
     slow and fast spells, which move the fresh-process rounds by tens of percent, fall on both
     sides. ``predict`` runs before the first job and after each; a job is set against the mean of
-    the two beside it, and the order of the variants is reversed every other repetition."""
+    the two beside it, and the order of the variants is reversed every other repetition.
+
+    Returns those ratios, and per variant each job's wall time over its own ``predict`` time."""
     from pipeline.label import LabelOptions, run_label
 
     items = read_and_decode(log, seg.preset.intensity_max)[0]
@@ -412,6 +439,7 @@ def paired_pace(
         return time.perf_counter() - t0
 
     ratios: dict[str, list[float]] = {variant_name(*v): [] for v in variants}
+    own: dict[str, list[float]] = {variant_name(*v): [] for v in variants}
     before = predict()
     for rep in range(reps):
         for comp, overlap in variants if rep % 2 == 0 else variants[::-1]:
@@ -429,12 +457,13 @@ def paired_pace(
                 overlap=overlap,
             )
             t0 = time.perf_counter()
-            run_label(opts, segmenter=seg)
+            summary = run_label(opts, segmenter=seg)
             job = time.perf_counter() - t0
             after = predict()
             ratios[variant_name(comp, overlap)].append(job / ((before + after) / 2))
+            own[variant_name(comp, overlap)].append(job / summary.timings["predict"])
             before = after
-    return ratios
+    return ratios, own
 
 
 def variant_name(compression: str, overlap: bool | None) -> str:
@@ -543,7 +572,9 @@ def main(argv: list[str] | None = None) -> dict:
     )
     # each compression in the job's own mode, and the first one in the other mode too
     variants = [(c, None) for c in args.compression] + [(args.compression[0], not threaded)]
-    paired = paired_pace(long, work, seg, batch_size, variants, args.paired_reps) if args.paired_reps else {}
+    paired, own = (
+        paired_pace(long, work, seg, batch_size, variants, args.paired_reps) if args.paired_reps else ({}, {})
+    )
     one = max((r["job_short"] for r in rounds), key=lambda j: j["peak_rss_mib"])
     ten = max((r["job_long"] for r in rounds), key=lambda j: j["peak_rss_mib"])
     marginal = sorted(r["job_marginal_per_scan_vs_predict"] for r in rounds)
@@ -571,6 +602,9 @@ def main(argv: list[str] | None = None) -> dict:
         # in this process, job and predict alternated seconds apart: the pace figure
         "paired_job_vs_predict": {c: float(np.median(v)) for c, v in paired.items()},
         "paired_rounds": paired,
+        # each job over its own seconds in predict: the job's I/O and bookkeeping, drift cancelled
+        "paired_job_vs_own_predict": {c: float(np.median(v)) for c, v in own.items()},
+        "paired_own_rounds": own,
     }
     total = sum(stages.values())
     print(
@@ -636,12 +670,21 @@ def main(argv: list[str] | None = None) -> dict:
             f"pace in this process: the whole job on the {args.factor}x log (network loaded; opened to "
             f"committed) over Segmenter.predict on its scans, alternated, {args.paired_reps} repetitions"
         )
-        print(f"{'compression':<28}{'median':>8}{'range':>13}  repetitions")
+        print(
+            f"{'compression':<28}{'median':>8}{'range':>13}  {'own predict':>11}  {'its predict':>11}"
+            "  repetitions"
+        )
         for comp, v in paired.items():
+            mine = np.median(own[comp])
             print(
-                f"{comp:<28}{np.median(v):>7.3f}x{min(v):>6.3f}-{max(v):.3f}  "
+                f"{comp:<28}{np.median(v):>7.3f}x{min(v):>6.3f}-{max(v):.3f}  {mine:>10.3f}x"
+                f"  {np.median(np.asarray(v) / np.asarray(own[comp])):>10.3f}x  "
                 + " ".join(f"{x:.3f}" for x in v)
             )
+        print(
+            "'own predict': the job's wall time over its own seconds in predict (drift cancels); "
+            "'its predict': its predict over predict alone"
+        )
         first = args.compression[0]
         print(
             f"job per scan ({first}, the job's default) = {fig['paired_job_vs_predict'][first]:.3f} x "

@@ -2,7 +2,10 @@
 
 The log is read once and its LiDAR messages decoded (numpy views over the message bytes, then
 one (N,4) float32 array per scan); ``batch_size`` scans go to the device in one call; every
-record is encoded and written, each labelled cloud right after its source message, in log order.
+record is encoded and written, each labelled cloud right after its source message in log order.
+From an MCAP into an MCAP, the input's chunks that are in the output's compression are copied
+whole (``McapSource.records(chunks=True)``, ``McapSink``): only the labelled clouds are compressed,
+in chunks of their own right after the input chunk their clouds were read from.
 Off the CPU (CUDA), a decode thread fills a bounded queue and a write thread writes the last
 batch while the next one runs, so the device never waits on the log. On the CPU, whose cores
 the network's threads already use, the main thread reads, encodes, compresses and writes
@@ -60,6 +63,7 @@ from pipeline.sinks.base import FOLDER_FORMATS
 from pipeline.sinks.folder_sinks import open_folder_sink, pose_lookup
 from pipeline.sources import MessageRecord, Record, open_source
 from pipeline.sources.containers import is_bag_folder
+from pipeline.sources.mcap_source import McapSource
 from pipeline.tf_messages import tf_poses_for
 from pipeline.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
 
@@ -348,13 +352,19 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
 
 
 def _decoded(
-    source: Any, plan: TopicPlan, timings: dict, assembler: ScanAssembler, stop: threading.Event
+    source: Any,
+    plan: TopicPlan,
+    timings: dict,
+    assembler: ScanAssembler,
+    stop: threading.Event,
+    chunks: bool = False,
 ) -> Iterator[_Item]:
     """The log's items in order: each record, then the clouds its packets completed (not copied).
 
+    ``chunks``: an MCAP source also yields its chunks whole, for an MCAP sink to copy as they are.
     Adds the time spent reading and decoding to ``timings["read_decode"]`` (not the consumer's).
     """
-    records = source.records()
+    records = source.records(chunks=True) if chunks else source.records()
     while not stop.is_set():
         t0 = time.perf_counter()
         rec = next(records, _END)
@@ -382,11 +392,17 @@ def _decoded(
 
 
 def _decode_loop(
-    source, plan: TopicPlan, q: queue.Queue, stop: threading.Event, timings: dict, assembler: ScanAssembler
+    source,
+    plan: TopicPlan,
+    q: queue.Queue,
+    stop: threading.Event,
+    timings: dict,
+    assembler: ScanAssembler,
+    chunks: bool = False,
 ) -> None:
     """The decode thread: :func:`_decoded`'s items into ``q``, then ``_END`` or the error raised."""
     try:
-        for item in _decoded(source, plan, timings, assembler, stop):
+        for item in _decoded(source, plan, timings, assembler, stop, chunks):
             if not _put(q, item, stop):
                 return
         _put(q, _END, stop)
@@ -672,11 +688,13 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         topics=set(opts.topics) or None,
     )
     threaded = io_on_threads(seg, opts.overlap)
+    whole_chunks = False  # the input's chunks copied as they are (an MCAP into an MCAP)
     if fmt in FOLDER_FORMATS:
         sink = open_folder_sink(
             fmt, opts.output, source=source, labelset=seg_preset.labelset, overwrite=opts.overwrite
         )
     elif fmt == "mcap":
+        whole_chunks = isinstance(source, McapSource)
         sink = McapSink(
             opts.output,
             profile=source.profile,
@@ -687,6 +705,8 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
             overwrite=opts.overwrite,
             topic_name=labelled_suffix(opts.labelled_suffix),
             color_table=color_table(get_labelset(seg_preset.labelset).colors) if opts.color else None,
+            keep_ids=whole_chunks,
+            reserved_ids=source.summary_ids() if whole_chunks else (frozenset(), frozenset()),
         )
     else:
         from pipeline.sinks.parquet_sink import ParquetSink  # pyarrow: only for Parquet output
@@ -713,13 +733,13 @@ def _run(opts, fmt, source, seg, weights, progress, say, t_start) -> LabelSummar
         )
     q: queue.Queue = queue.Queue(maxsize=opts.queue_size or 4 * opts.batch_size + 4)
     stop = threading.Event()
-    decoded = None if threaded else _decoded(source, plan, summary.timings, assembler, stop)
+    decoded = None if threaded else _decoded(source, plan, summary.timings, assembler, stop, whole_chunks)
     thread = None
     try:  # a Ctrl-C while the threads start must not leave the sink's temporary file behind
         if threaded:
             thread = threading.Thread(
                 target=_decode_loop,
-                args=(source, plan, q, stop, summary.timings, assembler),
+                args=(source, plan, q, stop, summary.timings, assembler, whole_chunks),
                 name="harpnext-decode",
                 daemon=True,
             )

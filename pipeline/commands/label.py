@@ -106,14 +106,17 @@ def label(
         "/labelled", "--labelled-suffix", help="Suffix of the labelled output topics."
     ),
     compression: str = typer.Option(
-        "zstd", "--compression", help="MCAP chunk / Parquet compression: zstd, lz4 or none."
+        "zstd",
+        "--compression",
+        help="MCAP chunk / Parquet compression: zstd, lz4 or none. The chunks of an MCAP input "
+        "that are already in it are copied as they are, not compressed again.",
     ),
     compression_level: int | None = typer.Option(
         None,
         "--compression-level",
         help="zstd -7..22 (default 1, as MCAP's C++ writer; 3 compresses about 2x slower for 2-6 % "
-        "fewer bytes; negative levels are faster still), lz4 0..16 (default 0). Parquet: passed to "
-        "pyarrow (default: its own).",
+        "fewer bytes; negative levels are faster still), lz4 0..16 (default 0), for the chunks "
+        "this job compresses. Parquet: passed to pyarrow (default: its own).",
     ),
     intensity_scale: float | None = typer.Option(
         None,

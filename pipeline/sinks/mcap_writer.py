@@ -11,6 +11,8 @@ it compresses in 0.09 s against level 3's 0.20 s, and labelled logs came out 2-6
 registered after the last message, which mcap's leaves out of the data section and we keep.
 Chunks are written in the order they were filled, and a chunk's bytes depend only on its content
 and the level, so the file is the same byte for byte with any number of threads.
+``add_chunk`` copies a chunk of another MCAP as it is (compressed bytes, CRC) and indexes it
+like ours: the label job's originals need no second compression.
 
 The records are mcap's (``mcap.records``), serialised by mcap's ``RecordBuilder``, in the layout its
 ``Writer`` uses: schema and channel records inside the chunk that is open when they are
@@ -154,6 +156,7 @@ class ChunkedWriter:
         self.level = check_compression(compression, level)
         self.compression = compression
         self._name = "" if compression == "none" else compression
+        self.chunk_compression = self._name  # as chunk records name it ("" when uncompressed)
         self._compress = _compressor(compression, self.level)
         self._stream = stream
         self._offset = 0
@@ -184,7 +187,7 @@ class ChunkedWriter:
         )
 
     # ------------------------------------------------------------------------------ the data section
-    def _write(self, data: bytes) -> int:
+    def _write(self, data: bytes | memoryview) -> int:
         """Write ``data`` at the end of the file; returns the offset it starts at."""
         start = self._offset
         self._stream.write(data)
@@ -203,54 +206,122 @@ class ChunkedWriter:
         self._write(MAGIC)
         self._write_record(Header(profile=profile, library=library))
 
-    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        """A new schema, written into the open chunk; returns its id (1, 2, ...)."""
-        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+    def register_schema(
+        self, name: str, encoding: str, data: bytes, *, id: int | None = None, written: bool = False
+    ) -> int:
+        """A new schema, written into the open chunk; returns its id (``id``, else the next free one).
+
+        ``written``: its record is already in the file (inside a chunk copied whole), so it is only
+        listed in the summary.
+        """
+        sid = self._next_id(self._schemas) if id is None else self._free(self._schemas, id, "schema")
+        schema = Schema(id=sid, name=name, encoding=encoding, data=data)
         self._schemas.append(schema)
-        schema.write(self._chunk.records)
-        self._maybe_close_chunk()
+        if not written:
+            schema.write(self._chunk.records)
+            self._maybe_close_chunk()
         return schema.id
 
     def register_channel(
-        self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str]
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_id: int,
+        metadata: dict[str, str],
+        *,
+        id: int | None = None,
+        written: bool = False,
     ) -> int:
-        """A new channel, written into the open chunk; returns its id (1, 2, ...)."""
+        """A new channel, written into the open chunk; returns its id (``id``, else the next free one).
+
+        ``written``: as for :meth:`register_schema`.
+        """
         channel = Channel(
-            id=len(self._channels) + 1,
+            id=self._next_id(self._channels) if id is None else self._free(self._channels, id, "channel"),
             topic=topic,
             message_encoding=message_encoding,
             schema_id=schema_id,
             metadata=dict(metadata),
         )
         self._channels.append(channel)
-        channel.write(self._chunk.records)
-        self._maybe_close_chunk()
+        if not written:
+            channel.write(self._chunk.records)
+            self._maybe_close_chunk()
         return channel.id
+
+    @staticmethod
+    def _next_id(records: list) -> int:
+        return max((r.id for r in records), default=0) + 1
+
+    @staticmethod
+    def _free(records: list, id: int, what: str) -> int:
+        """``id``, checked unused: two records under one id would make the file unreadable."""
+        if any(r.id == id for r in records):
+            raise ValueError(f"{what} id {id} is taken")
+        return id
 
     def add_message(
         self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
     ) -> None:
         """One message into the open chunk; a chunk over ``chunk_size`` goes to the pool."""
-        chunk, stats = self._chunk, self._stats
+        chunk = self._chunk
         if chunk.messages == 0:
             chunk.start_time = chunk.end_time = log_time
         else:
             chunk.start_time = min(chunk.start_time, log_time)
             chunk.end_time = max(chunk.end_time, log_time)
-        if stats.message_count == 0:
-            stats.message_start_time = stats.message_end_time = log_time
-        else:
-            stats.message_start_time = min(stats.message_start_time, log_time)
-            stats.message_end_time = max(stats.message_end_time, log_time)
-        stats.message_count += 1
-        counts = stats.channel_message_counts
-        counts[channel_id] = counts.get(channel_id, 0) + 1
+        self._count(channel_id, log_time, 1)
         chunk.index.setdefault(channel_id, []).append((log_time, chunk.records.count))
         chunk.messages += 1
         Message(
             channel_id=channel_id, log_time=log_time, publish_time=publish_time, sequence=sequence, data=data
         ).write(chunk.records)
         self._maybe_close_chunk()
+
+    def _count(self, channel_id: int, log_time: int, n: int, end_time: int | None = None) -> None:
+        """The statistics of ``n`` messages on ``channel_id`` between ``log_time`` and ``end_time``."""
+        stats = self._stats
+        end = log_time if end_time is None else end_time
+        if stats.message_count == 0:
+            stats.message_start_time, stats.message_end_time = log_time, end
+        else:
+            stats.message_start_time = min(stats.message_start_time, log_time)
+            stats.message_end_time = max(stats.message_end_time, end)
+        stats.message_count += n
+        counts = stats.channel_message_counts
+        counts[channel_id] = counts.get(channel_id, 0) + n
+
+    def add_chunk(
+        self,
+        record: bytes | memoryview,
+        *,
+        compression: str,
+        start_time: int,
+        end_time: int,
+        uncompressed_size: int,
+        index: dict[int, list[tuple[int, int]]],
+    ) -> None:
+        """A chunk of another MCAP, copied as it is (``record``: its chunk record's body), after
+        every chunk filled so far; then its message index records, as for a chunk of ours.
+
+        The caller has checked that its schema and channel ids are the ones this file uses for them
+        and registers those defined inside it with ``written=True``.
+        """
+        self._close_chunk()
+        self._drain()
+        if self._chunk.records.count:  # schemas and channels its messages need, with no message yet
+            self._write(self._chunk.records.end())
+            self._chunk = _OpenChunk()
+        start = self._write(Opcode.CHUNK.to_bytes(1, "little") + len(record).to_bytes(8, "little"))
+        self._write(record)
+        for channel_id, entries in index.items():
+            times = [t for t, _ in entries]
+            self._count(channel_id, min(times), len(entries), max(times))
+        # the body holds 40 bytes of fixed fields and the compression's name beside the records
+        records_size = len(record) - 40 - len(compression.encode())
+        self._write_indexes(
+            start, 9 + len(record), index, start_time, end_time, compression, records_size, uncompressed_size
+        )
 
     def _maybe_close_chunk(self) -> None:
         if self._chunk.records.count > self._chunk_size:  # over the size, as mcap's Writer
@@ -294,9 +365,25 @@ class ChunkedWriter:
                 uncompressed_size=full.size,
             )
         )
+        self._write_indexes(
+            start, length, full.index, full.start_time, full.end_time, self._name, len(data), full.size
+        )
+
+    def _write_indexes(
+        self,
+        start: int,
+        length: int,
+        index: dict[int, list[tuple[int, int]]],
+        start_time: int,
+        end_time: int,
+        compression: str,
+        compressed_size: int,
+        uncompressed_size: int,
+    ) -> None:
+        """The message index records of the chunk just written at ``start``; remembers its chunk index."""
         builder = RecordBuilder()
         offsets = {}
-        for channel_id, entries in full.index.items():
+        for channel_id, entries in index.items():
             offsets[channel_id] = self._offset + builder.count
             MessageIndex(channel_id=channel_id, records=entries).write(builder)
         index_length = builder.count
@@ -304,15 +391,15 @@ class ChunkedWriter:
         self._stats.chunk_count += 1
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=full.start_time,
-                message_end_time=full.end_time,
+                message_start_time=start_time,
+                message_end_time=end_time,
                 chunk_start_offset=start,
                 chunk_length=length,
                 message_index_offsets=offsets,
                 message_index_length=index_length,
-                compression=self._name,
-                compressed_size=len(data),
-                uncompressed_size=full.size,
+                compression=compression,
+                compressed_size=compressed_size,
+                uncompressed_size=uncompressed_size,
             )
         )
 

@@ -20,6 +20,7 @@ import re
 import struct
 import zlib
 from collections.abc import Iterator
+from dataclasses import replace
 from io import BytesIO
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from pipeline.sources.damage import Damage
 from pipeline.sources.records import (
     AttachmentRecord,
     ChannelInfo,
+    ChunkRecord,
     MessageRecord,
     MetadataRecord,
     Record,
@@ -191,11 +193,16 @@ class McapSource:
         self.close()
 
     # ------------------------------------------------------------------------------------------ reading
-    def records(self) -> Iterator[Record]:
-        """Messages, metadata and attachments of the data section, in file order."""
+    def records(self, *, chunks: bool = False) -> Iterator[Record]:
+        """Messages, metadata and attachments of the data section, in file order.
+
+        ``chunks``: each chunk is also yielded whole (a ``ChunkRecord``) just before its messages,
+        which then refer to it (``MessageRecord.chunk``); the MCAP sink copies such chunks as they are.
+        """
         if self._done:
             raise RuntimeError("an MCAP source is read once")
         self._done = True
+        self._whole_chunks = chunks
         while True:
             start = self._f.tell()
             try:
@@ -245,6 +252,7 @@ class McapSource:
 
     # ----------------------------------------------------------------------------------------- salvage
     _counting = False
+    _whole_chunks = False
 
     def _read_summary_channels(self) -> None:
         """Schemas and channels of the summary section, when the footer leads to one; else nothing."""
@@ -356,6 +364,18 @@ class McapSource:
             raise self._broken(f"message on unknown channel {channel_id}", start)
         return MessageRecord(channel, log_time, publish_time, sequence, body[22:])
 
+    def summary_ids(self) -> tuple[frozenset[int], frozenset[int]]:
+        """The schema and channel ids the summary section lists (none when the file has no summary
+        or a damaged one): an MCAP sink keeping the input's ids numbers its own above them."""
+        if self._summary_ids is None:
+            resume = self._f.tell()
+            self._read_summary_channels()  # the spare records are only adopted when salvaging
+            self._summary_ids = (frozenset(self._spare_schemas), frozenset(self._spare_channels))
+            self._f.seek(resume)
+        return self._summary_ids
+
+    _summary_ids: tuple[frozenset[int], frozenset[int]] | None = None
+
     def _attachment(self, body: memoryview, start: int) -> AttachmentRecord:
         a = _parse(Attachment, body)
         crc = struct.unpack_from("<I", body, len(body) - 4)[0]
@@ -396,7 +416,10 @@ class McapSource:
             raise self._broken("chunk fails its CRC", start)
         mv = memoryview(data)
         pos = 0
-        records: list[Record] = []
+        records: list[MessageRecord] = []
+        index: dict[int, list[tuple[int, int]]] = {}
+        schemas: list[SchemaInfo] = []
+        channels: list[ChannelInfo] = []
         while pos < len(mv):
             if pos + 9 > len(mv):
                 raise self._broken("truncated record inside chunk", start)
@@ -404,12 +427,33 @@ class McapSource:
             body_ = mv[pos + 9 : pos + 9 + length]
             if len(body_) != length:
                 raise self._broken(f"{_opname(op)} record runs past the end of its chunk", start)
-            pos += 9 + length
             if op == Opcode.MESSAGE:
-                records.append(self._message(body_, start))
+                msg = self._message(body_, start)
+                records.append(msg)
+                index.setdefault(msg.channel.id, []).append((msg.log_time, pos))
             elif op == Opcode.SCHEMA:
-                self._schema(_parse(Schema, body_))
+                schema = _parse(Schema, body_)
+                self._schema(schema)
+                schemas.append(self._schemas[schema.id])
             elif op == Opcode.CHANNEL:
-                self._channel(_parse(Channel, body_), start)
+                channel = _parse(Channel, body_)
+                self._channel(channel, start)
+                channels.append(self._channels[channel.id])
+            pos += 9 + length
         # a chunk is yielded only once it parsed whole, so a damaged chunk yields nothing
-        return records
+        if not self._whole_chunks:
+            return [*records]
+        start_time, end_time = struct.unpack_from("<QQ", body, 0)
+        used = {m.channel.id: m.channel for m in records}
+        whole = ChunkRecord(
+            body,
+            compression,
+            start_time,
+            end_time,
+            usize,
+            index,
+            tuple(schemas),
+            tuple(channels),
+            tuple(used.values()),
+        )
+        return [whole, *(replace(m, chunk=whole) for m in records)]

@@ -1,4 +1,9 @@
-"""What every source yields, in log order: messages, metadata records and attachments."""
+"""What every source yields, in log order: messages, metadata records and attachments.
+
+An MCAP source asked for them (``McapSource.records(chunks=True)``) also yields each chunk whole, as a
+:class:`ChunkRecord` just before the messages read from it, so that an MCAP sink can copy the
+chunk's compressed bytes instead of compressing its messages again.
+"""
 
 from __future__ import annotations
 
@@ -39,6 +44,33 @@ class MessageRecord:
     publish_time: int
     sequence: int
     data: bytes | memoryview
+    chunk: ChunkRecord | None = field(default=None, compare=False, repr=False)  # the chunk it was read from
+
+
+@dataclass(frozen=True, eq=False)
+class ChunkRecord:
+    """One MCAP chunk as the input stores it, checked whole (decompressed to its declared size, CRC
+    matched, every record parsed) before it is yielded.
+
+    ``record`` is the chunk record's body as in the file (its opcode and length not included);
+    ``index`` maps each channel id to its messages' (log time, offset in the uncompressed records),
+    which is what the message index records after a chunk carry. ``schemas`` and ``channels`` are
+    those whose records are inside it; ``message_channels`` every channel its messages are on.
+    """
+
+    record: bytes | memoryview
+    compression: str
+    start_time: int
+    end_time: int
+    uncompressed_size: int
+    index: dict[int, list[tuple[int, int]]]
+    schemas: tuple[SchemaInfo, ...]
+    channels: tuple[ChannelInfo, ...]
+    message_channels: tuple[ChannelInfo, ...]
+
+    @property
+    def messages(self) -> int:
+        return sum(len(v) for v in self.index.values())
 
 
 @dataclass(frozen=True)
@@ -56,4 +88,4 @@ class AttachmentRecord:
     data: bytes | memoryview
 
 
-Record = MessageRecord | MetadataRecord | AttachmentRecord
+Record = MessageRecord | MetadataRecord | AttachmentRecord | ChunkRecord

@@ -598,8 +598,9 @@ def _ros2_writer(Writer, path: Path, storage: str):
 
 
 # ------------------------------------------------------------------------------------------ readers
-def read_mcap(path: Path) -> dict:
-    """Everything in an MCAP through the mcap library's own reader (indexed path)."""
+def read_mcap(path: Path, *, log_time_order: bool = False) -> dict:
+    """Everything in an MCAP through the mcap library's own reader (indexed path); messages in file
+    order, or ``log_time_order`` (ties in file order) as players and ``mcap cat`` read them."""
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
@@ -615,7 +616,7 @@ def read_mcap(path: Path) -> dict:
                 m.sequence,
                 bytes(m.data),
             )
-            for sch, ch, m in r.iter_messages(log_time_order=False)
+            for sch, ch, m in r.iter_messages(log_time_order=log_time_order)
         ]
         metadata = {m.name: dict(m.metadata) for m in r.iter_metadata()}
         attachments = [

@@ -601,6 +601,106 @@ def test_mcap_job_batches_orders_and_records_everything(tmp_path, seg, monkeypat
     assert res["metadata"]["recording"] == {"vehicle": "test-car", "driver": "pytest"}
 
 
+def _chunks(path: Path) -> list[tuple[bytes, set[str]]]:
+    """Each chunk record's body as in the file, with the topics of its messages."""
+    from mcap.reader import make_reader
+
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return [
+        (
+            data[ci.chunk_start_offset + 9 : ci.chunk_start_offset + ci.chunk_length],
+            {summary.channels[c].topic for c in ci.message_index_offsets},
+        )
+        for ci in summary.chunk_indexes
+    ]
+
+
+def _channel_ids(path: Path) -> dict[str, int]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return {c.topic: c.id for c in make_reader(f).get_summary().channels.values()}
+
+
+def _streamed(path: Path) -> list[tuple]:
+    """(topic, log time, bytes) of every message, read front to back with every CRC checked."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics, out = {}, []
+    with open(path, "rb") as f:
+        for r in StreamReader(f, validate_crcs=True).records:
+            if isinstance(r, Channel):
+                topics[r.id] = r.topic
+            elif isinstance(r, Message):
+                out.append((topics[r.channel_id], r.log_time, bytes(r.data)))
+    return out
+
+
+@pytest.mark.parametrize("overlap", [None, True])
+def test_an_mcap_input_in_our_compression_keeps_its_chunks_and_ids(tmp_path, seg, overlap):
+    inp, out, lz = tmp_path / "in.mcap", tmp_path / "o.mcap", tmp_path / "lz4.mcap"
+    _log(inp, n=6, chatter=3, chunk_size=2048)
+    before = inp.read_bytes()
+    s = run_label(_opts(inp, out, overlap=overlap), segmenter=seg)  # zstd, as the input
+    theirs = [body for body, _ in _chunks(inp)]
+    mine = _chunks(out)
+    assert len(theirs) > 2 and [b for b, _ in mine if b in theirs] == theirs  # byte for byte, in order
+    labelled = [topics for b, topics in mine if b not in theirs]
+    assert labelled and all(topics == {"/points/labelled"} for topics in labelled)
+    ids = _channel_ids(out)
+    assert {t: i for t, i in ids.items() if t != "/points/labelled"} == _channel_ids(inp)  # ids kept
+    assert ids["/points/labelled"] > max(_channel_ids(inp).values())
+    # the same log as a job that writes every message itself (lz4: no chunk of the input fits)
+    run_label(_opts(inp, lz, compression="lz4", overlap=overlap), segmenter=seg)
+    assert not any(b in theirs for b, _ in _chunks(lz))
+    in_order = read_mcap(out, log_time_order=True)["messages"]
+    assert in_order == read_mcap(lz, log_time_order=True)["messages"]
+    expected = []
+    for m in read_mcap(inp)["messages"]:
+        expected += [m[0], "/points/labelled"] if m[0] == "/points" else [m[0]]
+    assert [m[0] for m in in_order] == expected  # each labelled cloud right after its source, in log time
+    assert sorted(_streamed(out)) == sorted((m[0], m[3], m[6]) for m in in_order)  # streamed, CRCs checked
+    assert s.messages == len(in_order) and s.scans == 6
+    assert read_mcap(out)["metadata"]["recording"] == {"vehicle": "test-car", "driver": "pytest"}
+    assert read_mcap(out)["attachments"] == read_mcap(inp)["attachments"]
+    assert inp.read_bytes() == before
+
+
+def _without_summary(src: Path, dst: Path) -> None:
+    """``src`` up to its data end record, then a footer that points at no summary."""
+    import struct
+
+    data = src.read_bytes()
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 20)
+    footer = struct.pack("<BQQQI", 0x02, 20, 0, 0, 0)
+    dst.write_bytes(data[:summary_start] + footer + data[-8:])
+
+
+def test_without_a_summary_an_input_id_a_labelled_channel_took_is_renumbered(tmp_path, seg):
+    """/chatter (input id 2) first appears after the first labelled cloud took id 2: it becomes 3,
+    so its chunks are written message by message; the chunks holding only clouds are still copied."""
+    full, inp, out = tmp_path / "full.mcap", tmp_path / "in.mcap", tmp_path / "o.mcap"
+    _log(full, n=3, chatter=2, chunk_size=64, metadata=False, attachment=False)  # a chunk per message
+    _without_summary(full, inp)
+    assert _channel_ids(full) == {"/points": 1, "/chatter": 2}
+    with open_source(inp) as src:
+        assert src.summary_ids() == (frozenset(), frozenset())
+    run_label(_opts(inp, out, batch_size=1), segmenter=seg)
+    assert _channel_ids(out) == {"/points": 1, "/points/labelled": 2, "/chatter": 3}
+    theirs = _chunks(full)
+    mine = [b for b, _ in _chunks(out)]
+    assert [b in mine for b, topics in theirs] == [topics == {"/points"} for _, topics in theirs]
+    got = [(m[0], m[3], m[6]) for m in read_mcap(out, log_time_order=True)["messages"]]
+    assert [m for m in got if m[0] != "/points/labelled"] == [
+        (m[0], m[3], m[6]) for m in read_mcap(full)["messages"]
+    ]
+    assert [m[0] for m in got].count("/points/labelled") == 3
+    assert sorted(_streamed(out)) == sorted(got)
+
+
 def _labelled_fields(out: Path, suffix: str = "/labelled") -> list[str]:
     from rosbags.typesys import Stores, get_typestore
 
@@ -720,7 +820,8 @@ def test_skip_bad_messages_lists_them_in_the_metadata(tmp_path, seg):
     assert json.loads(meta["bad_messages"]) == [
         {"topic": "/p", "log_time": bad_time, "reason": s.bad_messages[0][2]}
     ]
-    assert [m[0] for m in read_mcap(out)["messages"]] == ["/p", "/p/labelled", "/p", "/p", "/p/labelled"]
+    in_time_order = read_mcap(out, log_time_order=True)["messages"]
+    assert [m[0] for m in in_time_order] == ["/p", "/p/labelled", "/p", "/p", "/p/labelled"]
 
 
 @pytest.mark.parametrize("overlap", [False, True])

@@ -97,8 +97,9 @@ def _decode_labelled(kind, data):
 
 
 def _check_output(inp_msgs, out, clouds, kind, weights):
-    """Untouched records identical and in order; one labelled message right after each cloud."""
-    res = read_mcap(out)
+    """Untouched records identical and in order; one labelled message right after each cloud in log
+    time order (in the file, after the chunk its cloud was read from)."""
+    res = read_mcap(out, log_time_order=True)
     msgs = res["messages"]
     originals = [m for m in msgs if not m[0].endswith("/labelled")]
     assert originals == inp_msgs
@@ -325,8 +326,8 @@ def test_ground_truth_topics_are_skipped_unless_named(tmp_path, weights, capsys)
     out = tmp_path / "out.mcap"
     assert main(["label", str(inp), "-o", str(out), "--weights", str(weights), "--device", "cpu"]) == 0
     assert "skipping /lidar/ground_truth" in capsys.readouterr().err
-    topics = [m[0] for m in read_mcap(out)["messages"]]
-    assert topics == ["/lidar", "/lidar/labelled", "/lidar/ground_truth"]
+    topics = [m[0] for m in read_mcap(out)["messages"]]  # the input's chunk, then its labelled cloud
+    assert topics == ["/lidar", "/lidar/ground_truth", "/lidar/labelled"]
     assert _label(inp, out, weights, "--topic", "/lidar/ground_truth", "--overwrite") == 0
     msgs = read_mcap(out)["messages"]
     assert [m[0] for m in msgs] == ["/lidar", "/lidar/ground_truth", "/lidar/ground_truth/labelled"]

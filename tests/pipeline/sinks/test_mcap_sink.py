@@ -130,6 +130,48 @@ def test_records_are_copied_with_their_ids_renumbered_and_shared_schemas_written
     np.testing.assert_array_equal(cloud.column("score"), scan.scores)
 
 
+def test_with_keep_ids_input_ids_stay_and_ours_go_above_the_reserved_ones(tmp_path):
+    scan = labelled_scan([1, 2], topic="/points", channel_id=40, log_time=50)  # its schema has id 1
+    chatter = ChannelInfo(12, "/chatter", "cdr", STRING)
+    raw = ChannelInfo(14, "/raw", "json", None)
+    late = ChannelInfo(41, "/late", "cdr", STRING)  # not in the summary; the labelled channel took 41
+    synthetic = SchemaInfo(-2, "sensor_msgs/msg/PointCloud2", "ros2msg", b"assembled")
+    assembled = ChannelInfo(-8, "/packets", "cdr", synthetic)  # a cloud made from packets
+    out = tmp_path / "o.mcap"
+    sink = _sink(out, keep_ids=True, reserved_ids=(frozenset({1, 7}), frozenset({12, 14, 40})))
+    sink.copy(MessageRecord(chatter, 10, 10, 1, b"a"))
+    sink.copy(scan.record)
+    sink.add_scan(scan)
+    sink.copy(MessageRecord(raw, 60, 60, 2, b"{}"))
+    sink.copy(MessageRecord(late, 70, 70, 3, b"b"))
+    sink.add_scan(labelled_scan([3], topic="/packets", log_time=80))  # its channel id 1: kept
+    sink.copy(MessageRecord(assembled, 90, 90, 4, b"c"))
+    sink.commit({})
+    _, summary, msgs, _, _ = _read(out)
+    assert {i: c.topic for i, c in summary.channels.items()} == {
+        12: "/chatter",
+        40: "/points",
+        41: "/points/labelled",  # above every reserved id
+        14: "/raw",
+        42: "/late",  # 41 was taken: renumbered
+        43: "/packets/labelled",
+        44: "/packets",
+    }
+    assert {i: bytes(s.data) for i, s in summary.schemas.items() if i != 1} == {
+        7: b"string data",
+        8: b"assembled",
+    }
+    assert [(m[0], m[1]) for m in msgs] == [
+        ("/chatter", 7),
+        ("/points", 1),
+        ("/points/labelled", 1),
+        ("/raw", 0),
+        ("/late", 7),
+        ("/packets/labelled", 1),
+        ("/packets", 8),
+    ]
+
+
 def test_the_labelled_channel_keeps_the_source_channel_metadata(tmp_path):
     scan = labelled_scan([4, 5])
     meta = {"offered_qos_profiles": "- depth: 0\n"}

@@ -192,3 +192,76 @@ def test_levels_are_checked():
     with pytest.raises(InputError, match="unknown compression 'brotli'"):
         ChunkedWriter(io.BytesIO(), compression="brotli")
     assert 1 <= default_threads() <= 4
+
+
+def test_chunks_of_another_file_are_copied_whole_and_indexed_among_ours(tmp_path):
+    """Every chunk of mcap's file copied as it is, with a channel of ours in chunks between them:
+    both readers see every message (CRCs checked), indexes and statistics cover both kinds."""
+    from pipeline.sources.mcap_source import McapSource
+    from pipeline.sources.records import ChunkRecord
+
+    src = tmp_path / "in.mcap"
+    src.write_bytes(_mcap_writer_bytes("zstd", 2000, late=False))
+    out = io.BytesIO()
+    w = ChunkedWriter(out, compression="zstd", level=1, threads=0)
+    w.start(profile="ros2", library="test")
+    ours = None
+    copied = 0
+    with McapSource(src) as source:
+        for rec in source.records(chunks=True):
+            if isinstance(rec, ChunkRecord):
+                for s in rec.schemas:
+                    w.register_schema(s.name, s.encoding, s.data, id=s.id, written=True)
+                for c in rec.channels:
+                    sid = c.schema.id if c.schema else 0
+                    w.register_channel(c.topic, c.message_encoding, sid, c.metadata, id=c.id, written=True)
+                w.add_chunk(
+                    rec.record,
+                    compression=rec.compression,
+                    start_time=rec.start_time,
+                    end_time=rec.end_time,
+                    uncompressed_size=rec.uncompressed_size,
+                    index=rec.index,
+                )
+                copied += 1
+                if ours is None:
+                    ours = w.register_channel("/ours", "cdr", 0, {}, id=10)  # /b takes 2 later
+                w.add_message(ours, rec.start_time, b"x" * copied, rec.start_time, copied)
+    w.finish()
+    data = out.getvalue()
+    expected = [
+        (c.topic, m.log_time, m.sequence, bytes(m.data))
+        for _, c, m in make_reader(io.BytesIO(src.read_bytes())).iter_messages(log_time_order=False)
+    ]
+    reader = make_reader(io.BytesIO(data), validate_crcs=True)
+    got = [
+        (c.topic, m.log_time, m.sequence, bytes(m.data))
+        for _, c, m in reader.iter_messages(log_time_order=False)
+    ]
+    assert [m for m in got if m[0] != "/ours"] == expected
+    assert [m[2] for m in got if m[0] == "/ours"] == list(range(1, copied + 1))
+    assert copied > 10
+    summary = reader.get_summary()
+    assert {i: c.topic for i, c in summary.channels.items()} == {1: "/a", 2: "/b", 10: "/ours"}
+    assert summary.statistics.message_count == 300 + copied
+    on_b = sum(m[0] == "/b" for m in expected)
+    assert summary.statistics.channel_message_counts == {1: 300 - on_b, 2: on_b, 10: copied}
+    assert summary.statistics.chunk_count == len(summary.chunk_indexes)
+    seen = 0
+    for ci in summary.chunk_indexes:  # each message index points at its message
+        at_chunk = io.BytesIO(data[ci.chunk_start_offset :])
+        chunk = next(StreamReader(at_chunk, skip_magic=True, emit_chunks=True).records)
+        assert isinstance(chunk, Chunk) and len(chunk.data) == ci.compressed_size
+        raw = zstandard.ZstdDecompressor().decompress(chunk.data)
+        for channel_id, offset in ci.message_index_offsets.items():
+            n = struct.unpack_from("<BQHI", data, offset)[3]
+            for k in range(n // 16):
+                log_time, at = struct.unpack_from("<QQ", data, offset + 15 + 16 * k)
+                op, _, ch, _, t = struct.unpack_from("<BQHIQ", raw, at)
+                assert (op, ch, t) == (0x05, channel_id, log_time)
+                seen += 1
+    assert seen == 300 + copied
+    streamed = list(StreamReader(io.BytesIO(data), validate_crcs=True).records)
+    assert sum(isinstance(r, Message) for r in streamed) == 300 + copied
+    with pytest.raises(ValueError, match="channel id 2 is taken"):
+        w.register_channel("/again", "cdr", 0, {}, id=2)

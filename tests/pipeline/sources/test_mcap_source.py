@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import pytest
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -193,3 +195,80 @@ def test_a_chunk_without_a_trusted_size_is_streamed_within_its_declared_size(mon
     monkeypatch.setattr(mcap_source, "ONE_SHOT_MAX", len(data) - 1)  # a claim over the cap
     assert mcap_source._zstd_chunk(memoryview(sized), len(data)) == data
     assert streamed == [len(data), 1000, len(data)]
+
+
+def _two_channel_log(path, *, indexed: bool = True, compression=CompressionType.ZSTD):
+    """/a from the start, /b registered mid-log (its channel record inside a later chunk)."""
+    w = Writer(
+        str(path),
+        chunk_size=300,
+        compression=compression,
+        index_types=IndexType.ALL if indexed else IndexType.NONE,
+        repeat_channels=indexed,
+        repeat_schemas=indexed,
+        use_statistics=indexed,
+        use_summary_offsets=indexed,
+    )
+    w.start(profile="", library="pytest")
+    sid = w.register_schema("demo", "jsonschema", b"{}")
+    a = w.register_channel("/a", "json", sid, {})
+    b = None
+    for i in range(30):
+        if i == 12:
+            b = w.register_channel("/b", "json", sid, {"k": "v"})
+        w.add_message(
+            b if b is not None and i % 2 else a, log_time=100 + i, data=b'{"i": %d}' % i, publish_time=i
+        )
+    w.finish()
+
+
+def test_chunks_come_whole_before_their_messages_with_their_index(tmp_path):
+    from mcap.reader import make_reader
+
+    from pipeline.sources.mcap_source import McapSource
+    from pipeline.sources.records import ChunkRecord
+
+    path = tmp_path / "x.mcap"
+    _two_channel_log(path)
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        indexes = make_reader(f).get_summary().chunk_indexes
+    with McapSource(path) as src:
+        assert src.summary_ids() == (frozenset({1}), frozenset({1, 2}))
+        records = list(src.records(chunks=True))
+    chunks = [r for r in records if isinstance(r, ChunkRecord)]
+    assert len(chunks) == len(indexes) > 3
+    for chunk, ci in zip(chunks, indexes, strict=True):  # the chunk record's body, byte for byte
+        assert (
+            bytes(chunk.record) == data[ci.chunk_start_offset + 9 : ci.chunk_start_offset + ci.chunk_length]
+        )
+        assert (chunk.compression, chunk.uncompressed_size) == ("zstd", ci.uncompressed_size)
+        assert (chunk.start_time, chunk.end_time) == (ci.message_start_time, ci.message_end_time)
+        at = records.index(chunk)
+        mine = records[at + 1 : at + 1 + chunk.messages]
+        assert all(isinstance(m, MessageRecord) and m.chunk is chunk for m in mine)
+        assert {c: [t for t, _ in e] for c, e in chunk.index.items()} == {
+            c: [m.log_time for m in mine if m.channel.id == c] for c in {m.channel.id for m in mine}
+        }
+        assert {c.id for c in chunk.message_channels} == set(chunk.index)
+    for chunk, ci in zip(chunks, indexes, strict=True):  # what the file's message index records say
+        theirs = {}
+        for channel_id, offset in ci.message_index_offsets.items():
+            _, _, _, n = struct.unpack_from("<BQHI", data, offset)
+            entries = struct.unpack_from(f"<{n // 8}Q", data, offset + 15)
+            theirs[channel_id] = list(zip(entries[::2], entries[1::2], strict=True))
+        assert theirs == chunk.index
+    assert [c.topic for ch in chunks for c in ch.channels] == ["/a", "/b"]  # defined inside, once
+    assert [s.name for ch in chunks for s in ch.schemas] == ["demo"]
+    assert _messages(records) == _messages(_records(path))  # the same messages as without chunks
+    assert not any(isinstance(r, ChunkRecord) for r in _records(path))
+
+
+def test_a_file_without_a_summary_lists_no_ids(tmp_path):
+    from pipeline.sources.mcap_source import McapSource
+
+    path = tmp_path / "x.mcap"
+    _two_channel_log(path, indexed=False)
+    with McapSource(path) as src:
+        assert src.summary_ids() == (frozenset(), frozenset())
+        assert len(_messages(src.records(chunks=True))) == 30  # reading goes on where it was
