@@ -49,10 +49,11 @@ def test_stream_matches_the_mcap_reader(ros2_log):
     src.close()
 
 
-def _write_plain(path, *, chunked: bool, compression=CompressionType.ZSTD, indexed: bool = True):
+def _writer(path, *, chunk_size: int, chunked: bool = True, compression=CompressionType.ZSTD, indexed=True):
+    """mcap's writer with every index and summary record (``indexed``) or none of them, started."""
     w = Writer(
         str(path),
-        chunk_size=512,
+        chunk_size=chunk_size,
         compression=compression,
         use_chunking=chunked,
         index_types=IndexType.ALL if indexed else IndexType.NONE,
@@ -62,6 +63,11 @@ def _write_plain(path, *, chunked: bool, compression=CompressionType.ZSTD, index
         use_summary_offsets=indexed,
     )
     w.start(profile="", library="pytest")
+    return w
+
+
+def _write_plain(path, *, chunked: bool, compression=CompressionType.ZSTD, indexed: bool = True):
+    w = _writer(path, chunk_size=512, chunked=chunked, compression=compression, indexed=indexed)
     sid = w.register_schema("demo", "jsonschema", b"{}")
     cid = w.register_channel("/demo", "json", sid, {"k": "v"})
     for i in range(40):
@@ -197,19 +203,9 @@ def test_a_chunk_without_a_trusted_size_is_streamed_within_its_declared_size(mon
     assert streamed == [len(data), 1000, len(data)]
 
 
-def _two_channel_log(path, *, indexed: bool = True, compression=CompressionType.ZSTD):
+def _two_channel_log(path, *, indexed: bool = True):
     """/a from the start, /b registered mid-log (its channel record inside a later chunk)."""
-    w = Writer(
-        str(path),
-        chunk_size=300,
-        compression=compression,
-        index_types=IndexType.ALL if indexed else IndexType.NONE,
-        repeat_channels=indexed,
-        repeat_schemas=indexed,
-        use_statistics=indexed,
-        use_summary_offsets=indexed,
-    )
-    w.start(profile="", library="pytest")
+    w = _writer(path, chunk_size=300, indexed=indexed)
     sid = w.register_schema("demo", "jsonschema", b"{}")
     a = w.register_channel("/a", "json", sid, {})
     b = None
