@@ -143,9 +143,7 @@ class McapSource:
         self._spare_schemas: dict[int, Schema] = {}
         self._spare_channels: dict[int, Channel] = {}
         if salvage:
-            resume = self._f.tell()
-            self._read_summary_channels()
-            self._f.seek(resume)
+            self.summary_ids()  # reads the summary's schemas and channels once
 
     # ----------------------------------------------------------------------------------------- helpers
     def _broken(self, what: str, offset: int) -> CorruptLogError:
@@ -369,7 +367,7 @@ class McapSource:
         or a damaged one): an MCAP sink keeping the input's ids numbers its own above them."""
         if self._summary_ids is None:
             resume = self._f.tell()
-            self._read_summary_channels()  # the spare records are only adopted when salvaging
+            self._read_summary_channels()  # its records are only adopted when salvaging
             self._summary_ids = (frozenset(self._spare_schemas), frozenset(self._spare_channels))
             self._f.seek(resume)
         return self._summary_ids
