@@ -107,7 +107,7 @@ def evaluate(
     seg = Segmenter.from_weights(weights_path, device=device, precision=precision)
     if kind == "scan-files":
         from harpnext.evaluation.evaluate import evaluate_pairs
-        from pipeline.evaluate_scans import scan_file_pairs
+        from pipeline.evaluate.scans import scan_file_pairs
 
         pairs = scan_file_pairs(path, seg.preset)
         report = evaluate_pairs(seg, _take(pairs, max_scans) if max_scans else pairs, batch_size, str(path))
@@ -120,7 +120,7 @@ def evaluate(
             step = (lambda k, n: bar.update(completed=k)) if bar.active else None
             report = evaluate_dataset(seg, path, split, batch_size, workers, max_scans, on_scan=step)
     else:
-        from pipeline.evaluate_log import LogPairing, log_pairs
+        from pipeline.evaluate.log import LogPairing, log_pairs
 
         pairing = LogPairing()
         with ProgressBar("evaluate log", 1.0, quiet=quiet, count=False) as bar:
@@ -146,7 +146,7 @@ def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, 
     from harpnext.data.labelsets import get_labelset
     from harpnext.evaluation.evaluate import evaluate_labels
     from harpnext.presets import get_preset
-    from pipeline.evaluate_log import LogPairing, log_label_pairs
+    from pipeline.evaluate.log import LogPairing, log_label_pairs
 
     try:
         names = get_labelset(get_preset(preset).labelset).class_names
@@ -174,7 +174,7 @@ def _score_labelled_log(path: Path, suffix: str, topic, preset: str, max_scans, 
 def _score_parquet_labels(path: Path, truth: Path, max_scans):
     from harpnext.data import ScanDataset
     from harpnext.evaluation.evaluate import evaluate_labels
-    from pipeline.evaluate_parquet import parquet_label_pairs
+    from pipeline.evaluate.parquet import parquet_label_pairs
 
     unpaired: list[int] = []
     pairs = parquet_label_pairs(path, truth, unpaired)

@@ -55,7 +55,7 @@ def scans(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
 ) -> None:
     """Write PCD files (x y z intensity label rgb score) or Segments.ai segmentation labels per scan."""
-    from pipeline.annotator_export import FORMATS, export_scans
+    from pipeline.review.annotator_export import FORMATS, export_scans
 
     if to not in FORMATS:
         raise typer.BadParameter(f"{to!r} is not one of {', '.join(FORMATS)}", param_hint="--to")

@@ -28,7 +28,7 @@ def render(
 ) -> None:
     """Render a labelled scan coloured by class, with a legend; truth | prediction | disagreement where
     the log has <topic>/ground_truth."""
-    from pipeline.render_job import RenderRequest, run_render
+    from pipeline.review.render_job import RenderRequest, run_render
 
     if sum(v is not None for v in (scan, at_time, every)) > 1:
         raise typer.BadParameter("give at most one of --scan, --time, --every")

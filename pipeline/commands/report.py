@@ -23,7 +23,7 @@ def report(
     """Write a report: run facts, class shares, scores, scans to review, evaluation (with truth)."""
     from harpnext.atomic import write_text_atomic
     from pipeline.errors import OutputExistsError
-    from pipeline.report import report_html
+    from pipeline.review.report import report_html
 
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")

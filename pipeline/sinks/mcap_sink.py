@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.colors import color_fields
 from pipeline.errors import LogError
+from pipeline.review.colors import color_fields
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
 from pipeline.sinks.mcap_writer import ChunkedWriter, check_compression

@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 from harpnext.data.layout import META_SEQUENCE, META_SPLIT
 from harpnext.errors import InputError
 from pipeline.errors import LogError
-from pipeline.sources.cloud_message import cloud_channel, pointcloud2_cdr
+from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
 from pipeline.sources.records import MessageRecord, Record
 from pipeline.sources.scan_meta import ScanMeta
 

@@ -15,9 +15,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from pipeline.errors import LogError
+from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
 from pipeline.scanfiles import SCAN_SUFFIXES, ScanPoints, format_of, read_scan_file
 from pipeline.scanfiles.formats import parse_fields
-from pipeline.sources.cloud_message import cloud_channel, pointcloud2_cdr
 from pipeline.sources.records import MessageRecord, Record
 from pipeline.sources.scan_meta import ScanMeta, kitti_sequence
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.pointcloud import codec_for, xyz_intensity
+from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
 from pipeline.sinks.base import LabelledScan
-from pipeline.sources.cloud_message import cloud_channel, pointcloud2_cdr
 from pipeline.sources.records import MessageRecord
 
 

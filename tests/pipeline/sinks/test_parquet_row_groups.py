@@ -7,8 +7,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from harpnext.data import ScanDataset
-from pipeline.labelled_log import iter_frames, open_labelled
 from pipeline.pointcloud import codec_for, xyz_intensity
+from pipeline.review.labelled_log import iter_frames, open_labelled
 from pipeline.sinks import LabelledScan, ParquetSink
 from pipeline.sources import MessageRecord, open_source
 from pipeline.sources.dataset_source import DatasetSource

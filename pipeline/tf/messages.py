@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 from pipeline.sources.records import MessageRecord
-from pipeline.tf_tree import TfBuffer
+from pipeline.tf.tree import TfBuffer
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage")
 

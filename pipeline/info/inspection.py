@@ -11,47 +11,16 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import CorruptLogError, LogError
+from pipeline.info.geometry import elevation_deg, estimate_beams
+from pipeline.info.preset_advice import best_preset
 from pipeline.packets import MissingExtraError, is_packet_schema
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
 from pipeline.pointcloud import CloudDecodeError, codec_for, is_pointcloud_schema
 from pipeline.sources import AttachmentRecord, MessageRecord, MetadataRecord, open_source
-from pipeline.tf_messages import add_tf_record, is_tf_record
-from pipeline.tf_tree import TfBuffer
+from pipeline.tf.messages import add_tf_record, is_tf_record
+from pipeline.tf.tree import TfBuffer
 
 ANALYSED_SCANS = 3
-
-
-def elevation_deg(xyz: np.ndarray, min_range: float = 2.0) -> np.ndarray:
-    """Elevation angle in degrees of the finite points farther than ``min_range`` (drops ego-vehicle hits)."""
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
-    horiz = np.hypot(xyz[:, 0], xyz[:, 1])
-    keep = np.hypot(horiz, xyz[:, 2]) > min_range
-    return np.degrees(np.arctan2(xyz[keep, 2], horiz[keep]))
-
-
-def estimate_beams(elev: np.ndarray, bin_deg: float = 0.05) -> int | None:
-    """Number of distinct elevation rings: runs of populated 0.05-degree bins split by empty gaps."""
-    if elev.size < 100:
-        return None
-    lo, hi = float(elev.min()), float(elev.max())
-    if hi - lo < bin_deg:
-        return 1
-    hist, _ = np.histogram(elev, bins=max(int((hi - lo) / bin_deg), 1), range=(lo, hi))
-    occupied = hist >= max(2, 0.05 * hist[hist > 0].mean())
-    # a ring starts at an occupied bin preceded by at least two empty bins (or at the start)
-    starts = (
-        occupied
-        & ~np.concatenate([[False], occupied[:-1]])
-        & ~np.concatenate([[False, False], occupied[:-2]])
-    )
-    return int(starts.sum())
-
-
-def best_preset(beams: int | None, fov_up: float | None, fov_down: float | None) -> str | None:
-    """The preset that fits the sensor (see ``pipeline.preset_advice``)."""
-    from pipeline.preset_advice import best_preset as choose
-
-    return choose(beams, fov_up, fov_down)
 
 
 class _Lidar:
@@ -91,7 +60,7 @@ class _Lidar:
             xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
             self.elev.append(elevation_deg(xyz))
             if len(self.elev) == 1:
-                from pipeline.preset_advice import beams_from_scan_order
+                from pipeline.info.preset_advice import beams_from_scan_order
 
                 self.order_beams = beams_from_scan_order(xyz)
             if "ring" in cloud.field_names:

@@ -6,7 +6,7 @@ import numpy as np
 
 from harpnext.presets import get_preset
 from pipeline.info import inspect_log
-from pipeline.preset_advice import beams_from_scan_order, best_preset, fit_warning, measure
+from pipeline.info.preset_advice import beams_from_scan_order, best_preset, fit_warning, measure
 
 
 def _rotating(elev_deg: np.ndarray, columns: int, ring_major: bool, seed: int = 0) -> np.ndarray:

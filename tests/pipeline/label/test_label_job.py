@@ -571,7 +571,7 @@ def test_an_mcap_job_never_loads_pyarrow(tmp_path, weights):
         ],
         capture_output=True,
         text=True,
-        cwd=Path(__file__).resolve().parents[2],
+        cwd=Path(__file__).resolve().parents[3],
         timeout=120,
         check=False,
     )

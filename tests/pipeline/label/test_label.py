@@ -27,7 +27,7 @@ from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError, WeightsError
 from harpnext.presets import SEMANTICKITTI
 from pipeline.errors import LogError
-from pipeline.label import (
+from pipeline.label.job import (
     _END,
     LabelOptions,
     LabelSummary,
@@ -42,10 +42,10 @@ from pipeline.label import (
 )
 from pipeline.packets.assembler import ScanAssembler
 from pipeline.pointcloud import Cloud, PointField
+from pipeline.review.uncertainty import uncertainty_json
 from pipeline.sources import MessageRecord, open_source
 from pipeline.sources.damage import Damage, damage_json
 from pipeline.sources.records import ChannelInfo
-from pipeline.uncertainty import uncertainty_json
 from tests.helpers.logs import (
     Layout,
     make_cloud,

@@ -38,7 +38,6 @@ import numpy as np
 
 from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError, WeightsError
-from pipeline.colors import color_table
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.packets import is_packet_schema
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
@@ -51,6 +50,8 @@ from pipeline.pointcloud import (
     xyz_intensity,
 )
 from pipeline.progress import ProgressBar
+from pipeline.review.colors import color_table
+from pipeline.review.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
 from pipeline.sinks import (
     LabelledScan,
     McapSink,
@@ -64,8 +65,7 @@ from pipeline.sinks.folder_sinks import open_folder_sink, pose_lookup
 from pipeline.sources import MessageRecord, Record, open_source
 from pipeline.sources.containers import is_bag_folder
 from pipeline.sources.mcap_source import McapSource
-from pipeline.tf_messages import tf_poses_for
-from pipeline.uncertainty import ScanUncertainty, scan_uncertainty, uncertainty_json
+from pipeline.tf.messages import tf_poses_for
 
 _END = object()
 
@@ -254,7 +254,7 @@ class TopicPlan:
             )
             return
         if self.preset is not None:
-            from pipeline.preset_advice import cloud_fit_warning
+            from pipeline.info.preset_advice import cloud_fit_warning
 
             warning = cloud_fit_warning(cloud, self.preset)
             if warning:

@@ -17,26 +17,13 @@ import math
 import numpy as np
 
 from harpnext.presets import PRESETS, Preset
+from pipeline.info.geometry import beams_from_scan_order, elevation_deg, estimate_beams
 
 #: a sensor whose FOV edge is this far (degrees) from the preset's, or whose beams are outside
 #: this ratio of the range-image rows, gets a warning from ``harpnext label``
 FOV_TOLERANCE_DEG = 5.0
 BEAM_RATIO = (0.5, 2.0)
 _BEAM_WEIGHT = 0.25
-
-
-def beams_from_scan_order(xyz: np.ndarray, min_points_per_ring: int = 200) -> int | None:
-    """Rings in a cloud stored laser by laser: one azimuth wrap-around (a jump over 180 degrees
-    between consecutive points) ends each ring. None when the cloud is not stored that way."""
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
-    if xyz.shape[0] < 1000:
-        return None
-    az = np.arctan2(xyz[:, 1], xyz[:, 0])
-    wraps = int((np.abs(np.diff(az)) > math.pi).sum())
-    rings = wraps + 1
-    if rings < 8 or xyz.shape[0] / rings < min_points_per_ring:
-        return None  # azimuth-major order (nuScenes, most drivers): one or a few wraps only
-    return rings
 
 
 def preset_score(preset: Preset, beams: int | None, fov_up: float, fov_down: float) -> float:
@@ -85,8 +72,6 @@ def measure(
     xyz: np.ndarray, ring: np.ndarray | None = None, height: int = 1
 ) -> tuple[int | None, str | None, float | None, float | None]:
     """(beams, how, fov_up, fov_down) of one scan (``xyz`` (N,3) in the sensor frame)."""
-    from pipeline.info import elevation_deg, estimate_beams
-
     elev = elevation_deg(np.asarray(xyz, dtype=np.float64))
     up = float(np.percentile(elev, 99.9)) if elev.size else None
     down = float(np.percentile(elev, 0.1)) if elev.size else None

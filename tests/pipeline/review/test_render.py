@@ -10,7 +10,7 @@ from PIL import Image
 
 from harpnext.data.labelsets import get_labelset
 from pipeline.cli import main
-from pipeline.render import bev_pixel
+from pipeline.review.render import bev_pixel
 from tests.helpers.scene import CAR, CAR_XY, DISAGREE_XY, ROAD, TERRAIN, label_scene, write_scene_log
 
 COLORS = get_labelset("nuscenes16").colors

@@ -121,7 +121,7 @@ def test_time_charts_of_long_logs_are_binned():
     """An hour of scans draws 300 samples per chart, each the mean of its bin."""
     import numpy as np
 
-    from pipeline.report import MAX_POINTS, _binned
+    from pipeline.review.report import MAX_POINTS, _binned
 
     t = np.arange(36_000, dtype=np.float64)[::-1] * 0.1
     v = np.stack([t, 2 * t], 1)

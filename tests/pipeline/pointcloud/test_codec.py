@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from pipeline.pointcloud import (
+from pipeline.pointcloud.codec import (
     CloudDecodeError,
     FoxgloveJsonCodec,
     FoxgloveProtobufCodec,

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harpnext.data.labelsets import IGNORE_INDEX
-from pipeline.colors import color_table
+from pipeline.review.colors import color_table
 
 BACKGROUND = (18, 18, 22)
 TEXT = (230, 230, 230)

@@ -9,8 +9,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from harpnext.data.labelsets import get_labelset
-from pipeline.colors import IGNORE_COLOR, color_fields, color_table, pack_rgb, unpack_rgb
 from pipeline.pointcloud import FoxgloveJsonCodec, PointCloud2Codec
+from pipeline.review.colors import IGNORE_COLOR, color_fields, color_table, pack_rgb, unpack_rgb
 from tests.helpers.logs import (
     make_cloud,
     make_weights,
@@ -142,7 +142,7 @@ def test_the_foxglove_layout_colours_the_labelled_topic_by_its_rgb_field(tmp_pat
     from pathlib import Path
 
     layout = json.loads(
-        (Path(__file__).parents[2] / "examples" / "foxglove-labelled-layout.json").read_text()
+        (Path(__file__).parents[3] / "examples" / "foxglove-labelled-layout.json").read_text()
     )
     panels = {k: v for k, v in layout["configById"].items() if k.startswith("3D!")}
     (panel,) = panels.values()

@@ -12,9 +12,9 @@ from typer.testing import CliRunner
 
 from harpnext.data.labelsets import get_labelset
 from pipeline.cli import main
-from pipeline.colors import unpack_rgb
 from pipeline.commands.export import ExportGroup
-from pipeline.labelled_log import iter_frames, open_labelled
+from pipeline.review.colors import unpack_rgb
+from pipeline.review.labelled_log import iter_frames, open_labelled
 from tests.helpers.scene import CAR, label_scene, write_scene_log
 
 NUSC = get_labelset("nuscenes16")

@@ -8,8 +8,8 @@ from pathlib import Path
 from harpnext.atomic import atomic_target
 from harpnext.errors import InputError
 from pipeline.errors import OutputExistsError
-from pipeline.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
-from pipeline.render import RenderOptions, png_bytes, render_scan
+from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
+from pipeline.review.render import RenderOptions, png_bytes, render_scan
 
 
 @dataclass

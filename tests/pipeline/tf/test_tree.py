@@ -10,8 +10,8 @@ import pytest
 from harpnext.data import ScanDataset
 from pipeline.cli import main
 from pipeline.info import inspect_log
-from pipeline.tf_messages import TfPoses, collect_tf
-from pipeline.tf_tree import TfBuffer, quat_to_matrix, slerp
+from pipeline.tf.messages import TfPoses, collect_tf
+from pipeline.tf.tree import TfBuffer, quat_to_matrix, slerp
 
 S = 1_000_000_000
 

@@ -23,12 +23,12 @@ import numpy as np
 
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
-from pipeline import report_charts as charts
-from pipeline.colors import IGNORE_COLOR, hex_color
-from pipeline.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
-from pipeline.render import RenderOptions
-from pipeline.render_job import frame_png
-from pipeline.uncertainty import scan_uncertainty
+from pipeline.review import report_charts as charts
+from pipeline.review.colors import IGNORE_COLOR, hex_color
+from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
+from pipeline.review.render import RenderOptions
+from pipeline.review.render_job import frame_png
+from pipeline.review.uncertainty import scan_uncertainty
 
 BINS = 20
 MAX_POINTS = 300  # samples per time chart
