@@ -4,7 +4,7 @@
 decoded and scaled; ``io_on_threads`` says whether the job's I/O runs on threads beside the device.
 """
 
-from pipeline.label.job import (
+from pipeline.label.run import (
     LabelOptions,
     LabelSummary,
     TopicPlan,

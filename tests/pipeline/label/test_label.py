@@ -27,7 +27,7 @@ from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError, WeightsError
 from harpnext.presets import SEMANTICKITTI
 from pipeline.errors import LogError
-from pipeline.label.job import (
+from pipeline.label.run import (
     _END,
     LabelOptions,
     LabelSummary,
