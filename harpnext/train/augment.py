@@ -231,6 +231,65 @@ def _ids(names: tuple[str, ...], class_names: tuple[str, ...]) -> np.ndarray:
     return np.array([class_names.index(n) for n in names], dtype=np.int64)
 
 
+def _hit(rng: np.random.Generator, prob: float) -> bool:
+    """Whether an augmentation of probability ``prob`` runs; draws from ``rng`` only when ``prob > 0``."""
+    return prob > 0 and rng.random() < prob
+
+
+def _mix_with(
+    pts: np.ndarray,
+    lab: np.ndarray,
+    other: tuple[np.ndarray, np.ndarray],
+    rng: np.random.Generator,
+    config: AugmentConfig,
+    preset: Preset,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two-scan mixes in order: FrustumMix, PolarMix, instance CutMix, instance copy."""
+    names = get_labelset(preset.labelset).class_names
+    op, ol = other[0].astype(np.float32, copy=False), other[1].astype(np.uint8, copy=False)
+    if _hit(rng, config.frustum_mix):
+        pts, lab = mixing.frustum_mix(
+            pts, lab, op, ol, rng, areas=config.frustum_areas, fov_up=preset.fov_up, fov_down=preset.fov_down
+        )
+    if _hit(rng, config.polarmix):
+        pts, lab = mixing.polarmix(pts, lab, op, ol, rng, classes=_ids(config.polarmix_classes, names))
+    if _hit(rng, config.cutmix):
+        pts, lab = mixing.instance_cutmix(
+            pts,
+            lab,
+            op,
+            ol,
+            rng,
+            classes=_ids(config.cutmix_classes, names),
+            surface=_ids(config.cutmix_surface, names),
+            max_instances=config.cutmix_max_instances,
+        )
+    if _hit(rng, config.instance_copy):
+        pts, lab = mixing.instance_copy(
+            pts, lab, op, ol, rng, classes=_ids(config.instance_copy_classes, names)
+        )
+    return pts, lab
+
+
+def _reshape(
+    pts: np.ndarray, lab: np.ndarray, rng: np.random.Generator, config: AugmentConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The one-scan changes in order: rotation, flips, scale, translation, random keep."""
+    if _hit(rng, config.rotate):
+        pts, lab = rotate_z(pts, lab, rng)
+    if _hit(rng, config.flip_x):
+        pts, lab = flip_x(pts, lab, rng)
+    if _hit(rng, config.flip_y):
+        pts, lab = flip_y(pts, lab, rng)
+    if _hit(rng, config.scale):
+        pts, lab = random_scale(pts, lab, rng, *config.scale_range)
+    if _hit(rng, config.translate):
+        pts, lab = translate_jitter(pts, lab, rng, config.translate_std)
+    if _hit(rng, config.keep):
+        pts, lab = random_keep(pts, lab, rng, *config.keep_range)
+    return pts, lab
+
+
 def augment_scan(
     points: np.ndarray,
     labels: np.ndarray,
@@ -247,64 +306,14 @@ def augment_scan(
     non-finite or at zero depth are dropped.
     """
     p = get_preset(preset)
-    names = get_labelset(p.labelset).class_names
     pts, lab = points.astype(np.float32, copy=False), labels.astype(np.uint8, copy=False)
-
-    def hit(prob: float) -> bool:
-        return prob > 0 and rng.random() < prob
-
     if other is not None and len(other[0]):
-        op, ol = other[0].astype(np.float32, copy=False), other[1].astype(np.uint8, copy=False)
-        if hit(config.frustum_mix):
-            pts, lab = mixing.frustum_mix(
-                pts,
-                lab,
-                op,
-                ol,
-                rng,
-                areas=config.frustum_areas,
-                fov_up=p.fov_up,
-                fov_down=p.fov_down,
-            )
-        if hit(config.polarmix):
-            pts, lab = mixing.polarmix(pts, lab, op, ol, rng, classes=_ids(config.polarmix_classes, names))
-        if hit(config.cutmix):
-            pts, lab = mixing.instance_cutmix(
-                pts,
-                lab,
-                op,
-                ol,
-                rng,
-                classes=_ids(config.cutmix_classes, names),
-                surface=_ids(config.cutmix_surface, names),
-                max_instances=config.cutmix_max_instances,
-            )
-        if hit(config.instance_copy):
-            pts, lab = mixing.instance_copy(
-                pts, lab, op, ol, rng, classes=_ids(config.instance_copy_classes, names)
-            )
-    if hit(config.rotate):
-        pts, lab = rotate_z(pts, lab, rng)
-    if hit(config.flip_x):
-        pts, lab = flip_x(pts, lab, rng)
-    if hit(config.flip_y):
-        pts, lab = flip_y(pts, lab, rng)
-    if hit(config.scale):
-        pts, lab = random_scale(pts, lab, rng, *config.scale_range)
-    if hit(config.translate):
-        pts, lab = translate_jitter(pts, lab, rng, config.translate_std)
-    if hit(config.keep):
-        pts, lab = random_keep(pts, lab, rng, *config.keep_range)
+        pts, lab = _mix_with(pts, lab, other, rng, config, p)
+    pts, lab = _reshape(pts, lab, rng, config)
     n_original = len(pts)
-    if hit(config.range_interp):
+    if _hit(rng, config.range_interp):
         pts, lab = range_interpolation(
-            pts,
-            lab,
-            rng,
-            height=p.height,
-            width=p.interp_width,
-            fov_up=p.fov_up,
-            fov_down=p.fov_down,
+            pts, lab, rng, height=p.height, width=p.interp_width, fov_up=p.fov_up, fov_down=p.fov_down
         )
     original = np.arange(len(pts)) < n_original
     good = np.isfinite(pts).all(axis=1) & (np.linalg.norm(pts[:, :3], axis=1) > 1e-6)
