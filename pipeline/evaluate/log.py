@@ -18,11 +18,17 @@ import numpy as np
 from harpnext.errors import InputError
 from pipeline.errors import LogError
 from pipeline.label import TopicPlan
-from pipeline.pointcloud import codec_for, is_pointcloud_schema
+from pipeline.pointcloud import Codec, codec_for, is_pointcloud_schema
 from pipeline.sources import MessageRecord, open_source
 
 GROUND_TRUTH_SUFFIX = "/ground_truth"
 _MAX_PENDING = 64
+
+Pair = tuple[np.ndarray, np.ndarray]
+#: a message's side ("scan" for the scored cloud or its stored labels, "truth") and its base topic
+SideOf = Callable[[str], tuple[str, str] | None]
+#: (value, header stamp) of a message on a side, or None to pass the message over
+Decode = Callable[[MessageRecord, str], tuple[np.ndarray, int] | None]
 
 
 @dataclass
@@ -35,53 +41,106 @@ class LogPairing:
     notes: list[str] = field(default_factory=list)
 
 
+@dataclass
+class _Held:
+    """Values waiting for their mate, per side and base topic, by header stamp; the bases seen per side."""
+
+    pairing: LogPairing
+    waiting: dict[str, dict[str, OrderedDict[int, np.ndarray]]] = field(
+        default_factory=lambda: {"scan": {}, "truth": {}}
+    )
+    found: dict[str, set[str]] = field(default_factory=lambda: {"scan": set(), "truth": set()})
+
+    def match(self, side: str, base: str, stamp: int, value: np.ndarray) -> Pair | None:
+        """(scan, truth) when the other side holds ``stamp``; else ``value`` waits (None)."""
+        other = self.waiting["truth" if side == "scan" else "scan"].setdefault(base, OrderedDict())
+        if stamp in other:
+            mate = other.pop(stamp)
+            return (value, mate) if side == "scan" else (mate, value)
+        self._hold(self.waiting[side].setdefault(base, OrderedDict()), stamp, value, side)
+        return None
+
+    def _hold(self, buffer: OrderedDict[int, np.ndarray], stamp: int, value: np.ndarray, side: str) -> None:
+        """Keep ``value`` at ``stamp``; the oldest beyond ``_MAX_PENDING`` are dropped as unpaired."""
+        buffer[stamp] = value
+        while len(buffer) > _MAX_PENDING:
+            buffer.popitem(last=False)
+            if side == "scan":
+                self.pairing.unpaired_scans += 1
+            else:
+                self.pairing.unpaired_truth += 1
+
+    def left(self, side: str, bases: set[str] | None = None) -> int:
+        """How many values still wait on ``side`` (on ``bases`` only, if given)."""
+        held = self.waiting[side]
+        return sum(len(v) for base, v in held.items() if bases is None or base in bases)
+
+
+def _stream_pairs(
+    path: str | Path,
+    side_of: SideOf,
+    decode: Decode,
+    held: _Held,
+    progress: Callable[[float | None], None] | None,
+) -> Iterator[Pair]:
+    """One pass over the log: each message on a side is decoded and paired by stamp with its mate.
+
+    ``progress`` hears the fraction read after every message that was decoded.
+    """
+    source = open_source(path)
+    try:
+        for rec in source.records():
+            if not isinstance(rec, MessageRecord):
+                continue
+            side = side_of(rec.channel.topic)
+            if side is None:
+                continue
+            kind, base = side
+            got = decode(rec, kind)
+            if got is None:
+                continue
+            value, stamp = got
+            held.found[kind].add(base)
+            pair = held.match(kind, base, stamp, value)
+            if pair is not None:
+                yield _pair(*pair, base, stamp, held.pairing)
+            if progress is not None:
+                progress(source.progress())
+    finally:
+        source.close()
+
+
+def _truth_base(name: str) -> str | None:
+    """``T`` for a ``T/ground_truth`` topic, else None."""
+    return name[: -len(GROUND_TRUTH_SUFFIX)] if name.endswith(GROUND_TRUTH_SUFFIX) else None
+
+
 def log_pairs(
     path: str | Path,
     intensity_max: float,
     topic: str | None = None,
     pairing: LogPairing | None = None,
     progress: Callable[[float | None], None] | None = None,
-) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+) -> Iterator[Pair]:
     """Yield (points (N,4) float32 in the preset's intensity scale, truth (N,) uint8) per paired scan."""
     pairing = pairing if pairing is not None else LogPairing()
     plan = TopicPlan((topic,) if topic else (), intensity_max, None, "/labelled", pairing.notes.append)
-    truth_codecs: dict[int, object] = {}
-    scans: dict[str, OrderedDict] = {}
-    truths: dict[str, OrderedDict] = {}
-    gt_topics: set[str] = set()
-    source = open_source(path)
-    try:
-        for rec in source.records():
-            if not isinstance(rec, MessageRecord):
-                continue
-            name = rec.channel.topic
-            if name.endswith(GROUND_TRUTH_SUFFIX):
-                base = name[: -len(GROUND_TRUTH_SUFFIX)]
-                if topic is not None and base != topic:
-                    continue
-                labels, stamp = _decode_truth(rec, truth_codecs)
-                gt_topics.add(base)
-                pending = scans.setdefault(base, OrderedDict())
-                if stamp in pending:
-                    yield _pair(pending.pop(stamp), labels, base, stamp, pairing)
-                else:
-                    _hold(truths.setdefault(base, OrderedDict()), stamp, labels, pairing, "truth")
-            else:
-                if topic is not None and name != topic:
-                    continue
-                item = plan.prepare(rec)
-                if item.points is None:
-                    continue
-                stamp = item.cloud.stamp_ns
-                pending = truths.setdefault(name, OrderedDict())
-                if stamp in pending:
-                    yield _pair(item.points, pending.pop(stamp), name, stamp, pairing)
-                else:
-                    _hold(scans.setdefault(name, OrderedDict()), stamp, item.points, pairing, "scan")
-            if progress is not None:
-                progress(source.progress())
-    finally:
-        source.close()
+    truth_codecs: dict[int, Codec] = {}
+
+    def side_of(name: str) -> tuple[str, str] | None:
+        base = _truth_base(name)
+        side = ("scan", name) if base is None else ("truth", base)
+        return side if topic is None or side[1] == topic else None
+
+    def decode(rec: MessageRecord, side: str) -> tuple[np.ndarray, int] | None:
+        if side == "truth":
+            return _decode_truth(rec, truth_codecs)
+        item = plan.prepare(rec)
+        return None if item.points is None else (item.points, item.cloud.stamp_ns)
+
+    held = _Held(pairing)
+    yield from _stream_pairs(path, side_of, decode, held, progress)
+    gt_topics = held.found["truth"]
     if topic is not None and topic not in gt_topics:
         raise InputError(f"{path}: no {topic}{GROUND_TRUTH_SUFFIX} topic to score {topic} against")
     if not gt_topics:
@@ -89,32 +148,24 @@ def log_pairs(
             f"{path}: no '<topic>{GROUND_TRUTH_SUFFIX}' topic; nothing to score against "
             "(simulated drives from `harpnext synth` carry one)"
         )
-    pairing.unpaired_scans += sum(len(scans.get(t, ())) for t in gt_topics)
-    pairing.unpaired_truth += sum(len(v) for v in truths.values() if v)
+    pairing.unpaired_scans += held.left("scan", gt_topics)
+    pairing.unpaired_truth += held.left("truth")
 
 
-def _hold(buffer: OrderedDict, stamp: int, value, pairing: LogPairing, kind: str) -> None:
-    buffer[stamp] = value
-    while len(buffer) > _MAX_PENDING:
-        buffer.popitem(last=False)
-        if kind == "scan":
-            pairing.unpaired_scans += 1
-        else:
-            pairing.unpaired_truth += 1
-
-
-def _pair(points: np.ndarray, labels: np.ndarray, topic: str, stamp: int, pairing: LogPairing):
+def _pair(points: np.ndarray, labels: np.ndarray, topic: str, stamp: int, pairing: LogPairing) -> Pair:
+    """The pair of one scan, counted for its topic; InputError when the two differ in length."""
     if len(points) != len(labels):
         raise InputError(f"{topic} at stamp {stamp}: {len(points)} points but {len(labels)} truth labels")
     pairing.topics[topic] = pairing.topics.get(topic, 0) + 1
     return points, labels
 
 
-def _decode_truth(rec: MessageRecord, codecs: dict) -> tuple[np.ndarray, int]:
+def _decode_truth(rec: MessageRecord, codecs: dict[int, Codec]) -> tuple[np.ndarray, int]:
+    """(``label`` field as uint8, header stamp) of a cloud message; InputError for anything else."""
     ch = rec.channel
     codec = codecs.get(ch.id)
     if codec is None:
-        if not is_pointcloud_schema(ch.schema_name):
+        if ch.schema is None or not is_pointcloud_schema(ch.schema_name):
             raise InputError(
                 f"{ch.topic}: ground truth must be a point cloud with a 'label' field, "
                 f"not {ch.schema_name or 'schemaless'} messages"
@@ -145,52 +196,29 @@ def log_label_pairs(
     topic: str | None = None,
     pairing: LogPairing | None = None,
     progress: Callable[[float | None], None] | None = None,
-) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+) -> Iterator[Pair]:
     """Yield (predicted labels, truth) per scan of a log labelled by ``harpnext label``: the ``label``
     field of ``T<suffix>`` against ``T/ground_truth``, paired by header stamp; no network runs."""
     pairing = pairing if pairing is not None else LogPairing()
-    codecs: dict[int, object] = {}
-    sides: dict[str, dict[str, OrderedDict]] = {"pred": {}, "truth": {}}
-    found = {"pred": set(), "truth": set()}
-    source = open_source(path)
-    try:
-        for rec in source.records():
-            if not isinstance(rec, MessageRecord):
-                continue
-            name = rec.channel.topic
-            if name.endswith(GROUND_TRUTH_SUFFIX):
-                kind, base = "truth", name[: -len(GROUND_TRUTH_SUFFIX)]
-            elif name.endswith(suffix):
-                kind, base = "pred", name[: -len(suffix)]
-            else:
-                continue
-            if topic is not None and base != topic:
-                continue
-            labels, stamp = _decode_truth(rec, codecs)
-            found[kind].add(base)
-            other = sides["truth" if kind == "pred" else "pred"].setdefault(base, OrderedDict())
-            if stamp in other:
-                mate = other.pop(stamp)
-                pred, truth = (labels, mate) if kind == "pred" else (mate, labels)
-                yield _pair(pred, truth, base, stamp, pairing)
-            else:
-                _hold(
-                    sides[kind].setdefault(base, OrderedDict()),
-                    stamp,
-                    labels,
-                    pairing,
-                    "scan" if kind == "pred" else "truth",
-                )
-            if progress is not None:
-                progress(source.progress())
-    finally:
-        source.close()
-    both = found["pred"] & found["truth"]
-    if not both:
+    codecs: dict[int, Codec] = {}
+
+    def side_of(name: str) -> tuple[str, str] | None:
+        base = _truth_base(name)
+        if base is not None:
+            side = ("truth", base)
+        elif name.endswith(suffix):
+            side = ("scan", name[: -len(suffix)])
+        else:
+            return None
+        return side if topic is None or side[1] == topic else None
+
+    held = _Held(pairing)
+    yield from _stream_pairs(path, side_of, lambda rec, _side: _decode_truth(rec, codecs), held, progress)
+    if not held.found["scan"] & held.found["truth"]:
         what = f"{topic}{suffix}" if topic else f"'<topic>{suffix}'"
         raise InputError(
             f"{path}: no {what} topic with a matching '{GROUND_TRUTH_SUFFIX}' topic; label the log "
             "with `harpnext label` first, or evaluate the original log to label it on the fly"
         )
-    pairing.unpaired_scans += sum(len(v) for v in sides["pred"].values())
-    pairing.unpaired_truth += sum(len(v) for v in sides["truth"].values())
+    pairing.unpaired_scans += held.left("scan")
+    pairing.unpaired_truth += held.left("truth")

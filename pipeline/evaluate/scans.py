@@ -15,6 +15,7 @@ import numpy as np
 
 from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError
+from harpnext.presets import Preset
 from pipeline.pointcloud import find_intensity
 from pipeline.scanfiles import read_scan_file
 from pipeline.scanfiles.formats import parse_fields
@@ -26,7 +27,9 @@ def label_file_for(path: Path) -> Path:
     return path.parent.parent / "labels" / (path.name.split(".")[0] + ".label")
 
 
-def scan_file_pairs(spec, preset, fields: str | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+def scan_file_pairs(
+    spec: str | Path, preset: Preset, fields: str | None = None
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """(points, truth) for every scan file that has a SemanticKITTI ``.label`` beside it."""
     if preset.labelset != "semantickitti19":
         raise InputError(
@@ -44,7 +47,7 @@ def scan_file_pairs(spec, preset, fields: str | None = None) -> Iterator[tuple[n
         out = np.zeros((pts.shape[0], 4), dtype=np.float32)
         for k, axis in enumerate("xyz"):
             out[:, k] = pts[axis]
-        name = find_intensity(pts.dtype.names)
+        name = find_intensity(pts.dtype.names or ())
         if name is not None:
             raw = pts[name].astype(np.float32)
             finite = raw[np.isfinite(raw)]
