@@ -7,11 +7,12 @@ from pathlib import Path
 import typer
 
 from harpnext.errors import InputError
+from pipeline.fleet.layout import REPORT
 
 
 def report(
     path: Path = typer.Argument(
-        ..., help="Labelled .mcap / .parquet, or a fleet output folder (with _harpnext/report.json)."
+        ..., help=f"Labelled .mcap / .parquet, or a fleet output folder (with {REPORT})."
     ),
     output: Path = typer.Option(..., "--output", "-o", help="HTML file to write."),
     review: int = typer.Option(

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
 from harpnext.errors import InputError
+from pipeline.fleet.layout import PREFIX
 from pipeline.fleet.storage import is_remote, remote_identity, walk_remote
 
 LOG_SUFFIXES = (".mcap", ".bag")
@@ -65,7 +66,7 @@ def _walk_local(root: Path, skip: Path | None) -> list[LogInput]:
         keep = []
         for d in sorted(dirs):
             sub = here / d
-            if d.startswith(".") or d == "_harpnext" or (skip is not None and sub.resolve() == skip):
+            if d.startswith(".") or d == PREFIX or (skip is not None and sub.resolve() == skip):
                 continue
             if _is_bag_folder(sub):
                 found.append(_local_bag_folder(sub, sub.relative_to(root).as_posix()))
@@ -89,7 +90,8 @@ def _expand_remote(uri: str) -> list[LogInput]:
     bag_dirs = sorted(
         {str(PurePosixPath(r).parent) for r in rels.values() if PurePosixPath(r).name == "metadata.yaml"}
     )
-    found, in_bag = [], set()
+    found: list[LogInput] = []
+    in_bag: set[str] = set()
     for d in bag_dirs:
         members = [(url, info) for url, info in objects if rels[url].startswith("" if d == "." else d + "/")]
         in_bag.update(url for url, _ in members)
@@ -108,7 +110,7 @@ def _expand_remote(uri: str) -> list[LogInput]:
         name = PurePosixPath(rels[url]).name
         if url in in_bag or not name.endswith(LOG_SUFFIXES) or name.startswith("."):
             continue
-        if any(part == "_harpnext" for part in PurePosixPath(rels[url]).parts):
+        if any(part == PREFIX for part in PurePosixPath(rels[url]).parts):
             continue
         found.append(LogInput(url, rels[url], int(info.get("size") or 0), remote_identity(info)))
     return found

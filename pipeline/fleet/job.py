@@ -19,11 +19,12 @@ import shutil
 import socket
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from harpnext.errors import HarpnextError
 from pipeline.fleet.discover import LogInput, output_rel
+from pipeline.fleet.result import LogResult
 from pipeline.fleet.storage import Store, download, is_remote
 from pipeline.label import LabelOptions, resolve_weights, run_label
 
@@ -39,19 +40,10 @@ class Task:
 
 
 @dataclass
-class Outcome:
-    """What a worker reports back for one task (plain data: it crosses process and Ray boundaries)."""
+class Outcome(LogResult):
+    """What a worker reports back for one task: its kind (what the driver does next), then its result."""
 
     kind: str
-    output: str = ""
-    scans: int = 0
-    points: int = 0
-    seconds: float = 0.0
-    worker: str = ""
-    device: str = ""
-    error: str = ""
-    class_counts: list[int] = field(default_factory=list)
-    review: list[list] = field(default_factory=list)
 
 
 def classify(exc: BaseException) -> str:
@@ -64,6 +56,7 @@ def classify(exc: BaseException) -> str:
 
 
 def one_line(exc: BaseException) -> str:
+    """The exception as one line for the manifest: the message, with its type unless it is our own."""
     text = " ".join((str(exc).strip() or exc.__class__.__name__).split())
     return text if isinstance(exc, HarpnextError) else f"{exc.__class__.__name__}: {text}"
 
@@ -71,7 +64,7 @@ def one_line(exc: BaseException) -> str:
 class Worker:
     """One model on one device, reused for every log this worker is given."""
 
-    def __init__(self, template: LabelOptions, out_root: str, fmt: str, name: str = ""):
+    def __init__(self, template: LabelOptions, out_root: str, fmt: str, name: str = "") -> None:
         from harpnext import Segmenter
 
         weights, _ = resolve_weights(template.weights)

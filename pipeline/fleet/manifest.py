@@ -15,22 +15,35 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
 
 from pipeline.fleet.discover import LogInput
+from pipeline.fleet.layout import MANIFEST, PREFIX, RECORDS, REPORT
+from pipeline.fleet.result import LogResult
 from pipeline.fleet.storage import Store
 
-PREFIX = "_harpnext"
-RECORDS = f"{PREFIX}/records"
-MANIFEST = f"{PREFIX}/manifest.parquet"
-REPORT = f"{PREFIX}/report.json"
+__all__ = [  # the layout's names are imported from here too
+    "DONE",
+    "FAILED",
+    "MANIFEST",
+    "PREFIX",
+    "QUARANTINED",
+    "RECORDS",
+    "REPORT",
+    "Manifest",
+    "Record",
+    "record_key",
+    "settings_hash",
+]
 
 DONE, FAILED, QUARANTINED = "done", "failed", "quarantined"
 
 
 @dataclass
-class Record:
-    """What happened to one input (the manifest row)."""
+class Record(LogResult):
+    """What happened to one input (the manifest row): its identity, its status, then its result."""
 
     input: str
     rel: str
@@ -39,19 +52,11 @@ class Record:
     weights_sha256: str
     settings_hash: str
     status: str
-    output: str = ""
-    scans: int = 0
-    points: int = 0
-    seconds: float = 0.0
-    worker: str = ""
-    device: str = ""
-    error: str = ""
     attempts: int = 0
     finished_at: float = 0.0
-    class_counts: list[int] = field(default_factory=list)  # by class id, 256 long, for the report
-    review: list[list] = field(default_factory=list)  # [[mean score, topic, log time ns], ...]
 
     def matches(self, log: LogInput, weights_sha256: str, settings_hash: str) -> bool:
+        """True when this record is of ``log`` as it is now, labelled with these weights and settings."""
         return (
             self.input == log.uri
             and self.size == log.size
@@ -61,13 +66,14 @@ class Record:
         )
 
 
-def settings_hash(settings: dict) -> str:
+def settings_hash(settings: Mapping[str, Any]) -> str:
     """A short hash of the settings that change outputs (never the device, batch size or workers)."""
     blob = json.dumps(settings, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
 def record_key(rel: str) -> str:
+    """The record file of input ``rel``: unique by a hash of ``rel``, readable by its tail."""
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in rel)[-60:]
     return f"{RECORDS}/{hashlib.sha256(rel.encode()).hexdigest()[:16]}-{safe}.json"
 
@@ -75,11 +81,12 @@ def record_key(rel: str) -> str:
 class Manifest:
     """Records of one output root: read once at start, written as inputs end, compacted at the end."""
 
-    def __init__(self, store: Store):
+    def __init__(self, store: Store) -> None:
         self.store = store
         self.records: dict[str, Record] = {}
 
     def load(self) -> dict[str, Record]:
+        """Every input's latest record: ``manifest.parquet``, then the record files, newer winning."""
         self.records = {}
         if self.store.exists(MANIFEST):
             import pyarrow.parquet as pq
@@ -102,6 +109,7 @@ class Manifest:
         return self.records
 
     def write(self, rec: Record) -> None:
+        """Keep ``rec`` and write its record file whole (the input's status survives a kill from now on)."""
         self.records[rec.rel] = rec
         self.store.write_text(record_key(rec.rel), json.dumps(asdict(rec)))
 
@@ -115,30 +123,8 @@ class Manifest:
             row = asdict(rec)
             row["review"] = json.dumps(row["review"])
             rows.append(row)
-        schema = pa.schema(
-            [
-                ("input", pa.string()),
-                ("rel", pa.string()),
-                ("size", pa.int64()),
-                ("identity", pa.string()),
-                ("weights_sha256", pa.string()),
-                ("settings_hash", pa.string()),
-                ("status", pa.string()),
-                ("output", pa.string()),
-                ("scans", pa.int64()),
-                ("points", pa.int64()),
-                ("seconds", pa.float64()),
-                ("worker", pa.string()),
-                ("device", pa.string()),
-                ("error", pa.string()),
-                ("attempts", pa.int64()),
-                ("finished_at", pa.float64()),
-                ("class_counts", pa.list_(pa.int64())),
-                ("review", pa.string()),
-            ]
-        )
         buf = io.BytesIO()
-        pq.write_table(pa.Table.from_pylist(rows, schema=schema), buf, compression="zstd")
+        pq.write_table(pa.Table.from_pylist(rows, schema=_parquet_schema()), buf, compression="zstd")
         if self.store.remote:
             self.store.fs.pipe_file(self.store._path(MANIFEST), buf.getvalue())
         else:
@@ -148,3 +134,31 @@ class Manifest:
                 tmp.write_bytes(buf.getvalue())
         for key in self.store.list(RECORDS):
             self.store.delete(key)
+
+
+def _parquet_schema() -> Any:
+    """The columns of ``manifest.parquet``, in this order (``review`` as JSON text)."""
+    import pyarrow as pa
+
+    return pa.schema(
+        [
+            ("input", pa.string()),
+            ("rel", pa.string()),
+            ("size", pa.int64()),
+            ("identity", pa.string()),
+            ("weights_sha256", pa.string()),
+            ("settings_hash", pa.string()),
+            ("status", pa.string()),
+            ("output", pa.string()),
+            ("scans", pa.int64()),
+            ("points", pa.int64()),
+            ("seconds", pa.float64()),
+            ("worker", pa.string()),
+            ("device", pa.string()),
+            ("error", pa.string()),
+            ("attempts", pa.int64()),
+            ("finished_at", pa.float64()),
+            ("class_counts", pa.list_(pa.int64())),
+            ("review", pa.string()),
+        ]
+    )

@@ -23,6 +23,7 @@ import numpy as np
 
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
+from pipeline.fleet.layout import REPORT
 from pipeline.review import report_charts as charts
 from pipeline.review.colors import IGNORE_COLOR, hex_color
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
@@ -32,7 +33,7 @@ from pipeline.review.uncertainty import scan_uncertainty
 
 BINS = 20
 MAX_POINTS = 300  # samples per time chart
-FLEET_REPORT = Path("_harpnext") / "report.json"
+FLEET_REPORT = Path(REPORT)
 CSS = """
 body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",sans-serif;margin:24px auto;max-width:1200px;
 color:#1d2026;padding:0 16px}
