@@ -1,79 +1,44 @@
 """The fleet driver: discover the logs, skip the done ones, hand the rest to an engine, record, report.
 
 The driver is the same for both engines; an engine only runs tasks (``submit``) and returns
-outcomes as they end (``wait``). Logs go out largest first, one per free worker. Bad input is
-quarantined after one try; transient failures (I/O, object-store errors, a lost worker) go back in
-the queue after a backoff of ``backoff_s * 2**(attempt-1)`` (at most 30 s) until ``retries`` more
-tries are spent. Every ended input gets its manifest record at once, so a run killed at any moment
+outcomes as they end (``wait``). Logs go out largest first, one per free worker (``schedule``).
+Bad input is quarantined after one try; transient failures (I/O, object-store errors, a lost
+worker) go back in the queue after a backoff until ``retries`` more tries are spent (``policy``).
+Every ended input gets its manifest record at once (``ledger``), so a run killed at any moment
 loses only the logs in flight, which the next run labels again (outputs are atomic, so each
-appears exactly once).
+appears exactly once). Which logs a run skips is ``resume``; the run loop is ``loop``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from harpnext.atomic import stale_temps
 from harpnext.errors import InputError
-from pipeline.fleet.discover import LogInput, discover, output_rel
-from pipeline.fleet.job import BAD_INPUT, DONE, TRANSIENT, Outcome, Task
-from pipeline.fleet.manifest import DONE as DONE_STATUS
-from pipeline.fleet.manifest import FAILED, MANIFEST, QUARANTINED, REPORT, Manifest, Record, settings_hash
+from pipeline.fleet.discover import LogInput, discover
+from pipeline.fleet.engines import make_engine, worker_count
+from pipeline.fleet.layout import MANIFEST, REPORT
+from pipeline.fleet.ledger import Ledger
+from pipeline.fleet.loop import label_all
+from pipeline.fleet.manifest import DONE, Manifest, Record, settings_hash
+from pipeline.fleet.options import FleetOptions
+from pipeline.fleet.progress import FleetProgress
 from pipeline.fleet.report import build_report, write_report
+from pipeline.fleet.resume import ResumeKey, ResumeRules, output_settings, plan
 from pipeline.fleet.storage import Store, clean_stale_temps
 from pipeline.label import LabelOptions, resolve_weights
 
-
-@dataclass
-class FleetOptions:
-    """Everything ``harpnext fleet`` accepts beyond the label options (see ``pipeline/commands/fleet.py``)."""
-
-    sources: list[str]
-    output: str
-    fmt: str = "mcap"
-    engine: str = "local"
-    workers: int = 0  # 0: one per CUDA device, else 1
-    address: str | None = None
-    gpus_per_worker: float = 0.0
-    cpus_per_worker: float = 0.0
-    retries: int = 3
-    retry_failed: bool = False
-    force: bool = False
-    review_scans: int = 20
-    backoff_s: float = 1.0
-
-
-@dataclass
-class FleetProgress:
-    """What the progress callback sees after every event."""
-
-    total: int
-    skipped: int = 0
-    done: int = 0
-    failed: int = 0
-    quarantined: int = 0
-    retried: int = 0
-    scans: int = 0
-    started: float = field(default_factory=time.perf_counter)
-    last: str = ""
-
-    @property
-    def finished(self) -> int:
-        return self.skipped + self.done + self.failed + self.quarantined
-
-    @property
-    def scans_per_s(self) -> float:
-        dt = time.perf_counter() - self.started
-        return self.scans / dt if dt > 0 else 0.0
+__all__ = ["FleetOptions", "FleetProgress", "FleetResult", "output_settings", "run_fleet"]
 
 
 @dataclass
 class FleetResult:
+    """What a fleet run ended with: every input's record, and where the manifest and report are."""
+
     records: list[Record]
     skipped: int
     wall_s: float
@@ -84,54 +49,11 @@ class FleetResult:
 
     @property
     def not_done(self) -> list[Record]:
-        return [r for r in self.records if r.status != DONE_STATUS]
+        return [r for r in self.records if r.status != DONE]
 
     @property
     def scans(self) -> int:
-        return sum(r.scans for r in self.records if r.status == DONE_STATUS)
-
-
-def output_settings(template: LabelOptions, fmt: str) -> dict:
-    """The settings that change an output's bytes (the resume key, with the weights sha256)."""
-    return {
-        "format": fmt,
-        "preset": template.preset,
-        "precision": template.precision,
-        "topics": sorted(template.topics),
-        "labelled_suffix": template.labelled_suffix,
-        "compression": template.compression,
-        # only when set, so fleets labelled before the option existed still resume
-        **({"compression_level": level} if (level := template.compression_level) is not None else {}),
-        "intensity_scale": template.intensity_scale,
-        "salvage": template.salvage,
-        "bad_messages": template.bad_messages,
-        "sensor_metadata": str(template.sensor_metadata) if template.sensor_metadata else None,
-        "color": template.color,
-        "uncertainty": template.uncertainty,
-        "low_score_threshold": template.low_score_threshold,
-    }
-
-
-def _engine(opts: FleetOptions, template: LabelOptions, workers: int):
-    if opts.engine == "ray":
-        from pipeline.fleet.ray_engine import RayEngine
-
-        return RayEngine(
-            template,
-            opts.output,
-            opts.fmt,
-            workers=workers,
-            address=opts.address,
-            gpus_per_worker=opts.gpus_per_worker,
-            cpus_per_worker=opts.cpus_per_worker or 1.0,
-        )
-    if opts.engine != "local":
-        raise InputError(f"unknown engine {opts.engine!r}; choose local or ray")
-    from pipeline.fleet.local import LocalEngine
-
-    return LocalEngine(
-        template, opts.output, opts.fmt, workers=workers, cpus_per_worker=int(opts.cpus_per_worker)
-    )
+        return sum(r.scans for r in self.records if r.status == DONE)
 
 
 def run_fleet(
@@ -142,162 +64,122 @@ def run_fleet(
 ) -> FleetResult:
     """Label every log of ``opts.sources`` into ``opts.output``; returns the records of every input."""
     t0 = time.perf_counter()
-    from harpnext.inference.weights_file import file_sha256, read_metadata
-
     store = Store(opts.output)
-    local_out = None if store.remote else Path(opts.output)
+    local_out = _local_output(store, opts.output)
+    logs = discover(opts.sources, fmt=opts.fmt, skip=local_out)
+    template, weights = _prepare(template, opts, local_out)
+    key = _resume_key(template, weights, opts.fmt)
+    manifest = Manifest(store)
+    rules = ResumeRules(key, opts.fmt, force=opts.force, retry_failed=opts.retry_failed)
+    kept, todo = plan(logs, manifest.load(), rules, store)
+    ledger = Ledger(manifest, key, kept, FleetProgress.after_plan(len(logs), kept.values()), on_progress)
+    workers = worker_count(opts.workers, template.device, len(todo))
+    ledger.tell()
+    engine_start_s = _label(todo, opts, template, workers, ledger, local_out)
+    records = ledger.in_order(logs)
+    manifest.compact()
+    class_names = _class_names(weights)
+    wall = time.perf_counter() - t0
+    run = _run_facts(
+        opts,
+        template,
+        weights,
+        key,
+        workers,
+        len(todo),
+        ledger.progress,
+        engine_start_s=engine_start_s,
+        wall_s=wall,
+    )
+    report = build_report(records, class_names=class_names, run=run, review_scans=opts.review_scans)
+    write_report(store, report)
+    return FleetResult(
+        records, ledger.progress.skipped, wall, opts.engine, workers, store.url(MANIFEST), store.url(REPORT)
+    )
+
+
+def _local_output(store: Store, output: str) -> Path | None:
+    """The output folder when it is local (None for an object store); refused when it is a file."""
+    local_out = None if store.remote else Path(output)
     if local_out is not None and local_out.exists() and not local_out.is_dir():
         raise InputError(f"{local_out}: the output must be a folder")
-    logs = discover(opts.sources, fmt=opts.fmt, skip=local_out)
+    return local_out
+
+
+def _prepare(template: LabelOptions, opts: FleetOptions, local_out: Path | None) -> tuple[LabelOptions, Path]:
+    """(the workers' template, the weights): the weights checked before any folder or worker exists.
+
+    A local output folder is made, and cleared of what a killed run was writing (its log is labelled
+    again by this run).
+    """
+    from harpnext.inference.weights_file import read_metadata
+
     weights, _ = resolve_weights(template.weights)
     read_metadata(weights)  # a bad weights file fails here: before the output folder or any worker exists
     if local_out is not None:
         local_out.mkdir(parents=True, exist_ok=True)
-        clean_stale_temps(local_out)  # what a killed run was writing; its log is labelled again below
-    template = dataclasses.replace(template, weights=weights, review_scans=opts.review_scans)
-    wsha = file_sha256(weights)
-    shash = settings_hash(output_settings(template, opts.fmt))
-    manifest = Manifest(store)
-    previous = manifest.load()
+        clean_stale_temps(local_out)
+    return dataclasses.replace(template, weights=weights, review_scans=opts.review_scans), weights
 
-    final: dict[str, Record] = {}
-    todo: list[LogInput] = []
-    for log in logs:
-        rec = previous.get(log.rel)
-        if rec is not None and not opts.force and rec.matches(log, wsha, shash):
-            if rec.status == DONE_STATUS and store.exists(output_rel(log.rel, opts.fmt)):
-                final[log.rel] = rec
-                continue
-            if rec.status in (FAILED, QUARANTINED) and not opts.retry_failed:
-                final[log.rel] = rec
-                continue
-        todo.append(log)
-    progress = FleetProgress(
-        total=len(logs), skipped=sum(1 for r in final.values() if r.status == DONE_STATUS)
-    )
-    progress.failed = sum(1 for r in final.values() if r.status == FAILED)
-    progress.quarantined = sum(1 for r in final.values() if r.status == QUARANTINED)
 
-    def tell(text: str = "") -> None:
-        progress.last = text
-        if on_progress is not None:
-            on_progress(progress)
+def _resume_key(template: LabelOptions, weights: Path, fmt: str) -> ResumeKey:
+    """The weights' sha256 and the hash of the settings that change an output's bytes."""
+    from harpnext.inference.weights_file import file_sha256
 
-    workers = opts.workers
-    if workers <= 0:
-        from pipeline.fleet.local import default_workers
+    return ResumeKey(file_sha256(weights), settings_hash(output_settings(template, fmt)))
 
-        workers = default_workers(template.device)
-    workers = max(min(workers, len(todo)), 1)
-    engine_name = opts.engine
-    tell()
 
-    def record(log: LogInput, task: Task, out: Outcome, status: str) -> None:
-        rec = Record(
-            input=log.uri,
-            rel=log.rel,
-            size=log.size,
-            identity=log.identity,
-            weights_sha256=wsha,
-            settings_hash=shash,
-            status=status,
-            output=out.output,
-            scans=out.scans,
-            points=out.points,
-            seconds=out.seconds,
-            worker=out.worker,
-            device=out.device,
-            error=out.error,
-            attempts=task.attempt,
-            finished_at=time.time(),
-            class_counts=out.class_counts,
-            review=out.review,
-        )
-        manifest.write(rec)
-        final[log.rel] = rec
+def _label(
+    todo: list[LogInput],
+    opts: FleetOptions,
+    template: LabelOptions,
+    workers: int,
+    ledger: Ledger,
+    local_out: Path | None,
+) -> float:
+    """Label ``todo`` on a new engine; returns the seconds it took to start (Ray: init, actors, models)."""
+    if not todo:
+        return 0.0
+    t_engine = time.perf_counter()
+    engine = make_engine(opts, template, workers)
+    engine_start_s = time.perf_counter() - t_engine
+    label_all(engine, todo, ledger, opts, local_out)
+    return engine_start_s
 
-    engine_start_s = 0.0
-    if todo:
-        t_engine = time.perf_counter()
-        engine = _engine(opts, template, workers)
-        engine_start_s = time.perf_counter() - t_engine  # Ray: init + actors with their model
-        ready = [(-log.size, i, Task(log)) for i, log in enumerate(todo)]
-        heapq.heapify(ready)
-        later: list[tuple[float, int, Task]] = []  # (not before, tie, task): retries waiting out backoff
-        tie = len(todo)
-        busy = 0
-        try:
-            while ready or later or busy:
-                now = time.monotonic()
-                while later and later[0][0] <= now:
-                    _, _, task = heapq.heappop(later)
-                    heapq.heappush(ready, (-task.log.size, tie, task))
-                    tie += 1
-                while ready and busy < engine.slots:
-                    _, _, task = heapq.heappop(ready)
-                    engine.submit(task)
-                    busy += 1
-                timeout = 0.5 if not later else max(min(0.5, later[0][0] - time.monotonic()), 0.01)
-                for task, out in engine.wait(timeout) if busy else (time.sleep(timeout) or []):
-                    busy -= 1
-                    log = task.log
-                    if out.kind == DONE:
-                        record(log, task, out, DONE_STATUS)
-                        progress.done += 1
-                        progress.scans += out.scans
-                        tell(f"done {log.rel}")
-                    elif out.kind == BAD_INPUT:
-                        record(log, task, out, QUARANTINED)
-                        progress.quarantined += 1
-                        tell(f"quarantined {log.rel}: {out.error}")
-                    elif out.kind == TRANSIENT and task.attempt <= opts.retries:
-                        if local_out is not None:  # a dead worker's half-written temporary file
-                            for tmp in stale_temps(local_out / output_rel(log.rel, opts.fmt)):
-                                tmp.unlink(missing_ok=True)
-                        delay = min(opts.backoff_s * 2 ** (task.attempt - 1), 30.0)
-                        heapq.heappush(later, (time.monotonic() + delay, tie, Task(log, task.attempt + 1)))
-                        tie += 1
-                        progress.retried += 1
-                        tell(f"retrying {log.rel} in {delay:.1f} s: {out.error}")
-                    else:
-                        record(log, task, out, FAILED)
-                        progress.failed += 1
-                        tell(f"failed {log.rel}: {out.error}")
-        finally:
-            engine.close()
 
-    records = [final[log.rel] for log in logs if log.rel in final]
-    manifest.compact()
-    class_names = _class_names(weights)
-    wall = time.perf_counter() - t0
-    report = build_report(
-        records,
-        class_names=class_names,
-        run={
-            "engine": engine_name,
-            "workers": workers,
-            "sources": [str(s) for s in opts.sources],
-            "output": opts.output,
-            "format": opts.fmt,
-            "weights": str(weights),
-            "weights_sha256": wsha,
-            "settings_hash": shash,
-            "settings": output_settings(template, opts.fmt),
-            "labelled_this_run": len(todo),
-            "skipped_done": progress.skipped,
-            "engine_start_s": engine_start_s,
-            "wall_s": wall,
-            "scans_per_s": progress.scans / wall if wall > 0 else 0.0,
-        },
-        review_scans=opts.review_scans,
-    )
-    write_report(store, report)
-    return FleetResult(
-        records, progress.skipped, wall, engine_name, workers, store.url(MANIFEST), store.url(REPORT)
-    )
+def _run_facts(
+    opts: FleetOptions,
+    template: LabelOptions,
+    weights: Path,
+    key: ResumeKey,
+    workers: int,
+    labelled: int,
+    progress: FleetProgress,
+    *,
+    engine_start_s: float,
+    wall_s: float,
+) -> dict[str, Any]:
+    """The report's ``run`` section: how the run was asked for, what it labelled, how fast."""
+    return {
+        "engine": opts.engine,
+        "workers": workers,
+        "sources": [str(s) for s in opts.sources],
+        "output": opts.output,
+        "format": opts.fmt,
+        "weights": str(weights),
+        "weights_sha256": key.weights_sha256,
+        "settings_hash": key.settings_hash,
+        "settings": output_settings(template, opts.fmt),
+        "labelled_this_run": labelled,
+        "skipped_done": progress.skipped,
+        "engine_start_s": engine_start_s,
+        "wall_s": wall_s,
+        "scans_per_s": progress.scans / wall_s if wall_s > 0 else 0.0,
+    }
 
 
 def _class_names(weights: Path) -> tuple[str, ...]:
+    """The class names of the weights' label set, by class id."""
     from harpnext.data.labelsets import get_labelset
     from harpnext.inference.weights_file import read_metadata
     from harpnext.presets import get_preset

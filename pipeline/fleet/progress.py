@@ -1,0 +1,54 @@
+"""The fleet's running counts, as the progress callback sees them after every event."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from pipeline.fleet.manifest import DONE, FAILED, QUARANTINED, Record
+
+
+@dataclass
+class FleetProgress:
+    """What the progress callback sees after every event."""
+
+    total: int
+    skipped: int = 0
+    done: int = 0
+    failed: int = 0
+    quarantined: int = 0
+    retried: int = 0
+    scans: int = 0
+    started: float = field(default_factory=time.perf_counter)
+    last: str = ""
+
+    @classmethod
+    def after_plan(cls, total: int, kept: Iterable[Record]) -> FleetProgress:
+        """The counts before any log is labelled: the kept records count as skipped, failed or quarantined."""
+        statuses = [r.status for r in kept]
+        return cls(
+            total=total,
+            skipped=statuses.count(DONE),
+            failed=statuses.count(FAILED),
+            quarantined=statuses.count(QUARANTINED),
+        )
+
+    def count(self, status: str, scans: int) -> None:
+        """One input ended this run with ``status`` (a manifest status) after labelling ``scans`` scans."""
+        if status == DONE:
+            self.done += 1
+            self.scans += scans
+        elif status == QUARANTINED:
+            self.quarantined += 1
+        elif status == FAILED:
+            self.failed += 1
+
+    @property
+    def finished(self) -> int:
+        return self.skipped + self.done + self.failed + self.quarantined
+
+    @property
+    def scans_per_s(self) -> float:
+        dt = time.perf_counter() - self.started
+        return self.scans / dt if dt > 0 else 0.0

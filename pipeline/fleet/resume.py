@@ -1,0 +1,80 @@
+"""Which logs a run labels: those without a record that still holds for the same weights and settings.
+
+A record holds when it is of the log as it is now (path, size, identity) and of the same weights
+sha256 and output settings. A done record is kept while its output exists; a failed or quarantined
+one is kept unless ``--retry-failed``; ``--force`` keeps none.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from pipeline.fleet.discover import LogInput, output_rel
+from pipeline.fleet.manifest import DONE, FAILED, QUARANTINED, Record
+from pipeline.fleet.storage import Store
+from pipeline.label import LabelOptions
+
+
+@dataclass(frozen=True)
+class ResumeKey:
+    """What a record must have been labelled with to be kept: the weights and the output settings."""
+
+    weights_sha256: str
+    settings_hash: str
+
+
+def output_settings(template: LabelOptions, fmt: str) -> dict[str, Any]:
+    """The settings that change an output's bytes (the resume key, with the weights sha256)."""
+    return {
+        "format": fmt,
+        "preset": template.preset,
+        "precision": template.precision,
+        "topics": sorted(template.topics),
+        "labelled_suffix": template.labelled_suffix,
+        "compression": template.compression,
+        # only when set, so fleets labelled before the option existed still resume
+        **({"compression_level": level} if (level := template.compression_level) is not None else {}),
+        "intensity_scale": template.intensity_scale,
+        "salvage": template.salvage,
+        "bad_messages": template.bad_messages,
+        "sensor_metadata": str(template.sensor_metadata) if template.sensor_metadata else None,
+        "color": template.color,
+        "uncertainty": template.uncertainty,
+        "low_score_threshold": template.low_score_threshold,
+    }
+
+
+@dataclass(frozen=True)
+class ResumeRules:
+    """How a run treats the records of earlier runs (``--force``, ``--retry-failed``)."""
+
+    key: ResumeKey
+    fmt: str
+    force: bool = False
+    retry_failed: bool = False
+
+
+def plan(
+    logs: list[LogInput], previous: Mapping[str, Record], rules: ResumeRules, store: Store
+) -> tuple[dict[str, Record], list[LogInput]]:
+    """(the records kept, by rel; the logs to label, in discovery order)."""
+    kept: dict[str, Record] = {}
+    todo: list[LogInput] = []
+    for log in logs:
+        rec = previous.get(log.rel)
+        if rec is not None and _keeps(rec, log, rules, store):
+            kept[log.rel] = rec
+        else:
+            todo.append(log)
+    return kept, todo
+
+
+def _keeps(rec: Record, log: LogInput, rules: ResumeRules, store: Store) -> bool:
+    """True when ``rec`` still stands for ``log``, so this run does not label it again."""
+    if rules.force or not rec.matches(log, rules.key.weights_sha256, rules.key.settings_hash):
+        return False
+    if rec.status == DONE and store.exists(output_rel(log.rel, rules.fmt)):
+        return True
+    return rec.status in (FAILED, QUARANTINED) and not rules.retry_failed
