@@ -16,9 +16,13 @@ import multiprocessing as mp
 import os
 import sys
 from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING
 
 from pipeline.fleet.job import TRANSIENT, Outcome, Task, Worker
 from pipeline.label import LabelOptions
+
+if TYPE_CHECKING:
+    from multiprocessing.queues import Queue
 
 _WORKER: Worker | None = None
 _INIT_ERROR: BaseException | None = None
@@ -33,7 +37,7 @@ def _die_with_parent() -> None:
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-def _init(template: LabelOptions, out_root: str, fmt: str, devices, threads: int) -> None:
+def _init(template: LabelOptions, out_root: str, fmt: str, devices: Queue[str], threads: int) -> None:
     global _WORKER, _INIT_ERROR
     _die_with_parent()
     import dataclasses

@@ -146,7 +146,7 @@ class RayEngine:
             ray.shutdown()
 
 
-def _replace(opts: LabelOptions, **changes) -> LabelOptions:
+def _replace(opts: LabelOptions, **changes: Any) -> LabelOptions:
     import dataclasses
 
     return dataclasses.replace(opts, **changes)

@@ -87,10 +87,10 @@ class Store:
             if not self.fs.exists(base):
                 return []
             return sorted(p[len(self.base) + 1 :] for p in self.fs.find(base))
-        base = Path(self._path(prefix))
-        if not base.is_dir():
+        folder = Path(self._path(prefix))
+        if not folder.is_dir():
             return []
-        return sorted(p.relative_to(self.base).as_posix() for p in base.rglob("*") if p.is_file())
+        return sorted(p.relative_to(self.base).as_posix() for p in folder.rglob("*") if p.is_file())
 
     def delete(self, key: str) -> None:
         if self.remote:
@@ -152,7 +152,7 @@ def remote_identity(info: dict) -> str:
 
 def clean_stale_temps(root: Path) -> list[Path]:
     """Delete the temporary files (``.NAME.tmp-*``) that a killed writer left under ``root``."""
-    removed = []
+    removed: list[Path] = []
     if not root.is_dir():
         return removed
     for dirpath, _, files in os.walk(root):
