@@ -157,7 +157,7 @@ def _parquet_frames(log: LabelledLog, topic: str | None) -> Iterator[LabelledFra
                 continue
             idx = counters.get(name, 0)
             counters[name] = idx + 1
-            yield _parquet_frame(row, name, idx)
+            yield _parquet_frame(row, name, idx, log.path)
 
 
 def _row_values(row: dict[str, Any], c: str, dtype: DTypeLike) -> np.ndarray | None:
@@ -166,11 +166,19 @@ def _row_values(row: dict[str, Any], c: str, dtype: DTypeLike) -> np.ndarray | N
     return None if v is None or not v.is_valid else np.asarray(v.values, dtype=dtype)
 
 
-def _parquet_frame(row: dict[str, Any], name: str, idx: int) -> LabelledFrame:
+def _point_values(row: dict[str, Any], c: str, dtype: DTypeLike, where: str) -> np.ndarray:
+    """Column ``c`` of one Parquet row, which a scan needs: InputError when it is null."""
+    values = _row_values(row, c, dtype)
+    if values is None:
+        raise InputError(f"{where}: a labelled scan with a null {c} column")
+    return values
+
+
+def _parquet_frame(row: dict[str, Any], name: str, idx: int, path: Path) -> LabelledFrame:
     """The frame of one scan-schema row (pyarrow scalars by column name) whose ``label`` is set."""
-    xyz = np.stack([_row_values(row, c, np.float32) for c in "xyz"], axis=1)  # type: ignore[misc]
-    labels = _row_values(row, "label", np.uint8)
-    assert labels is not None  # the caller skips rows without labels
+    where = f"{path} ({name} scan {idx})"
+    xyz = np.stack([_point_values(row, c, np.float32, where) for c in "xyz"], axis=1)
+    labels = _point_values(row, "label", np.uint8, where)
     scores = _row_values(row, "score", np.float32)
     log_time = row.get("log_time_ns")
     return LabelledFrame(

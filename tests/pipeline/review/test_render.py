@@ -116,3 +116,21 @@ def test_older_parquet_without_the_uncertainty_columns_still_renders_and_exports
     img.load()
     assert _pixel(img, _panels(img)["bev_prediction"], CAR_XY) == COLORS[CAR]
     assert main(["export", str(path), "--to", "pcd", "-o", str(tmp_path / "pcd"), "--review", "1"]) == 0
+
+
+def test_parquet_scan_with_a_null_coordinate_is_an_input_error(scene, tmp_path, capsys):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(scene["parquet"])
+    x = table.column("x").to_pylist()
+    x[0] = None
+    path = tmp_path / "null_x.parquet"
+    pq.write_table(
+        table.set_column(table.schema.get_field_index("x"), "x", pa.array(x, table.schema.field("x").type)),
+        path,
+    )
+    capsys.readouterr()
+    assert main(["render", str(path), "-o", str(tmp_path / "x.png")]) == 1
+    err = capsys.readouterr().err
+    assert "null x column" in err and "Traceback" not in err
