@@ -1,0 +1,92 @@
+"""The driver's steps on their own: the queue's order, the retry policy, the ledger, the report."""
+
+from __future__ import annotations
+
+import time
+
+from pipeline.fleet.discover import LogInput
+from pipeline.fleet.job import BAD_INPUT, DONE, INTERNAL, TRANSIENT, Outcome, Task
+from pipeline.fleet.ledger import Ledger
+from pipeline.fleet.manifest import Manifest, Record
+from pipeline.fleet.policy import MAX_BACKOFF_S, RETRY, backoff, next_step
+from pipeline.fleet.progress import FleetProgress
+from pipeline.fleet.report import build_report
+from pipeline.fleet.resume import ResumeKey
+from pipeline.fleet.schedule import POLL_S, TaskQueue
+from pipeline.fleet.storage import Store
+
+
+def _log(rel: str, size: int) -> LogInput:
+    return LogInput(f"/logs/{rel}", rel, size, "mtime_ns=1")
+
+
+def test_queue_hands_out_largest_first_and_retries_when_due():
+    queue = TaskQueue([_log("small", 1), _log("big", 9), _log("mid", 5), _log("mid2", 5)])
+    assert [queue.pop().log.rel for _ in range(4)] == ["big", "mid", "mid2", "small"]
+    assert not queue and queue.wait_timeout() == POLL_S
+    now = time.monotonic()
+    queue.retry_later(Task(_log("again", 3), 2), now + 60)
+    assert queue and not queue.ready and 0.01 <= queue.wait_timeout() <= POLL_S
+    queue.release_due(now)
+    assert not queue.ready  # not due yet
+    queue.release_due(now + 60)
+    task = queue.pop()
+    assert task.log.rel == "again" and task.attempt == 2 and not queue
+
+
+def test_policy_ends_or_retries_by_kind_and_attempt():
+    assert next_step(Outcome(DONE), 1, 3) == "done"
+    assert next_step(Outcome(BAD_INPUT), 1, 3) == "quarantined"
+    assert next_step(Outcome(TRANSIENT), 3, 3) == RETRY
+    assert next_step(Outcome(TRANSIENT), 4, 3) == "failed"  # the retries are spent
+    assert next_step(Outcome(INTERNAL), 1, 3) == "failed"
+    assert [backoff(1.0, a) for a in (1, 2, 3)] == [1.0, 2.0, 4.0]
+    assert backoff(1.0, 10) == MAX_BACKOFF_S
+
+
+def test_ledger_writes_each_ended_input_and_counts_it(tmp_path):
+    seen: list[str] = []
+    manifest = Manifest(Store(tmp_path))
+    progress = FleetProgress(total=2)
+    ledger = Ledger(manifest, ResumeKey("w", "s"), {}, progress, lambda p: seen.append(p.last))
+    ledger.end(Task(_log("a.mcap", 4)), Outcome(DONE, scans=3, output="out/a.mcap"), "done")
+    ledger.retrying(_log("b.bag", 2), 2.0, "OSError: gone")
+    ledger.end(Task(_log("b.bag", 2), 2), Outcome(BAD_INPUT, error="truncated"), "quarantined")
+    assert seen == ["done a.mcap", "retrying b.bag in 2.0 s: OSError: gone", "quarantined b.bag: truncated"]
+    assert (progress.done, progress.scans, progress.quarantined, progress.retried) == (1, 3, 1, 1)
+    loaded = Manifest(Store(tmp_path)).load()
+    assert loaded["a.mcap"].output == "out/a.mcap" and loaded["a.mcap"].weights_sha256 == "w"
+    assert loaded["b.bag"].attempts == 2 and loaded["b.bag"].error == "truncated"
+    assert [r.rel for r in ledger.in_order([_log("b.bag", 2), _log("c", 1), _log("a.mcap", 4)])] == [
+        "b.bag",
+        "a.mcap",
+    ]
+
+
+def _rec(rel: str, status: str, **kw) -> Record:
+    return Record(
+        input=f"/logs/{rel}", rel=rel, size=1, identity="i", weights_sha256="w", settings_hash="s",
+        status=status, **kw,
+    )  # fmt: skip
+
+
+def test_report_sections():
+    counts = [0] * 256
+    counts[0], counts[1], counts[255] = 6, 2, 2
+    records = [
+        _rec("b", "done", scans=4, points=10, seconds=2.0, worker="w1", device="cpu",
+             class_counts=counts, review=[[0.9, "/p", 5], [0.2, "/p", 7]]),
+        _rec("a", "failed", error="boom"),
+    ]  # fmt: skip
+    report = build_report(records, class_names=("road", "car"), run={"engine": "local"}, review_scans=1)
+    assert report["run"] == {"engine": "local"}
+    assert report["totals"] == {
+        "inputs": 2, "done": 1, "failed": 1, "scans": 4, "points": 10, "label_seconds": 2.0,
+    }  # fmt: skip
+    assert report["class_shares"] == {"road": 0.6, "car": 0.2, "ignored": 0.2}
+    assert report["workers"] == [
+        {"worker": "w1", "device": "cpu", "logs": 1, "scans": 4, "seconds": 2.0, "scans_per_s": 2.0}
+    ]
+    assert report["review_first"] == [{"log": "/logs/b", "topic": "/p", "log_time_ns": 7, "mean_score": 0.2}]
+    assert [r["input"] for r in report["inputs"]] == ["/logs/a", "/logs/b"]
+    assert report["inputs"][0]["error"] == "boom"
