@@ -22,7 +22,7 @@ from pipeline.errors import LogError
 from pipeline.packets.base import Rotation, SensorDescription
 from pipeline.packets.cloud_message import encode_pointcloud2, pointcloud2_schema
 from pipeline.packets.messages import deserialize, is_string_schema, packet_kind
-from pipeline.sources.records import ChannelInfo, MessageRecord, Record
+from pipeline.records import ChannelInfo, MessageRecord, Record
 
 _MAX_WAITING_PACKETS = 20_000  # Ouster packets held while the metadata topic has not appeared yet
 

@@ -1,19 +1,17 @@
 """A :class:`Rotation` as a ``sensor_msgs/PointCloud2`` message in ROS 1 or ROS 2 (CDR) serialisation.
 
 Fields: x, y, z, intensity (float32), ring (uint16), time (float32, seconds since the header
-stamp), 24 bytes a point. Messages are serialised by rosbags; the schema text comes from its type
-store too, so the channel's schema matches what ROS tools expect.
+stamp), 24 bytes a point. The message and its schema are built by ``pipeline.pointcloud.message``.
 """
 
 from __future__ import annotations
 
-from functools import cache
-
 import numpy as np
 
 from pipeline.packets.base import Rotation
-from pipeline.packets.messages import serialize, typestore
-from pipeline.sources.records import SchemaInfo
+from pipeline.pointcloud.message import pointcloud2_message
+from pipeline.pointcloud.message import pointcloud2_schema as message_schema
+from pipeline.records import SchemaInfo
 
 POINT_DTYPE = np.dtype(
     {
@@ -23,8 +21,6 @@ POINT_DTYPE = np.dtype(
         "itemsize": 24,
     }
 )
-_FIELDS = (("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 12, 7), ("ring", 16, 4), ("time", 20, 7))
-PC2 = "sensor_msgs/msg/PointCloud2"
 
 # synthetic schemas get ids no real log uses (sources number theirs from 0 or 1 upwards)
 _SCHEMA_IDS = {"ros1": -1, "cdr": -2}
@@ -43,36 +39,16 @@ def point_bytes(rot: Rotation) -> np.ndarray:
 
 
 def encode_pointcloud2(rot: Rotation, *, frame_id: str, message_encoding: str, seq: int = 0) -> bytes:
-    """Serialise ``rot`` as PointCloud2; ``message_encoding`` 'ros1' or 'cdr'."""
-    ros1 = message_encoding == "ros1"
-    ts = typestore(ros1)
-    T = ts.types
-    h, w = rot.shape
-    stamp = T["builtin_interfaces/msg/Time"](sec=rot.stamp_ns // 10**9, nanosec=rot.stamp_ns % 10**9)
-    header = (
-        T["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id=frame_id)
-        if ros1
-        else T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+    """Serialise ``rot`` as PointCloud2 (H x W: organised when H > 1); encoding 'ros1' or 'cdr'."""
+    return pointcloud2_message(
+        point_bytes(rot).reshape(rot.shape),
+        frame_id=frame_id,
+        stamp_ns=rot.stamp_ns,
+        ros1=message_encoding == "ros1",
+        seq=seq,
     )
-    PF = T["sensor_msgs/msg/PointField"]
-    msg = T[PC2](
-        header=header,
-        height=h,
-        width=w,
-        fields=[PF(name=n, offset=o, datatype=d, count=1) for n, o, d in _FIELDS],
-        is_bigendian=False,
-        point_step=POINT_DTYPE.itemsize,
-        row_step=POINT_DTYPE.itemsize * w,
-        data=point_bytes(rot).view(np.uint8),
-        is_dense=bool(h == 1),
-    )
-    return serialize(msg, PC2, message_encoding)
 
 
-@cache
 def pointcloud2_schema(message_encoding: str) -> SchemaInfo:
     """The PointCloud2 schema for a synthetic channel: ros1msg for 'ros1', ros2msg for 'cdr'."""
-    ros1 = message_encoding == "ros1"
-    text = typestore(ros1).generate_msgdef(PC2, ros_version=1 if ros1 else 2)[0]
-    name = "sensor_msgs/PointCloud2" if ros1 else PC2
-    return SchemaInfo(_SCHEMA_IDS[message_encoding], name, "ros1msg" if ros1 else "ros2msg", text.encode())
+    return message_schema(message_encoding == "ros1", _SCHEMA_IDS[message_encoding])

@@ -7,6 +7,12 @@ kept here (they are fixed by the drivers: velodyne_msgs, ouster_ros / ouster_sen
 from __future__ import annotations
 
 from functools import cache
+from typing import TYPE_CHECKING, Any
+
+from pipeline.typestore import ros_typestore
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 VELODYNE_SCAN = ("velodyne_msgs/VelodyneScan", "velodyne_msgs/msg/VelodyneScan")
 OUSTER_PACKET = (
@@ -40,12 +46,12 @@ def is_string_schema(schema_name: str) -> bool:
 
 
 @cache
-def typestore(ros1: bool):
-    """A rosbags type store (ROS 1 Noetic or ROS 2 Humble) with the packet types registered."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+def typestore(ros1: bool) -> Typestore:
+    """The shared type store (ROS 1 Noetic or ROS 2 Humble) with the packet types registered in it."""
+    from rosbags.typesys import get_types_from_msg
 
-    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    types = {}
+    ts = ros_typestore(ros1)
+    types: dict[str, Any] = {}
     types.update(get_types_from_msg(_VELODYNE_PACKET_DEF, "velodyne_msgs/msg/VelodynePacket"))
     types.update(get_types_from_msg(_VELODYNE_SCAN_DEF, "velodyne_msgs/msg/VelodyneScan"))
     for name in ("ouster_ros/msg/PacketMsg", "ouster_sensor_msgs/msg/PacketMsg"):
@@ -59,7 +65,7 @@ def _ros2_name(schema_name: str) -> str:
     return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else schema_name
 
 
-def deserialize(data: bytes | memoryview, schema_name: str, message_encoding: str):
+def deserialize(data: bytes | memoryview, schema_name: str, message_encoding: str) -> Any:
     """One message as rosbags' dataclass; ``message_encoding`` 'ros1' or 'cdr'."""
     name = _ros2_name(schema_name)
     if name == "ouster_msgs/msg/PacketMsg":
@@ -69,8 +75,8 @@ def deserialize(data: bytes | memoryview, schema_name: str, message_encoding: st
     return typestore(False).deserialize_cdr(bytes(data), name)
 
 
-def serialize(msg, typename: str, message_encoding: str) -> bytes:
-    """The inverse of :func:`deserialize` (used for the synthetic clouds and by the tests)."""
+def serialize(msg: object, typename: str, message_encoding: str) -> bytes:
+    """The inverse of :func:`deserialize`."""
     if message_encoding == "ros1":
         return bytes(typestore(True).serialize_ros1(msg, typename))
     return bytes(typestore(False).serialize_cdr(msg, typename))

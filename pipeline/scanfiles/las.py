@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
-from pipeline.scanfiles.formats import ScanPoints
+from pipeline.scanfiles.base import ScanPoints
 
 
 def read_las(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> ScanPoints:

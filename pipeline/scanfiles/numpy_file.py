@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
-from pipeline.scanfiles.formats import ScanPoints, columns_to_records
+from pipeline.scanfiles.base import ScanPoints, columns_to_records
 
 
 def _load(path: Path, fmt: str) -> np.ndarray:

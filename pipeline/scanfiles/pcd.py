@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from harpnext.errors import InputError
-from pipeline.scanfiles.formats import ScanPoints
+from pipeline.scanfiles.base import ScanPoints
 
 
 def read_pcd(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> ScanPoints:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
-from pipeline.scanfiles.formats import ScanPoints, columns_to_records
+from pipeline.scanfiles.base import ScanPoints, columns_to_records
 
 DEFAULT_FIELDS = {
     "kitti-bin": ("x", "y", "z", "intensity"),

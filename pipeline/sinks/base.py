@@ -10,7 +10,7 @@ import numpy as np
 
 from harpnext.errors import InputError
 from pipeline.pointcloud import Cloud, Codec
-from pipeline.sources.records import MessageRecord, Record
+from pipeline.records import MessageRecord, Record
 
 SUFFIXES = {".mcap": "mcap", ".parquet": "parquet"}
 #: every output format; the folder ones (benchmark submission layouts) are chosen with --format

@@ -25,11 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import LogError
-from pipeline.review.colors import color_fields
-from pipeline.sinks.atomic import AtomicFile
-from pipeline.sinks.base import LabelledScan
-from pipeline.sinks.mcap_writer import ChunkedWriter, check_compression
-from pipeline.sources.records import (
+from pipeline.records import (
     AttachmentRecord,
     ChannelInfo,
     ChunkRecord,
@@ -38,6 +34,10 @@ from pipeline.sources.records import (
     Record,
     SchemaInfo,
 )
+from pipeline.review.colors import color_fields
+from pipeline.sinks.atomic import AtomicFile
+from pipeline.sinks.base import LabelledScan
+from pipeline.sinks.mcap_writer import ChunkedWriter, check_compression
 
 
 class _Ids:

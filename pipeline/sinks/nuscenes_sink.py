@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
+from pipeline.records import Record
 from pipeline.sinks.atomic_folder import AtomicFolder
 from pipeline.sinks.base import LabelledScan
 from pipeline.sinks.semantickitti_sink import submission_table
-from pipeline.sources.records import Record
 
 SUBMISSION_META = {
     "use_camera": False,

@@ -26,9 +26,9 @@ import pyarrow.parquet as pq
 from harpnext.data.scan_schema import scan_schema
 from harpnext.data.scan_table import scan_table
 from harpnext.inference.allocator import release_freed_memory
+from pipeline.records import Record
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
-from pipeline.sources.records import Record
 
 #: most scans buffered into one row group
 SCANS_PER_GROUP = 32

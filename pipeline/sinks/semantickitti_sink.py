@@ -16,9 +16,9 @@ import numpy as np
 
 from harpnext.errors import InputError
 from harpnext.resources import load_json
+from pipeline.records import Record
 from pipeline.sinks.atomic_folder import AtomicFolder
 from pipeline.sinks.base import LabelledScan
-from pipeline.sources.records import Record
 
 
 def submission_table(labelset: str) -> np.ndarray:

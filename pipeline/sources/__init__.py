@@ -1,9 +1,6 @@
 """Log sources: MCAP (read as a stream), ROS 1 bags and ROS 2 bag folders (through rosbags)."""
 
-from pipeline.sources.base import Source
-from pipeline.sources.containers import detect_container
-from pipeline.sources.factory import open_source
-from pipeline.sources.records import (
+from pipeline.records import (
     AttachmentRecord,
     ChannelInfo,
     MessageRecord,
@@ -11,6 +8,9 @@ from pipeline.sources.records import (
     Record,
     SchemaInfo,
 )
+from pipeline.sources.base import Source
+from pipeline.sources.containers import detect_container
+from pipeline.sources.factory import open_source
 
 __all__ = [
     "AttachmentRecord",

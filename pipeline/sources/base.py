@@ -10,7 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Protocol
 
-from pipeline.sources.records import Record
+from pipeline.records import Record
 
 
 class Source(Protocol):

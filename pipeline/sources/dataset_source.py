@@ -21,7 +21,7 @@ from harpnext.data.layout import META_SEQUENCE, META_SPLIT
 from harpnext.errors import InputError
 from pipeline.errors import LogError
 from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
-from pipeline.sources.records import MessageRecord, Record
+from pipeline.records import MessageRecord, Record
 from pipeline.sources.scan_meta import ScanMeta
 
 #: footer key of a sequence file: JSON {frame_index: nuScenes lidar sample_data token}

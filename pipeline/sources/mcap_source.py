@@ -30,9 +30,7 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
 
 from pipeline.errors import CorruptLogError, LogError
-from pipeline.sources.containers import MCAP_MAGIC, SALVAGE_HINT
-from pipeline.sources.damage import Damage
-from pipeline.sources.records import (
+from pipeline.records import (
     AttachmentRecord,
     ChannelInfo,
     ChunkRecord,
@@ -41,6 +39,8 @@ from pipeline.sources.records import (
     Record,
     SchemaInfo,
 )
+from pipeline.sources.containers import MCAP_MAGIC, SALVAGE_HINT
+from pipeline.sources.damage import Damage
 
 _OPNAMES = {int(op): op.name.lower() for op in Opcode}
 

@@ -21,7 +21,7 @@ from pipeline.errors import CorruptLogError, LogError
 from pipeline.packets.assembler import read_metadata_file
 from pipeline.packets.base import Rotation
 from pipeline.packets.cloud_message import encode_pointcloud2, pointcloud2_schema
-from pipeline.sources.records import ChannelInfo, MessageRecord, Record
+from pipeline.records import ChannelInfo, MessageRecord, Record
 
 VELODYNE_TOPIC = "/velodyne_points"
 OUSTER_TOPIC = "/ouster/points"

@@ -20,9 +20,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from pipeline.errors import CorruptLogError, LogError
+from pipeline.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 from pipeline.sources.containers import ROS1_MAGIC, SALVAGE_HINT
 from pipeline.sources.damage import Damage
-from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 from pipeline.sources.rosbag_source import ros1_type_name
 
 OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7

@@ -14,8 +14,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from pipeline.errors import CorruptLogError, LogError
+from pipeline.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 from pipeline.sources.containers import SALVAGE_HINT
-from pipeline.sources.records import ChannelInfo, MessageRecord, Record, SchemaInfo
+from pipeline.typestore import typestore
 
 
 def connection_msgdef(conn) -> tuple[str, str]:
@@ -200,9 +201,7 @@ class Ros2BagSource(_BagSource):
 
 def _generated_msgdef(msgtype: str) -> str:
     """A ros2msg definition from rosbags' type store, or '' for a type it does not know."""
-    from rosbags.typesys import Stores, get_typestore
-
     try:
-        return get_typestore(Stores.LATEST).generate_msgdef(msgtype, ros_version=2)[0]
+        return typestore("latest").generate_msgdef(msgtype, ros_version=2)[0]
     except Exception:  # noqa: BLE001 - unknown type: the bag carries no definition either
         return ""

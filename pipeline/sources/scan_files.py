@@ -16,9 +16,8 @@ from pathlib import Path
 
 from pipeline.errors import LogError
 from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
-from pipeline.scanfiles import SCAN_SUFFIXES, ScanPoints, format_of, read_scan_file
-from pipeline.scanfiles.formats import parse_fields
-from pipeline.sources.records import MessageRecord, Record
+from pipeline.records import MessageRecord, Record
+from pipeline.scanfiles import SCAN_SUFFIXES, ScanPoints, format_of, parse_fields, read_scan_file
 from pipeline.sources.scan_meta import ScanMeta, kitti_sequence
 
 _GLOB = re.compile(r"[*?\[]")

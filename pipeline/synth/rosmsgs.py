@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.pointcloud.message import point_fields
+
 _SEP = "=" * 80 + "\n"
 
 _TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
@@ -63,9 +65,6 @@ LOG = _join(
 
 STRING = "string data\n"
 
-# PointField datatypes
-UINT8, UINT16, FLOAT32 = 2, 4, 7
-
 # Velodyne driver layout (x, y, z, intensity float32, ring uint16, time float32; packed, 22 bytes)
 CLOUD_DTYPE = np.dtype(
     {
@@ -84,7 +83,6 @@ LABELLED_DTYPE = np.dtype(
         "itemsize": 23,
     }
 )
-_DATATYPE = {"<f4": FLOAT32, "<u2": UINT16, "|u1": UINT8}
 
 
 def stamp(ns: int) -> dict:
@@ -99,13 +97,8 @@ def pointcloud2(ns: int, frame_id: str, records: np.ndarray) -> dict:
     """A PointCloud2 message dict for a structured point array (an unorganised cloud, height 1)."""
     dt = records.dtype
     fields = [
-        {
-            "name": name,
-            "offset": int(dt.fields[name][1]),
-            "datatype": _DATATYPE[dt.fields[name][0].str],
-            "count": 1,
-        }
-        for name in dt.names
+        {"name": name, "offset": offset, "datatype": datatype, "count": 1}
+        for name, offset, datatype in point_fields(dt)
     ]
     return {
         "header": header(ns, frame_id),

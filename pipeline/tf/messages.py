@@ -2,19 +2,11 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
-
-from pipeline.sources.records import MessageRecord
+from pipeline.records import MessageRecord
 from pipeline.tf.tree import TfBuffer
+from pipeline.typestore import ros_typestore
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage")
-
-
-@lru_cache(maxsize=2)
-def _typestore(ros1: bool):
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
 
 
 def is_tf_record(rec: MessageRecord) -> bool:
@@ -24,7 +16,7 @@ def is_tf_record(rec: MessageRecord) -> bool:
 def add_tf_record(buffer: TfBuffer, rec: MessageRecord) -> bool:
     """Add the transforms of one TF message; False when its bytes do not decode."""
     ros1 = rec.channel.message_encoding == "ros1"
-    ts = _typestore(ros1)
+    ts = ros_typestore(ros1)
     try:
         data = bytes(rec.data)
         if ros1:

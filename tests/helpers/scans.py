@@ -7,8 +7,8 @@ import numpy as np
 
 from pipeline.pointcloud import codec_for, xyz_intensity
 from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
+from pipeline.records import MessageRecord
 from pipeline.sinks.base import LabelledScan
-from pipeline.sources.records import MessageRecord
 
 
 def cloud_points(n: int, seed: int = 0, extra: dict[str, str] | None = None) -> np.ndarray:

@@ -8,8 +8,8 @@ import pytest
 
 from pipeline.cli import main
 from pipeline.pointcloud import codec_for, xyz_intensity
+from pipeline.records import MessageRecord
 from pipeline.sources.factory import open_source
-from pipeline.sources.records import MessageRecord
 from tests.helpers.logs import Layout, SampleCloud, make_weights, read_mcap, write_ros2_mcap
 
 

@@ -10,7 +10,7 @@ from pypcd4 import Encoding, PointCloud
 
 from harpnext.errors import InputError
 from pipeline.scanfiles import format_of, read_scan_file
-from pipeline.scanfiles.formats import parse_fields
+from pipeline.scanfiles.base import parse_fields
 
 RNG = np.random.default_rng(7)
 N = 300

@@ -10,9 +10,9 @@ from mcap.reader import make_reader
 from harpnext.errors import InputError
 from pipeline.errors import LogError, OutputExistsError
 from pipeline.pointcloud import codec_for
+from pipeline.records import AttachmentRecord, ChannelInfo, MessageRecord, MetadataRecord, SchemaInfo
 from pipeline.sinks.mcap_sink import DEFAULT_TOPIC_NAME, McapSink, labelled_suffix
 from pipeline.sinks.mcap_writer import LEVELS
-from pipeline.sources.records import AttachmentRecord, ChannelInfo, MessageRecord, MetadataRecord, SchemaInfo
 from tests.helpers.scans import labelled_scan
 
 STRING = SchemaInfo(7, "std_msgs/msg/String", "ros2msg", b"string data")

@@ -18,9 +18,9 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from harpnext.errors import InputError
+from pipeline.records import MessageRecord
 from pipeline.sinks.mcap_writer import LEVELS, MAGIC, ChunkedWriter, check_compression, default_threads
 from pipeline.sources import open_source
-from pipeline.sources.records import MessageRecord
 
 KINDS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 MCAP_PYTHON_LEVEL = {"zstd": 3, "lz4": 0, "none": None}  # what mcap 1.6's Writer always writes
@@ -197,8 +197,8 @@ def test_levels_are_checked():
 def test_chunks_of_another_file_are_copied_whole_and_indexed_among_ours(tmp_path):
     """Every chunk of mcap's file copied as it is, with a channel of ours in chunks between them:
     both readers see every message (CRCs checked), indexes and statistics cover both kinds."""
+    from pipeline.records import ChunkRecord
     from pipeline.sources.mcap_source import McapSource
-    from pipeline.sources.records import ChunkRecord
 
     src = tmp_path / "in.mcap"
     src.write_bytes(_mcap_writer_bytes("zstd", 2000, late=False))

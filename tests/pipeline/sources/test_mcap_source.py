@@ -221,8 +221,8 @@ def _two_channel_log(path, *, indexed: bool = True):
 def test_chunks_come_whole_before_their_messages_with_their_index(tmp_path):
     from mcap.reader import make_reader
 
+    from pipeline.records import ChunkRecord
     from pipeline.sources.mcap_source import McapSource
-    from pipeline.sources.records import ChunkRecord
 
     path = tmp_path / "x.mcap"
     _two_channel_log(path)

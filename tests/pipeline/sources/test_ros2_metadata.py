@@ -7,8 +7,8 @@ import hashlib
 import pytest
 
 from pipeline.cli import main
+from pipeline.records import MessageRecord
 from pipeline.sources.factory import open_source
-from pipeline.sources.records import MessageRecord
 from tests.helpers.logs import make_cloud, write_ros2_bag
 
 

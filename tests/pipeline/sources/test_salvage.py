@@ -13,8 +13,8 @@ import struct
 import pytest
 
 from pipeline.cli import main
+from pipeline.records import MessageRecord
 from pipeline.sources.factory import open_source
-from pipeline.sources.records import MessageRecord
 from pipeline.sources.ros1_stream import _records as ros1_records
 from tests.helpers.logs import (
     make_cloud,

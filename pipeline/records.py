@@ -1,5 +1,9 @@
 """What every source yields, in log order: messages, metadata records and attachments.
 
+The records are the contract between the readers (``pipeline.sources``, and ``pipeline.packets``,
+which turns packet messages into cloud records), the cloud builders (``pipeline.pointcloud``) and
+the writers (``pipeline.sinks``); they live apart from all of them so that none imports another.
+
 An MCAP source asked for them (``McapSource.records(chunks=True)``) also yields each chunk whole, as a
 :class:`ChunkRecord` just before the messages read from it, so that an MCAP sink can copy the
 chunk's compressed bytes instead of compressing its messages again.

@@ -1,4 +1,5 @@
-"""Which reader a scan file needs, from its name, and the points every reader returns.
+"""What every scan-file reader shares: the points it returns, the format names by suffix, the
+``--fields`` parser and the column-to-record conversion of headerless formats.
 
 A reader returns the file's points as a structured numpy array with at least ``x``, ``y``, ``z``
 (float32) and, where the file has one, an intensity field already in a known scale when the format
@@ -74,30 +75,3 @@ def columns_to_records(data: np.ndarray, names: tuple[str, ...], where: str) -> 
     for i, n in kept:
         out[n] = data[:, i]
     return out
-
-
-def read_scan_file(path: Path, *, fields: tuple[str, ...] | None = None) -> ScanPoints:
-    """Read one scan file with the reader for its format; ``InputError`` on a file it cannot use."""
-    fmt = format_of(path)
-    if fmt is None:
-        raise InputError(f"{path}: not a scan file ({', '.join(SCAN_SUFFIXES)})")
-    try:
-        if fmt in ("kitti-bin", "nuscenes-bin"):
-            from pipeline.scanfiles.raw_bin import read_raw_bin as reader
-        elif fmt == "pcd":
-            from pipeline.scanfiles.pcd import read_pcd as reader
-        elif fmt == "ply":
-            from pipeline.scanfiles.ply import read_ply as reader
-        elif fmt == "las":
-            from pipeline.scanfiles.las import read_las as reader
-        else:
-            from pipeline.scanfiles.numpy_file import read_numpy as reader
-    except ImportError as exc:
-        raise InputError(
-            f"{path}: reading {fmt} files needs the '{exc.name}' package; pip install 'harpnext[scans]'"
-        ) from None
-    scan = reader(path, fmt=fmt, fields=fields)
-    for axis in ("x", "y", "z"):
-        if scan.points.dtype.names is None or axis not in scan.points.dtype.names:
-            raise InputError(f"{path}: the points have no {axis} field (fields: {scan.points.dtype.names})")
-    return scan
