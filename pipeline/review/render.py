@@ -11,17 +11,28 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from harpnext.data.labelsets import IGNORE_INDEX
 from pipeline.review.colors import color_table
 
+if TYPE_CHECKING:
+    from PIL import Image, ImageDraw, ImageFont
+
+    Font = ImageFont.FreeTypeFont | ImageFont.ImageFont
+
 BACKGROUND = (18, 18, 22)
 TEXT = (230, 230, 230)
 WRONG = (255, 40, 40)
 RIGHT = (90, 90, 90)
+_PAD, _HEAD, _LEGEND_W = 8, 26, 230  # picture layout (pixels): margin, title band, legend width
+
+#: a panel's place in the picture: left, top and size (or width, height) in pixels, BEV extent in metres
+Panels = dict[str, dict[str, float]]
 
 
 @dataclass(frozen=True)
@@ -87,7 +98,8 @@ def range_image(xyz: np.ndarray, rgb: np.ndarray, opts: RenderOptions) -> np.nda
     return img
 
 
-def _font(size: int):
+def _font(size: int) -> Font:
+    """Pillow's default font at ``size`` pixels, or its fixed bitmap font without FreeType."""
     from PIL import ImageFont
 
     try:
@@ -96,15 +108,83 @@ def _font(size: int):
         return ImageFont.load_default()
 
 
+def _columns(labels: np.ndarray, truth: np.ndarray | None, table: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """(title, per-point colours) of each picture column: the prediction, or truth | prediction | diff."""
+    if truth is None:
+        return [("prediction", table[labels])]
+    wrong = (truth != labels) & (truth != IGNORE_INDEX)
+    diff = np.where(wrong[:, None], np.array(WRONG, np.uint8), np.array(RIGHT, np.uint8))
+    acc = 1.0 - wrong.sum() / max(int(np.count_nonzero(truth != IGNORE_INDEX)), 1)
+    return [
+        ("truth", table[truth]),
+        ("prediction", table[labels]),
+        (f"disagreement ({wrong.sum():,} pts, acc {acc:.1%})", diff),
+    ]
+
+
+def _draw_column(
+    canvas: Image.Image,
+    draw: ImageDraw.ImageDraw,
+    font: Font,
+    left: int,
+    name: str,
+    xyz: np.ndarray,
+    rgb: np.ndarray,
+    opts: RenderOptions,
+) -> Panels:
+    """One picture column at ``left``: its BEV with the range image under it; returns their places."""
+    from PIL import Image
+
+    top, key = _HEAD + 18, name.split(" ")[0]
+    range_w, range_h = opts.bev_px, max(opts.range_h * 2, 32)
+    draw.text((left, _HEAD), f"{name}: bird's-eye view", fill=TEXT, font=font)
+    canvas.paste(Image.fromarray(bev_image(xyz, rgb, opts)), (left, top))
+    rtop = top + opts.bev_px + _PAD + 18
+    draw.text((left, top + opts.bev_px + _PAD), f"{key}: range image", fill=TEXT, font=font)
+    rimg = Image.fromarray(range_image(xyz, rgb, opts)).resize((range_w, range_h), Image.Resampling.NEAREST)
+    canvas.paste(rimg, (left, rtop))
+    return {
+        f"bev_{key}": {"left": left, "top": top, "size": opts.bev_px, "extent_m": opts.extent_m},
+        f"range_{key}": {"left": left, "top": rtop, "width": range_w, "height": range_h},
+    }
+
+
+def _draw_legend(
+    draw: ImageDraw.ImageDraw,
+    font: Font,
+    lx: int,
+    labels: np.ndarray,
+    truth: np.ndarray | None,
+    class_names: Sequence[str],
+    table: np.ndarray,
+) -> None:
+    """The classes present (in truth or prediction) with their predicted share, at column ``lx``."""
+    draw.text((lx, _HEAD), "classes (predicted share)", fill=TEXT, font=font)
+    counts = np.bincount(labels, minlength=256)
+    shown = counts + (np.bincount(truth, minlength=256) if truth is not None else 0)
+    total = max(int(counts.sum()), 1)
+    y = _HEAD + 22
+    entries = [(c, class_names[c]) for c in range(len(class_names)) if shown[c]]
+    if shown[IGNORE_INDEX]:
+        entries.append((IGNORE_INDEX, "ignored"))
+    for c, name in entries:
+        draw.rectangle((lx, y + 2, lx + 12, y + 14), fill=tuple(int(v) for v in table[c]))
+        draw.text((lx + 18, y), f"{name} {counts[c] / total:.1%}", fill=TEXT, font=font)
+        y += 18
+    if truth is not None:
+        draw.rectangle((lx, y + 8, lx + 12, y + 20), fill=WRONG)
+        draw.text((lx + 18, y + 6), "prediction != truth", fill=TEXT, font=font)
+
+
 def render_scan(
     xyz: np.ndarray,
     labels: np.ndarray,
-    class_names: tuple[str, ...] | list[str],
-    colors,
+    class_names: Sequence[str],
+    colors: Sequence[Sequence[int]],
     truth: np.ndarray | None = None,
     title: str = "",
     opts: RenderOptions | None = None,
-):
+) -> tuple[Image.Image, Panels]:
     """A PIL image of one scan: BEV panels on top, range images below, a legend on the right.
 
     With ``truth`` (same length as ``labels``): columns truth | prediction | disagreement.
@@ -116,70 +196,27 @@ def render_scan(
     opts = opts or RenderOptions()
     xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
     labels = np.asarray(labels, dtype=np.uint8).reshape(-1)
-    table = color_table(colors)
-    columns: list[tuple[str, np.ndarray]] = []
     if truth is not None:
         truth = np.asarray(truth, dtype=np.uint8).reshape(-1)
-        wrong = (truth != labels) & (truth != IGNORE_INDEX)
-        diff = np.where(wrong[:, None], np.array(WRONG, np.uint8), np.array(RIGHT, np.uint8))
-        acc = 1.0 - wrong.sum() / max(int(np.count_nonzero(truth != IGNORE_INDEX)), 1)
-        columns = [
-            ("truth", table[truth]),
-            ("prediction", table[labels]),
-            (f"disagreement ({wrong.sum():,} pts, acc {acc:.1%})", diff),
-        ]
-    else:
-        columns = [("prediction", table[labels])]
-    pad, head, legend_w = 8, 26, 230
-    range_scaled_w = opts.bev_px
-    range_scaled_h = max(opts.range_h * 2, 32)
+    table = color_table(colors)
+    columns = _columns(labels, truth, table)
     ncol = len(columns)
-    width = pad + ncol * (opts.bev_px + pad) + legend_w
-    height = head + 18 + opts.bev_px + pad + 18 + range_scaled_h + pad
+    width = _PAD + ncol * (opts.bev_px + _PAD) + _LEGEND_W
+    height = _HEAD + 18 + opts.bev_px + _PAD + 18 + max(opts.range_h * 2, 32) + _PAD
     canvas = Image.new("RGB", (width, height), BACKGROUND)
     draw = ImageDraw.Draw(canvas)
-    small, big = _font(13), _font(16)
-    draw.text((pad, 5), title, fill=TEXT, font=big)
-    panels: dict[str, dict] = {}
+    draw.text((_PAD, 5), title, fill=TEXT, font=_font(16))
+    small = _font(13)
+    panels: Panels = {}
     for i, (name, rgb) in enumerate(columns):
-        left = pad + i * (opts.bev_px + pad)
-        top = head + 18
-        draw.text((left, head), f"{name}: bird's-eye view", fill=TEXT, font=small)
-        canvas.paste(Image.fromarray(bev_image(xyz, rgb, opts)), (left, top))
-        key = name.split(" ")[0]
-        panels[f"bev_{key}"] = {"left": left, "top": top, "size": opts.bev_px, "extent_m": opts.extent_m}
-        rtop = top + opts.bev_px + pad + 18
-        draw.text((left, top + opts.bev_px + pad), f"{key}: range image", fill=TEXT, font=small)
-        rimg = Image.fromarray(range_image(xyz, rgb, opts)).resize(
-            (range_scaled_w, range_scaled_h), Image.Resampling.NEAREST
+        panels.update(
+            _draw_column(canvas, draw, small, _PAD + i * (opts.bev_px + _PAD), name, xyz, rgb, opts)
         )
-        canvas.paste(rimg, (left, rtop))
-        panels[f"range_{key}"] = {
-            "left": left,
-            "top": rtop,
-            "width": range_scaled_w,
-            "height": range_scaled_h,
-        }
-    lx = pad + ncol * (opts.bev_px + pad)
-    draw.text((lx, head), "classes (predicted share)", fill=TEXT, font=small)
-    counts = np.bincount(labels, minlength=256)
-    shown = counts + (np.bincount(truth, minlength=256) if truth is not None else 0)
-    total = max(int(counts.sum()), 1)
-    y = head + 22
-    entries = [(c, class_names[c]) for c in range(len(class_names)) if shown[c]]
-    if shown[IGNORE_INDEX]:
-        entries.append((IGNORE_INDEX, "ignored"))
-    for c, name in entries:
-        draw.rectangle((lx, y + 2, lx + 12, y + 14), fill=tuple(int(v) for v in table[c]))
-        draw.text((lx + 18, y), f"{name} {counts[c] / total:.1%}", fill=TEXT, font=small)
-        y += 18
-    if truth is not None:
-        draw.rectangle((lx, y + 8, lx + 12, y + 20), fill=WRONG)
-        draw.text((lx + 18, y + 6), "prediction != truth", fill=TEXT, font=small)
+    _draw_legend(draw, small, _PAD + ncol * (opts.bev_px + _PAD), labels, truth, class_names, table)
     return canvas, panels
 
 
-def png_bytes(image, panels: dict | None = None) -> bytes:
+def png_bytes(image: Image.Image, panels: Panels | None = None) -> bytes:
     """The PNG encoding of ``image``, with ``panels`` as the ``harpnext.panels`` text chunk."""
     from PIL.PngImagePlugin import PngInfo
 
