@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -122,7 +123,10 @@ def export_onnx(model: HARPNeXt, output: str | Path, *, example_points: int = 20
 
     example = torch.from_numpy(generate_scan(model.preset, num_points=example_points, seed=0))
     output = Path(output)
-    symbolics = {"aten::atan2": _atan2_symbolic, "aten::scatter_reduce": _scatter_reduce_symbolic}
+    symbolics: dict[str, Callable[..., Any]] = {
+        "aten::atan2": _atan2_symbolic,
+        "aten::scatter_reduce": cast(Callable[..., Any], _scatter_reduce_symbolic),
+    }
     for name, symbolic in symbolics.items():
         torch.onnx.register_custom_op_symbolic(name, symbolic, OPSET)
     try:
