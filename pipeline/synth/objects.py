@@ -1,11 +1,16 @@
 """Composite street objects built from primitives: vehicles, people, street furniture, vegetation, buildings.
 
-Every function places one object with its footprint centred at (x, y), heading ``yaw`` (object x axis =
-forward), on ground height ``z``; sizes and materials are drawn from ``rng``. Dimensions follow typical
-real objects (a car about 4.5 x 1.8 x 1.5 m, a bus 12 x 2.55 x 3.2 m, a traffic cone 0.7 m).
+Vehicles and people are built in a :class:`Frame` (``builder.at(x, y, yaw, z, velocity)``): the footprint
+centred at the frame's origin, the object's x axis = forward, every part moving with the frame. Street
+furniture and vegetation stand at (x, y) on ground height ``z``. Sizes and materials are drawn from
+``rng``. Dimensions follow typical real objects (a car about 4.5 x 1.8 x 1.5 m, a bus 12 x 2.55 x 3.2 m, a
+traffic cone 0.7 m).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,10 +31,10 @@ from pipeline.synth.classes import (
 from pipeline.synth.scene import Frame, SceneBuilder
 
 TIRE, GLASS, RETRO = 0.03, 0.025, 0.95  # dark rubber, windows, retro-reflective sheeting
-Vel = tuple[float, float, float]
+Rng = np.random.Generator
 
 
-def _paint(rng: np.random.Generator) -> float:
+def _paint(rng: Rng) -> float:
     """Vehicle paint reflectivity: mostly dark-to-mid, sometimes white."""
     return float(
         rng.choice(
@@ -39,7 +44,9 @@ def _paint(rng: np.random.Generator) -> float:
     )
 
 
-def _wheels(f: Frame, xs, half_track: float, radius: float, width: float, label: int) -> None:
+def _wheels(
+    f: Frame, xs: tuple[float, ...], half_track: float, radius: float, width: float, label: int
+) -> None:
     for wx in xs:
         for side in (-1, 1):
             f.box(wx, side * half_track, 0.0, 2 * radius, 2 * radius, width, label, TIRE)
@@ -51,17 +58,12 @@ def _lights(f: Frame, length: float, width: float, z: float, label: int) -> None
     f.box(length / 2 + 0.01, 0.0, z, z + 0.1, 0.04, width * 0.7, label, 0.5)
 
 
-def car(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel = (0, 0, 0),
-    z: float = 0.0,
-) -> float:
+# --- vehicles -------------------------------------------------------------------------------------
+
+
+def car(f: Frame, rng: Rng) -> float:
     """A sedan, hatchback, SUV or van; returns its length."""
-    style = rng.choice(["sedan", "hatch", "suv", "van"], p=[0.4, 0.25, 0.25, 0.1])
+    style = str(rng.choice(["sedan", "hatch", "suv", "van"], p=[0.4, 0.25, 0.25, 0.1]))
     length = {
         "sedan": rng.uniform(4.4, 4.95),
         "hatch": rng.uniform(3.8, 4.3),
@@ -75,7 +77,6 @@ def car(
         "suv": rng.uniform(1.65, 1.8),
         "van": rng.uniform(1.9, 2.1),
     }[style]
-    f = Frame(b, x, y, yaw, z, velocity)
     paint = _paint(rng)
     belt = 0.95 if style != "van" else 1.05
     f.box(0.0, 0.0, 0.3, belt, length, width, CAR, paint)
@@ -86,88 +87,51 @@ def car(
     f.box(0.0, 0.0, 0.3, 0.5, length + 0.06, width * 0.98, CAR, 0.06)  # bumpers
     _wheels(f, (0.33 * length, -0.32 * length), width / 2 - 0.14, 0.33, 0.24, CAR)
     _lights(f, length, width, 0.6, CAR)
+    mirror_x = cab_x + cab_len / 2 - 0.1
     for side in (-1, 1):  # side mirrors
-        f.box(
-            cab_x + cab_len / 2 - 0.1,
-            side * (width / 2 + 0.08),
-            belt,
-            belt + 0.12,
-            0.1,
-            0.16,
-            CAR,
-            paint,
-        )
+        f.box(mirror_x, side * (width / 2 + 0.08), belt, belt + 0.12, 0.1, 0.16, CAR, paint)
     return length
 
 
-def truck(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel = (0, 0, 0),
-    z: float = 0.0,
-) -> float:
+def truck(f: Frame, rng: Rng) -> float:
     """A box truck or a pickup/flatbed; returns its length."""
-    f = Frame(b, x, y, yaw, z, velocity)
-    if rng.random() < 0.7:  # box truck
-        box_len = rng.uniform(4.5, 7.0)
-        width = rng.uniform(2.3, 2.5)
-        cab_len = 2.0
-        length = box_len + cab_len + 0.2
-        cab_h = rng.uniform(2.6, 3.0)
-        box_h = rng.uniform(3.2, 3.8)
-        cx = length / 2 - cab_len / 2
-        f.box(cx, 0.0, 0.5, cab_h * 0.6, cab_len, width, TRUCK, _paint(rng))
-        f.box(cx - 0.15, 0.0, cab_h * 0.6, cab_h, cab_len - 0.3, width * 0.95, TRUCK, GLASS)
-        f.box(
-            -length / 2 + box_len / 2,
-            0.0,
-            1.0,
-            box_h,
-            box_len,
-            width + 0.05,
-            TRUCK,
-            rng.uniform(0.2, 0.45),
-        )
-        f.box(0.0, 0.0, 0.45, 1.0, length * 0.9, width * 0.6, TRUCK, 0.05)
-        _wheels(f, (cx - 0.2, -length / 2 + 1.2, -length / 2 + 2.3), width / 2 - 0.2, 0.5, 0.35, TRUCK)
-        _lights(f, length, width, 0.9, TRUCK)
-    else:  # pickup / flatbed
-        length = rng.uniform(5.2, 6.2)
-        width = rng.uniform(1.9, 2.1)
-        paint = _paint(rng)
-        f.box(0.0, 0.0, 0.45, 1.15, length, width, TRUCK, paint)
-        f.box(length * 0.08, 0.0, 1.15, 1.9, length * 0.35, width * 0.92, TRUCK, GLASS)
-        for side in (-1, 1):  # bed walls
-            f.box(
-                -length * 0.27,
-                side * (width / 2 - 0.04),
-                1.15,
-                1.5,
-                length * 0.42,
-                0.08,
-                TRUCK,
-                paint,
-            )
-        f.box(-length / 2 + 0.04, 0.0, 1.15, 1.5, 0.08, width, TRUCK, paint)
-        _wheels(f, (0.32 * length, -0.3 * length), width / 2 - 0.15, 0.4, 0.3, TRUCK)
-        _lights(f, length, width, 0.8, TRUCK)
+    return _box_truck(f, rng) if rng.random() < 0.7 else _pickup(f, rng)
+
+
+def _box_truck(f: Frame, rng: Rng) -> float:
+    box_len = rng.uniform(4.5, 7.0)
+    width = rng.uniform(2.3, 2.5)
+    cab_len = 2.0
+    length = box_len + cab_len + 0.2
+    cab_h = rng.uniform(2.6, 3.0)
+    box_h = rng.uniform(3.2, 3.8)
+    cx = length / 2 - cab_len / 2
+    f.box(cx, 0.0, 0.5, cab_h * 0.6, cab_len, width, TRUCK, _paint(rng))
+    f.box(cx - 0.15, 0.0, cab_h * 0.6, cab_h, cab_len - 0.3, width * 0.95, TRUCK, GLASS)
+    cargo = rng.uniform(0.2, 0.45)
+    f.box(-length / 2 + box_len / 2, 0.0, 1.0, box_h, box_len, width + 0.05, TRUCK, cargo)
+    f.box(0.0, 0.0, 0.45, 1.0, length * 0.9, width * 0.6, TRUCK, 0.05)
+    _wheels(f, (cx - 0.2, -length / 2 + 1.2, -length / 2 + 2.3), width / 2 - 0.2, 0.5, 0.35, TRUCK)
+    _lights(f, length, width, 0.9, TRUCK)
     return length
 
 
-def bus(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel = (0, 0, 0),
-    z: float = 0.0,
-) -> float:
+def _pickup(f: Frame, rng: Rng) -> float:
+    length = rng.uniform(5.2, 6.2)
+    width = rng.uniform(1.9, 2.1)
+    paint = _paint(rng)
+    f.box(0.0, 0.0, 0.45, 1.15, length, width, TRUCK, paint)
+    f.box(length * 0.08, 0.0, 1.15, 1.9, length * 0.35, width * 0.92, TRUCK, GLASS)
+    for side in (-1, 1):  # bed walls
+        f.box(-length * 0.27, side * (width / 2 - 0.04), 1.15, 1.5, length * 0.42, 0.08, TRUCK, paint)
+    f.box(-length / 2 + 0.04, 0.0, 1.15, 1.5, 0.08, width, TRUCK, paint)
+    _wheels(f, (0.32 * length, -0.3 * length), width / 2 - 0.15, 0.4, 0.3, TRUCK)
+    _lights(f, length, width, 0.8, TRUCK)
+    return length
+
+
+def bus(f: Frame, rng: Rng) -> float:
     """A city bus (sometimes articulated); returns its length."""
-    f = Frame(b, x, y, yaw, z, velocity)
     length = rng.uniform(10.5, 12.5) if rng.random() < 0.85 else rng.uniform(17.0, 18.5)
     width = 2.55
     height = rng.uniform(3.0, 3.3)
@@ -181,23 +145,14 @@ def bus(
     return length
 
 
-def semi_trailer(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel = (0, 0, 0),
-    z: float = 0.0,
-    with_tractor: bool = True,
-) -> float:
-    """A semi-trailer (trailer), usually hauled by a tractor unit (truck); (x, y) is the rig's centre."""
+def semi_trailer(f: Frame, rng: Rng, with_tractor: bool = True) -> float:
+    """A semi-trailer (trailer), usually hauled by a tractor unit (truck); the frame is the rig's centre.
+    Returns the rig's length."""
     t_len = rng.uniform(10.0, 13.6)
     tr_len = 6.0 if with_tractor else 0.0
     length = t_len + tr_len - 1.2 if with_tractor else t_len
     width = 2.5
     height = rng.uniform(3.6, 4.0)
-    f = Frame(b, x, y, yaw, z, velocity)
     tx = -length / 2 + t_len / 2
     f.box(tx, 0.0, 1.15, height, t_len, width, TRAILER, rng.uniform(0.15, 0.5))
     f.box(tx - t_len / 2 + 1.8, 0.0, 0.55, 1.15, 3.2, width * 0.8, TRAILER, 0.05)  # bogie frame
@@ -205,59 +160,75 @@ def semi_trailer(
     f.box(tx + t_len / 2 - 2.5, 0.0, 0.0, 1.15, 0.2, width * 0.8, TRAILER, 0.1)  # landing legs
     f.box(-length / 2 - 0.01, 0.0, 1.0, 1.15, 0.04, width, TRAILER, RETRO)
     if with_tractor:
-        cx = length / 2 - 1.4
-        paint = _paint(rng)
-        f.box(cx, 0.0, 0.6, 2.0, 2.6, width, TRUCK, paint)
-        f.box(cx - 0.1, 0.0, 2.0, 3.0, 2.3, width * 0.96, TRUCK, GLASS)
-        f.box(cx - 0.3, 0.0, 3.0, 3.7, 2.0, width * 0.9, TRUCK, paint)  # sleeper roof
-        f.box(length / 2 - 4.0, 0.0, 0.5, 1.2, 3.0, 1.2, TRUCK, 0.05)  # chassis / fifth wheel
-        _wheels(f, (cx, length / 2 - 4.2, length / 2 - 5.4), width / 2 - 0.3, 0.52, 0.4, TRUCK)
-        f.box(length / 2 + 0.01, 0.0, 0.7, 0.9, 0.04, width * 0.8, TRUCK, 0.5)
+        _tractor(f, rng, length, width)
     return length
 
 
-def construction_vehicle(
-    b: SceneBuilder, rng: np.random.Generator, x: float, y: float, yaw: float, z: float = 0.0
-) -> float:
+def _tractor(f: Frame, rng: Rng, length: float, width: float) -> None:
+    """The tractor unit at the front of a rig of ``length``."""
+    cx = length / 2 - 1.4
+    paint = _paint(rng)
+    f.box(cx, 0.0, 0.6, 2.0, 2.6, width, TRUCK, paint)
+    f.box(cx - 0.1, 0.0, 2.0, 3.0, 2.3, width * 0.96, TRUCK, GLASS)
+    f.box(cx - 0.3, 0.0, 3.0, 3.7, 2.0, width * 0.9, TRUCK, paint)  # sleeper roof
+    f.box(length / 2 - 4.0, 0.0, 0.5, 1.2, 3.0, 1.2, TRUCK, 0.05)  # chassis / fifth wheel
+    _wheels(f, (cx, length / 2 - 4.2, length / 2 - 5.4), width / 2 - 0.3, 0.52, 0.4, TRUCK)
+    f.box(length / 2 + 0.01, 0.0, 0.7, 0.9, 0.04, width * 0.8, TRUCK, 0.5)
+
+
+def construction_vehicle(f: Frame, rng: Rng) -> float:
     """An excavator, a wheel loader or a road roller; returns its length."""
-    f = Frame(b, x, y, yaw, z)
-    kind = rng.choice(["excavator", "loader", "roller"], p=[0.5, 0.3, 0.2])
+    kind = str(rng.choice(["excavator", "loader", "roller"], p=[0.5, 0.3, 0.2]))
     yellow = rng.uniform(0.3, 0.5)
+    return _MACHINES[kind](f, yellow)
+
+
+def _excavator(f: Frame, yellow: float) -> float:
     L = CONSTRUCTION
-    if kind == "excavator":
-        for side in (-1, 1):
-            f.box(0.0, side * 1.15, 0.0, 0.9, 4.2, 0.65, L, 0.05)
-        f.box(-0.3, 0.0, 0.9, 2.1, 3.2, 2.6, L, yellow)
-        f.box(0.6, 0.75, 2.1, 3.1, 1.0, 0.95, L, GLASS * 2)
-        f.box(0.6, 0.75, 3.1, 3.2, 1.0, 0.95, L, yellow)
-        f.box(-1.7, 0.0, 0.9, 2.4, 0.5, 2.6, L, 0.1)  # counterweight
-        # boom stepping up and out, then the stick down to the bucket
-        for dx, z0, z1 in [
-            (1.6, 1.8, 2.6),
-            (2.4, 2.5, 3.4),
-            (3.2, 3.1, 3.9),
-            (4.0, 2.2, 3.9),
-            (4.4, 0.9, 2.4),
-        ]:
-            f.box(dx, -0.2, z0, z1, 0.9, 0.45, L, yellow)
-        f.box(4.6, -0.2, 0.0, 0.9, 1.0, 1.1, L, 0.12)  # bucket
-        return 6.0
-    if kind == "loader":
-        f.box(-0.8, 0.0, 0.7, 2.0, 3.2, 2.3, L, yellow)
-        f.box(-0.2, 0.0, 2.0, 3.3, 1.5, 1.5, L, GLASS * 2)
-        f.box(-0.2, 0.0, 3.3, 3.4, 1.6, 1.6, L, yellow)
-        _wheels(f, (1.0, -1.8), 1.0, 0.75, 0.6, L)
-        for side in (-1, 1):
-            f.box(1.9, side * 0.6, 0.6, 1.6, 1.6, 0.25, L, yellow)  # lift arms
-        f.box(3.0, 0.0, 0.05, 1.1, 0.9, 2.6, L, 0.12)  # bucket
-        return 6.5
+    for side in (-1, 1):
+        f.box(0.0, side * 1.15, 0.0, 0.9, 4.2, 0.65, L, 0.05)
+    f.box(-0.3, 0.0, 0.9, 2.1, 3.2, 2.6, L, yellow)
+    f.box(0.6, 0.75, 2.1, 3.1, 1.0, 0.95, L, GLASS * 2)
+    f.box(0.6, 0.75, 3.1, 3.2, 1.0, 0.95, L, yellow)
+    f.box(-1.7, 0.0, 0.9, 2.4, 0.5, 2.6, L, 0.1)  # counterweight
+    # boom stepping up and out, then the stick down to the bucket
+    for dx, z0, z1 in [(1.6, 1.8, 2.6), (2.4, 2.5, 3.4), (3.2, 3.1, 3.9), (4.0, 2.2, 3.9), (4.4, 0.9, 2.4)]:
+        f.box(dx, -0.2, z0, z1, 0.9, 0.45, L, yellow)
+    f.box(4.6, -0.2, 0.0, 0.9, 1.0, 1.1, L, 0.12)  # bucket
+    return 6.0
+
+
+def _loader(f: Frame, yellow: float) -> float:
+    L = CONSTRUCTION
+    f.box(-0.8, 0.0, 0.7, 2.0, 3.2, 2.3, L, yellow)
+    f.box(-0.2, 0.0, 2.0, 3.3, 1.5, 1.5, L, GLASS * 2)
+    f.box(-0.2, 0.0, 3.3, 3.4, 1.6, 1.6, L, yellow)
+    _wheels(f, (1.0, -1.8), 1.0, 0.75, 0.6, L)
+    for side in (-1, 1):
+        f.box(1.9, side * 0.6, 0.6, 1.6, 1.6, 0.25, L, yellow)  # lift arms
+    f.box(3.0, 0.0, 0.05, 1.1, 0.9, 2.6, L, 0.12)  # bucket
+    return 6.5
+
+
+def _roller(f: Frame, yellow: float) -> float:
+    L = CONSTRUCTION
     f.box(-1.0, 0.0, 0.9, 2.0, 2.5, 1.6, L, yellow)
     f.box(-1.2, 0.0, 2.0, 3.0, 1.2, 1.3, L, GLASS * 2)
     f.box(-1.2, 0.0, 3.0, 3.1, 1.4, 1.4, L, yellow)
-    f.ellipsoid(1.3, 0.0, 0.75, 0.75, 1.05, 0.75, L, 0.2)  # drum
+    f.ellipsoid((1.3, 0.0, 0.75), (0.75, 1.05, 0.75), L, 0.2)  # drum
     f.box(1.3, 0.0, 1.5, 1.7, 1.7, 2.2, L, yellow)
     _wheels(f, (-1.5,), 0.8, 0.7, 0.5, L)
     return 4.5
+
+
+_MACHINES: dict[str, Callable[[Frame, float], float]] = {
+    "excavator": _excavator,
+    "loader": _loader,
+    "roller": _roller,
+}
+
+
+# --- people and two-wheelers ----------------------------------------------------------------------
 
 
 def person(
@@ -272,68 +243,29 @@ def person(
     else:
         hip = seated
         for side in (-1, 1):
-            f.box(
-                dx + 0.25,
-                dy + side * 0.15,
-                hip - 0.45,
-                hip,
-                0.14,
-                0.13,
-                label,
-                refl * 0.8,
-                dyaw=0.0,
-            )
+            f.box(dx + 0.25, dy + side * 0.15, hip - 0.45, hip, 0.14, 0.13, label, refl * 0.8)
     f.box(dx, dy, hip, hip + 0.6 * s, 0.24 * s, 0.42 * s, label, refl)
+    arm_x = dx + (0.2 if seated else 0.0)
     for side in (-1, 1):
-        f.box(
-            dx + (0.2 if seated else 0.0),
-            dy + side * 0.26 * s,
-            hip + 0.05 * s,
-            hip + 0.58 * s,
-            0.1 * s,
-            0.09 * s,
-            label,
-            refl,
-        )
-    f.ellipsoid(dx, dy, hip + 0.6 * s + 0.14 * s, 0.1 * s, 0.09 * s, 0.12 * s, label, 0.12)
+        f.box(arm_x, dy + side * 0.26 * s, hip + 0.05 * s, hip + 0.58 * s, 0.1 * s, 0.09 * s, label, refl)
+    f.ellipsoid((dx, dy, hip + 0.6 * s + 0.14 * s), (0.1 * s, 0.09 * s, 0.12 * s), label, 0.12)
 
 
-def pedestrian(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel = (0, 0, 0),
-    z: float = 0.0,
-) -> None:
+def pedestrian(f: Frame, rng: Rng) -> None:
     """An adult or child, standing or walking."""
     height = rng.uniform(1.55, 1.95) if rng.random() < 0.9 else rng.uniform(1.1, 1.4)
     refl = float(rng.choice([rng.uniform(0.04, 0.12), rng.uniform(0.12, 0.3)], p=[0.6, 0.4]))
-    f = Frame(b, x, y, yaw, z, velocity)
     person(f, 0.0, 0.0, height, PEDESTRIAN, refl)
     if rng.random() < 0.15:  # a pushed stroller or a suitcase
         f.box(0.55, 0.0, 0.2, 0.95, 0.7, 0.5, PEDESTRIAN, 0.08)
 
 
-def _two_wheeler(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel,
-    z: float,
-    label: int,
-    motor: bool,
-    rider: bool,
-) -> None:
-    f = Frame(b, x, y, yaw, z, velocity)
+def _two_wheeler(f: Frame, rng: Rng, label: int, motor: bool, rider: bool) -> None:
     r = rng.uniform(0.3, 0.36)
     wb = rng.uniform(1.35, 1.5)
     tire = 0.09 if motor else 0.03
     for wx in (wb / 2, -wb / 2):
-        f.ellipsoid(wx, 0.0, r, r, tire, r, label, TIRE * 2)
+        f.ellipsoid((wx, 0.0, r), (r, tire, r), label, TIRE * 2)
     paint = _paint(rng)
     if motor:
         f.box(0.0, 0.0, 0.35, 0.85, wb * 0.8, 0.42, label, paint)  # engine and tank
@@ -350,40 +282,30 @@ def _two_wheeler(
     if rider:
         person(f, -0.15, 0.0, rng.uniform(1.6, 1.9), label, float(rng.uniform(0.05, 0.25)), seated=seat)
         if motor:
-            f.ellipsoid(-0.15, 0.0, seat + 0.82, 0.15, 0.14, 0.15, label, rng.uniform(0.1, 0.5))  # helmet
+            helmet = rng.uniform(0.1, 0.5)
+            f.ellipsoid((-0.15, 0.0, seat + 0.82), (0.15, 0.14, 0.15), label, helmet)
 
 
-def bicycle(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel = (0, 0, 0),
-    z: float = 0.0,
-    rider: bool = True,
-) -> None:
+def bicycle(f: Frame, rng: Rng, rider: bool = True) -> None:
     """A bicycle, ridden (the rider is labelled bicycle, as nuScenes boxes include riders) or parked."""
-    _two_wheeler(b, rng, x, y, yaw, velocity, z, BICYCLE, motor=False, rider=rider)
+    _two_wheeler(f, rng, BICYCLE, motor=False, rider=rider)
 
 
-def motorcycle(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    velocity: Vel = (0, 0, 0),
-    z: float = 0.0,
-    rider: bool = True,
-) -> None:
-    """A motorcycle or scooter with or without its rider."""
-    _two_wheeler(b, rng, x, y, yaw, velocity, z, MOTORCYCLE, motor=True, rider=rider)
+def motorcycle(f: Frame, rng: Rng, rider: bool = True) -> float:
+    """A motorcycle or scooter with or without its rider; returns the length it takes in a lane."""
+    _two_wheeler(f, rng, MOTORCYCLE, motor=True, rider=rider)
+    return MOTORCYCLE_LENGTH
 
 
-def traffic_cone(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, z: float = 0.0) -> None:
+MOTORCYCLE_LENGTH = 2.2
+
+
+# --- street furniture -----------------------------------------------------------------------------
+
+
+def traffic_cone(b: SceneBuilder, rng: Rng, x: float, y: float, z: float = 0.0) -> None:
     """A 0.7 m cone with a retro-reflective collar on a square base."""
-    f = Frame(b, x, y, float(rng.uniform(0, np.pi)), z)
+    f = b.at(x, y, float(rng.uniform(0, np.pi)), z)
     h = rng.uniform(0.5, 0.75)
     orange = rng.uniform(0.25, 0.4)
     f.box(0.0, 0.0, 0.0, 0.04, 0.38, 0.38, CONE, 0.1)
@@ -391,23 +313,18 @@ def traffic_cone(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, 
     def r(zz: float) -> float:  # radius at height zz
         return 0.17 - (0.17 - 0.03) * zz / h
 
-    f.frustum(0.0, 0.0, 0.04, r(0.04), r(0.4 * h), 0.4 * h - 0.04, CONE, orange)
-    f.frustum(0.0, 0.0, 0.4 * h, r(0.4 * h), r(0.65 * h), 0.25 * h, CONE, RETRO * 0.9)
-    f.frustum(0.0, 0.0, 0.65 * h, r(0.65 * h), 0.03, 0.35 * h, CONE, orange)
+    f.frustum((0.0, 0.0, 0.04), r(0.04), r(0.4 * h), 0.4 * h - 0.04, CONE, orange)
+    f.frustum((0.0, 0.0, 0.4 * h), r(0.4 * h), r(0.65 * h), 0.25 * h, CONE, RETRO * 0.9)
+    f.frustum((0.0, 0.0, 0.65 * h), r(0.65 * h), 0.03, 0.35 * h, CONE, orange)
 
 
 def barrier(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    yaw: float,
-    z: float = 0.0,
-    kind: str | None = None,
+    b: SceneBuilder, rng: Rng, x: float, y: float, yaw: float, z: float = 0.0, kind: str | None = None
 ) -> float:
-    """A temporary road barrier: concrete jersey barrier, water-filled plastic or a metal barricade."""
+    """A temporary road barrier: concrete jersey barrier, water-filled plastic or a metal barricade;
+    returns its length."""
     kind = kind or str(rng.choice(["jersey", "plastic", "metal"], p=[0.45, 0.35, 0.2]))
-    f = Frame(b, x, y, yaw, z)
+    f = b.at(x, y, yaw, z)
     if kind == "jersey":
         length = rng.uniform(2.0, 4.0)
         f.box(0.0, 0.0, 0.0, 0.3, length, 0.6, BARRIER, 0.22)
@@ -426,7 +343,7 @@ def barrier(
     return length
 
 
-def street_light(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, toward_road: float) -> None:
+def street_light(b: SceneBuilder, rng: Rng, x: float, y: float, toward_road: float) -> None:
     """A lamp post with an arm reaching over the road (``toward_road`` = +1 or -1 in y)."""
     h = rng.uniform(6.0, 9.0)
     b.frustum((x, y, 0.0), 0.13, 0.07, h, MANMADE, 0.25)
@@ -435,7 +352,7 @@ def street_light(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, 
     b.box((x, y + toward_road * arm, h - 0.15), (0.3, 0.15, 0.1), 0.0, MANMADE, 0.4)
 
 
-def sign_post(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, face_yaw: float) -> None:
+def sign_post(b: SceneBuilder, rng: Rng, x: float, y: float, face_yaw: float) -> None:
     """A thin post carrying one or two retro-reflective road signs."""
     h = rng.uniform(2.3, 3.2)
     b.frustum((x, y, 0.0), 0.035, 0.035, h, MANMADE, 0.3)
@@ -444,7 +361,8 @@ def sign_post(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, fac
         b.box((x, y, h - 0.35 - i * 0.75), (0.015, w / 2, w / 2), face_yaw, MANMADE, RETRO)
 
 
-def traffic_light(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, toward_road: float) -> None:
+def traffic_light(b: SceneBuilder, rng: Rng, x: float, y: float, toward_road: float) -> None:
+    """A signal post; half of them carry a second head on an arm over the road (``toward_road`` in y)."""
     b.frustum((x, y, 0.0), 0.1, 0.1, rng.uniform(3.2, 4.0), MANMADE, 0.2)
     b.box((x, y, 3.0), (0.15, 0.15, 0.5), 0.0, MANMADE, 0.08)
     if rng.random() < 0.5:
@@ -455,10 +373,11 @@ def traffic_light(b: SceneBuilder, rng: np.random.Generator, x: float, y: float,
 
 
 def bollard(b: SceneBuilder, x: float, y: float) -> None:
+    """A 0.9 m post (manmade)."""
     b.frustum((x, y, 0.0), 0.1, 0.1, 0.9, MANMADE, 0.3)
 
 
-def bin_or_box(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, z: float = 0.0) -> None:
+def bin_or_box(b: SceneBuilder, rng: Rng, x: float, y: float, z: float = 0.0) -> None:
     """A trash bin, electrical cabinet or bench (manmade street furniture)."""
     kind = rng.integers(3)
     if kind == 0:
@@ -470,61 +389,59 @@ def bin_or_box(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, z:
         b.box((x, y, z + 0.2), (0.8, 0.05, 0.2), 0.0, MANMADE, 0.2)
 
 
-def hydrant(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, z: float = 0.0) -> None:
+def hydrant(b: SceneBuilder, rng: Rng, x: float, y: float, z: float = 0.0) -> None:
     """A fire hydrant (manmade): a short post with a cap."""
     b.frustum((x, y, z), 0.13, 0.12, 0.6, MANMADE, rng.uniform(0.3, 0.5))
     b.ellipsoid((x, y, z + 0.62), (0.13, 0.13, 0.1), 0.0, MANMADE, rng.uniform(0.3, 0.5))
 
 
-def planter(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, z: float = 0.0) -> None:
+def planter(b: SceneBuilder, rng: Rng, x: float, y: float, z: float = 0.0) -> None:
     """A large pot (manmade) holding a shrub (vegetation, as nuScenes labels potted plants)."""
     b.frustum((x, y, z), 0.35, 0.45, 0.6, MANMADE, rng.uniform(0.1, 0.3))
     r = rng.uniform(0.4, 0.7)
-    b.ellipsoid(
-        (x, y, z + 0.6 + r * 0.7),
-        (r, r, r * 0.9),
-        0.0,
-        VEGETATION,
-        rng.uniform(0.2, 0.35),
-        jitter=0.1,
-        porosity=0.15,
-    )
+    leaf = rng.uniform(0.2, 0.35)
+    b.ellipsoid((x, y, z + 0.6 + r * 0.7), (r, r, r * 0.9), 0.0, VEGETATION, leaf, jitter=0.1, porosity=0.15)
 
 
-def bus_shelter(
-    b: SceneBuilder, rng: np.random.Generator, x: float, y: float, side: float, z: float = 0.0
-) -> None:
+def bus_shelter(b: SceneBuilder, rng: Rng, x: float, y: float, side: float, z: float = 0.0) -> None:
     """A bus shelter (manmade): glass back and side walls, a roof, a bench; open toward the road (-side)."""
     length, depth, h = rng.uniform(3.0, 5.0), 1.5, 2.5
     back = y + side * depth / 2
     b.box((x, back, z + h / 2), (length / 2, 0.02, h / 2), 0.0, MANMADE, GLASS * 2, porosity=0.5)
     for sx in (-1.0, 1.0):
-        b.box(
-            (x + sx * length / 2, y, z + h / 2),
-            (0.02, depth / 2, h / 2),
-            0.0,
-            MANMADE,
-            GLASS * 2,
-            porosity=0.5,
-        )
-        b.box((x + sx * length / 2, back, z + h / 2), (0.05, 0.05, h / 2), 0.0, MANMADE, 0.3)
+        end = x + sx * length / 2
+        b.box((end, y, z + h / 2), (0.02, depth / 2, h / 2), 0.0, MANMADE, GLASS * 2, porosity=0.5)
+        b.box((end, back, z + h / 2), (0.05, 0.05, h / 2), 0.0, MANMADE, 0.3)
     b.box((x, y, z + h + 0.05), (length / 2 + 0.1, depth / 2 + 0.2, 0.05), 0.0, MANMADE, 0.25)
     b.box((x, back - side * 0.3, z + 0.45), (length / 2 - 0.3, 0.2, 0.03), 0.0, MANMADE, 0.2)
-    b.box(
-        (x - length / 2 - 0.3, back, z + 1.2), (0.02, 0.6, 0.9), 0.0, MANMADE, RETRO * 0.6
-    )  # timetable sign
+    # the timetable sign
+    b.box((x - length / 2 - 0.3, back, z + 1.2), (0.02, 0.6, 0.9), 0.0, MANMADE, RETRO * 0.6)
 
 
-def tree(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    z: float = 0.0,
-    scale: float = 1.0,
-) -> None:
-    """A trunk (frustum) with a canopy of 1-3 overlapping ellipsoids; all vegetation, as nuScenes labels
-    it."""
+def fence(b: SceneBuilder, rng: Rng, x0: float, x1: float, y: float, z: float = 0.0) -> None:
+    """A fence along x: a solid wall/panel fence, or posts with rails (manmade)."""
+    h = rng.uniform(1.0, 2.2)
+    refl = rng.uniform(0.1, 0.35)
+    style = rng.random()
+    if style < 0.5:  # a solid wall or panel fence
+        b.span_x(x0, x1, y, z + h / 2, 0.05 if rng.random() < 0.6 else 0.15, h / 2, MANMADE, refl)
+        return
+    if style < 0.7:  # chain-link mesh between posts: most rays pass
+        mesh = float(rng.uniform(0.5, 0.8))
+        b.span_x(x0, x1, y, z + h / 2, 0.01, h / 2, MANMADE, refl * 0.7, porosity=mesh)
+    posts = np.arange(x0, x1 + 1e-6, rng.uniform(2.0, 3.0))
+    for px in posts:
+        b.box((px, y, z + h / 2), (0.05, 0.05, h / 2), 0.0, MANMADE, refl)
+    for zz in (0.3 * h, 0.9 * h):
+        b.span_x(x0, x1, y, z + zz, 0.03, 0.05, MANMADE, refl)
+
+
+# --- vegetation -----------------------------------------------------------------------------------
+
+
+def tree(b: SceneBuilder, rng: Rng, x: float, y: float, z: float = 0.0, scale: float = 1.0) -> None:
+    """A trunk (frustum) with a canopy of 1-3 overlapping ellipsoids, or a conifer's cone of foliage; all
+    vegetation, as nuScenes labels it."""
     s = scale * rng.uniform(0.7, 1.3)
     trunk_h = rng.uniform(1.8, 3.5) * s
     r = rng.uniform(0.1, 0.28) * s
@@ -533,95 +450,68 @@ def tree(
     leaf = rng.uniform(0.18, 0.35)
     if rng.random() < 0.25:  # a conifer: one cone of foliage down to the lower branches
         h = rng.uniform(4.0, 9.0) * s
-        b.frustum(
-            (x, y, z + 0.35 * trunk_h),
-            rng.uniform(1.2, 2.4) * s,
-            0.05,
-            h,
-            VEGETATION,
-            leaf * 0.8,
-            jitter=0.25,
-            porosity=float(rng.uniform(0.1, 0.35)),
-        )
+        radius = rng.uniform(1.2, 2.4) * s
+        porosity = float(rng.uniform(0.1, 0.35))
+        base = (x, y, z + 0.35 * trunk_h)
+        b.frustum(base, radius, 0.05, h, VEGETATION, leaf * 0.8, jitter=0.25, porosity=porosity)
         return
     for _ in range(int(rng.integers(1, 4))):
         rr = rng.uniform(1.4, 3.0) * s
         rz = rr * rng.uniform(0.7, 1.2)
-        b.ellipsoid(
-            (x + rng.normal(0, 0.4 * s), y + rng.normal(0, 0.4 * s), z + trunk_h + rz * 0.85),
-            (rr, rr * rng.uniform(0.8, 1.0), rz),
-            float(rng.uniform(0, np.pi)),
-            VEGETATION,
-            leaf,
-            jitter=0.3,
-            porosity=float(rng.uniform(0.15, 0.45)),
-        )
+        center = (x + rng.normal(0, 0.4 * s), y + rng.normal(0, 0.4 * s), z + trunk_h + rz * 0.85)
+        radii = (rr, rr * rng.uniform(0.8, 1.0), rz)
+        yaw = float(rng.uniform(0, np.pi))
+        porosity = float(rng.uniform(0.15, 0.45))
+        b.ellipsoid(center, radii, yaw, VEGETATION, leaf, jitter=0.3, porosity=porosity)
 
 
-def bush(b: SceneBuilder, rng: np.random.Generator, x: float, y: float, z: float = 0.0) -> None:
+def bush(b: SceneBuilder, rng: Rng, x: float, y: float, z: float = 0.0) -> None:
+    """A shrub: one flattened ellipsoid of foliage."""
     r = rng.uniform(0.4, 1.2)
-    b.ellipsoid(
-        (x, y, z + r * 0.6),
-        (r * rng.uniform(1.0, 1.8), r, r * 0.8),
-        float(rng.uniform(0, np.pi)),
-        VEGETATION,
-        rng.uniform(0.2, 0.35),
-        jitter=0.12,
-        porosity=0.15,
-    )
+    radii = (r * rng.uniform(1.0, 1.8), r, r * 0.8)
+    yaw = float(rng.uniform(0, np.pi))
+    leaf = rng.uniform(0.2, 0.35)
+    b.ellipsoid((x, y, z + r * 0.6), radii, yaw, VEGETATION, leaf, jitter=0.12, porosity=0.15)
 
 
-def hedge(b: SceneBuilder, rng: np.random.Generator, x0: float, x1: float, y: float, z: float = 0.0) -> None:
+def hedge(b: SceneBuilder, rng: Rng, x0: float, x1: float, y: float, z: float = 0.0) -> None:
+    """A hedge along x from ``x0`` to ``x1``."""
     h = rng.uniform(0.8, 2.0)
     w = rng.uniform(0.6, 1.2)
-    b.box(
-        ((x0 + x1) / 2, y, z + h / 2),
-        ((x1 - x0) / 2, w / 2, h / 2),
-        0.0,
-        VEGETATION,
-        rng.uniform(0.2, 0.35),
-        jitter=0.12,
-    )
+    b.span_x(x0, x1, y, z + h / 2, w / 2, h / 2, VEGETATION, rng.uniform(0.2, 0.35), jitter=0.12)
 
 
-def fence(b: SceneBuilder, rng: np.random.Generator, x0: float, x1: float, y: float, z: float = 0.0) -> None:
-    """A fence along x: a solid wall/panel fence, or posts with rails (manmade)."""
-    h = rng.uniform(1.0, 2.2)
-    refl = rng.uniform(0.1, 0.35)
-    style = rng.random()
-    if style < 0.5:  # a solid wall or panel fence
-        b.box(
-            ((x0 + x1) / 2, y, z + h / 2),
-            ((x1 - x0) / 2, 0.05 if rng.random() < 0.6 else 0.15, h / 2),
-            0.0,
-            MANMADE,
-            refl,
-        )
-        return
-    if style < 0.7:  # chain-link mesh between posts: most rays pass
-        b.box(
-            ((x0 + x1) / 2, y, z + h / 2),
-            ((x1 - x0) / 2, 0.01, h / 2),
-            0.0,
-            MANMADE,
-            refl * 0.7,
-            porosity=float(rng.uniform(0.5, 0.8)),
-        )
-    posts = np.arange(x0, x1 + 1e-6, rng.uniform(2.0, 3.0))
-    for px in posts:
-        b.box((px, y, z + h / 2), (0.05, 0.05, h / 2), 0.0, MANMADE, refl)
-    for zz in (0.3 * h, 0.9 * h):
-        b.box(((x0 + x1) / 2, y, z + zz), ((x1 - x0) / 2, 0.03, 0.05), 0.0, MANMADE, refl)
+# --- buildings ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Facade:
+    """A building's footprint along the road: x0..x1, the facade line ``y_front`` on ``side``, its depth
+    back from the road, height ``h`` and wall reflectivity."""
+
+    x0: float
+    x1: float
+    y_front: float
+    side: float
+    depth: float
+    h: float
+    refl: float
+
+    @property
+    def xc(self) -> float:
+        return (self.x0 + self.x1) / 2
+
+    @property
+    def half_len(self) -> float:
+        return (self.x1 - self.x0) / 2
+
+    @property
+    def yc(self) -> float:
+        return self.y_front + self.side * self.depth / 2
 
 
 def building(
-    b: SceneBuilder,
-    rng: np.random.Generator,
-    x0: float,
-    x1: float,
-    y_front: float,
-    side: float,
-    depth: float,
+    b: SceneBuilder, rng: Rng, x0: float, x1: float, y_front: float, side: float, depth: float
 ) -> None:
     """A building whose facade faces the road at ``y_front`` (``side`` = -1 right of the road, +1 left)."""
     h = float(
@@ -630,79 +520,55 @@ def building(
             p=[0.35, 0.45, 0.2],
         )
     )
-    refl = rng.uniform(0.08, 0.35)
-    xc = (x0 + x1) / 2
-    yc = y_front + side * depth / 2
-    half_len = (x1 - x0) / 2
+    fa = _Facade(x0, x1, y_front, side, depth, h, rng.uniform(0.08, 0.35))
     if h > 6.0 and rng.random() < 0.6:
-        # a structured facade: the wall 0.25 m back, floor slabs and pilasters out to the facade line,
-        # and glazing in the recesses (dark, and most rays go through it)
-        recess = 0.25
-        b.box(
-            (xc, yc + side * recess / 2, h / 2),
-            (half_len, depth / 2 - recess / 2, h / 2),
-            0.0,
-            MANMADE,
-            refl,
-        )
-        yf = y_front + side * recess / 2
-        floor = rng.uniform(3.0, 3.6)
-        for zz in np.arange(0.0, h, floor):
-            b.box((xc, yf, min(zz + 0.35, h - 0.35)), (half_len, recess / 2, 0.35), 0.0, MANMADE, refl)
-        n_bays = max(round((x1 - x0) / rng.uniform(3.0, 6.0)), 1)
-        for px in np.linspace(x0 + 0.25, x1 - 0.25, n_bays + 1):
-            b.box((float(px), yf, h / 2), (0.25, recess / 2, h / 2), 0.0, MANMADE, refl)
-        b.box(
-            (xc, y_front + side * 0.15, h / 2),
-            (half_len, 0.02, h / 2),
-            0.0,
-            MANMADE,
-            GLASS,
-            porosity=0.6,
-        )
+        _structured_facade(b, rng, fa)
     else:
-        b.box((xc, yc, h / 2), (half_len, depth / 2, h / 2), 0.0, MANMADE, refl)
-    face = y_front - side * 0.15
-    # shop windows / ground floor glazing and an awning or balconies, so facades are not flat slabs
-    if rng.random() < 0.6:
-        b.box(
-            (xc, y_front - side * 0.02, 1.6),
-            ((x1 - x0) / 2 * 0.8, 0.03, 1.1),
-            0.0,
-            MANMADE,
-            GLASS * 2,
-            porosity=0.5,
-        )
-    if rng.random() < 0.4:
-        b.box(
-            (xc, face - side * 0.5, 3.0),
-            ((x1 - x0) / 2 * 0.6, 0.7, 0.05),
-            0.0,
-            MANMADE,
-            rng.uniform(0.1, 0.4),
-        )
-    if h > 7 and rng.random() < 0.5:
-        for zz in np.arange(4.0, h - 1.0, 3.0):
-            b.box(
-                (xc, face - side * 0.45, zz),
-                ((x1 - x0) / 2 * 0.7, 0.6, 0.08),
-                0.0,
-                MANMADE,
-                refl * 1.2,
-            )
+        b.box((fa.xc, fa.yc, h / 2), (fa.half_len, depth / 2, h / 2), 0.0, MANMADE, fa.refl)
+    _facade_details(b, rng, fa)
     if rng.random() < 0.3:  # a rooftop structure
-        b.box(
-            (xc + rng.uniform(-2, 2), yc, h + 1.0),
-            (rng.uniform(1, 3), rng.uniform(1, 3), 1.0),
-            0.0,
-            MANMADE,
-            refl,
-        )
+        center = (fa.xc + rng.uniform(-2, 2), fa.yc, h + 1.0)
+        b.box(center, (rng.uniform(1, 3), rng.uniform(1, 3), 1.0), 0.0, MANMADE, fa.refl)
 
 
-def block(
-    b: SceneBuilder, rng: np.random.Generator, x: float, y: float, half_x: float, half_y: float
-) -> None:
+def _structured_facade(b: SceneBuilder, rng: Rng, fa: _Facade) -> None:
+    """The wall 0.25 m back, floor slabs and pilasters out to the facade line, and glazing in the recesses
+    (dark, and most rays go through it)."""
+    recess, side, h, refl = 0.25, fa.side, fa.h, fa.refl
+    xc, half_len = fa.xc, fa.half_len
+    b.box(
+        (xc, fa.yc + side * recess / 2, h / 2),
+        (half_len, fa.depth / 2 - recess / 2, h / 2),
+        0.0,
+        MANMADE,
+        refl,
+    )
+    yf = fa.y_front + side * recess / 2
+    floor = rng.uniform(3.0, 3.6)
+    for zz in np.arange(0.0, h, floor):
+        b.box((xc, yf, min(zz + 0.35, h - 0.35)), (half_len, recess / 2, 0.35), 0.0, MANMADE, refl)
+    n_bays = max(round((fa.x1 - fa.x0) / rng.uniform(3.0, 6.0)), 1)
+    for px in np.linspace(fa.x0 + 0.25, fa.x1 - 0.25, n_bays + 1):
+        b.box((float(px), yf, h / 2), (0.25, recess / 2, h / 2), 0.0, MANMADE, refl)
+    glazing = (xc, fa.y_front + side * 0.15, h / 2)
+    b.box(glazing, (half_len, 0.02, h / 2), 0.0, MANMADE, GLASS, porosity=0.6)
+
+
+def _facade_details(b: SceneBuilder, rng: Rng, fa: _Facade) -> None:
+    """Shop windows / ground floor glazing and an awning or balconies, so facades are not flat slabs."""
+    side, xc, half_len = fa.side, fa.xc, fa.half_len
+    face = fa.y_front - side * 0.15
+    if rng.random() < 0.6:
+        window = (xc, fa.y_front - side * 0.02, 1.6)
+        b.box(window, (half_len * 0.8, 0.03, 1.1), 0.0, MANMADE, GLASS * 2, porosity=0.5)
+    if rng.random() < 0.4:
+        b.box((xc, face - side * 0.5, 3.0), (half_len * 0.6, 0.7, 0.05), 0.0, MANMADE, rng.uniform(0.1, 0.4))
+    if fa.h > 7 and rng.random() < 0.5:
+        for zz in np.arange(4.0, fa.h - 1.0, 3.0):
+            b.box((xc, face - side * 0.45, zz), (half_len * 0.7, 0.6, 0.08), 0.0, MANMADE, fa.refl * 1.2)
+
+
+def block(b: SceneBuilder, rng: Rng, x: float, y: float, half_x: float, half_y: float) -> None:
     """A plain building block of random height (manmade), for streets without a facade direction."""
     h = float(rng.choice([rng.uniform(3.5, 7.0), rng.uniform(7.0, 16.0)], p=[0.4, 0.6]))
     b.box((x, y, h / 2), (half_x, half_y, h / 2), 0.0, MANMADE, rng.uniform(0.08, 0.35))
