@@ -15,6 +15,7 @@ packets have been seen.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -77,6 +78,47 @@ def _is_hdl64e(packets: list[bytes]) -> bool:
     return len(tails) == 5 and any(t != tails[0] for t in tails)
 
 
+def _packet_vector(packets: list[tuple[float, bytes]]) -> Any:
+    """The library's PacketVector of (host stamp in seconds, 1206 bytes) packets."""
+    vd = _vd()
+    pv = vd.PacketVector()
+    for stamp, data in packets:
+        pv.append(vd.VelodynePacket(stamp, data))
+    return pv
+
+
+def _probed_config(packets: list[tuple[float, bytes]]) -> tuple[Any, Any]:
+    """(model, Config) for packets whose factory bytes name the model (all but the HDL-64E)."""
+    vd = _vd()
+    probe = vd.ScanDecoder(vd.Config())
+    pv = _packet_vector(packets)
+    try:
+        probe.decode(pv)
+    except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
+        raise LogError(f"velodyne-decoder cannot decode the packets: {exc}") from exc
+    return probe.model_id, _config_for(probe.model_id)
+
+
+def _hdl64e_config(raw: list[bytes], refusal: str) -> tuple[Any, Any] | None:
+    """(model, Config) from the calibration in HDL-64E status bytes; None while it is incomplete.
+
+    ``refusal``: the ``LogError`` message once more than ``_HDL64E_MAX_BUFFERED_PACKETS`` packets
+    have not completed it.
+    """
+    vd = _vd()
+    try:
+        status = vd.hdl64e.read_status_info(raw)
+    except ValueError:
+        if len(raw) > _HDL64E_MAX_BUFFERED_PACKETS:
+            raise LogError(refusal) from None
+        return None
+    import yaml
+
+    calib = vd.hdl64e.status_info_to_calib_dict(status)
+    model = vd.Model.HDL64E_S2 if calib["status"].get("Model") == "S2" else vd.Model.HDL64E_S3
+    return model, vd.Config(model=model, calibration=vd.Calibration.from_string(yaml.dump(calib)))
+
+
 def to_rotation(stamp_s: float, points: np.ndarray) -> Rotation:
     """The library's (N, 8) array (x, y, z, intensity, time, column, ring, return type) as a Rotation.
 
@@ -96,9 +138,11 @@ def to_rotation(stamp_s: float, points: np.ndarray) -> Rotation:
 
 
 class _Described:
+    """What both decoders note for ``describe``: the model, the widest column and each rotation's span."""
+
     def __init__(self) -> None:
         _vd()  # fail early, in one line, without the extra
-        self.model = None
+        self.model: Any = None  # the library's Model, once the packets have named it
         self.columns = 0
         self.spans: list[float] = []
 
@@ -126,14 +170,11 @@ class VelodyneScanDecoder(_Described):
 
     def __init__(self) -> None:
         super().__init__()
-        self._decoder = None
+        self._decoder: Any = None  # the library's ScanDecoder, once the model is known
         self._pending: list[list[tuple[float, bytes]]] = []
 
     def _decode(self, packets: list[tuple[float, bytes]]) -> Rotation:
-        vd = _vd()
-        pv = vd.PacketVector()
-        for stamp, data in packets:
-            pv.append(vd.VelodynePacket(stamp, data))
+        pv = _packet_vector(packets)
         try:
             stamp, points = self._decoder.decode(pv)
         except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
@@ -143,38 +184,18 @@ class VelodyneScanDecoder(_Described):
 
     def _start(self, packets: list[tuple[float, bytes]]) -> bool:
         """Pick the decoder from the first packets; False while an HDL-64E calibration is incomplete."""
-        vd = _vd()
         raw = [d for _, d in packets]
         if _is_hdl64e(raw):
             flat = [d for scan in self._pending for _, d in scan] + raw
-            try:
-                status = vd.hdl64e.read_status_info(flat)
-            except ValueError:
-                if len(flat) > _HDL64E_MAX_BUFFERED_PACKETS:
-                    raise LogError(
-                        "HDL-64E packets: no valid calibration in their status bytes "
-                        f"after {len(flat)} packets"
-                    ) from None
-                return False
-            import yaml
-
-            calib = vd.hdl64e.status_info_to_calib_dict(status)
-            model = vd.Model.HDL64E_S2 if calib["status"].get("Model") == "S2" else vd.Model.HDL64E_S3
-            self.model = model
-            self._decoder = vd.ScanDecoder(
-                vd.Config(model=model, calibration=vd.Calibration.from_string(yaml.dump(calib)))
+            found = _hdl64e_config(
+                flat, f"HDL-64E packets: no valid calibration in their status bytes after {len(flat)} packets"
             )
-            return True
-        probe = vd.ScanDecoder(vd.Config())
-        pv = vd.PacketVector()
-        for stamp, data in packets:
-            pv.append(vd.VelodynePacket(stamp, data))
-        try:
-            probe.decode(pv)
-        except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
-            raise LogError(f"velodyne-decoder cannot decode the packets: {exc}") from exc
-        self.model = probe.model_id
-        self._decoder = vd.ScanDecoder(_config_for(self.model))
+            if found is None:
+                return False
+        else:
+            found = _probed_config(packets)
+        self.model, config = found
+        self._decoder = _vd().ScanDecoder(config)
         return True
 
     def add(self, packets: list[tuple[float, bytes]]) -> list[Rotation]:
@@ -198,7 +219,7 @@ class VelodyneStreamDecoder(_Described):
 
     def __init__(self) -> None:
         super().__init__()
-        self._decoder = None
+        self._decoder: Any = None  # the library's StreamDecoder, once the model is known
         self._head: list[tuple[float, bytes]] = []
         self._emitted = 0
 
@@ -221,44 +242,26 @@ class VelodyneStreamDecoder(_Described):
         return [to_rotation(stamp.host, points)]
 
     def add(self, stamp_s: float, data: bytes) -> list[Rotation]:
-        vd = _vd()
-        if self._decoder is None:
-            self._head.append((stamp_s, data))
-            if len(self._head) < 5:
+        """One pcap packet (capture stamp in seconds, 1206 bytes); the rotations it completes."""
+        if self._decoder is not None:
+            return self._take(self._decoder.decode(stamp_s, data))
+        self._head.append((stamp_s, data))
+        if len(self._head) < 5:
+            return []
+        raw = [d for _, d in self._head]
+        if _is_hdl64e(raw):
+            found = _hdl64e_config(raw, "HDL-64E pcap: no valid calibration in the status bytes")
+            if found is None:
                 return []
-            raw = [d for _, d in self._head]
-            if _is_hdl64e(raw):
-                try:
-                    status = vd.hdl64e.read_status_info(raw)
-                except ValueError:
-                    if len(raw) > _HDL64E_MAX_BUFFERED_PACKETS:
-                        raise LogError("HDL-64E pcap: no valid calibration in the status bytes") from None
-                    return []
-                import yaml
-
-                calib = vd.hdl64e.status_info_to_calib_dict(status)
-                self.model = (
-                    vd.Model.HDL64E_S2 if calib["status"].get("Model") == "S2" else vd.Model.HDL64E_S3
-                )
-                cfg = vd.Config(model=self.model, calibration=vd.Calibration.from_string(yaml.dump(calib)))
-            else:
-                probe = vd.ScanDecoder(vd.Config())
-                pv = vd.PacketVector()
-                for s, d in self._head:
-                    pv.append(vd.VelodynePacket(s, d))
-                try:
-                    probe.decode(pv)
-                except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
-                    raise LogError(f"velodyne-decoder cannot decode the packets: {exc}") from exc
-                self.model = probe.model_id
-                cfg = _config_for(self.model)
-            self._decoder = vd.StreamDecoder(cfg)
-            head, self._head = self._head, []
-            out: list[Rotation] = []
-            for s, d in head:
-                out += self._take(self._decoder.decode(s, d))
-            return out
-        return self._take(self._decoder.decode(stamp_s, data))
+        else:
+            found = _probed_config(self._head)
+        self.model, config = found
+        self._decoder = _vd().StreamDecoder(config)
+        head, self._head = self._head, []
+        out: list[Rotation] = []
+        for s, d in head:
+            out += self._take(self._decoder.decode(s, d))
+        return out
 
     def finish(self) -> list[Rotation]:
         """The rest after the last cut, if it is a full rotation."""

@@ -1,7 +1,8 @@
 """Point clouds as the logs carry them: decoding, field rules, and the messages we build.
 
 ``codec`` lays numpy dtypes over ROS PointCloud2 and foxglove.PointCloud messages (and encodes the
-labelled copy back); ``message`` builds a ROS 2 PointCloud2 message from a structured point array.
+labelled copy back); ``message`` builds the PointCloud2 messages (ROS 1 or ROS 2) of the clouds we
+make from structured point arrays.
 """
 
 from pipeline.pointcloud.codec import (

@@ -597,24 +597,3 @@ def codec_for(
         if message_encoding == "json":
             return FoxgloveJsonCodec()
     return None
-
-
-__all__ = [
-    "FOXGLOVE_DATATYPES",
-    "INTENSITY_NAMES",
-    "ROS_DATATYPES",
-    "Cloud",
-    "CloudDecodeError",
-    "FoxgloveJsonCodec",
-    "FoxgloveProtobufCodec",
-    "PointCloud2Codec",
-    "PointField",
-    "codec_for",
-    "extra_layout",
-    "find_intensity",
-    "is_pointcloud_schema",
-    "labelled_bytes",
-    "labelled_layout",
-    "output_field_names",
-    "xyz_intensity",
-]

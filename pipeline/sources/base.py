@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, Self
 
 from pipeline.records import Record
 
@@ -28,3 +28,19 @@ class Source(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+class ClosingSource:
+    """What every source does alike: ``with source:`` closes it on the way out.
+
+    ``close`` does nothing here; a source that holds a file or a reader closes it in its own.
+    """
+
+    def close(self) -> None:
+        """Release what the source holds (nothing here)."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -22,6 +22,7 @@ from harpnext.errors import InputError
 from pipeline.errors import LogError
 from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
 from pipeline.records import MessageRecord, Record
+from pipeline.sources.base import ClosingSource
 from pipeline.sources.scan_meta import ScanMeta
 
 #: footer key of a sequence file: JSON {frame_index: nuScenes lidar sample_data token}
@@ -48,7 +49,7 @@ def _flat(table: pa.Table, name: str) -> np.ndarray | None:
     return col.flatten().to_numpy(zero_copy_only=False)
 
 
-class DatasetSource:
+class DatasetSource(ClosingSource):
     """Every scan of every split of a dataset folder, or of one scan-schema Parquet file."""
 
     container = "dataset"
@@ -133,12 +134,3 @@ class DatasetSource:
 
     def progress(self) -> float | None:
         return self._done / self._total if self._total else None
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

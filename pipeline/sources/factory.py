@@ -51,6 +51,11 @@ def open_source(
         from pipeline.sources.pcap_source import PcapSource
 
         return PcapSource(path, sensor_metadata=sensor_metadata)
+    return _open_bag(path, kind, salvage)
+
+
+def _open_bag(path: Path, kind: str, salvage: bool) -> Source:
+    """A ROS 1 bag or ROS 2 bag folder; with ``salvage``, its streaming reader where it has one."""
     if kind == "ros1-bag":
         if salvage:
             from pipeline.sources.ros1_stream import Ros1BagStreamSource

@@ -20,7 +20,7 @@ import re
 import struct
 import zlib
 from collections.abc import Iterator
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from io import BytesIO
 from pathlib import Path
 
@@ -39,8 +39,9 @@ from pipeline.records import (
     Record,
     SchemaInfo,
 )
-from pipeline.sources.containers import MCAP_MAGIC, SALVAGE_HINT
-from pipeline.sources.damage import Damage
+from pipeline.sources.base import ClosingSource
+from pipeline.sources.containers import MCAP_MAGIC
+from pipeline.sources.damage import Damage, add_damage, damaged_record
 
 _OPNAMES = {int(op): op.name.lower() for op in Opcode}
 
@@ -101,7 +102,7 @@ def _zstd_chunk(payload: memoryview, declared: int) -> bytes:
     return _zstd_bounded(payload, declared)
 
 
-class McapSource:
+class McapSource(ClosingSource):
     """One MCAP file, opened read-only and read front to back exactly once."""
 
     container = "mcap"
@@ -147,14 +148,7 @@ class McapSource:
 
     # ----------------------------------------------------------------------------------------- helpers
     def _broken(self, what: str, offset: int) -> CorruptLogError:
-        where = f"byte {offset} of {self._size}"
-        err = CorruptLogError(
-            f"{self.path}: {what} at {where}, after {self._messages} complete messages",
-            where=where,
-            hint=SALVAGE_HINT,
-        )
-        err.reason = what  # type: ignore[attr-defined]  # the bare cause, for the damage list
-        return err
+        return damaged_record(self.path, what, offset, self._size, self._messages)
 
     def _next_record(self) -> tuple[int, memoryview, int]:
         start = self._f.tell()
@@ -183,12 +177,6 @@ class McapSource:
 
     def close(self) -> None:
         self._f.close()
-
-    def __enter__(self) -> McapSource:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     # ------------------------------------------------------------------------------------------ reading
     def records(self, *, chunks: bool = False) -> Iterator[Record]:
@@ -296,8 +284,7 @@ class McapSource:
         if len(body) >= 6:
             (n,) = struct.unpack_from("<I", body, 2)
             if n == len(body) - 6 and n % 16 == 0:
-                last = self.damage[-1]
-                last.messages_lost = (last.messages_lost or 0) + n // 16
+                self.damage[-1].add_lost(n // 16)
 
     def _known_channel(self, channel_id: int) -> bool:
         return channel_id in self._channels or channel_id in self._spare_channels
@@ -329,11 +316,7 @@ class McapSource:
                     if self._plausible(mm, m.start()):
                         resume = m.start()
                         break
-        end = self._size if resume is None else resume
-        if self.damage and self.damage[-1].end == start:  # one damaged region, however many tries
-            self.damage[-1].end = end
-        else:
-            self.damage.append(Damage(start, end, what))
+        add_damage(self.damage, start, self._size if resume is None else resume, what)
         self._counting = True
         if resume is None:
             return False
@@ -382,6 +365,32 @@ class McapSource:
         return AttachmentRecord(a.log_time, a.create_time, a.name, a.media_type, a.data)
 
     def _chunk(self, body: memoryview, start: int) -> list[Record]:
+        """The messages of one chunk record (preceded by the chunk itself when yielding whole chunks).
+
+        A chunk gives its records only once it decompressed, checked and parsed whole, so a damaged
+        chunk gives nothing.
+        """
+        compression, usize, data = self._chunk_data(body, start)
+        content = self._chunk_content(data, start)
+        if not self._whole_chunks:
+            return [*content.messages]
+        start_time, end_time = struct.unpack_from("<QQ", body, 0)
+        used = {m.channel.id: m.channel for m in content.messages}
+        whole = ChunkRecord(
+            body,
+            compression,
+            start_time,
+            end_time,
+            usize,
+            content.index,
+            tuple(content.schemas),
+            tuple(content.channels),
+            tuple(used.values()),
+        )
+        return [whole, *(replace(m, chunk=whole) for m in content.messages)]
+
+    def _chunk_data(self, body: memoryview, start: int) -> tuple[str, int, memoryview]:
+        """(compression, uncompressed size, records) of a chunk record, its size and CRC checked."""
         _, _, usize, ucrc = struct.unpack_from("<QQQI", body, 0)
         (clen,) = struct.unpack_from("<I", body, 28)
         compression = bytes(body[32 : 32 + clen]).decode()
@@ -391,67 +400,62 @@ class McapSource:
             raise self._broken("chunk records run past the chunk", start)
         if 40 + clen + rlen != len(body):
             raise self._broken(f"chunk record is {len(body)} bytes, its fields {40 + clen + rlen}", start)
-        try:
-            if compression == "zstd":
-                data = _zstd_chunk(payload, usize)
-            elif compression == "lz4":
-                import lz4.frame
-
-                data = lz4.frame.decompress(payload)
-            elif compression == "":
-                data = payload
-            else:
-                raise LogError(
-                    f"{self.path}: chunk at byte {start} uses unsupported compression {compression!r}"
-                )
-        except LogError:
-            raise
-        except Exception as exc:
-            raise self._broken(f"chunk does not decompress ({exc})", start) from exc
+        data = self._decompress(compression, payload, usize, start)
         if len(data) != usize:
             raise self._broken(f"chunk decompresses to {len(data)} bytes, {usize} declared", start)
         if ucrc and zlib.crc32(data) != ucrc:
             raise self._broken("chunk fails its CRC", start)
-        mv = memoryview(data)
+        return compression, usize, memoryview(data)
+
+    def _decompress(
+        self, compression: str, payload: memoryview, usize: int, start: int
+    ) -> bytes | memoryview:
+        """A chunk's records; ``LogError`` for a compression MCAP does not name, damage if it fails."""
+        try:
+            if compression == "zstd":
+                return _zstd_chunk(payload, usize)
+            if compression == "lz4":
+                import lz4.frame
+
+                return lz4.frame.decompress(payload)
+            if compression == "":
+                return payload
+        except Exception as exc:
+            raise self._broken(f"chunk does not decompress ({exc})", start) from exc
+        raise LogError(f"{self.path}: chunk at byte {start} uses unsupported compression {compression!r}")
+
+    def _chunk_content(self, mv: memoryview, start: int) -> _ChunkContent:
+        """A chunk's records: its messages (indexed by channel) and the schemas and channels it defines."""
+        content = _ChunkContent()
         pos = 0
-        records: list[MessageRecord] = []
-        index: dict[int, list[tuple[int, int]]] = {}
-        schemas: list[SchemaInfo] = []
-        channels: list[ChannelInfo] = []
         while pos < len(mv):
             if pos + 9 > len(mv):
                 raise self._broken("truncated record inside chunk", start)
             op, length = struct.unpack_from("<BQ", mv, pos)
-            body_ = mv[pos + 9 : pos + 9 + length]
-            if len(body_) != length:
+            body = mv[pos + 9 : pos + 9 + length]
+            if len(body) != length:
                 raise self._broken(f"{_opname(op)} record runs past the end of its chunk", start)
             if op == Opcode.MESSAGE:
-                msg = self._message(body_, start)
-                records.append(msg)
-                index.setdefault(msg.channel.id, []).append((msg.log_time, pos))
+                msg = self._message(body, start)
+                content.messages.append(msg)
+                content.index.setdefault(msg.channel.id, []).append((msg.log_time, pos))
             elif op == Opcode.SCHEMA:
-                schema = _parse(Schema, body_)
+                schema = _parse(Schema, body)
                 self._schema(schema)
-                schemas.append(self._schemas[schema.id])
+                content.schemas.append(self._schemas[schema.id])
             elif op == Opcode.CHANNEL:
-                channel = _parse(Channel, body_)
+                channel = _parse(Channel, body)
                 self._channel(channel, start)
-                channels.append(self._channels[channel.id])
+                content.channels.append(self._channels[channel.id])
             pos += 9 + length
-        # a chunk is yielded only once it parsed whole, so a damaged chunk yields nothing
-        if not self._whole_chunks:
-            return [*records]
-        start_time, end_time = struct.unpack_from("<QQ", body, 0)
-        used = {m.channel.id: m.channel for m in records}
-        whole = ChunkRecord(
-            body,
-            compression,
-            start_time,
-            end_time,
-            usize,
-            index,
-            tuple(schemas),
-            tuple(channels),
-            tuple(used.values()),
-        )
-        return [whole, *(replace(m, chunk=whole) for m in records)]
+        return content
+
+
+@dataclass
+class _ChunkContent:
+    """What one chunk's records held: messages, their index (channel -> (log time, offset)), definitions."""
+
+    messages: list[MessageRecord] = field(default_factory=list)
+    index: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    schemas: list[SchemaInfo] = field(default_factory=list)
+    channels: list[ChannelInfo] = field(default_factory=list)

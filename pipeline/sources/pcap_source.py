@@ -22,13 +22,14 @@ from pipeline.packets.assembler import read_metadata_file
 from pipeline.packets.base import Rotation
 from pipeline.packets.cloud_message import encode_pointcloud2, pointcloud2_schema
 from pipeline.records import ChannelInfo, MessageRecord, Record
+from pipeline.sources.base import ClosingSource
 
 VELODYNE_TOPIC = "/velodyne_points"
 OUSTER_TOPIC = "/ouster/points"
 VELODYNE_PACKET_SIZE = 1206
 
 
-class PcapSource:
+class PcapSource(ClosingSource):
     """A Velodyne or Ouster pcap, opened read-only and decoded front to back."""
 
     container = "pcap"
@@ -151,9 +152,3 @@ class PcapSource:
 
     def close(self) -> None:
         self._file.close()
-
-    def __enter__(self) -> PcapSource:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

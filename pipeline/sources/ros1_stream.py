@@ -21,8 +21,9 @@ from pathlib import Path
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.records import ChannelInfo, MessageRecord, Record, SchemaInfo
-from pipeline.sources.containers import ROS1_MAGIC, SALVAGE_HINT
-from pipeline.sources.damage import Damage
+from pipeline.sources.base import ClosingSource
+from pipeline.sources.containers import ROS1_MAGIC
+from pipeline.sources.damage import Damage, add_damage, damaged_record
 from pipeline.sources.rosbag_source import ros1_type_name
 
 OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 2, 3, 4, 5, 6, 7
@@ -80,7 +81,7 @@ def _records(
         pos += dlen
 
 
-class Ros1BagStreamSource:
+class Ros1BagStreamSource(ClosingSource):
     """A ROS 1 bag read sequentially (file order); used by ``--salvage`` when the index is damaged."""
 
     container = "ros1-bag"
@@ -127,14 +128,7 @@ class Ros1BagStreamSource:
             return
 
     def _broken(self, what: str, offset: int) -> CorruptLogError:
-        where = f"byte {offset} of {self._size}"
-        err = CorruptLogError(
-            f"{self.path}: {what} at {where}, after {self._messages} complete messages",
-            where=where,
-            hint=SALVAGE_HINT,
-        )
-        err.reason = what  # type: ignore[attr-defined]  # the bare cause, for the damage list
-        return err
+        return damaged_record(self.path, what, offset, self._size, self._messages)
 
     def progress(self) -> float | None:
         return self._pos / max(self._size, 1)
@@ -144,12 +138,6 @@ class Ros1BagStreamSource:
         if isinstance(data, mmap.mmap):
             with contextlib.suppress(BufferError):  # a generator still holds a view; the map goes with it
                 data.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def _connection(self, header: dict[str, bytes], data: memoryview) -> None:
         conn = struct.unpack("<I", header["conn"])[0]
@@ -244,11 +232,7 @@ class Ros1BagStreamSource:
             if self._plausible(buf, m.start()):
                 resume = m.start()
                 break
-        end = self._size if resume is None else resume
-        if self.damage and self.damage[-1].end == start:
-            self.damage[-1].end = end
-        else:
-            self.damage.append(Damage(start, end, what))
+        add_damage(self.damage, start, self._size if resume is None else resume, what)
         return resume
 
     def records(self) -> Iterator[Record]:
@@ -268,8 +252,7 @@ class Ros1BagStreamSource:
                 elif op == OP_MSG_DATA:  # outside a chunk: resynchronised inside a lost chunk's records
                     batch = [self._message(header, data)]
                 elif op == OP_INDEX_DATA and counting and self.damage:
-                    last = self.damage[-1]
-                    last.messages_lost = (last.messages_lost or 0) + struct.unpack("<I", header["count"])[0]
+                    self.damage[-1].add_lost(struct.unpack("<I", header["count"])[0])
             except EOFError:
                 what = "truncated record"
             except (ValueError, KeyError, struct.error, UnicodeDecodeError, CorruptLogError) as exc:

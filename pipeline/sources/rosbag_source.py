@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.records import ChannelInfo, MessageRecord, Record, SchemaInfo
+from pipeline.sources.base import ClosingSource
 from pipeline.sources.containers import SALVAGE_HINT
 from pipeline.typestore import typestore
 
@@ -38,7 +39,7 @@ def ros1_type_name(msgtype: str) -> str:
     return f"{parts[0]}/{parts[-1]}" if len(parts) == 3 and parts[1] == "msg" else msgtype
 
 
-class _BagSource:
+class _BagSource(ClosingSource):
     container = ""
     profile = ""
 
@@ -95,12 +96,6 @@ class _BagSource:
 
             shutil.rmtree(self._shadow, ignore_errors=True)
             self._shadow = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def _open(self, reader_class) -> None:
         """Open the bag with rosbags' reader; a failure becomes a typed, one-line error."""

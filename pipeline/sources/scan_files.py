@@ -18,6 +18,7 @@ from pipeline.errors import LogError
 from pipeline.pointcloud.message import cloud_channel, pointcloud2_cdr
 from pipeline.records import MessageRecord, Record
 from pipeline.scanfiles import SCAN_SUFFIXES, ScanPoints, format_of, parse_fields, read_scan_file
+from pipeline.sources.base import ClosingSource
 from pipeline.sources.scan_meta import ScanMeta, kitti_sequence
 
 _GLOB = re.compile(r"[*?\[]")
@@ -74,7 +75,7 @@ def _stem(path: Path) -> str:
     return path.stem
 
 
-class ScanFilesSource:
+class ScanFilesSource(ClosingSource):
     """Scan files, read one at a time (memory: one scan)."""
 
     container = "scan-files"
@@ -117,12 +118,3 @@ class ScanFilesSource:
 
     def progress(self) -> float | None:
         return self._done / len(self.paths)
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
