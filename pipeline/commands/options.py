@@ -1,0 +1,180 @@
+"""The command-line options more than one command declares, each written once.
+
+``LabelFlags`` holds the options of the labelling job that ``harpnext label`` and ``harpnext
+fleet`` both take (see :mod:`pipeline.commands.option_group`); the aliases below it are options
+other commands share word for word.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from harpnext.presets import PRESETS
+from pipeline.commands.option_group import shared_fields
+
+if TYPE_CHECKING:
+    from pipeline.label import LabelOptions
+
+WeightsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--weights",
+        "-w",
+        help="harpnext safetensors weights (default: the bundled demo weights, if installed).",
+    ),
+]
+PresetOpt = Annotated[
+    str | None, typer.Option("--preset", help="Require weights of this preset: " + ", ".join(PRESETS) + ".")
+]
+DeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")]
+PrecisionOpt = Annotated[
+    str,
+    typer.Option(
+        "--precision",
+        help="auto (fp16 on CUDA, bf16 on CPUs with AMX/AVX-512 BF16, else fp32), fp32, bf16 or fp16.",
+    ),
+]
+BatchSizeOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--batch-size",
+        "-b",
+        min=1,
+        help="Scans per network call (default: 1 on a CPU; on CUDA what the free memory holds, <= 16).",
+    ),
+]
+TopicsOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--topic",
+        "-t",
+        help="Label only this topic (repeatable). Default: every PointCloud2 / foxglove.PointCloud topic "
+        "whose clouds carry no label field.",
+    ),
+]
+LabelledSuffixOpt = Annotated[
+    str, typer.Option("--labelled-suffix", help="Suffix of the labelled output topics.")
+]
+CompressionOpt = Annotated[
+    str,
+    typer.Option(
+        "--compression",
+        help="MCAP chunk / Parquet compression: zstd, lz4 or none. The chunks of an MCAP input "
+        "that are already in it are copied as they are, not compressed again.",
+    ),
+]
+CompressionLevelOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--compression-level",
+        help="zstd -7..22 (default 1, as MCAP's C++ writer; 3 compresses about 2x slower for 2-6 % "
+        "fewer bytes; negative levels are faster still), lz4 0..16 (default 0), for the chunks "
+        "this job compresses. Parquet: passed to pyarrow (default: its own).",
+    ),
+]
+IntensityScaleOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--intensity-scale",
+        help="Multiply raw intensity by this instead of the automatic rule (0..1 or 0..255 scaled to the "
+        "preset's range).",
+    ),
+]
+SalvageOpt = Annotated[
+    bool,
+    typer.Option(
+        "--salvage",
+        help="On a truncated/corrupt log, label every complete message before the damage and write a "
+        "valid output.",
+    ),
+]
+BadMessagesOpt = Annotated[
+    str,
+    typer.Option(
+        "--bad-messages",
+        help="fail: stop at an undecodable point cloud; skip: copy it through unlabelled, go on, "
+        "and list it (topic, log time, reason) in the summary and the harpnext metadata.",
+    ),
+]
+SensorMetadataOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--sensor-metadata",
+        help="Ouster sensor metadata JSON, for packet logs without a metadata topic and for pcaps "
+        "(default: the log's metadata topic; for a pcap, NAME.json beside it).",
+    ),
+]
+ColorOpt = Annotated[
+    bool,
+    typer.Option(
+        "--color/--no-color",
+        help="Labelled clouds carry each class's colour (PointCloud2: packed float32 rgb; "
+        "foxglove.PointCloud: red, green, blue, alpha) so Foxglove shows the classes.",
+    ),
+]
+UncertaintyOpt = Annotated[
+    bool,
+    typer.Option(
+        "--uncertainty", help="Also write each point's softmax entropy (0..1) as an 'entropy' field."
+    ),
+]
+LowScoreOpt = Annotated[
+    float,
+    typer.Option(
+        "--low-score",
+        min=0.0,
+        max=1.0,
+        help="Per scan, the share of points scored below this is recorded (with the mean score).",
+    ),
+]
+CompileOpt = Annotated[
+    bool,
+    typer.Option(
+        "--compile",
+        help="Run the network through torch.compile: measured 1.16-1.40x faster per bf16 scan on a "
+        "2-core CPU once built (fp32: within the noise), but each new point-count size compiles first "
+        "(15-60 s on 2 cores); for long jobs. Needs a C++ compiler (CPU) or Triton (CUDA).",
+    ),
+]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar, no summary.")]
+
+
+@dataclass(frozen=True)
+class LabelFlags:
+    """The labelling job's options on the command line; the field names are ``LabelOptions``'s."""
+
+    weights: WeightsOpt = None
+    preset: PresetOpt = None
+    device: DeviceOpt = "auto"
+    precision: PrecisionOpt = "auto"
+    batch_size: BatchSizeOpt = None
+    topics: TopicsOpt = None
+    labelled_suffix: LabelledSuffixOpt = "/labelled"
+    compression: CompressionOpt = "zstd"
+    compression_level: CompressionLevelOpt = None
+    intensity_scale: IntensityScaleOpt = None
+    salvage: SalvageOpt = False
+    bad_messages: BadMessagesOpt = "fail"
+    sensor_metadata: SensorMetadataOpt = None
+    color: ColorOpt = True
+    uncertainty: UncertaintyOpt = False
+    low_score_threshold: LowScoreOpt = 0.5
+    compile: CompileOpt = False
+    quiet: QuietOpt = False
+
+    def label_options(self, **fixed: Any) -> LabelOptions:
+        """The job's ``LabelOptions``: these flags, then ``fixed`` (input, output, ...) over them."""
+        from pipeline.label import LabelOptions
+
+        values = shared_fields(self, LabelOptions) | {"topics": tuple(self.topics or ())}
+        return LabelOptions(**(values | fixed))
+
+
+OverwriteFileOpt = Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file.")]
+LowScoreThresholdOpt = Annotated[
+    float, typer.Option("--low-score", min=0.0, max=1.0, help="Low-score threshold.")
+]
