@@ -19,8 +19,11 @@ def _rotate_z(v: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> tuple[np.ndarr
     return cos * v[:, 0] - sin * v[:, 1], sin * v[:, 0] + cos * v[:, 1]
 
 
-def _to_local(o: np.ndarray, d: np.ndarray, center: np.ndarray, yaw: np.ndarray):
-    """Ray origin and direction in each primitive's frame (translated to ``center``, rotated by -yaw)."""
+def _to_local(
+    o: np.ndarray, d: np.ndarray, center: np.ndarray, yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ray origin and direction in each primitive's frame (translated to ``center``, rotated by -yaw), and
+    the cos / sin of the yaw to turn normals back."""
     c, s = np.cos(yaw), np.sin(yaw)
     rel = o - center
     lx, ly = _rotate_z(rel, c, -s)
@@ -29,6 +32,7 @@ def _to_local(o: np.ndarray, d: np.ndarray, center: np.ndarray, yaw: np.ndarray)
 
 
 def _to_world_normal(n: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """A normal in the primitive's frame turned back to the world by the yaw whose cos / sin are given."""
     nx, ny = _rotate_z(n, c, s)
     return np.stack([nx, ny, n[:, 2]], 1)
 

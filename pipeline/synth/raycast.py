@@ -31,7 +31,12 @@ class Hits:
     jitter: np.ndarray  # (R,) float32 extra range noise sigma of the surface
 
 
-def _footprint(p: Primitives, centers: np.ndarray, margin: float):
+_Window = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # column start, count, ring start, count
+
+
+def _footprint(
+    p: Primitives, centers: np.ndarray, margin: float
+) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray]:
     """Per primitive: footprint corners (K, 4, 2) or circle radius, and the z extent (K, 2)."""
     if p.kind == BOX:
         c, s = np.cos(p.yaw), np.sin(p.yaw)
@@ -57,6 +62,35 @@ def _footprint(p: Primitives, centers: np.ndarray, margin: float):
     return None, radius, z
 
 
+_Extent = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]  # az lo, az hi, d min, d max, inside
+
+
+def _box_extent(
+    p: Primitives, corners: np.ndarray, rel: np.ndarray, az_c: np.ndarray, origin: np.ndarray, margin: float
+) -> _Extent:
+    """Azimuth range of the footprint's corners and horizontal distance range to the rotated rectangle, as
+    seen from ``origin``; ``inside`` where the origin lies within the footprint."""
+    crel = corners - origin[None, None, :2]
+    caz = np.arctan2(crel[..., 1], crel[..., 0])
+    dif = np.angle(np.exp(1j * (caz - az_c[:, None])))
+    c, s = np.cos(p.yaw), np.sin(p.yaw)
+    lx = c * -rel[:, 0] + s * -rel[:, 1]
+    ly = -s * -rel[:, 0] + c * -rel[:, 1]
+    hx, hy = p.size[:, 0] + margin, p.size[:, 1] + margin
+    d_min = np.hypot(np.maximum(np.abs(lx) - hx, 0), np.maximum(np.abs(ly) - hy, 0))
+    d_max = np.linalg.norm(crel, axis=-1).max(1)
+    inside = (np.abs(lx) <= hx) & (np.abs(ly) <= hy)
+    return az_c + dif.min(1), az_c + dif.max(1), d_min, d_max, inside
+
+
+def _round_extent(radius: np.ndarray, dist: np.ndarray, az_c: np.ndarray) -> _Extent:
+    """The same for a circular footprint of ``radius`` at horizontal distance ``dist``."""
+    half = np.arcsin(np.clip(radius / np.maximum(dist, 1e-9), 0.0, 1.0))
+    return az_c - half, az_c + half, np.maximum(dist - radius, 0.0), dist + radius, dist <= radius
+
+
 def _windows(
     p: Primitives,
     centers: np.ndarray,
@@ -65,31 +99,17 @@ def _windows(
     sensor: SensorModel,
     margin: float,
     tilt: float = 0.0,
-):
+) -> _Window:
     """Column start, column count, ring start and ring count of every primitive's angular window."""
     corners, radius, z = _footprint(p, centers, margin)
     rel = centers[:, :2] - origin[None, :2]
     dist = np.hypot(rel[:, 0], rel[:, 1])
     az_c = np.arctan2(rel[:, 1], rel[:, 0])
     if corners is not None:
-        crel = corners - origin[None, None, :2]
-        caz = np.arctan2(crel[..., 1], crel[..., 0])
-        dif = np.angle(np.exp(1j * (caz - az_c[:, None])))
-        az_lo, az_hi = az_c + dif.min(1), az_c + dif.max(1)
-        # horizontal distance range to the rotated rectangle
-        c, s = np.cos(p.yaw), np.sin(p.yaw)
-        lx = c * -rel[:, 0] + s * -rel[:, 1]
-        ly = -s * -rel[:, 0] + c * -rel[:, 1]
-        hx, hy = p.size[:, 0] + margin, p.size[:, 1] + margin
-        d_min = np.hypot(np.maximum(np.abs(lx) - hx, 0), np.maximum(np.abs(ly) - hy, 0))
-        d_max = np.linalg.norm(crel, axis=-1).max(1)
-        inside = (np.abs(lx) <= hx) & (np.abs(ly) <= hy)
+        az_lo, az_hi, d_min, d_max, inside = _box_extent(p, corners, rel, az_c, origin, margin)
     else:
-        half = np.arcsin(np.clip(radius / np.maximum(dist, 1e-9), 0.0, 1.0))
-        az_lo, az_hi = az_c - half, az_c + half
-        d_min = np.maximum(dist - radius, 0.0)
-        d_max = dist + radius
-        inside = dist <= radius
+        assert radius is not None
+        az_lo, az_hi, d_min, d_max, inside = _round_extent(radius, dist, az_c)
     dz_lo, dz_hi = z[:, 0] - origin[2], z[:, 1] - origin[2]
     el_hi = np.where(dz_hi >= 0, np.arctan2(dz_hi, np.maximum(d_min, 1e-9)), np.arctan2(dz_hi, d_max))
     el_lo = np.where(dz_lo <= 0, np.arctan2(dz_lo, np.maximum(d_min, 1e-9)), np.arctan2(dz_lo, d_max))
@@ -111,7 +131,9 @@ def _windows(
     return c_from, n_col, r_from, n_ring
 
 
-def _pairs(c_from, n_col, r_from, n_ring, columns: int) -> tuple[np.ndarray, np.ndarray]:
+def _pairs(
+    c_from: np.ndarray, n_col: np.ndarray, r_from: np.ndarray, n_ring: np.ndarray, columns: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Expand windows to flat (ray, primitive) index pairs; ray = ring * columns + column."""
     counts = n_col * n_ring
     total = int(counts.sum())
@@ -144,6 +166,64 @@ def passes_through(
     return u < porosity
 
 
+@dataclass(frozen=True)
+class _Revolution:
+    """The rays of one revolution and what the culling needs to know about them."""
+
+    sensor: SensorModel
+    origins: np.ndarray  # (R, 3) per-ray sensor positions
+    dirs: np.ndarray  # (R, 3) world-frame unit directions
+    yaw: float  # sensor heading
+    tilt: float  # angle between the sensor's z axis and the vertical
+    t_world: float  # when moving objects are frozen
+    salt: int  # which rays slip through porous surfaces
+    mid: np.ndarray  # the mean ray origin, from which the angular windows are computed
+    margin: float  # how much the windows widen for the sensor's travel during the revolution
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """The (ray, primitive) pairs of one primitive table whose ray hits the primitive."""
+
+    t: np.ndarray
+    ray: np.ndarray
+    label: np.ndarray
+    refl: np.ndarray
+    cos: np.ndarray
+    jitter: np.ndarray
+
+
+def _intersect(
+    p: Primitives, o: np.ndarray, d: np.ndarray, centers: np.ndarray, prim: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance and normal of every pair's ray against its primitive of table ``p``."""
+    if p.kind == BOX:
+        return hit_boxes(o, d, centers, p.size[prim], p.yaw[prim])
+    if p.kind == ELLIPSOID:
+        return hit_ellipsoids(o, d, centers, p.size[prim], p.yaw[prim])
+    return hit_frustums(o, d, centers, p.size[prim, 2], p.size[prim, 0], p.size[prim, 1])
+
+
+def _table_hits(p: Primitives, rev: _Revolution) -> _Candidates | None:
+    """The hits of the rays in each primitive's angular window (None where no window holds a ray); hits on
+    porous surfaces that the ray slips through are dropped."""
+    centers = p.centers_at(rev.t_world)
+    sensor = rev.sensor
+    ray, prim = _pairs(*_windows(p, centers, rev.mid, rev.yaw, sensor, rev.margin, rev.tilt), sensor.columns)
+    if len(ray) == 0:
+        return None
+    d = rev.dirs[ray]
+    t, n = _intersect(p, rev.origins[ray], d, centers[prim], prim)
+    ok = np.isfinite(t)
+    porous = ok & (p.porosity[prim] > 0)
+    if porous.any():
+        idx = np.flatnonzero(porous)
+        ok[idx[passes_through(ray[idx], p.uid[prim[idx]], p.kind, p.porosity[prim[idx]], rev.salt)]] = False
+    prim, ray, t = prim[ok], ray[ok], t[ok]
+    cos = np.abs(np.einsum("ij,ij->i", n[ok], d[ok])).astype(np.float32)
+    return _Candidates(t, ray, p.label[prim], p.refl[prim], cos, p.jitter[prim])
+
+
 def cast(
     street: Street,
     sensor: SensorModel,
@@ -163,69 +243,59 @@ def cast(
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     dirs = sensor.directions @ rotation.T
     tilt = float(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0)))
-    n_rays = len(dirs)
-    mid = origins.mean(0)
     margin = float(np.linalg.norm(origins.max(0) - origins.min(0))) / 2 + 0.05
+    rev = _Revolution(sensor, origins, dirs, yaw, tilt, t_world, salt, origins.mean(0), margin)
+    found = [h for p in street.primitives if (h := _table_hits(p, rev)) is not None]
+    n_rays = len(dirs)
+    hits = Hits(
+        t=street.ground.intersect(origins, dirs),
+        label=np.full(n_rays, 255, np.uint8),
+        refl=np.zeros(n_rays, np.float32),
+        cos=np.abs(dirs[:, 2]).astype(np.float32),
+        jitter=np.zeros(n_rays, np.float32),
+    )
+    on_ground = np.isfinite(hits.t)
+    if found:
+        on_ground[_keep_nearest(hits, found)] = False
+    _texture_objects(hits, rev, np.flatnonzero(np.isfinite(hits.t) & ~on_ground))
+    _shade_ground(hits, street, rev, np.flatnonzero(on_ground))
+    return hits
 
-    all_t, all_ray, all_lab, all_refl, all_cos, all_jit = [], [], [], [], [], []
-    for p in street.primitives:
-        centers = p.centers_at(t_world)
-        ray, prim = _pairs(*_windows(p, centers, mid, yaw, sensor, margin, tilt), sensor.columns)
-        if len(ray) == 0:
-            continue
-        o, d = origins[ray], dirs[ray]
-        if p.kind == BOX:
-            t, n = hit_boxes(o, d, centers[prim], p.size[prim], p.yaw[prim])
-        elif p.kind == ELLIPSOID:
-            t, n = hit_ellipsoids(o, d, centers[prim], p.size[prim], p.yaw[prim])
-        else:
-            t, n = hit_frustums(o, d, centers[prim], p.size[prim, 2], p.size[prim, 0], p.size[prim, 1])
-        ok = np.isfinite(t)
-        porous = ok & (p.porosity[prim] > 0)
-        if porous.any():
-            idx = np.flatnonzero(porous)
-            ok[idx[passes_through(ray[idx], p.uid[prim[idx]], p.kind, p.porosity[prim[idx]], salt)]] = False
-        prim, ray, t = prim[ok], ray[ok], t[ok]
-        all_t.append(t)
-        all_ray.append(ray)
-        all_lab.append(p.label[prim])
-        all_refl.append(p.refl[prim])
-        all_cos.append(np.abs(np.einsum("ij,ij->i", n[ok], d[ok])).astype(np.float32))
-        all_jit.append(p.jitter[prim])
 
-    t_best = street.ground.intersect(origins, dirs)
-    label = np.full(n_rays, 255, np.uint8)
-    refl = np.zeros(n_rays, np.float32)
-    cos = np.abs(dirs[:, 2]).astype(np.float32)
-    jitter = np.zeros(n_rays, np.float32)
-    on_ground = np.isfinite(t_best)
-    if all_t:
-        t = np.concatenate(all_t)
-        ray = np.concatenate(all_ray)
-        order = np.lexsort((t, ray))
-        ray_s = ray[order]
-        first = order[np.r_[True, ray_s[1:] != ray_s[:-1]]] if len(order) else order
-        r1 = ray[first]
-        closer = t[first] < t_best[r1]
-        r1, first = r1[closer], first[closer]
-        t_best[r1] = t[first]
-        label[r1] = np.concatenate(all_lab)[first]
-        refl[r1] = np.concatenate(all_refl)[first]
-        cos[r1] = np.concatenate(all_cos)[first]
-        jitter[r1] = np.concatenate(all_jit)[first]
-        on_ground[r1] = False
-    obj_hit = np.flatnonzero(np.isfinite(t_best) & ~on_ground)
-    if len(
-        obj_hit
-    ):  # surface texture: reflectivity varies a little across every object (paint, grime, tiles)
-        p = origins[obj_hit] + t_best[obj_hit, None] * dirs[obj_hit]
-        refl[obj_hit] *= (
-            1.0 + 0.12 * np.sin(2.1 * p[:, 0] + 0.7 * p[:, 2]) * np.cos(1.7 * p[:, 1] - 1.3 * p[:, 2])
-        ).astype(np.float32)
-    g = np.flatnonzero(on_ground)
-    if len(g):
-        hx = origins[g, 0] + t_best[g] * dirs[g, 0]
-        hy = origins[g, 1] + t_best[g] * dirs[g, 1]
-        label[g], refl[g] = street.ground.shade(hx, hy)
-        jitter[g] = np.where(label[g] == TERRAIN, 0.03, 0.0)  # grass and soil are not flat to the centimetre
-    return Hits(t=t_best, label=label, refl=refl, cos=cos, jitter=jitter)
+def _keep_nearest(hits: Hits, found: list[_Candidates]) -> np.ndarray:
+    """Write the nearest object hit of every ray into ``hits`` where it is closer than the ground hit
+    already there; returns those rays."""
+    t = np.concatenate([c.t for c in found])
+    ray = np.concatenate([c.ray for c in found])
+    order = np.lexsort((t, ray))
+    ray_s = ray[order]
+    first = order[np.r_[True, ray_s[1:] != ray_s[:-1]]] if len(order) else order
+    r1 = ray[first]
+    closer = t[first] < hits.t[r1]
+    r1, first = r1[closer], first[closer]
+    hits.t[r1] = t[first]
+    hits.label[r1] = np.concatenate([c.label for c in found])[first]
+    hits.refl[r1] = np.concatenate([c.refl for c in found])[first]
+    hits.cos[r1] = np.concatenate([c.cos for c in found])[first]
+    hits.jitter[r1] = np.concatenate([c.jitter for c in found])[first]
+    return r1
+
+
+def _texture_objects(hits: Hits, rev: _Revolution, obj_hit: np.ndarray) -> None:
+    """Surface texture: reflectivity varies a little across every object (paint, grime, tiles)."""
+    if not len(obj_hit):
+        return
+    p = rev.origins[obj_hit] + hits.t[obj_hit, None] * rev.dirs[obj_hit]
+    hits.refl[obj_hit] *= (
+        1.0 + 0.12 * np.sin(2.1 * p[:, 0] + 0.7 * p[:, 2]) * np.cos(1.7 * p[:, 1] - 1.3 * p[:, 2])
+    ).astype(np.float32)
+
+
+def _shade_ground(hits: Hits, street: Street, rev: _Revolution, g: np.ndarray) -> None:
+    """Class and reflectivity of the ground hits ``g``; grass and soil are not flat to the centimetre."""
+    if not len(g):
+        return
+    hx = rev.origins[g, 0] + hits.t[g] * rev.dirs[g, 0]
+    hy = rev.origins[g, 1] + hits.t[g] * rev.dirs[g, 1]
+    hits.label[g], hits.refl[g] = street.ground.shade(hx, hy)
+    hits.jitter[g] = np.where(hits.label[g] == TERRAIN, 0.03, 0.0)
