@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from pipeline.synth.primitives import hit_boxes
 from pipeline.synth.raycast import Hits, cast
@@ -59,6 +60,26 @@ def add_ego_body(hits: Hits, sensor: SensorModel, refl: float = 0.2) -> Hits:
     return out
 
 
+def measure(
+    hits: Hits, sensor: SensorModel, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the sensor reports of ``hits``: the measured range and intensity (0..255) of every ray, and which
+    rays return (in range and not dropped; weak and far returns drop out more often)."""
+    n = len(hits.t)
+    noise = rng.standard_normal((3, n)).astype(np.float32)
+    ring = sensor.ring_index
+    r = hits.t + sensor.ring_bias[ring] + sensor.range_sigma * noise[0] + hits.jitter * np.abs(noise[1])
+    # intensity: material reflectivity, Lambertian-ish incidence falloff, per-laser gain, a little speckle
+    inten = 204.0 * hits.refl * (0.3 + 0.7 * hits.cos) * sensor.ring_gain[ring] * (1.0 + 0.08 * noise[2])
+    inten = np.clip(np.rint(inten + rng.normal(0.0, 0.8, n)), 0, 255).astype(np.float32)
+    finite = np.isfinite(r)
+    r_safe = np.where(finite, r, sensor.max_range)
+    far = r_safe / sensor.max_range
+    p_drop = sensor.dropout + 0.5 * np.exp(-inten / 2.0) * np.sqrt(far) + 0.5 * far**4
+    keep = finite & (r > sensor.min_range) & (r < sensor.max_range) & (rng.random(n) >= p_drop)
+    return r, inten, keep
+
+
 @dataclass(frozen=True)
 class SimScan:
     """One revolution: points in the sensor frame in firing order (column-major, ring 0 first)."""
@@ -97,6 +118,7 @@ def rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
 def pose_matrix(
     x: float, y: float, z: float, yaw: float, pitch: float = 0.0, roll: float = 0.0
 ) -> np.ndarray:
+    """The 4x4 pose at (x, y, z) with the attitude of :func:`rotation`."""
     m = np.eye(4)
     m[:3, :3] = rotation(yaw, pitch, roll)
     m[:3, 3] = (x, y, z)
@@ -125,7 +147,7 @@ class Drive:
         self._att_w = 2 * np.pi / att.uniform([1.5, 2.0], [4.0, 5.0])
         self._att_phase = att.uniform(0, 2 * np.pi, 2)
 
-    def ego_state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def ego_state(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ego x, y, yaw at times ``t`` (seconds since the drive started): lane keeping with a slow weave."""
         t = np.asarray(t, dtype=np.float64)
         w = 2 * np.pi / self._wobble_period
@@ -144,10 +166,45 @@ class Drive:
         sensor = self.sensor
         rng = np.random.default_rng([self.seed, k, 99])
         t0 = k * sensor.period
-        col_t = t0 + np.arange(sensor.columns) / sensor.columns * sensor.period
-        ex, ey, eyaw = self.ego_state(col_t)
         t_mid = t0 + sensor.period / 2
         pitch, roll = self.attitude(t_mid)
+        yaw_mid = float(self.ego_state(t_mid)[2])
+        hits = cast(
+            self.street,
+            sensor,
+            self._origins(t0 + np.arange(sensor.columns) / sensor.columns * sensor.period, pitch, roll),
+            yaw_mid,
+            t_mid,
+            salt=self.seed * 1_000_003 + k,
+            rotation=rotation(yaw_mid, pitch, roll),
+        )
+        hits = add_ego_body(hits, sensor, refl=self._ego_refl)
+        r, inten, keep = measure(hits, sensor, rng)
+        # firing order: column by column, ring 0 first
+        order = np.arange(len(r)).reshape(sensor.beams, sensor.columns).T.ravel()
+        idx = order[keep[order]]
+        pts = sensor.directions[idx] * r[idx, None]
+        x0, y0, yaw0 = (float(v) for v in self.ego_state(t0))
+        ego = pose_matrix(x0, y0, 0.0, yaw0, pitch, roll)
+        yaw_rate = float(np.gradient(self.ego_state(np.array([t0 - 0.01, t0, t0 + 0.01]))[2], 0.01)[1])
+        return SimScan(
+            index=k,
+            stamp_ns=START_TIME_NS + round(t0 * 1e9),
+            points=np.concatenate([pts, inten[idx, None]], 1).astype(np.float32),
+            ring=sensor.ring_index[idx],
+            time=sensor.column_time[idx],
+            label=hits.label[idx],
+            ego_pose=ego,
+            sensor_pose=ego @ pose_matrix(LIDAR_OFFSET[0], 0.0, sensor.mount_height, 0.0),
+            speed=self.speed,
+            yaw_rate=yaw_rate,
+        )
+
+    def _origins(self, col_t: np.ndarray, pitch: float, roll: float) -> np.ndarray:
+        """The sensor position of every ray (R, 3): each column fires from where the ego is at ``col_t``,
+        the mount tilted by the body's pitch and roll."""
+        sensor = self.sensor
+        ex, ey, eyaw = self.ego_state(col_t)
         mount = np.array([LIDAR_OFFSET[0], 0.0, sensor.mount_height])
         tilt = rotation(0.0, pitch, roll) @ mount
         c, s = np.cos(eyaw), np.sin(eyaw)
@@ -159,61 +216,9 @@ class Drive:
             ],
             1,
         )
-        origins = np.tile(origins_col, (sensor.beams, 1))
-        yaw_mid = float(self.ego_state(t_mid)[2])
-        hits = cast(
-            self.street,
-            sensor,
-            origins,
-            yaw_mid,
-            t_mid,
-            salt=self.seed * 1_000_003 + k,
-            rotation=rotation(yaw_mid, pitch, roll),
-        )
-        hits = add_ego_body(hits, sensor, refl=self._ego_refl)
-
-        t = hits.t
-        n = len(t)
-        rng_noise = rng.standard_normal((3, n)).astype(np.float32)
-        ring = sensor.ring_index
-        r = (
-            t
-            + sensor.ring_bias[ring]
-            + sensor.range_sigma * rng_noise[0]
-            + hits.jitter * np.abs(rng_noise[1])
-        )
-        # intensity: material reflectivity, Lambertian-ish incidence falloff, per-laser gain, a little speckle
-        inten = (
-            204.0 * hits.refl * (0.3 + 0.7 * hits.cos) * sensor.ring_gain[ring] * (1.0 + 0.08 * rng_noise[2])
-        )
-        inten = np.clip(np.rint(inten + rng.normal(0.0, 0.8, n)), 0, 255).astype(np.float32)
-        finite = np.isfinite(r)
-        r_safe = np.where(finite, r, sensor.max_range)
-        far = r_safe / sensor.max_range
-        p_drop = sensor.dropout + 0.5 * np.exp(-inten / 2.0) * np.sqrt(far) + 0.5 * far**4
-        keep = finite & (r > sensor.min_range) & (r < sensor.max_range) & (rng.random(n) >= p_drop)
-        # firing order: column by column, ring 0 first
-        order = np.arange(n).reshape(sensor.beams, sensor.columns).T.ravel()
-        idx = order[keep[order]]
-        pts = sensor.directions[idx] * r[idx, None]
-        points = np.concatenate([pts, inten[idx, None]], 1).astype(np.float32)
-        x0, y0, yaw0 = (float(v) for v in self.ego_state(t0))
-        ego = pose_matrix(x0, y0, 0.0, yaw0, pitch, roll)
-        lidar = ego @ pose_matrix(LIDAR_OFFSET[0], 0.0, sensor.mount_height, 0.0)
-        yaw_rate = float(np.gradient(self.ego_state(np.array([t0 - 0.01, t0, t0 + 0.01]))[2], 0.01)[1])
-        return SimScan(
-            index=k,
-            stamp_ns=START_TIME_NS + round(t0 * 1e9),
-            points=points,
-            ring=sensor.ring_index[idx],
-            time=sensor.column_time[idx],
-            label=hits.label[idx],
-            ego_pose=ego,
-            sensor_pose=lidar,
-            speed=self.speed,
-            yaw_rate=yaw_rate,
-        )
+        return np.tile(origins_col, (sensor.beams, 1))
 
     def scans(self) -> Iterator[SimScan]:
+        """Every revolution of the drive, in order."""
         for k in range(self.n_scans):
             yield self.scan(k)
