@@ -18,6 +18,7 @@ import numpy as np
 
 from harpnext.presets import PRESETS, Preset
 from pipeline.info.geometry import beams_from_scan_order, elevation_deg, estimate_beams
+from pipeline.pointcloud import Cloud
 
 #: a sensor whose FOV edge is this far (degrees) from the preset's, or whose beams are outside
 #: this ratio of the range-image rows, gets a warning from ``harpnext label``
@@ -86,7 +87,7 @@ def measure(
     return beams, ("elevation histogram" if beams else None), up, down
 
 
-def cloud_fit_warning(cloud, preset: Preset) -> str | None:
+def cloud_fit_warning(cloud: Cloud, preset: Preset) -> str | None:
     """``fit_warning`` for one decoded cloud (``pipeline.pointcloud.Cloud``)."""
     if cloud.num_points == 0:
         return None
