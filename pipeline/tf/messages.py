@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import CorruptLogError
 from pipeline.records import MessageRecord
+from pipeline.sources import Source, open_source
 from pipeline.tf.tree import TfBuffer
 from pipeline.typestore import ros_typestore
 
@@ -10,6 +18,7 @@ TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage")
 
 
 def is_tf_record(rec: MessageRecord) -> bool:
+    """Whether a message is a TF message in an encoding :func:`add_tf_record` reads."""
     return rec.channel.schema_name in TF_TYPES and rec.channel.message_encoding in ("cdr", "ros1")
 
 
@@ -17,6 +26,7 @@ def add_tf_record(buffer: TfBuffer, rec: MessageRecord) -> bool:
     """Add the transforms of one TF message; False when its bytes do not decode."""
     ros1 = rec.channel.message_encoding == "ros1"
     ts = ros_typestore(ros1)
+    msg: Any  # rosbags returns its generated message classes typed as object
     try:
         data = bytes(rec.data)
         if ros1:
@@ -36,11 +46,8 @@ def add_tf_record(buffer: TfBuffer, rec: MessageRecord) -> bool:
     return True
 
 
-def collect_tf(path, salvage: bool = False) -> TfBuffer:
+def collect_tf(path: str | Path, salvage: bool = False) -> TfBuffer:
     """Every transform of a log, read in one pass over its records (TF messages only are decoded)."""
-    from pipeline.errors import CorruptLogError
-    from pipeline.sources import open_source
-
     buffer = TfBuffer()
     with open_source(path, salvage=salvage) as source:
         try:
@@ -60,12 +67,12 @@ class TfPoses:
     frame does not connect (no TF, or stamps outside the transforms) gets null poses and one warning.
     """
 
-    def __init__(self, buffer: TfBuffer, note):
+    def __init__(self, buffer: TfBuffer, note: Callable[[str], None]):
         self.buffer = buffer
         self.note = note
         self.warned: set[str] = set()
 
-    def __call__(self, frame_id: str, stamp_ns: int, topic: str):
+    def __call__(self, frame_id: str, stamp_ns: int, topic: str) -> np.ndarray | None:
         fixed = self.buffer.root(frame_id)
         pose = None
         if fixed != frame_id.lstrip("/"):
@@ -81,7 +88,9 @@ class TfPoses:
         return pose
 
 
-def tf_poses_for(source, path, salvage: bool, note) -> TfPoses | None:
+def tf_poses_for(
+    source: Source, path: str | Path, salvage: bool, note: Callable[[str], None]
+) -> TfPoses | None:
     """The pose lookup for a log source (one extra pass reading its TF); None for scan/dataset inputs."""
     if source.container in ("scan-files", "dataset", "scan-parquet"):
         return None

@@ -11,9 +11,11 @@ sample for stamps up to ``max_extrapolation_ns`` outside them; further out the l
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -51,11 +53,11 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
 class _Edge:
     static: bool
     stamps: list[int] = field(default_factory=list)
-    translations: list[tuple[float, float, float]] = field(default_factory=list)
-    rotations: list[tuple[float, float, float, float]] = field(default_factory=list)
+    translations: list[tuple[float, ...]] = field(default_factory=list)  # (x, y, z) per stamp
+    rotations: list[tuple[float, ...]] = field(default_factory=list)  # (x, y, z, w) per stamp
     _arrays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
-    def add(self, stamp: int, t, q) -> None:
+    def add(self, stamp: int, t: Sequence[float], q: Sequence[float]) -> None:
         self.stamps.append(int(stamp))
         self.translations.append(tuple(t))
         self.rotations.append(tuple(q))
@@ -104,7 +106,16 @@ class TfBuffer:
         self._edges: dict[tuple[str, str], _Edge] = {}
         self._parent: dict[str, str] = {}
 
-    def add(self, parent: str, child: str, stamp_ns: int, translation, rotation_xyzw, static: bool) -> None:
+    def add(
+        self,
+        parent: str,
+        child: str,
+        stamp_ns: int,
+        translation: Sequence[float],
+        rotation_xyzw: Sequence[float],
+        static: bool,
+    ) -> None:
+        """Record ``child``'s pose in ``parent`` at ``stamp_ns``; a static edge keeps its latest sample."""
         parent, child = parent.lstrip("/"), child.lstrip("/")
         if not parent or not child or parent == child:
             return
@@ -149,7 +160,7 @@ class TfBuffer:
             out = m @ out
         return out
 
-    def lookup(self, target: str, source: str, stamps_ns) -> np.ndarray | None:
+    def lookup(self, target: str, source: str, stamps_ns: ArrayLike) -> np.ndarray | None:
         """(K, 4, 4) target-from-source at each stamp, or None if the frames do not connect there."""
         stamps = np.atleast_1d(np.asarray(stamps_ns, dtype=np.int64))
         target, source = target.lstrip("/"), source.lstrip("/")
