@@ -136,7 +136,9 @@ def log_pairs(
         if side == "truth":
             return _decode_truth(rec, truth_codecs)
         item = plan.prepare(rec)
-        return None if item.points is None else (item.points, item.cloud.stamp_ns)
+        if item.points is None or item.cloud is None:
+            return None
+        return item.points, item.cloud.stamp_ns
 
     held = _Held(pairing)
     yield from _stream_pairs(path, side_of, decode, held, progress)

@@ -18,6 +18,7 @@ import json
 from dataclasses import dataclass, field
 from html import escape
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames
 from pipeline.review.render import RenderOptions
 from pipeline.review.render_job import frame_png
 from pipeline.review.uncertainty import scan_uncertainty
+
+if TYPE_CHECKING:
+    from harpnext.evaluation.evaluate import EvaluationReport
 
 BINS = 20
 MAX_POINTS = 300  # samples per time chart
@@ -64,7 +68,7 @@ class LogStats:
     topics: dict[str, _TopicStats] = field(default_factory=dict)
     hist: np.ndarray = field(default_factory=lambda: np.zeros((256, BINS), dtype=np.int64))
     review: list[tuple[float, float, LabelledFrame]] = field(default_factory=list)  # lowest mean first
-    evaluation: object = None  # harpnext.evaluation.evaluate.EvaluationReport when there is truth
+    evaluation: EvaluationReport | None = None  # when the log carries ground truth
     scans: int = 0
     points: int = 0
 
@@ -75,7 +79,7 @@ def collect(log: LabelledLog, review: int = 5, threshold: float = 0.5) -> LogSta
 
     stats = LogStats(log)
     acc = ScoreAccumulator(len(log.class_names), log.class_names, IGNORE_INDEX)
-    heap: list = []
+    heap: list[tuple[float, int, float, LabelledFrame]] = []  # (-mean, -seq, low, frame), a max-heap
     for seq, f in enumerate(iter_frames(log)):
         t = stats.topics.setdefault(f.topic, _TopicStats())
         full = np.bincount(f.labels, minlength=256)

@@ -73,10 +73,12 @@ def line_chart(series: dict[str, tuple[np.ndarray, np.ndarray]], width: int = 72
     allt = np.concatenate([np.asarray(t, np.float64) for t, _ in series.values()]) if series else np.zeros(1)
     t0, t1 = float(allt.min()), float(allt.max())
     span = max(t1 - t0, 1e-9)
-    for v in (0.25, 0.5, 0.75, 1.0):
-        y = 4 + (1.0 - (v - lo) / (1 - lo)) * (height - pad - 4)
+    for level in (0.25, 0.5, 0.75, 1.0):
+        y = 4 + (1.0 - (level - lo) / (1 - lo)) * (height - pad - 4)
         body.append(f'<line x1="{pad}" x2="{width - 6}" y1="{y:.1f}" y2="{y:.1f}" stroke="{GRID}"/>')
-        body.append(f'<text x="{pad - 4}" y="{y + 4:.1f}" font-size="10" text-anchor="end">{v:.2f}</text>')
+        body.append(
+            f'<text x="{pad - 4}" y="{y + 4:.1f}" font-size="10" text-anchor="end">{level:.2f}</text>'
+        )
     for i, (name, (t, v)) in enumerate(series.items()):
         c = palette[i % len(palette)]
         xs = pad + (np.asarray(t, np.float64) - t0) / span * (width - pad - 6)
