@@ -17,12 +17,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from pipeline.errors import LogError
 from pipeline.packets.base import Rotation, SensorDescription
 from pipeline.packets.cloud_message import encode_pointcloud2, pointcloud2_schema
 from pipeline.packets.messages import deserialize, is_string_schema, packet_kind
 from pipeline.records import ChannelInfo, MessageRecord, Record
+
+if TYPE_CHECKING:  # the decoders' modules load when a packet topic is met
+    from pipeline.packets.ouster import OusterDecoder
+    from pipeline.packets.velodyne import VelodyneScanDecoder
 
 _MAX_WAITING_PACKETS = 20_000  # Ouster packets held while the metadata topic has not appeared yet
 
@@ -46,10 +51,16 @@ def read_metadata_file(path: Path) -> str:
 
 @dataclass
 class _PacketTopic:
+    """A packet channel (``source``), the synthetic cloud channel it becomes, and its decoder.
+
+    ``kind`` says the decoder's type: a VelodyneScanDecoder from the start for 'velodyne', an
+    OusterDecoder once the sensor metadata is known for 'ouster' (its packets wait until then).
+    """
+
     kind: str
     source: ChannelInfo
     channel: ChannelInfo
-    decoder: object = None
+    decoder: VelodyneScanDecoder | OusterDecoder | None = None
     waiting: list[tuple[bytes, int, int, int]] = field(default_factory=list)
     clouds: int = 0
     frame_id: str = ""
@@ -137,7 +148,10 @@ class ScanAssembler:
         self._packets[ch.id] = pt
         return pt
 
-    def _records(self, pt: _PacketTopic, rotations: list[Rotation], rec: MessageRecord | None):
+    def _records(
+        self, pt: _PacketTopic, rotations: list[Rotation], rec: MessageRecord | None
+    ) -> list[MessageRecord]:
+        """The cloud records of ``rotations``, at the times of ``rec`` (else each rotation's stamp)."""
         out = []
         for rot in rotations:
             data = encode_pointcloud2(
@@ -163,7 +177,7 @@ class ScanAssembler:
             raise self._decode_error(pt, rec, exc) from exc
         pt.frame_id = pt.frame_id or msg.header.frame_id
         packets = [(p.stamp.sec + p.stamp.nanosec * 1e-9, p.data) for p in msg.packets if len(p.data) == 1206]
-        return self._records(pt, pt.decoder.add(packets), rec)
+        return self._records(pt, cast("VelodyneScanDecoder", pt.decoder).add(packets), rec)
 
     def _ouster(self, pt: _PacketTopic, rec: MessageRecord) -> list[MessageRecord]:
         try:
@@ -181,14 +195,16 @@ class ScanAssembler:
                 pt.waiting.append((bytes(buf), rec.log_time, rec.publish_time, rec.sequence))
                 return []
             self._start_ouster(pt, meta)
-        rots = pt.decoder.add(buf, rec.log_time)
+        rots = cast("OusterDecoder", pt.decoder).add(buf, rec.log_time)
         return self._records(pt, rots, rec)
 
-    def _start_ouster(self, pt: _PacketTopic, meta: str) -> None:
+    def _start_ouster(self, pt: _PacketTopic, meta: str) -> OusterDecoder:
         from pipeline.packets.ouster import OusterDecoder
 
-        pt.decoder = OusterDecoder(meta, where=f"sensor metadata for {pt.source.topic}")
+        decoder = OusterDecoder(meta, where=f"sensor metadata for {pt.source.topic}")
+        pt.decoder = decoder
         pt.frame_id = pt.frame_id or "os_lidar"
+        return decoder
 
     def _metadata_for(self, topic: str) -> str | None:
         ns = _namespace(topic)
@@ -213,9 +229,9 @@ class ScanAssembler:
             meta = self.sensor_metadata or self._metadata_for(pt.source.topic)
             if meta is None:
                 continue
-            self._start_ouster(pt, meta)
+            decoder = self._start_ouster(pt, meta)
             waiting, pt.waiting = pt.waiting, []
             for data, t, pub, seq in waiting:
                 rec = MessageRecord(pt.source, t, pub, seq, data)
-                out += self._records(pt, pt.decoder.add(data, t), rec)
+                out += self._records(pt, decoder.add(data, t), rec)
         return out

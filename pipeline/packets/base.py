@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from types import ModuleType
 
 import numpy as np
 
@@ -13,7 +14,7 @@ class MissingExtraError(InputError):
     """A packet topic or pcap needs an optional library that is not installed."""
 
 
-def require(module: str, extra: str, what: str):
+def require(module: str, extra: str, what: str) -> ModuleType:
     """Import ``module`` or raise a one-line :class:`MissingExtraError` naming the extra to install."""
     import importlib
 
@@ -62,5 +63,5 @@ class SensorDescription:
     rotation_hz: float | None
     decoder: str  # library and version that decoded the packets
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, object]:
         return asdict(self)

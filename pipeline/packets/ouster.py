@@ -12,6 +12,8 @@ valid column.
 from __future__ import annotations
 
 import warnings
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +23,7 @@ from pipeline.packets.base import Rotation, SensorDescription, require
 _PLAUSIBLE_EPOCH_NS = 10**18  # 2001-09: sensor clocks below this count from boot, not from 1970
 
 
-def _core():
+def _core() -> ModuleType:
     return require("ouster.sdk.core", "ouster", "decoding Ouster packets")
 
 
@@ -32,7 +34,7 @@ def library_version() -> str:
     return f"ouster-sdk {version('ouster-sdk')}"
 
 
-def sensor_info(metadata: str, where: str):
+def sensor_info(metadata: str, where: str) -> Any:
     """The SDK's SensorInfo from a metadata JSON string; a one-line error if it is not one."""
     core = _core()
     try:
@@ -44,7 +46,7 @@ def sensor_info(metadata: str, where: str):
         raise LogError(f"{where}: not Ouster sensor metadata: {first}") from exc
 
 
-def frame_to_rotation(info, lut, frame, host_ns: int | None) -> Rotation:
+def frame_to_rotation(info: Any, lut: Any, frame: Any, host_ns: int | None) -> Rotation:
     """One complete LidarFrame (or LidarScan) as a destaggered Rotation with NaN for no return."""
     core = _core()
     rng = frame.field("RANGE")
@@ -68,7 +70,7 @@ def frame_to_rotation(info, lut, frame, host_ns: int | None) -> Rotation:
     return Rotation(xyz, d(refl), d(ring).astype(np.uint16), d(time).astype(np.float32), stamp)
 
 
-def describe_info(info) -> SensorDescription:
+def describe_info(info: Any) -> SensorDescription:
     """Model, beams, columns and rotation rate from the sensor metadata."""
     fps = getattr(info.format, "fps", 0) or 0
     mode = str(info.config.lidar_mode) if info.config.lidar_mode is not None else ""
@@ -88,7 +90,10 @@ def describe_info(info) -> SensorDescription:
 
 
 class OusterDecoder:
-    """Lidar packets (bytes + host time) -> one Rotation per complete frame."""
+    """Lidar packets (bytes + host time) -> one Rotation per complete frame.
+
+    The SDK's objects (``info``: its SensorInfo, ``lut``: its XYZLut) are untyped, hence ``Any``.
+    """
 
     def __init__(self, metadata: str, where: str = "sensor metadata"):
         core = _core()

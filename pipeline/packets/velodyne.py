@@ -15,6 +15,7 @@ packets have been seen.
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,7 @@ _BUNDLED_CALIBRATION = {
 _HDL64E_MAX_BUFFERED_PACKETS = 20_000  # the calibration needs 1,820 status bytes, one a packet
 
 
-def _vd():
+def _vd() -> ModuleType:
     return require("velodyne_decoder", "velodyne", "decoding Velodyne packets")
 
 
@@ -60,7 +61,7 @@ def library_version() -> str:
     return f"velodyne-decoder {version('velodyne-decoder')}"
 
 
-def _config_for(model) -> object:
+def _config_for(model: Any) -> Any:
     """A Config with the bundled calibration for ``model`` when the library ships one."""
     vd = _vd()
     name = _BUNDLED_CALIBRATION.get(model.name)
@@ -230,7 +231,8 @@ class VelodyneStreamDecoder(_Described):
         az = np.degrees(np.arctan2(points[:, 1], points[:, 0])) % 360.0
         return bool((np.bincount((az // 10).astype(np.int64), minlength=36)[:36] > 0).all())
 
-    def _take(self, result) -> list[Rotation]:
+    def _take(self, result: tuple[Any, np.ndarray] | None) -> list[Rotation]:
+        """The rotation the library cut, unless it is the first and does not cover the circle."""
         if result is None:
             return []
         stamp, points = result

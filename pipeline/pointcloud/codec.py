@@ -19,7 +19,7 @@ import base64
 import json
 import struct
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -271,9 +271,10 @@ def labelled_bytes(
         out[:, :, : cloud.point_step] = src
         flat = out.reshape(n, step)
         # the appended fields are filled as one packed record array, then copied in with one strided write
-        order = ">" if cloud.is_bigendian else "<"
+        order: Literal["<", ">"] = ">" if cloud.is_bigendian else "<"
         base = cloud.point_step
-        formats = ["u1", order + "f4"] + [dt.newbyteorder(order) for _, _, dt in extra_fields]
+        formats: list[str | np.dtype] = ["u1", order + "f4"]
+        formats += [dt.newbyteorder(order) for _, _, dt in extra_fields]
         offsets = [label_off - base, score_off - base] + [off - base for _, off, _ in extra_fields]
         tail = np.zeros(
             n,
@@ -305,7 +306,7 @@ class _Reader:
         if self.cdr:
             self.pos += (-(self.pos - self.origin)) % n
 
-    def _unpack(self, fmt: str, size: int):
+    def _unpack(self, fmt: str, size: int) -> Any:
         self.align(size)
         end = self.pos + size
         if end > len(self.buf):
@@ -356,7 +357,7 @@ class _Writer:
         if self.cdr:
             self.out += b"\x00" * ((-(len(self.out) - self.origin)) % n)
 
-    def pack(self, fmt: str, size: int, v) -> None:
+    def pack(self, fmt: str, size: int, v: int | float | bool) -> None:
         self.align(size)
         self.out += struct.pack(self.e + fmt, v)
 
@@ -371,8 +372,8 @@ class _Writer:
         self.u32(len(raw))
         self.out += raw
 
-    def blob(self, data) -> None:
-        mv = memoryview(data).cast("B")
+    def blob(self, data: np.ndarray) -> None:
+        mv = data.data.cast("B")
         self.u32(len(mv))
         self.out += mv
 
@@ -553,7 +554,15 @@ def _foxglove_added(cloud: Cloud, extra: ExtraFields) -> list[tuple[str, int, in
     return added + [(n, off, _FOXGLOVE_CODES[dt.str[1:]]) for n, off, dt in extra_layout(cloud, extra)[0]]
 
 
-def _foxglove_cloud(raw, raw_fields, stride: int, frame_id: str, stamp: int, ctx) -> Cloud:
+def _foxglove_cloud(
+    raw: bytes | memoryview,
+    raw_fields: list[tuple[str, int, int, int]],
+    stride: int,
+    frame_id: str,
+    stamp: int,
+    ctx: Any,
+) -> Cloud:
+    """A foxglove.PointCloud's points as an unorganised Cloud; ``ctx`` the message, kept to re-encode."""
     buf = memoryview(raw).cast("B")
     fields = _make_fields(raw_fields, FOXGLOVE_DATATYPES, False, stride)
     n = len(buf) // stride if stride > 0 else 0

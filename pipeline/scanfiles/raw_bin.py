@@ -28,9 +28,8 @@ def read_raw_bin(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> Sca
             f"({','.join(names)}); pass --fields with the file's layout"
         )
     records = columns_to_records(flat.reshape(-1, len(names)), names, str(path))
-    if "ring" in records.dtype.names:
-        ring = records["ring"]
-        records = _with_ring(records, ring)
+    if "ring" in names:
+        records = _with_ring(records, records["ring"])
     return ScanPoints(records, fmt, "--fields" if fields else "default layout")
 
 
@@ -38,8 +37,9 @@ def _with_ring(records: np.ndarray, ring: np.ndarray) -> np.ndarray:
     """Store ``ring`` as uint16 (a beam index) when every value is a whole number in range."""
     if ring.size and (ring < 0).any() | (ring > 65535).any() | (ring != np.round(ring)).any():
         return records
-    dtype = [(n, "<u2" if n == "ring" else "<f4") for n in records.dtype.names]
+    names = records.dtype.names or ()
+    dtype = [(n, "<u2" if n == "ring" else "<f4") for n in names]
     out = np.empty(records.shape[0], dtype=dtype)
-    for n in records.dtype.names:
+    for n in names:
         out[n] = records[n]
     return out

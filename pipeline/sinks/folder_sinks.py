@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.sinks.base import LabelledScan
 
+if TYPE_CHECKING:
+    from pipeline.sinks.nuscenes_sink import NuScenesLidarsegSink
+    from pipeline.sinks.semantickitti_sink import SemanticKittiSink
 
-def open_folder_sink(fmt: str, path: Path, *, source, labelset: str, overwrite: bool):
+#: ``(frame_id, stamp_ns, topic) -> 4x4 or None`` (``pipeline.tf.messages.TfPoses``)
+PoseLookup = Callable[[str, int, str], np.ndarray | None]
+
+
+def open_folder_sink(
+    fmt: str, path: Path, *, source: object, labelset: str, overwrite: bool
+) -> SemanticKittiSink | NuScenesLidarsegSink:
     """The sink writing ``fmt`` ('semantickitti' or 'nuscenes-lidarseg') into the folder ``path``."""
     if fmt == "semantickitti":
         from pipeline.sinks.semantickitti_sink import SemanticKittiSink
@@ -20,7 +31,9 @@ def open_folder_sink(fmt: str, path: Path, *, source, labelset: str, overwrite: 
     return NuScenesLidarsegSink(path, source=source, labelset=labelset, overwrite=overwrite)
 
 
-def pose_lookup(source, tf_poses=None):
+def pose_lookup(
+    source: object, tf_poses: PoseLookup | None = None
+) -> Callable[[LabelledScan], np.ndarray | None]:
     """``scan -> 4x4 or None``: the dataset's stored pose, else the log's TF tree (``tf_poses``)."""
 
     def pose_for(scan: LabelledScan) -> np.ndarray | None:

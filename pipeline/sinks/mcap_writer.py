@@ -261,7 +261,7 @@ class ChunkedWriter:
         return id
 
     def add_message(
-        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+        self, channel_id: int, log_time: int, data: bytes | memoryview, publish_time: int, sequence: int = 0
     ) -> None:
         """One message into the open chunk; a chunk over ``chunk_size`` goes to the pool."""
         chunk = self._chunk
@@ -274,7 +274,11 @@ class ChunkedWriter:
         chunk.index.setdefault(channel_id, []).append((log_time, chunk.records.count))
         chunk.messages += 1
         Message(
-            channel_id=channel_id, log_time=log_time, publish_time=publish_time, sequence=sequence, data=data
+            channel_id=channel_id,
+            log_time=log_time,
+            publish_time=publish_time,
+            sequence=sequence,
+            data=data,  # type: ignore[arg-type]  # mcap types it bytes; its RecordBuilder takes any buffer
         ).write(chunk.records)
         self._maybe_close_chunk()
 

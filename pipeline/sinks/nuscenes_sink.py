@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from pipeline.records import Record
 from pipeline.sinks.atomic_folder import AtomicFolder
 from pipeline.sinks.base import LabelledScan
 from pipeline.sinks.semantickitti_sink import submission_table
+from pipeline.sources.scan_meta import ScanMetaSource
 
 SUBMISSION_META = {
     "use_camera": False,
@@ -34,7 +36,7 @@ SUBMISSION_META = {
 class NuScenesLidarsegSink:
     """Writes one ``<token>_lidarseg.bin`` per scan plus ``submission.json`` per split."""
 
-    def __init__(self, path: str | Path, *, source, labelset: str, overwrite: bool = False):
+    def __init__(self, path: str | Path, *, source: object, labelset: str, overwrite: bool = False):
         if labelset != "nuscenes16":
             raise InputError(f"the nuScenes lidarseg layout needs nuscenes weights; these predict {labelset}")
         if getattr(source, "container", "") != "dataset":
@@ -43,7 +45,7 @@ class NuScenesLidarsegSink:
                 "(harpnext convert nuscenes ... -o DS), which carries each scan's lidar token"
             )
         self.path = Path(path)
-        self.source = source
+        self.source = cast(ScanMetaSource, source)  # a dataset source knows each scan's ScanMeta
         self.table = submission_table(labelset).astype(np.uint8)
         self._folder = AtomicFolder(self.path, overwrite)
         self.messages = 0

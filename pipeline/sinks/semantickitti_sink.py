@@ -19,6 +19,7 @@ from harpnext.resources import load_json
 from pipeline.records import Record
 from pipeline.sinks.atomic_folder import AtomicFolder
 from pipeline.sinks.base import LabelledScan
+from pipeline.sources.scan_meta import ScanMetaSource
 
 
 def submission_table(labelset: str) -> np.ndarray:
@@ -35,13 +36,13 @@ def submission_table(labelset: str) -> np.ndarray:
 class SemanticKittiSink:
     """Writes one ``.label`` file per scan into an atomic output folder."""
 
-    def __init__(self, path: str | Path, *, source, labelset: str, overwrite: bool = False):
+    def __init__(self, path: str | Path, *, source: object, labelset: str, overwrite: bool = False):
         if labelset != "semantickitti19":
             raise InputError(
                 f"the SemanticKITTI layout needs semantickitti weights (raw SemanticKITTI ids); "
                 f"these weights predict {labelset}"
             )
-        if not hasattr(source, "scan_meta"):
+        if not isinstance(source, ScanMetaSource):
             raise InputError("the SemanticKITTI layout is written for scan files or dataset inputs, not logs")
         self.path = Path(path)
         self.source = source

@@ -23,6 +23,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from io import BytesIO
 from pathlib import Path
+from typing import TypeVar
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -50,8 +51,13 @@ def _opname(op: int) -> str:
     return _OPNAMES.get(op, f"unknown (opcode 0x{op:02x})")
 
 
-def _parse(cls, body: memoryview):
-    return cls.read(ReadDataStream(BytesIO(body)))
+_R = TypeVar("_R", Attachment, Channel, Header, Metadata, Schema)
+
+
+def _parse(cls: type[_R], body: memoryview) -> _R:
+    """One record of type ``cls`` from its body (mcap's record readers are untyped)."""
+    record: _R = cls.read(ReadDataStream(BytesIO(body)))
+    return record
 
 
 # Opcodes a record of the data or summary section may carry (header excluded: it comes once, first).

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.packets.assembler import read_metadata_file
@@ -23,6 +24,10 @@ from pipeline.packets.base import Rotation
 from pipeline.packets.cloud_message import encode_pointcloud2, pointcloud2_schema
 from pipeline.records import ChannelInfo, MessageRecord, Record
 from pipeline.sources.base import ClosingSource
+
+if TYPE_CHECKING:  # a decoder's module loads for its vendor's pcap only
+    from pipeline.packets.ouster import OusterDecoder
+    from pipeline.packets.velodyne import VelodyneStreamDecoder
 
 VELODYNE_TOPIC = "/velodyne_points"
 OUSTER_TOPIC = "/ouster/points"
@@ -40,17 +45,19 @@ class PcapSource(ClosingSource):
         meta_path = Path(sensor_metadata) if sensor_metadata else self.path.with_suffix(".json")
         self.metadata = read_metadata_file(meta_path) if sensor_metadata or meta_path.is_file() else None
         self.vendor = "ouster" if self.metadata is not None else "velodyne"
-        if self.vendor == "ouster":
-            from pipeline.packets.ouster import OusterDecoder, library_version
+        self._decoder: OusterDecoder | VelodyneStreamDecoder
+        if self.metadata is not None:
+            from pipeline.packets import ouster
 
-            self._decoder = OusterDecoder(self.metadata, where=str(meta_path))
+            self._decoder = ouster.OusterDecoder(self.metadata, where=str(meta_path))
             topic, frame_id = OUSTER_TOPIC, "os_lidar"
+            self.library = ouster.library_version()
         else:
-            from pipeline.packets.velodyne import VelodyneStreamDecoder, library_version
+            from pipeline.packets import velodyne
 
-            self._decoder = VelodyneStreamDecoder()
+            self._decoder = velodyne.VelodyneStreamDecoder()
             topic, frame_id = VELODYNE_TOPIC, "velodyne"
-        self.library = library_version()
+            self.library = velodyne.library_version()
         self.channel = ChannelInfo(1, topic, "cdr", pointcloud2_schema("cdr"), {})
         self.frame_id = frame_id
         self._size = max(self.path.stat().st_size, 1)
@@ -103,15 +110,9 @@ class PcapSource(ClosingSource):
     def records(self) -> Iterator[Record]:
         """One cloud record per full rotation, in capture order."""
         if self.vendor == "velodyne":
-            last = 0
-            for stamp, data in self._packets_velodyne():
-                last = round(stamp * 1e9)
-                for rot in self._decoder.add(stamp, data):
-                    yield self._cloud(rot, last)
-            for rot in self._decoder.finish():
-                yield self._cloud(rot, last)
+            yield from self._records_velodyne(cast("VelodyneStreamDecoder", self._decoder))
         else:
-            yield from self._records_ouster()
+            yield from self._records_ouster(cast("OusterDecoder", self._decoder))
         if not self._clouds:
             raise LogError(
                 f"{self.path}: no full {self.vendor.capitalize()} rotation in the pcap "
@@ -121,21 +122,30 @@ class PcapSource(ClosingSource):
                 else None,
             )
 
-    def _records_ouster(self) -> Iterator[Record]:
+    def _records_velodyne(self, decoder: VelodyneStreamDecoder) -> Iterator[Record]:
+        last = 0
+        for stamp, data in self._packets_velodyne():
+            last = round(stamp * 1e9)
+            for rot in decoder.add(stamp, data):
+                yield self._cloud(rot, last)
+        for rot in decoder.finish():
+            yield self._cloud(rot, last)
+
+    def _records_ouster(self, decoder: OusterDecoder) -> Iterator[Record]:
         import warnings
 
         from ouster.sdk import core, pcap
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            packets = pcap.PcapPacketSource(str(self.path), sensor_info=[self._decoder.info])
+            packets = pcap.PcapPacketSource(str(self.path), sensor_info=[decoder.info])
         try:
             for _, pkt in packets:
                 self._packets += 1
                 if not isinstance(pkt, core.LidarPacket):
                     continue
                 host = int(pkt.host_timestamp)
-                for rot in self._decoder.add(bytes(pkt.buf), host):
+                for rot in decoder.add(bytes(pkt.buf), host):
                     yield self._cloud(rot, host)
         except RuntimeError as exc:  # the SDK's pcap reader on a damaged file
             raise CorruptLogError(

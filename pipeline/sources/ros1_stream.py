@@ -162,6 +162,7 @@ class Ros1BagStreamSource(ClosingSource):
     def _chunk_payload(self, header: dict[str, bytes], data: memoryview, offset: int) -> memoryview:
         comp = header.get("compression", b"none").decode()
         size = struct.unpack("<I", header["size"])[0]
+        raw: bytes | memoryview
         try:
             if comp == "none":
                 raw = data

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any, Protocol
 
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.records import ChannelInfo, MessageRecord, Record, SchemaInfo
@@ -20,7 +21,7 @@ from pipeline.sources.containers import SALVAGE_HINT
 from pipeline.typestore import typestore
 
 
-def connection_msgdef(conn) -> tuple[str, str]:
+def connection_msgdef(conn: Any) -> tuple[str, str]:
     """(format 'msg' or 'idl', definition text) of a rosbags connection.
 
     rosbags >= 0.10 wraps the definition in a ``MessageDefinition`` (format + data); 0.9.23 (what
@@ -39,13 +40,32 @@ def ros1_type_name(msgtype: str) -> str:
     return f"{parts[0]}/{parts[-1]}" if len(parts) == 3 and parts[1] == "msg" else msgtype
 
 
+class _BagReader(Protocol):
+    """What the sources use of rosbags' ROS 1 and ROS 2 bag readers (connections are rosbags')."""
+
+    @property
+    def message_count(self) -> int: ...
+
+    @property
+    def connections(self) -> list[Any]: ...
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def messages(self) -> Iterator[tuple[Any, int, bytes]]: ...
+
+
 class _BagSource(ClosingSource):
+    """A bag read through a rosbags reader: opening, reading and closing shared by both ROS versions."""
+
     container = ""
     profile = ""
 
     def __init__(self, path: Path):
         self.path = Path(path)
-        self._reader = None
+        self._reader: _BagReader | None = None
+        self._stale: list[_BagReader] = []  # readers replaced by _reader_for_this_thread, closed by close()
         self._count = 0
         self._total = 0
         self._channels: dict[int, ChannelInfo] = {}
@@ -81,7 +101,7 @@ class _BagSource(ClosingSource):
         return self._count / self._total if self._total else None
 
     def close(self) -> None:
-        for reader in getattr(self, "_stale", []):
+        for reader in self._stale:
             # closing a stale reader must not mask the real error, whatever it raises
             with contextlib.suppress(Exception):
                 reader.close()
@@ -97,20 +117,25 @@ class _BagSource(ClosingSource):
             shutil.rmtree(self._shadow, ignore_errors=True)
             self._shadow = None
 
-    def _open(self, reader_class) -> None:
+    def _open(self, reader_class: Callable[[Path], _BagReader]) -> None:
         """Open the bag with rosbags' reader; a failure becomes a typed, one-line error."""
         try:
-            self._reader = reader_class(self._shadow or self.path)
-            self._reader.open()
+            reader = self._reader = reader_class(self._shadow or self.path)
+            reader.open()
         except Exception as exc:
             self.close()
             raise self._wrap(exc, "open") from exc
-        self._total = self._reader.message_count
+        self._total = reader.message_count
         self._reader_class = reader_class
         self._opened_in = threading.get_ident()
-        self._stale = getattr(self, "_stale", [])
 
-    def _reader_for_this_thread(self):
+    def _opened(self) -> _BagReader:
+        """The open reader; ``LogError`` once the source is closed."""
+        if self._reader is None:
+            raise LogError(f"{self.path}: the bag is closed")
+        return self._reader
+
+    def _reader_for_this_thread(self) -> _BagReader:
         """The reader, reopened when read from another thread than the one that opened it.
 
         rosbags 0.9.23 (pinned by the ouster extra) keeps a sqlite3 connection that refuses use from
@@ -118,10 +143,11 @@ class _BagSource(ClosingSource):
         connections in the same order.
         """
         if self._opened_in != threading.get_ident() and self.container == "ros2-bag":
-            self._stale.append(self._reader)  # closed by close(), from the thread that opened it
+            if self._reader is not None:
+                self._stale.append(self._reader)  # closed by close(), from the thread that opened it
             self._reader = None
             self._open(self._reader_class)
-        return self._reader
+        return self._opened()
 
     def records(self) -> Iterator[Record]:
         """Every message in time order, with its channel."""
@@ -149,7 +175,7 @@ class Ros1BagSource(_BagSource):
 
         self._open(Reader)
         schemas: dict[tuple[str, str], SchemaInfo] = {}
-        for c in self._reader.connections:
+        for c in self._opened().connections:
             name = ros1_type_name(c.msgtype)
             text = connection_msgdef(c)[1]
             key = (name, text)
@@ -179,7 +205,7 @@ class Ros2BagSource(_BagSource):
         self._shadow, self.notes = shadow_if_quirky(self.path)
         self._open(Reader)
         schemas: dict[tuple[str, str], SchemaInfo] = {}
-        for c in self._reader.connections:
+        for c in self._opened().connections:
             fmt, text = connection_msgdef(c)
             if fmt == "idl":
                 enc = "ros2idl"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -22,6 +23,13 @@ class ScanMeta:
     token: str | None = None  # nuScenes lidar sample_data token
     labels: np.ndarray | None = None  # ground truth (label-set ids), for evaluation
     pose: np.ndarray | None = None  # sensor-to-world 4x4
+
+
+@runtime_checkable
+class ScanMetaSource(Protocol):
+    """A source that knows each scan's :class:`ScanMeta` (scan files, datasets); ``isinstance`` checks it."""
+
+    def scan_meta(self, topic: str, index: int) -> ScanMeta | None: ...
 
 
 def kitti_sequence(path: Path) -> str | None:
