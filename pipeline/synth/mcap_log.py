@@ -11,6 +11,7 @@ from __future__ import annotations
 import heapq
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 from mcap_ros2.writer import Writer
@@ -40,7 +41,7 @@ def cloud_records(scan: SimScan, labelled: bool) -> np.ndarray:
 class DriveLogWriter:
     """Writes scans to an open binary stream; call ``add`` per scan, then ``finish``."""
 
-    def __init__(self, stream, sensor: SensorModel, seed: int):
+    def __init__(self, stream: BinaryIO, sensor: SensorModel, seed: int) -> None:
         self._w = Writer(stream)
         self._sensor = sensor
         self._seed = seed
@@ -76,67 +77,52 @@ class DriveLogWriter:
             )
 
     def add(self, scan: SimScan) -> None:
-        sensor = self._sensor
+        """Queue everything logged during ``scan``'s revolution and write what is due before the next."""
         t0 = scan.stamp_ns
-        period_ns = round(sensor.period * 1e9)
+        period_ns = round(self._sensor.period * 1e9)
         if self._last_scan is None:
-            static = np.eye(4)
-            static[:3, 3] = (LIDAR_OFFSET[0], 0.0, sensor.mount_height)
-            imu_pose = np.eye(4)
-            imu_pose[:3, 3] = (0.2, 0.0, 0.5)
-            self._queue(
-                t0,
-                "/tf_static",
-                "tf",
-                {
-                    "transforms": [
-                        rosmsgs.transform(t0, BASE_FRAME, LIDAR_FRAME, static),
-                        rosmsgs.transform(t0, BASE_FRAME, IMU_FRAME, imu_pose),
-                    ]
-                },
-            )
-            text = (
-                f"{sensor.name}: {sensor.beams} beams, {sensor.columns} columns, {sensor.rate_hz:g} Hz "
-                f"(simulated, seed {self._seed})"
-            )
-            self._queue(t0, "/rosout", "log", rosmsgs.log(t0, 20, "synth_driver", text))
+            self._queue_start(t0)
         self._queue(
-            t0,
-            "/tf",
-            "tf",
-            {"transforms": [rosmsgs.transform(t0, MAP_FRAME, BASE_FRAME, scan.ego_pose)]},
+            t0, "/tf", "tf", {"transforms": [rosmsgs.transform(t0, MAP_FRAME, BASE_FRAME, scan.ego_pose)]}
         )
-        for j in range(10):  # 100 Hz IMU: gravity plus centripetal acceleration and a little noise
-            ns = t0 + j * period_ns // 10
-            acc = np.array([0.0, scan.speed * scan.yaw_rate, 9.80665]) + self._rng.normal(0, 0.03, 3)
-            self._queue(
-                ns,
-                "/imu/data",
-                "imu",
-                rosmsgs.imu(ns, IMU_FRAME, scan.ego_pose[:3, :3], scan.yaw_rate, acc),
-            )
+        self._queue_imu(scan, period_ns)
         log_ns = t0 + period_ns + _LATENCY_NS
-        self._queue(
-            log_ns,
-            LIDAR_TOPIC,
-            "cloud",
-            rosmsgs.pointcloud2(t0, LIDAR_FRAME, cloud_records(scan, False)),
-        )
-        self._queue(
-            log_ns,
-            GT_TOPIC,
-            "cloud",
-            rosmsgs.pointcloud2(t0, LIDAR_FRAME, cloud_records(scan, True)),
-        )
-        if scan.index % 10 == 0:
+        for topic, labelled in ((LIDAR_TOPIC, False), (GT_TOPIC, True)):
             self._queue(
-                t0 + 1000,
-                "/driver/status",
-                "str",
-                {"data": f"OK rpm={sensor.rate_hz * 60:.0f} points={len(scan.points)}"},
+                log_ns, topic, "cloud", rosmsgs.pointcloud2(t0, LIDAR_FRAME, cloud_records(scan, labelled))
             )
+        if scan.index % 10 == 0:
+            status = f"OK rpm={self._sensor.rate_hz * 60:.0f} points={len(scan.points)}"
+            self._queue(t0 + 1000, "/driver/status", "str", {"data": status})
         self._last_scan = scan
         self._flush(t0 + period_ns)
+
+    def _queue_start(self, t0: int) -> None:
+        """What the log opens with: the static transforms (lidar and IMU on base_link) and a driver line."""
+        sensor = self._sensor
+        static = np.eye(4)
+        static[:3, 3] = (LIDAR_OFFSET[0], 0.0, sensor.mount_height)
+        imu_pose = np.eye(4)
+        imu_pose[:3, 3] = (0.2, 0.0, 0.5)
+        transforms = [
+            rosmsgs.transform(t0, BASE_FRAME, LIDAR_FRAME, static),
+            rosmsgs.transform(t0, BASE_FRAME, IMU_FRAME, imu_pose),
+        ]
+        self._queue(t0, "/tf_static", "tf", {"transforms": transforms})
+        text = (
+            f"{sensor.name}: {sensor.beams} beams, {sensor.columns} columns, {sensor.rate_hz:g} Hz "
+            f"(simulated, seed {self._seed})"
+        )
+        self._queue(t0, "/rosout", "log", rosmsgs.log(t0, 20, "synth_driver", text))
+
+    def _queue_imu(self, scan: SimScan, period_ns: int) -> None:
+        """100 Hz IMU over the revolution: gravity plus centripetal acceleration and a little noise."""
+        for j in range(10):
+            ns = scan.stamp_ns + j * period_ns // 10
+            acc = np.array([0.0, scan.speed * scan.yaw_rate, 9.80665]) + self._rng.normal(0, 0.03, 3)
+            self._queue(
+                ns, "/imu/data", "imu", rosmsgs.imu(ns, IMU_FRAME, scan.ego_pose[:3, :3], scan.yaw_rate, acc)
+            )
 
     def finish(self) -> None:
         self._flush(None)

@@ -98,42 +98,33 @@ class SensorModel:
         return (np.pi - np.asarray(azimuth)) / (2.0 * np.pi) * self.columns
 
 
+def _spread(lowest: float, highest: float, beams: int) -> tuple[float, ...]:
+    """Beam elevations in degrees at even spacing, ascending."""
+    return tuple(float(v) for v in np.linspace(lowest, highest, beams))
+
+
 def _hdl64_elevations() -> tuple[float, ...]:
-    # HDL-64E S2 layout: an upper block at 1/3 deg spacing and a lower block at 1/2 deg spacing.
+    """HDL-64E S2 layout: an upper block at 1/3 deg spacing and a lower block at 1/2 deg spacing."""
     upper = np.linspace(2.0, -8.333, 32)
     lower = np.linspace(-8.833, -24.333, 32)
     return tuple(float(v) for v in np.sort(np.concatenate([upper, lower])))
 
 
-SENSORS: dict[str, SensorModel] = {
+_PRESETS = (
     # Velodyne HDL-32E as mounted on the nuScenes car: 32 beams, +10 .. -30 deg, ~1,084 firings per turn.
-    "hdl32": SensorModel(
-        "hdl32",
-        tuple(float(v) for v in np.linspace(-30.0, 10.0, 32)),
-        columns=1084,
-        max_range=80.0,
-        range_sigma=0.02,
-        mount_height=1.84,
+    SensorModel(
+        "hdl32", _spread(-30.0, 10.0, 32), columns=1084, max_range=80.0, range_sigma=0.02, mount_height=1.84
     ),
     # Velodyne HDL-64E as on the KITTI car: 64 beams, +2 .. -24.3 deg (SemanticKITTI-like), 2,083 columns.
-    "hdl64": SensorModel(
-        "hdl64",
-        _hdl64_elevations(),
-        columns=2083,
-        max_range=100.0,
-        range_sigma=0.02,
-        mount_height=1.73,
+    SensorModel(
+        "hdl64", _hdl64_elevations(), columns=2083, max_range=100.0, range_sigma=0.02, mount_height=1.73
     ),
     # Velodyne VLP-16 (Puck): 16 beams, +15 .. -15 deg at 2 deg spacing, 1,800 columns at 10 Hz.
-    "vlp16": SensorModel(
-        "vlp16",
-        tuple(float(v) for v in np.linspace(-15.0, 15.0, 16)),
-        columns=1800,
-        max_range=100.0,
-        range_sigma=0.03,
-        mount_height=1.9,
+    SensorModel(
+        "vlp16", _spread(-15.0, 15.0, 16), columns=1800, max_range=100.0, range_sigma=0.03, mount_height=1.9
     ),
-}
+)
+SENSORS: dict[str, SensorModel] = {s.name: s for s in _PRESETS}
 
 
 def get_sensor(name: str) -> SensorModel:
