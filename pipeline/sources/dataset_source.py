@@ -105,7 +105,16 @@ class DatasetSource(ClosingSource):
             finally:
                 pf.close()
 
-    def _record(self, table, split, file_seq, tokens, channels, counts) -> MessageRecord:
+    def _record(
+        self,
+        table: pa.Table,
+        split: str | None,
+        file_seq: str | None,
+        tokens: dict[str, str],
+        channels: dict[str, int],
+        counts: dict[str, int],
+    ) -> MessageRecord:
+        """One scan (a one-row table) as a cloud record on its sequence's topic; notes its ScanMeta."""
         sequence = file_seq or str(table.column("sequence")[0].as_py())
         topic = f"/{split}/{sequence}" if split else f"/{sequence}".replace("//", "/")
         cid = channels.setdefault(topic, len(channels) + 1)
@@ -113,11 +122,15 @@ class DatasetSource(ClosingSource):
         counts[topic] = index + 1
         frame_index = int(table.column("frame_index")[0].as_py())
         stamp = int(table.column("timestamp_ns")[0].as_py())
-        cols = {n: _flat(table, n) for n in ("x", "y", "z", "intensity", "ring", "time")}
-        dtype = [(n, "<u2" if n == "ring" else "<f4") for n, v in cols.items() if v is not None]
+        cols = {
+            n: v for n in ("x", "y", "z", "intensity", "ring", "time") if (v := _flat(table, n)) is not None
+        }
+        if "x" not in cols:
+            raise LogError(f"{self.path}: scan {frame_index} of {topic} has no x column")
+        dtype = [(n, "<u2" if n == "ring" else "<f4") for n in cols]
         points = np.empty(cols["x"].shape[0], dtype=dtype)
-        for n, _ in dtype:
-            points[n] = cols[n]
+        for n, v in cols.items():
+            points[n] = v
         pose = table.column("pose")[0].as_py()
         self._meta[(topic, index)] = ScanMeta(
             sequence=sequence,
