@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 from pipeline.sinks.atomic import AtomicFile, check_output
 from pipeline.sinks.base import LabelledScan, Sink, output_format
+from pipeline.sinks.factory import open_sink
 from pipeline.sinks.mcap_sink import McapSink, labelled_suffix
 
 if TYPE_CHECKING:
@@ -22,6 +23,7 @@ __all__ = [
     "Sink",
     "check_output",
     "labelled_suffix",
+    "open_sink",
     "output_format",
 ]
 

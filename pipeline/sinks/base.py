@@ -38,8 +38,12 @@ class Sink(Protocol):
     """Receives every record (``copy``) and every labelled scan (``add_scan``) in log order."""
 
     path: Path
-    messages: int  # messages (MCAP) or rows (Parquet) written so far
     labelled_topics: dict[str, str]  # input topic -> the topic its labelled clouds went to ({} if none)
+
+    @property
+    def messages(self) -> int:
+        """Messages (MCAP) or rows (Parquet) written so far (read-only: ParquetSink counts rows)."""
+        ...
 
     def copy(self, record: Record) -> None: ...
 
