@@ -27,25 +27,17 @@ from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError, WeightsError
 from harpnext.presets import SEMANTICKITTI
 from pipeline.errors import LogError
-from pipeline.label.run import (
-    _END,
-    LabelOptions,
-    LabelSummary,
-    TopicPlan,
-    _auto_source_max,
-    _decode_loop,
-    _Progress,
-    _put,
-    _Writer,
-    resolve_weights,
-    run_label,
-)
+from pipeline.label import LabelOptions, LabelSummary, TopicPlan, resolve_weights, run_label
+from pipeline.label.plan import _auto_source_max
+from pipeline.label.progress import _Progress
+from pipeline.label.reading import _END, _decode_loop, _put
+from pipeline.label.writing import _Writer
 from pipeline.packets.assembler import ScanAssembler
 from pipeline.pointcloud import Cloud, PointField
+from pipeline.records import ChannelInfo
 from pipeline.review.uncertainty import uncertainty_json
 from pipeline.sources import MessageRecord, open_source
 from pipeline.sources.damage import Damage, damage_json
-from pipeline.sources.records import ChannelInfo
 from tests.helpers.logs import (
     Layout,
     make_cloud,

@@ -10,7 +10,8 @@ import pytest
 from pipeline.cli import main
 from pipeline.errors import LogError
 from pipeline.info import best_preset, estimate_beams, inspect_log
-from pipeline.label.run import TopicPlan, _Progress
+from pipeline.label import TopicPlan
+from pipeline.label.progress import _Progress
 from pipeline.sources import MessageRecord, open_source
 from tests.helpers.logs import (
     Layout,
