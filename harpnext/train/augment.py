@@ -33,22 +33,25 @@ def rotate_z(
     return out, labels.copy()
 
 
+def _mirror(points: np.ndarray, labels: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Copies of both with coordinate ``axis`` (0 = x, 1 = y) negated."""
+    out = points.copy()
+    out[:, axis] = -out[:, axis]
+    return out, labels.copy()
+
+
 def flip_x(
     points: np.ndarray, labels: np.ndarray, rng: np.random.Generator | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mirror along the x axis (x -> -x)."""
-    out = points.copy()
-    out[:, 0] = -out[:, 0]
-    return out, labels.copy()
+    return _mirror(points, labels, 0)
 
 
 def flip_y(
     points: np.ndarray, labels: np.ndarray, rng: np.random.Generator | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mirror along the y axis (y -> -y)."""
-    out = points.copy()
-    out[:, 1] = -out[:, 1]
-    return out, labels.copy()
+    return _mirror(points, labels, 1)
 
 
 def random_scale(
