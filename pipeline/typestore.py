@@ -22,12 +22,17 @@ StoreName = Literal["ros1", "ros2", "latest"]
 _STORES: dict[str, str] = {"ros1": "ROS1_NOETIC", "ros2": "ROS2_HUMBLE", "latest": "LATEST"}
 
 
-@cache
 def typestore(name: StoreName = "ros2") -> Typestore:
     """The shared rosbags type store ``name``."""
+    return _store(_STORES[name])
+
+
+@cache
+def _store(member: str) -> Typestore:
+    """rosbags' store ``Stores.<member>``, made once (cached by member, however ``typestore`` was called)."""
     from rosbags.typesys import Stores, get_typestore
 
-    return get_typestore(Stores[_STORES[name]])
+    return get_typestore(Stores[member])
 
 
 def ros_typestore(ros1: bool) -> Typestore:
