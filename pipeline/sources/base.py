@@ -29,6 +29,10 @@ class Source(Protocol):
 
     def close(self) -> None: ...
 
+    def __enter__(self) -> Self: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
 
 class ClosingSource:
     """What every source does alike: ``with source:`` closes it on the way out.
