@@ -18,7 +18,7 @@ from harpnext.errors import InputError
 from harpnext.presets import Preset
 from pipeline.pointcloud import find_intensity
 from pipeline.scanfiles import read_scan_file
-from pipeline.scanfiles.formats import parse_fields
+from pipeline.scanfiles.base import parse_fields
 from pipeline.sources.scan_files import scan_paths
 
 
