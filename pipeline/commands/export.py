@@ -14,13 +14,16 @@ from pathlib import Path
 import typer
 from typer.core import TyperGroup
 
+from pipeline.output_guard import check_overwrite
+
 SCANS = "scans"
 
 
 class ExportGroup(TyperGroup):
     """A group that falls back to the hidden ``scans`` subcommand when its first argument is a LOG."""
 
-    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:
+    # typer.Context: what typer passes; the base class names typer's private vendored click Context
+    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:  # type: ignore[override]
         first = next((a for a in args if not a.startswith("-")), None)
         if (
             first is not None
@@ -76,13 +79,11 @@ def export_onnx_cmd(
     """Write the BN-folded network as ONNX (opset 18): input ``points`` (N, 4) float32 x, y, z,
     intensity of one scan, N dynamic; output ``logits`` (N, classes). Pre-processing (projection,
     pixel means, features) is inside the graph; drop non-finite and all-zero points beforehand."""
-    from harpnext.errors import InputError
     from harpnext.inference.onnx_export import export_onnx
     from harpnext.inference.weights_file import check_state_fits, load_weights
     from harpnext.model.network import HARPNeXt
 
-    if output.exists() and not overwrite:
-        raise InputError(f"{output} exists; pass --overwrite to replace it")
+    check_overwrite(output, overwrite)
     state, meta = load_weights(weights)
     model = HARPNeXt(meta["preset"])
     check_state_fits(state, model, str(weights))

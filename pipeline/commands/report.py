@@ -8,6 +8,7 @@ import typer
 
 from harpnext.errors import InputError
 from pipeline.fleet.layout import REPORT
+from pipeline.output_guard import check_overwrite
 
 
 def report(
@@ -23,13 +24,11 @@ def report(
 ) -> None:
     """Write a report: run facts, class shares, scores, scans to review, evaluation (with truth)."""
     from harpnext.atomic import write_text_atomic
-    from pipeline.errors import OutputExistsError
     from pipeline.review.report import report_html
 
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
-    if output.exists() and not overwrite:
-        raise OutputExistsError(f"{output} exists; pass --overwrite to replace it")
+    check_overwrite(output, overwrite)
     html = report_html(path, review=review, threshold=low_score)
     write_text_atomic(output, html)
     typer.echo(f"{output} ({len(html.encode()) / 1024:.0f} KiB)")

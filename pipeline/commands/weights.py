@@ -9,6 +9,7 @@ import typer
 
 from harpnext.errors import InputError, WeightsError
 from harpnext.presets import get_preset
+from pipeline.output_guard import check_overwrite
 
 weights_app = typer.Typer(help="Import official checkpoints and inspect weights files.", no_args_is_help=True)
 
@@ -44,36 +45,35 @@ def import_official(
         network_state,
         resolve_checkpoint_path,
     )
-    from harpnext.inference.weights_file import file_sha256, read_metadata, save_weights
+    from harpnext.inference.weights_file import file_sha256, save_weights
     from harpnext.model.network import HARPNeXt, count_parameters
 
-    if output.exists() and not overwrite:
-        raise InputError(f"{output} exists; pass --overwrite to replace it")
+    check_overwrite(output, overwrite)
     checkpoint = resolve_checkpoint_path(checkpoint)
-    try:
-        read_metadata(checkpoint)
-    except WeightsError:
-        pass
-    else:
-        raise InputError(f"{checkpoint} is already a harpnext weights file; nothing to import")
+    _refuse_ours(checkpoint)
     loaded = load_official_checkpoint(checkpoint)
     official = network_state(loaded, checkpoint)
     name = get_preset(preset).name if preset else infer_preset(official)
     model = HARPNeXt(name)
-    state = convert_official_state(official, model.state_dict())
-    model.load_state_dict(state)
-    save_weights(
-        model,
-        output,
-        name,
-        {
-            "source": f"official checkpoint {checkpoint.name}",
-            "source_sha256": file_sha256(checkpoint),
-            **checkpoint_facts(loaded),
-        },
-        dtype=torch.float16 if fp16 else torch.float32,
-    )
+    model.load_state_dict(convert_official_state(official, model.state_dict()))
+    facts = {
+        "source": f"official checkpoint {checkpoint.name}",
+        "source_sha256": file_sha256(checkpoint),
+        **checkpoint_facts(loaded),
+    }
+    save_weights(model, output, name, facts, dtype=torch.float16 if fp16 else torch.float32)
     typer.echo(f"wrote {output} (preset {name}, {count_parameters(model):,} parameters)")
+
+
+def _refuse_ours(checkpoint: Path) -> None:
+    """A harpnext weights file is not an official checkpoint: nothing to import."""
+    from harpnext.inference.weights_file import read_metadata
+
+    try:
+        read_metadata(checkpoint)
+    except WeightsError:
+        return
+    raise InputError(f"{checkpoint} is already a harpnext weights file; nothing to import")
 
 
 @weights_app.command("info")

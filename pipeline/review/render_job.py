@@ -7,7 +7,7 @@ from pathlib import Path
 
 from harpnext.atomic import atomic_target
 from harpnext.errors import InputError
-from pipeline.errors import OutputExistsError
+from pipeline.output_guard import check_overwrite
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
 from pipeline.review.render import RenderOptions, png_bytes, render_scan
 
@@ -43,8 +43,7 @@ def frame_png(log: LabelledLog, frame: LabelledFrame, opts: RenderOptions | None
 
 
 def _write(path: Path, data: bytes, overwrite: bool) -> None:
-    if path.exists() and not overwrite:
-        raise OutputExistsError(f"{path} exists; pass --overwrite to replace it")
+    check_overwrite(path, overwrite)
     write_bytes_atomic(path, data)
 
 

@@ -7,15 +7,14 @@ from pathlib import Path
 
 from harpnext.atomic import AtomicFile as _AtomicFile
 from harpnext.errors import InputError
-from pipeline.errors import OutputExistsError
+from pipeline.output_guard import check_overwrite
 
 
 def check_output(path: Path, overwrite: bool) -> None:
     """Refuse an existing output unless ``overwrite``; refuse folders and missing parent folders."""
     if path.is_dir():
         raise InputError(f"{path}: is a folder, not an output file")
-    if path.exists() and not overwrite:
-        raise OutputExistsError(f"{path} exists; pass --overwrite to replace it")
+    check_overwrite(path, overwrite)
     if not path.parent.is_dir():
         raise InputError(f"{path.parent}: output folder does not exist")
 

@@ -8,13 +8,12 @@ from pathlib import Path
 
 from harpnext.atomic import fsync_path, temp_path_for
 from harpnext.errors import InputError
-from pipeline.errors import OutputExistsError
+from pipeline.output_guard import check_overwrite
 
 
 def check_output_folder(path: Path, overwrite: bool) -> None:
     """Refuse an existing output (file or folder) unless ``overwrite``, and a missing parent folder."""
-    if path.exists() and not overwrite:
-        raise OutputExistsError(f"{path} exists; pass --overwrite to replace it")
+    check_overwrite(path, overwrite)
     if path.is_file():
         raise InputError(f"{path}: is a file; this output format writes a folder")
     if not path.parent.is_dir():
