@@ -3,8 +3,9 @@ sensor.
 
 ``Drive(seed, scans, sensor)`` builds the world and yields labelled revolutions (``SimScan``);
 ``write_drive_mcap`` records them as a ROS 2 MCAP log. Modules: ``sensor`` (beam models), ``scene`` and
-``primitives`` (geometry), ``objects`` and ``world`` (what stands where), ``ground``, ``raycast``, ``drive``
-(ego motion, noise, intensity), ``rosmsgs`` and ``mcap_log`` (the log).
+``primitives`` (geometry), ``objects`` (vehicles, people, furniture, plants, buildings), ``world`` (what
+stands where: ``layout``, ``markings``, ``roadside``, ``clusters``, ``traffic``), ``ground``, ``raycast``,
+``drive`` (ego motion, noise, intensity), ``rosmsgs`` and ``mcap_log`` (the log).
 """
 
 from pipeline.synth.drive import Drive, SimScan
