@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 import pyarrow as pa
@@ -26,6 +27,9 @@ from harpnext.data import DatasetWriter
 from harpnext.data.labelsets import LabelSet
 from harpnext.errors import InputError
 from pipeline.progress import ProgressBar
+
+if TYPE_CHECKING:
+    from multiprocessing.queues import Queue
 
 META_SKIPPED = "harpnext.convert.skipped"
 
@@ -114,10 +118,10 @@ def read_int_records(path: str | Path, dtype: str, expected: int) -> np.ndarray:
 
 # --- running jobs ---------------------------------------------------------------------------------
 
-_progress_queue = None
+_progress_queue: Queue[int] | None = None
 
 
-def _init_worker(q) -> None:  # pragma: no cover - runs in worker processes
+def _init_worker(q: Queue[int]) -> None:  # pragma: no cover - runs in worker processes
     global _progress_queue
     _progress_queue = q
 
@@ -217,7 +221,7 @@ def run_jobs(
         )
 
     try:
-        _run(todo, out, labelset, dataset, frame_id, load, workers, progress, finished)
+        _run(todo, _Target(str(out), labelset.name, dataset, frame_id, load), workers, progress, finished)
     except OSError as exc:  # the output cannot be written (permissions, full disk): not a bug
         raise InputError(f"cannot write {out}: {exc}") from None
     finally:
@@ -226,25 +230,51 @@ def run_jobs(
     return sorted(results, key=lambda r: order[(r.split, r.sequence)])
 
 
-def _run(todo, out, labelset, dataset, frame_id, load, workers, progress, finished) -> None:
+@dataclass(frozen=True)
+class _Target:
+    """Where and how every sequence of a conversion is written (what ``run_sequence`` takes besides the
+    job)."""
+
+    out: str
+    labelset: str
+    dataset: str
+    frame_id: str
+    load: Callable[[Frame], LoadedScan]
+
+    def convert(self, job: SequenceJob, tick: Callable[[], None] | None = None) -> SequenceResult:
+        """:func:`run_sequence` of ``job`` into this target (picklable: the worker processes run it)."""
+        return run_sequence(job, self.out, self.labelset, self.dataset, self.frame_id, self.load, tick)
+
+
+def _run(
+    todo: list[SequenceJob],
+    target: _Target,
+    workers: int,
+    progress: ProgressBar,
+    finished: Callable[[SequenceResult], None],
+) -> None:
     if workers <= 1 or len(todo) <= 1:
         for job in todo:
-            finished(run_sequence(job, str(out), labelset.name, dataset, frame_id, load, progress.advance))
+            finished(target.convert(job, progress.advance))
     else:
-        _run_pool(todo, out, labelset, dataset, frame_id, load, workers, progress, finished)
+        _run_pool(todo, target, workers, progress, finished)
 
 
-def _run_pool(todo, out, labelset, dataset, frame_id, load, workers, progress, finished) -> None:
+def _run_pool(
+    todo: list[SequenceJob],
+    target: _Target,
+    workers: int,
+    progress: ProgressBar,
+    finished: Callable[[SequenceResult], None],
+) -> None:
     # forkserver (spawn off Linux): workers never inherit the parent's threads or open files
     ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
-    q = ctx.Queue()
+    q: Queue[int] = ctx.Queue()
     pool = ProcessPoolExecutor(
         max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker, initargs=(q,)
     )
     try:
-        pending = {
-            pool.submit(run_sequence, job, str(out), labelset.name, dataset, frame_id, load) for job in todo
-        }
+        pending = {pool.submit(target.convert, job) for job in todo}
         while pending:
             done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             _drain(q, progress)
@@ -257,7 +287,8 @@ def _run_pool(todo, out, labelset, dataset, frame_id, load, workers, progress, f
     pool.shutdown(wait=True)
 
 
-def _drain(q, progress: ProgressBar) -> None:
+def _drain(q: Queue[int], progress: ProgressBar) -> None:
+    """Advance the progress bar by the frames the workers have reported so far."""
     while True:
         try:
             progress.advance(q.get_nowait())
@@ -310,54 +341,74 @@ def parse_names(values: list[str] | None) -> list[str] | None:
 def iter_json_array(path: Path, chunk_size: int = 1 << 20) -> Iterator[dict]:
     """Stream the objects of a top-level JSON array without loading the whole file (nuScenes tables
     are GBs)."""
-    decoder = json.JSONDecoder()
-    whitespace = " \t\r\n"
     with open(path, encoding="utf-8") as f:
-        buf, pos = "", 0
-
-        def more() -> bool:
-            nonlocal buf, pos
-            chunk = f.read(chunk_size)
-            if not chunk:
-                return False
-            buf, pos = buf[pos:] + chunk, 0
-            return True
-
-        def skip_ws() -> bool:
-            """Advance past whitespace; False at end of file."""
-            nonlocal pos
-            while True:
-                while pos < len(buf) and buf[pos] in whitespace:
-                    pos += 1
-                if pos < len(buf):
-                    return True
-                if not more():
-                    return False
-
-        if not skip_ws() or buf[pos] != "[":
-            raise InputError(f"{path}: not a JSON array")
-        pos += 1
+        reader = _ArrayReader(path, f, chunk_size)
+        reader.open_array()
         first = True
-        while True:
-            if not skip_ws():
-                raise InputError(f"{path}: truncated JSON table")
-            if buf[pos] == "]":
-                return
-            if not first:
-                if buf[pos] != ",":
-                    raise InputError(f"{path}: corrupt JSON table")
-                pos += 1
-                if not skip_ws():
-                    raise InputError(f"{path}: truncated JSON table")
+        while reader.next_item(first):
             first = False
-            while True:
-                try:
-                    obj, end = decoder.raw_decode(buf, pos)
-                    break
-                except json.JSONDecodeError:
-                    if not more():
-                        raise InputError(f"{path}: corrupt or truncated JSON table") from None
-            if not isinstance(obj, dict):
-                raise InputError(f"{path}: table rows must be JSON objects")
-            pos = end
-            yield obj
+            yield reader.row()
+
+
+class _ArrayReader:
+    """A cursor over a JSON array read ``chunk_size`` characters at a time; what is consumed is dropped."""
+
+    def __init__(self, path: Path, f: TextIO, chunk_size: int) -> None:
+        self._path, self._f, self._chunk_size = path, f, chunk_size
+        self._decoder = json.JSONDecoder()
+        self.buf, self.pos = "", 0
+
+    def _more(self) -> bool:
+        """Read the next chunk; False at end of file."""
+        chunk = self._f.read(self._chunk_size)
+        if not chunk:
+            return False
+        self.buf, self.pos = self.buf[self.pos :] + chunk, 0
+        return True
+
+    def _skip_ws(self) -> bool:
+        """Advance past whitespace; False at end of file."""
+        while True:
+            while self.pos < len(self.buf) and self.buf[self.pos] in _WHITESPACE:
+                self.pos += 1
+            if self.pos < len(self.buf):
+                return True
+            if not self._more():
+                return False
+
+    def open_array(self) -> None:
+        """Step into the top-level ``[``."""
+        if not self._skip_ws() or self.buf[self.pos] != "[":
+            raise InputError(f"{self._path}: not a JSON array")
+        self.pos += 1
+
+    def next_item(self, first: bool) -> bool:
+        """Step to the next row (past its ``,`` unless ``first``); False at the closing ``]``."""
+        if not self._skip_ws():
+            raise InputError(f"{self._path}: truncated JSON table")
+        if self.buf[self.pos] == "]":
+            return False
+        if not first:
+            if self.buf[self.pos] != ",":
+                raise InputError(f"{self._path}: corrupt JSON table")
+            self.pos += 1
+            if not self._skip_ws():
+                raise InputError(f"{self._path}: truncated JSON table")
+        return True
+
+    def row(self) -> dict:
+        """Decode the row at the cursor, reading on until it is complete."""
+        while True:
+            try:
+                obj, end = self._decoder.raw_decode(self.buf, self.pos)
+                break
+            except json.JSONDecodeError:
+                if not self._more():
+                    raise InputError(f"{self._path}: corrupt or truncated JSON table") from None
+        if not isinstance(obj, dict):
+            raise InputError(f"{self._path}: table rows must be JSON objects")
+        self.pos = end
+        return obj
+
+
+_WHITESPACE = " \t\r\n"

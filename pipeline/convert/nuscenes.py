@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError
@@ -88,7 +91,7 @@ def official_splits() -> dict[str, list[str]]:
     return {k: v for k, v in json.loads(text).items() if isinstance(v, list)}
 
 
-def quaternion_matrix(wxyz) -> np.ndarray:
+def quaternion_matrix(wxyz: npt.ArrayLike) -> np.ndarray:
     """3x3 rotation of a unit quaternion given as (w, x, y, z), nuScenes' order."""
     w, x, y, z = np.asarray(wxyz, dtype=np.float64) / np.linalg.norm(wxyz)
     return np.array(
@@ -100,7 +103,7 @@ def quaternion_matrix(wxyz) -> np.ndarray:
     )
 
 
-def transform(translation, rotation_wxyz) -> np.ndarray:
+def transform(translation: npt.ArrayLike, rotation_wxyz: npt.ArrayLike) -> np.ndarray:
     """4x4 rigid transform from a nuScenes translation + rotation record."""
     t = np.eye(4)
     t[:3, :3] = quaternion_matrix(rotation_wxyz)
@@ -124,23 +127,28 @@ def find_version(root: Path, version: str | None) -> str:
     return found[0]
 
 
-def _table(folder: Path, name: str, required: bool = True) -> Path | None:
+def _table(folder: Path, name: str) -> Path:
+    """A table every nuScenes version folder holds; ``InputError`` where it is missing."""
     path = folder / f"{name}.json"
     if not path.is_file():
-        if required:
-            raise InputError(f"{path} is missing; not a complete nuScenes table folder")
-        return None
+        raise InputError(f"{path} is missing; not a complete nuScenes table folder")
     return path
 
 
-def _rows(path: Path):
+def _optional_table(folder: Path, name: str) -> Path | None:
+    path = folder / f"{name}.json"
+    return path if path.is_file() else None
+
+
+def _rows(path: Path) -> Iterator[dict]:
     try:
         yield from iter_json_array(path)
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: unreadable ({exc})") from None
 
 
-def _field(row: dict, key: str, path: Path):
+def _field(row: dict, key: str, path: Path) -> Any:
+    """``row[key]`` (any JSON value); ``InputError`` naming the table where the row lacks it."""
     try:
         return row[key]
     except KeyError:
@@ -179,121 +187,172 @@ class Plan:
     split_source: str
 
 
+@dataclass(frozen=True)
+class _Tables:
+    """The table files of one version folder (lidarseg and category may be absent)."""
+
+    folder: Path
+    sensor: Path
+    calibrated_sensor: Path
+    sample_data: Path
+    ego_pose: Path
+    scene: Path
+    sample: Path
+    lidarseg: Path | None
+    category: Path | None
+
+    @classmethod
+    def find(cls, folder: Path) -> _Tables:
+        names = ("sensor", "calibrated_sensor", "sample_data", "ego_pose", "scene", "sample")
+        sensor, calibrated_sensor, sample_data, ego_pose, scene, sample = (_table(folder, n) for n in names)
+        optional = _optional_table(folder, "lidarseg"), _optional_table(folder, "category")
+        return cls(folder, sensor, calibrated_sensor, sample_data, ego_pose, scene, sample, *optional)
+
+
+@dataclass(frozen=True)
+class _LidarIndex:
+    """The rows a scene's sample chain is joined with, keyed by token."""
+
+    calib: dict[str, np.ndarray]  # calibrated_sensor token -> LiDAR -> ego transform
+    keyframes: dict[str, dict]  # sample token -> its LIDAR_TOP keyframe sample_data row
+    ego: dict[str, np.ndarray]  # ego_pose token -> ego -> world transform, for the keyframes only
+    samples: dict[str, dict]  # sample token -> sample row
+    lidarseg: dict[str, str]  # sample_data token -> lidarseg file
+
+
 def plan(root: Path, version: str | None = None, scenes: list[str] | None = None) -> Plan:
     """Join the tables into one job per scene: its keyframes in order with files, timestamps and poses."""
     root = Path(root)
-    version = find_version(root, version)
-    folder = root / version
-    sensor_p, cs_p, sd_p, ego_p, scene_p, sample_p = (
-        _table(folder, n)
-        for n in ("sensor", "calibrated_sensor", "sample_data", "ego_pose", "scene", "sample")
+    found = find_version(root, version)
+    tables = _Tables.find(root / found)
+    index = _index(tables)
+    has_labels = bool(index.lidarseg)
+    if not has_labels:
+        warn(f"{tables.folder}: no lidarseg annotations; scans are converted without labels")
+    scene_rows = _select_scenes(tables, scenes)
+    split_of, split_source = _splits(found)
+    jobs = []
+    for scene in scene_rows:
+        name = scene["name"]
+        split = split_of.get(name)
+        if split is None:
+            warn(f"scene {name} is in no official {found} split list; it goes to split 'other'")
+            split = "other"
+        jobs.append(_scene_job(scene, split, tables, index, root, has_labels))
+    return Plan(
+        version=found,
+        jobs=jobs,
+        has_labels=has_labels,
+        label_table=category_table(tables.category),
+        split_source=split_source,
     )
-    lidarseg_p = _table(folder, "lidarseg", required=False)
-    category_p = _table(folder, "category", required=False)
 
-    lidar_sensors = {_field(r, "token", sensor_p) for r in _rows(sensor_p) if r.get("channel") == CHANNEL}
+
+def _index(t: _Tables) -> _LidarIndex:
+    """Read the tables once, keeping the LIDAR_TOP rows (sample_data and ego_pose are streamed: millions of
+    rows in trainval, a few thousand kept)."""
+    lidar_sensors = {_field(r, "token", t.sensor) for r in _rows(t.sensor) if r.get("channel") == CHANNEL}
     if not lidar_sensors:
-        raise InputError(f"{sensor_p}: no {CHANNEL} sensor")
+        raise InputError(f"{t.sensor}: no {CHANNEL} sensor")
+    cs = t.calibrated_sensor
     calib = {
-        r["token"]: transform(_field(r, "translation", cs_p), _field(r, "rotation", cs_p))
-        for r in _rows(cs_p)
+        r["token"]: transform(_field(r, "translation", cs), _field(r, "rotation", cs))
+        for r in _rows(cs)
         if r.get("sensor_token") in lidar_sensors
     }
-    keyframes: dict[str, dict] = {}  # sample token -> its LIDAR_TOP keyframe sample_data row
-    for r in _rows(sd_p):  # streamed: millions of rows in trainval, a few thousand kept
+    keys = ("token", "ego_pose_token", "calibrated_sensor_token", "timestamp", "filename")
+    keyframes: dict[str, dict] = {}
+    for r in _rows(t.sample_data):
         if r.get("calibrated_sensor_token") in calib and r.get("is_key_frame", False):
-            keyframes[_field(r, "sample_token", sd_p)] = {
-                k: _field(r, k, sd_p)
-                for k in (
-                    "token",
-                    "ego_pose_token",
-                    "calibrated_sensor_token",
-                    "timestamp",
-                    "filename",
-                )
+            keyframes[_field(r, "sample_token", t.sample_data)] = {
+                k: _field(r, k, t.sample_data) for k in keys
             }
     needed = {r["ego_pose_token"] for r in keyframes.values()}
     ego = {
-        r["token"]: transform(_field(r, "translation", ego_p), _field(r, "rotation", ego_p))
-        for r in _rows(ego_p)
+        r["token"]: transform(_field(r, "translation", t.ego_pose), _field(r, "rotation", t.ego_pose))
+        for r in _rows(t.ego_pose)
         if r.get("token") in needed
     }
-    samples = {_field(r, "token", sample_p): r for r in _rows(sample_p)}
+    samples = {_field(r, "token", t.sample): r for r in _rows(t.sample)}
     lidarseg = {}
-    if lidarseg_p is not None:
-        lidarseg = {
-            _field(r, "sample_data_token", lidarseg_p): _field(r, "filename", lidarseg_p)
-            for r in _rows(lidarseg_p)
-        }
-    has_labels = bool(lidarseg)
-    if not has_labels:
-        warn(f"{folder}: no lidarseg annotations; scans are converted without labels")
+    if t.lidarseg is not None:
+        seg = t.lidarseg
+        lidarseg = {_field(r, "sample_data_token", seg): _field(r, "filename", seg) for r in _rows(seg)}
+    return _LidarIndex(calib, keyframes, ego, samples, lidarseg)
 
-    scene_rows = sorted(_rows(scene_p), key=lambda r: str(_field(r, "name", scene_p)))
-    names = [r["name"] for r in scene_rows]
-    if scenes is not None:
-        unknown = sorted(set(scenes) - set(names))
-        if unknown:
-            raise InputError(f"--scenes: no scene {', '.join(unknown)} in {folder}")
-        scene_rows = [r for r in scene_rows if r["name"] in set(scenes)]
 
+def _select_scenes(t: _Tables, scenes: list[str] | None) -> list[dict]:
+    """The scene rows by name, only ``scenes`` where given (``InputError`` for a name not in the table)."""
+    scene_rows = sorted(_rows(t.scene), key=lambda r: str(_field(r, "name", t.scene)))
+    if scenes is None:
+        return scene_rows
+    unknown = sorted(set(scenes) - {r["name"] for r in scene_rows})
+    if unknown:
+        raise InputError(f"--scenes: no scene {', '.join(unknown)} in {t.folder}")
+    return [r for r in scene_rows if r["name"] in set(scenes)]
+
+
+def _splits(version: str) -> tuple[dict[str, str], str]:
+    """Scene name -> split from the official lists of ``version`` (of every list for an unknown version),
+    and where that came from."""
     lists = official_splits()
     split_of = {
         name: split
         for split, list_name in VERSION_SPLITS.get(version, {}).items()
         for name in lists[list_name]
     }
-    split_source = f"official nuScenes scene lists of {version}" if version in VERSION_SPLITS else ""
-    if not split_source:  # an unknown version: use every official list
-        for split in ("train", "val", "test"):
-            split_of.update(dict.fromkeys(lists[split], split))
-        split_source = "official nuScenes train/val/test scene lists"
-    jobs = []
-    for scene in scene_rows:
-        name = scene["name"]
-        split = split_of.get(name)
-        if split is None:
-            warn(f"scene {name} is in no official {version} split list; it goes to split 'other'")
-            split = "other"
-        frames: list[Frame] = []
-        skipped: list[tuple[int, str]] = []
-        token = _field(scene, "first_sample_token", scene_p)
-        index = 0
-        seen = set()
-        while token:
-            if token in seen or token not in samples:
-                raise InputError(f"{sample_p}: broken sample chain in scene {name} at {token!r}")
-            seen.add(token)
-            sd = keyframes.get(token)
-            if sd is None:
-                skipped.append((index, f"sample {token} has no {CHANNEL} keyframe in sample_data"))
-            elif sd["ego_pose_token"] not in ego:
-                skipped.append((index, f"sample_data {sd['token']}: ego_pose {sd['ego_pose_token']} missing"))
-            else:
-                pose = ego[sd["ego_pose_token"]] @ calib[sd["calibrated_sensor_token"]]
-                label_file = lidarseg.get(sd["token"])
-                if has_labels and label_file is None:
-                    skipped.append((index, f"sample_data {sd['token']} has no lidarseg annotation"))
-                else:
-                    frames.append(
-                        Frame(
-                            index=index,
-                            timestamp_ns=int(sd["timestamp"]) * 1000,
-                            points_path=str(root / sd["filename"]),
-                            labels_path=None if label_file is None else str(root / label_file),
-                            pose=pose,
-                            token=sd["token"],
-                        )
-                    )
-            token = samples[token].get("next", "")
-            index += 1
-        jobs.append(SequenceJob(split=split, sequence=name, frames=frames, skipped=skipped))
-    return Plan(
-        version=version,
-        jobs=jobs,
-        has_labels=has_labels,
-        label_table=category_table(category_p),
-        split_source=split_source,
+    if version in VERSION_SPLITS:
+        return split_of, f"official nuScenes scene lists of {version}"
+    for split in ("train", "val", "test"):
+        split_of.update(dict.fromkeys(lists[split], split))
+    return split_of, "official nuScenes train/val/test scene lists"
+
+
+def _scene_job(
+    scene: dict, split: str, t: _Tables, index: _LidarIndex, root: Path, has_labels: bool
+) -> SequenceJob:
+    """The scene's keyframes along its sample chain; samples without a usable keyframe are skipped."""
+    frames: list[Frame] = []
+    skipped: list[tuple[int, str]] = []
+    for position, token in enumerate(_sample_chain(scene, t, index.samples)):
+        frame = _keyframe(position, token, index, root, has_labels)
+        if isinstance(frame, Frame):
+            frames.append(frame)
+        else:
+            skipped.append((position, frame))
+    return SequenceJob(split=split, sequence=scene["name"], frames=frames, skipped=skipped)
+
+
+def _sample_chain(scene: dict, t: _Tables, samples: dict[str, dict]) -> Iterator[str]:
+    """The scene's sample tokens from first to last; ``InputError`` where the chain breaks or loops."""
+    token = _field(scene, "first_sample_token", t.scene)
+    seen = set()
+    while token:
+        if token in seen or token not in samples:
+            raise InputError(f"{t.sample}: broken sample chain in scene {scene['name']} at {token!r}")
+        seen.add(token)
+        yield token
+        token = samples[token].get("next", "")
+
+
+def _keyframe(position: int, token: str, index: _LidarIndex, root: Path, has_labels: bool) -> Frame | str:
+    """The frame of sample ``token``, or why it is skipped."""
+    sd = index.keyframes.get(token)
+    if sd is None:
+        return f"sample {token} has no {CHANNEL} keyframe in sample_data"
+    if sd["ego_pose_token"] not in index.ego:
+        return f"sample_data {sd['token']}: ego_pose {sd['ego_pose_token']} missing"
+    pose = index.ego[sd["ego_pose_token"]] @ index.calib[sd["calibrated_sensor_token"]]
+    label_file = index.lidarseg.get(sd["token"])
+    if has_labels and label_file is None:
+        return f"sample_data {sd['token']} has no lidarseg annotation"
+    return Frame(
+        index=position,
+        timestamp_ns=int(sd["timestamp"]) * 1000,
+        points_path=str(root / sd["filename"]),
+        labels_path=None if label_file is None else str(root / label_file),
+        pose=pose,
+        token=sd["token"],
     )
 
 
@@ -310,6 +369,6 @@ def load_frame(frame: Frame, label_table: np.ndarray) -> LoadedScan:
     return LoadedScan(points=np.ascontiguousarray(data[:, :4]), labels=labels, ring=ring.astype(np.uint16))
 
 
-def loader(label_table: np.ndarray):
+def loader(label_table: np.ndarray) -> Callable[[Frame], LoadedScan]:
     """A picklable per-frame loader for the worker processes."""
     return functools.partial(load_frame, label_table=label_table)

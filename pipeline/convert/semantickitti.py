@@ -9,6 +9,7 @@ The LiDAR pose is inv(Tr)·pose·Tr. Test sequences (11-21) have no labels and a
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,6 +90,7 @@ def lidar_poses(poses_path: Path, calib_path: Path) -> np.ndarray:
 
 
 def read_times(path: Path) -> np.ndarray:
+    """``times.txt`` (seconds per scan) as int64 nanoseconds."""
     try:
         values = np.array(path.read_text().split(), dtype=np.float64)
     except (OSError, ValueError) as exc:
@@ -107,6 +109,17 @@ class Plan:
 def plan(root: Path, sequences: list[str] | None = None) -> Plan:
     """One job per sequence with every scan's files, timestamp and pose."""
     seq_root = sequences_dir(root)
+    jobs, labelled = [], []
+    for name in _select_sequences(seq_root, sequences):
+        job, has_labels = _sequence_job(seq_root / name, name)
+        jobs.append(job)
+        if has_labels:
+            labelled.append(name)
+    return Plan(jobs=jobs, labelled_sequences=labelled)
+
+
+def _select_sequences(seq_root: Path, sequences: list[str] | None) -> list[str]:
+    """The sequence folders with scans, only ``sequences`` (``8`` = ``08``) where given."""
     found = sorted(p.name for p in seq_root.iterdir() if (p / "velodyne").is_dir())
     if sequences is not None:
         wanted = [s.zfill(2) if s.isdigit() else s for s in sequences]
@@ -116,56 +129,67 @@ def plan(root: Path, sequences: list[str] | None = None) -> Plan:
         found = [s for s in found if s in set(wanted)]
     if not found:
         raise InputError(f"{seq_root}: no sequences with a velodyne/ folder")
-    jobs, labelled = [], []
-    for name in found:
-        folder = seq_root / name
-        split = SPLITS.get(name)
-        if split is None:
-            warn(f"sequence {name} is in no SemanticKITTI split; it goes to split 'other'")
-            split = "other"
-        scans = sorted(folder.glob("velodyne/*.bin"))
-        poses = None
-        if (folder / "poses.txt").is_file() and (folder / "calib.txt").is_file():
-            poses = lidar_poses(folder / "poses.txt", folder / "calib.txt")
-            if len(poses) != len(scans):
-                warn(
-                    f"{folder / 'poses.txt'}: {len(poses)} poses for {len(scans)} scans; "
-                    "scans without a pose get a null pose"
-                )
+    return found
+
+
+def _sequence_job(folder: Path, name: str) -> tuple[SequenceJob, bool]:
+    """The job of one sequence folder, and whether it has labels; what is missing is warned about."""
+    split = SPLITS.get(name)
+    if split is None:
+        warn(f"sequence {name} is in no SemanticKITTI split; it goes to split 'other'")
+        split = "other"
+    scans = sorted(folder.glob("velodyne/*.bin"))
+    poses = _sequence_poses(folder, len(scans))
+    times = None
+    if (folder / "times.txt").is_file():
+        times = read_times(folder / "times.txt")
+    else:
+        warn(f"{folder}: no times.txt; timestamps assume 10 Hz")
+    has_labels = (folder / "labels").is_dir()
+    if not has_labels and split in ("train", "val"):
+        warn(f"{folder}: no labels/ folder; sequence {name} is converted without labels")
+    job = SequenceJob(split=split, sequence=name, frames=[], skipped=[])
+    for scan in scans:
+        frame = _scan_frame(folder, scan, poses, times, has_labels)
+        if isinstance(frame, Frame):
+            job.frames.append(frame)
         else:
-            warn(f"{folder}: no poses.txt and calib.txt; poses are null")
-        times = None
-        if (folder / "times.txt").is_file():
-            times = read_times(folder / "times.txt")
-        else:
-            warn(f"{folder}: no times.txt; timestamps assume 10 Hz")
-        has_labels = (folder / "labels").is_dir()
-        if has_labels:
-            labelled.append(name)
-        elif split in ("train", "val"):
-            warn(f"{folder}: no labels/ folder; sequence {name} is converted without labels")
-        frames = []
-        skipped = []
-        for scan in scans:
-            try:
-                index = int(scan.stem)
-            except ValueError:
-                skipped.append((-1, f"{scan}: file name is not a frame number"))
-                continue
-            if times is not None and index >= len(times):
-                skipped.append((index, f"{folder / 'times.txt'} has no time for frame {index}"))
-                continue
-            frames.append(
-                Frame(
-                    index=index,
-                    timestamp_ns=int(times[index]) if times is not None else index * SCAN_PERIOD_NS,
-                    points_path=str(scan),
-                    labels_path=str(folder / "labels" / f"{scan.stem}.label") if has_labels else None,
-                    pose=poses[index] if poses is not None and index < len(poses) else None,
-                )
-            )
-        jobs.append(SequenceJob(split=split, sequence=name, frames=frames, skipped=skipped))
-    return Plan(jobs=jobs, labelled_sequences=labelled)
+            job.skipped.append(frame)
+    return job, has_labels
+
+
+def _sequence_poses(folder: Path, scans: int) -> np.ndarray | None:
+    """The LiDAR poses of a sequence from its poses.txt and calib.txt (None, warned, where either is
+    missing)."""
+    if not ((folder / "poses.txt").is_file() and (folder / "calib.txt").is_file()):
+        warn(f"{folder}: no poses.txt and calib.txt; poses are null")
+        return None
+    poses = lidar_poses(folder / "poses.txt", folder / "calib.txt")
+    if len(poses) != scans:
+        warn(
+            f"{folder / 'poses.txt'}: {len(poses)} poses for {scans} scans; "
+            "scans without a pose get a null pose"
+        )
+    return poses
+
+
+def _scan_frame(
+    folder: Path, scan: Path, poses: np.ndarray | None, times: np.ndarray | None, has_labels: bool
+) -> Frame | tuple[int, str]:
+    """The frame of one ``velodyne/NNNNNN.bin``, or (frame index, why it is skipped)."""
+    try:
+        index = int(scan.stem)
+    except ValueError:
+        return (-1, f"{scan}: file name is not a frame number")
+    if times is not None and index >= len(times):
+        return (index, f"{folder / 'times.txt'} has no time for frame {index}")
+    return Frame(
+        index=index,
+        timestamp_ns=int(times[index]) if times is not None else index * SCAN_PERIOD_NS,
+        points_path=str(scan),
+        labels_path=str(folder / "labels" / f"{scan.stem}.label") if has_labels else None,
+        pose=poses[index] if poses is not None and index < len(poses) else None,
+    )
 
 
 def load_frame(frame: Frame, label_table: np.ndarray) -> LoadedScan:
@@ -178,6 +202,6 @@ def load_frame(frame: Frame, label_table: np.ndarray) -> LoadedScan:
     return LoadedScan(points=points, labels=labels)
 
 
-def loader():
+def loader() -> Callable[[Frame], LoadedScan]:
     """A picklable per-frame loader for the worker processes."""
     return functools.partial(load_frame, label_table=get_labelset(LABELSET).lookup_table(1 << 16))
