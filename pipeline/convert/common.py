@@ -253,20 +253,11 @@ def _run(
     progress: ProgressBar,
     finished: Callable[[SequenceResult], None],
 ) -> None:
+    """Convert ``todo`` in this process, or on a pool of ``workers`` processes that report each frame."""
     if workers <= 1 or len(todo) <= 1:
         for job in todo:
             finished(target.convert(job, progress.advance))
-    else:
-        _run_pool(todo, target, workers, progress, finished)
-
-
-def _run_pool(
-    todo: list[SequenceJob],
-    target: _Target,
-    workers: int,
-    progress: ProgressBar,
-    finished: Callable[[SequenceResult], None],
-) -> None:
+        return
     # forkserver (spawn off Linux): workers never inherit the parent's threads or open files
     ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
     q: Queue[int] = ctx.Queue()
