@@ -1,5 +1,7 @@
 """Output sinks: MCAP (every record copied + labelled topics) and Parquet (scan schema).
 
+``open_sink`` (``pipeline.sinks.factory``) builds the sink for an output format, folder layouts included.
+
 ``ParquetSink`` loads on first use, so that an MCAP job does not import pyarrow.
 """
 
