@@ -40,9 +40,9 @@ MODULES: dict[str, list[str]] = {
         "-k",
         "not reproduces and not projection and not ckpt_last and not incomplete",
     ],
-    "pipeline/pointcloud.py": ["tests/pipeline/test_pointcloud.py"],
+    "pipeline/pointcloud/codec.py": ["tests/pipeline/pointcloud/test_codec.py"],
     "pipeline/sinks/": ["tests/pipeline/sinks/"],
-    "pipeline/label.py": ["tests/pipeline/test_label.py", "tests/pipeline/test_label_plan.py"],
+    "pipeline/label/": ["tests/pipeline/label/test_label.py", "tests/pipeline/label/test_label_plan.py"],
 }
 
 
