@@ -163,6 +163,7 @@ def run_sequence(
 
 
 def _resumed(writer: DatasetWriter, job: SequenceJob) -> SequenceResult:
+    """The result of a sequence finished by an earlier run, read back from its file's metadata."""
     path = writer.path(job.split, job.sequence)
     try:
         meta = pq.read_metadata(path)
@@ -318,6 +319,7 @@ def format_summary(title: str, results: list[SequenceResult], manifest: dict) ->
 
 
 def skipped_entries(results: list[SequenceResult]) -> list[dict]:
+    """The skipped frames of every sequence, as the manifest records them."""
     return [{"sequence": r.sequence, "frame": int(f), "reason": why} for r in results for f, why in r.skipped]
 
 

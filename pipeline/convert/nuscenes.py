@@ -136,11 +136,13 @@ def _table(folder: Path, name: str) -> Path:
 
 
 def _optional_table(folder: Path, name: str) -> Path | None:
+    """A table a version folder may lack (lidarseg, category); None where it does."""
     path = folder / f"{name}.json"
     return path if path.is_file() else None
 
 
 def _rows(path: Path) -> Iterator[dict]:
+    """The rows of a table, streamed; ``InputError`` where the file cannot be read."""
     try:
         yield from iter_json_array(path)
     except (OSError, UnicodeDecodeError) as exc:
@@ -203,6 +205,7 @@ class _Tables:
 
     @classmethod
     def find(cls, folder: Path) -> _Tables:
+        """The tables of ``folder``; ``InputError`` naming the first required one that is missing."""
         names = ("sensor", "calibrated_sensor", "sample_data", "ego_pose", "scene", "sample")
         sensor, calibrated_sensor, sample_data, ego_pose, scene, sample = (_table(folder, n) for n in names)
         optional = _optional_table(folder, "lidarseg"), _optional_table(folder, "category")

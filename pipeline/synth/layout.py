@@ -39,9 +39,11 @@ class Layout:
     x_max: float
 
     def terrain_y(self, si: int) -> float:
+        """|y| where the terrain begins on side ``si``: beyond the curb and the sidewalk."""
         return self.road_half + self.sw_w[si]
 
     def lane_y(self, si: int, k: int) -> float:
+        """Centre y of lane ``k`` (0 = innermost) on side ``si`` (0 right, 1 left)."""
         return (-1.0 if si == 0 else 1.0) * (self.m2 + (k + 0.5) * self.lane_w)
 
     @property
@@ -60,9 +62,11 @@ class Occupancy:
         self._taken: dict[str, list[tuple[float, float]]] = {}
 
     def free(self, strip: str, x0: float, x1: float) -> bool:
+        """Whether [x0, x1] of ``strip`` is still untaken."""
         return all(x1 <= a or x0 >= b for a, b in self._taken.get(strip, []))
 
     def take(self, strip: str, x0: float, x1: float) -> None:
+        """Mark [x0, x1] of ``strip`` as taken."""
         self._taken.setdefault(strip, []).append((x0, x1))
 
 

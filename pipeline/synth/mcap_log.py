@@ -59,10 +59,12 @@ class DriveLogWriter:
         self._rng = np.random.default_rng([seed, 4242])
 
     def _queue(self, log_ns: int, topic: str, schema: str, message: dict) -> None:
+        """Hold a message for ``log_ns``; ties keep the order they were queued in."""
         heapq.heappush(self._pending, (log_ns, self._order, topic, schema, message))
         self._order += 1
 
     def _flush(self, before_ns: int | None) -> None:
+        """Write the held messages logged before ``before_ns`` (all of them for None), in log-time order."""
         while self._pending and (before_ns is None or self._pending[0][0] < before_ns):
             log_ns, _, topic, schema, message = heapq.heappop(self._pending)
             seq = self._seq.get(topic, 0)
@@ -125,6 +127,7 @@ class DriveLogWriter:
             )
 
     def finish(self) -> None:
+        """Write what is still held, the drive's metadata record, and close the log."""
         self._flush(None)
         s = self._sensor
         self._w.add_metadata(

@@ -47,6 +47,7 @@ def _paint(rng: Rng) -> float:
 def _wheels(
     f: Frame, xs: tuple[float, ...], half_track: float, radius: float, width: float, label: int
 ) -> None:
+    """A pair of wheels (boxes, seen from the side as squares) at each x of ``xs``."""
     for wx in xs:
         for side in (-1, 1):
             f.box(wx, side * half_track, 0.0, 2 * radius, 2 * radius, width, label, TIRE)
@@ -99,6 +100,7 @@ def truck(f: Frame, rng: Rng) -> float:
 
 
 def _box_truck(f: Frame, rng: Rng) -> float:
+    """A cab ahead of a tall cargo box, three axles."""
     box_len = rng.uniform(4.5, 7.0)
     width = rng.uniform(2.3, 2.5)
     cab_len = 2.0
@@ -117,6 +119,7 @@ def _box_truck(f: Frame, rng: Rng) -> float:
 
 
 def _pickup(f: Frame, rng: Rng) -> float:
+    """A pickup: a low cab and an open bed."""
     length = rng.uniform(5.2, 6.2)
     width = rng.uniform(1.9, 2.1)
     paint = _paint(rng)
@@ -184,6 +187,7 @@ def construction_vehicle(f: Frame, rng: Rng) -> float:
 
 
 def _excavator(f: Frame, yellow: float) -> float:
+    """Tracks, the upper body with cab and counterweight, the boom and the bucket."""
     L = CONSTRUCTION
     for side in (-1, 1):
         f.box(0.0, side * 1.15, 0.0, 0.9, 4.2, 0.65, L, 0.05)
@@ -199,6 +203,7 @@ def _excavator(f: Frame, yellow: float) -> float:
 
 
 def _loader(f: Frame, yellow: float) -> float:
+    """A wheel loader: body, cab, lift arms and the bucket in front."""
     L = CONSTRUCTION
     f.box(-0.8, 0.0, 0.7, 2.0, 3.2, 2.3, L, yellow)
     f.box(-0.2, 0.0, 2.0, 3.3, 1.5, 1.5, L, GLASS * 2)
@@ -211,6 +216,7 @@ def _loader(f: Frame, yellow: float) -> float:
 
 
 def _roller(f: Frame, yellow: float) -> float:
+    """A road roller: body and cab behind the drum."""
     L = CONSTRUCTION
     f.box(-1.0, 0.0, 0.9, 2.0, 2.5, 1.6, L, yellow)
     f.box(-1.2, 0.0, 2.0, 3.0, 1.2, 1.3, L, GLASS * 2)
@@ -261,6 +267,7 @@ def pedestrian(f: Frame, rng: Rng) -> None:
 
 
 def _two_wheeler(f: Frame, rng: Rng, label: int, motor: bool, rider: bool) -> None:
+    """A bicycle or motorcycle (``motor``), with its rider (labelled as the vehicle) where ``rider``."""
     r = rng.uniform(0.3, 0.36)
     wb = rng.uniform(1.35, 1.5)
     tire = 0.09 if motor else 0.03

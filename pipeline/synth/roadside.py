@@ -228,16 +228,9 @@ def _lots(side: _Side, rng: Rng, ground: Ground) -> list[list[float]]:
 
 
 def _building_lot(side: _Side, rng: Rng, x: float, lot: float) -> None:
-    s = side.s
-    obj.building(
-        side.b,
-        rng,
-        x + 0.5,
-        x + lot - float(rng.uniform(0.5, 4.0)),
-        s * side.front,
-        s,
-        float(rng.uniform(8, 20)),
-    )
+    """A building facing the road, a few metres of gap to the next lot."""
+    x1 = x + lot - float(rng.uniform(0.5, 4.0))
+    obj.building(side.b, rng, x + 0.5, x1, side.s * side.front, side.s, float(rng.uniform(8, 20)))
 
 
 def _yard(side: _Side, rng: Rng, x: float, lot: float) -> None:

@@ -52,6 +52,7 @@ _LANE_VEHICLES: tuple[tuple[float, Make], ...] = (
 
 
 def _lane_vehicle(r: float) -> Make:
+    """The builder of a moving vehicle for the draw ``r``."""
     return next((make for bound, make in _LANE_VEHICLES if r < bound), obj.motorcycle)
 
 
