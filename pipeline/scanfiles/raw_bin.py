@@ -19,14 +19,17 @@ DEFAULT_FIELDS = {
 def read_raw_bin(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> ScanPoints:
     names = fields or DEFAULT_FIELDS[fmt]
     try:
+        size = path.stat().st_size
+        point = 4 * len(names)
+        if size % point:  # np.fromfile would drop the stray bytes without a word
+            raise InputError(
+                f"{path}: {size} bytes is not a whole number of {point}-byte points "
+                f"({len(names)} float32: {','.join(names)}; {size % point} bytes left over); "
+                "pass --fields with the file's layout"
+            )
         flat = np.fromfile(path, dtype="<f4")
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if flat.size % len(names):
-        raise InputError(
-            f"{path}: {flat.size * 4} bytes is not a whole number of {len(names)}-float32 points "
-            f"({','.join(names)}); pass --fields with the file's layout"
-        )
     records = columns_to_records(flat.reshape(-1, len(names)), names, str(path))
     if "ring" in names:
         records = _with_ring(records, records["ring"])

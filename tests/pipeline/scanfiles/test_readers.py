@@ -53,6 +53,19 @@ def test_kitti_bin_and_custom_fields(tmp_path):
     assert scan.fields_from == "--fields"
 
 
+def test_stray_bytes_after_the_last_point_are_refused(tmp_path):
+    """A size that is no multiple of the point size is refused, not read with the tail dropped."""
+    path = tmp_path / "000002.bin"
+    path.write_bytes(_xyzi().tobytes() + b"\x00\x01\x02")  # 3 bytes: np.fromfile would drop them
+    with pytest.raises(InputError) as err:
+        read_scan_file(path)
+    assert str(err.value) == (
+        f"{path}: 4803 bytes is not a whole number of 16-byte points (4 float32: x,y,z,intensity; "
+        "3 bytes left over); pass --fields with the file's layout"
+    )
+    assert "\n" not in str(err.value)
+
+
 def test_nuscenes_pcd_bin_has_ring(tmp_path):
     pts = np.concatenate([_xyzi(), RNG.integers(0, 32, (N, 1)).astype(np.float32)], axis=1)
     pts[:, 3] *= 255
