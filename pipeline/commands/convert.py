@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from harpnext.data.labelsets import get_labelset
 from harpnext.errors import InputError
+
+if TYPE_CHECKING:
+    from pipeline.convert.common import Frame, LoadedScan, SequenceJob
 
 # The converters (and pyarrow under them) load when a convert command runs, not whenever the
 # command line starts: `harpnext label` of an MCAP never needs them.
@@ -32,23 +37,41 @@ Quiet = Annotated[
 ]
 
 
-def _finish(
-    out: Path, labelset: str, dataset: str, results, source: dict, started: float, title: str
-) -> None:
-    from harpnext.data import DatasetWriter
-    from pipeline.convert.common import format_summary, skipped_entries
+@dataclass(frozen=True)
+class _Conversion:
+    """One converter's plan, in the terms the steps every conversion shares take it."""
 
-    if not results:
-        raise InputError("nothing to convert: no scans found")
-    writer = DatasetWriter(out, labelset=labelset, dataset=dataset)
-    manifest = writer.finish(extra={"source": source, "skipped": skipped_entries(results)})
-    typer.echo(format_summary(f"{title} -> {out} in {time.monotonic() - started:.1f} s", results, manifest))
+    dataset: str  # the converter's name, also the dataset's
+    labelset: str
+    frame_id: str
+    jobs: list[SequenceJob]
+    load: Callable[[Frame], LoadedScan]
+    facts: dict[str, object]  # the manifest's "source" entry beyond the converter and the root
+    title: str  # the summary's first words
 
 
 def _check_out(root: Path, out: Path) -> None:
     root_r, out_r = root.resolve(), out.resolve()
     if out_r == root_r or root_r in out_r.parents:
         raise InputError(f"output {out} is inside the input root {root}; the input is never modified")
+
+
+def _convert(job: _Conversion, root: Path, out: Path, workers: int, quiet: bool, started: float) -> None:
+    """Run the conversion's jobs into ``out`` (resuming), write the manifest, print the summary."""
+    from harpnext.data import DatasetWriter
+    from pipeline.convert.common import format_summary, run_jobs, skipped_entries
+
+    labelset = get_labelset(job.labelset)
+    results = run_jobs(
+        job.jobs, out, labelset, job.dataset, job.frame_id, job.load, workers=workers, quiet=quiet
+    )
+    if not results:
+        raise InputError("nothing to convert: no scans found")
+    source = {"converter": job.dataset, "root": str(root.resolve()), **job.facts}
+    writer = DatasetWriter(out, labelset=labelset.name, dataset=job.dataset)
+    manifest = writer.finish(extra={"source": source, "skipped": skipped_entries(results)})
+    title = f"{job.title} -> {out} in {time.monotonic() - started:.1f} s"
+    typer.echo(format_summary(title, results, manifest))
 
 
 def convert_nuscenes(
@@ -71,30 +94,16 @@ def convert_nuscenes(
     """Convert nuScenes lidarseg keyframes (LIDAR_TOP) into 16-class labelled scans, split by the official
     lists."""
     from pipeline.convert import nuscenes
-    from pipeline.convert.common import parse_names, run_jobs
+    from pipeline.convert.common import parse_names
 
     started = time.monotonic()
     _check_out(root, output)
     plan = nuscenes.plan(root, version=version, scenes=parse_names(scenes))
-    labelset = get_labelset(nuscenes.LABELSET)
-    results = run_jobs(
-        plan.jobs,
-        output,
-        labelset,
-        "nuscenes",
-        nuscenes.FRAME_ID,
-        nuscenes.loader(plan.label_table),
-        workers=workers,
-        quiet=quiet,
-    )
-    source = {
-        "converter": "nuscenes",
-        "root": str(root.resolve()),
-        "version": plan.version,
-        "splits_from": plan.split_source,
-        "labels": plan.has_labels,
-    }
-    _finish(output, labelset.name, "nuscenes", results, source, started, f"nuScenes {plan.version}")
+    facts = {"version": plan.version, "splits_from": plan.split_source, "labels": plan.has_labels}
+    loader = nuscenes.loader(plan.label_table)
+    title = f"nuScenes {plan.version}"
+    job = _Conversion("nuscenes", nuscenes.LABELSET, nuscenes.FRAME_ID, plan.jobs, loader, facts, title)
+    _convert(job, root, output, workers, quiet, started)
 
 
 def convert_semantickitti(
@@ -112,29 +121,18 @@ def convert_semantickitti(
 ) -> None:
     """Convert SemanticKITTI into 19-class labelled scans: train 00-07,09,10; val 08; test 11-21
     (unlabelled)."""
-    from pipeline.convert import semantickitti
-    from pipeline.convert.common import parse_names, run_jobs
+    from pipeline.convert import semantickitti as kitti
+    from pipeline.convert.common import parse_names
 
     started = time.monotonic()
     _check_out(root, output)
-    plan = semantickitti.plan(root, sequences=parse_names(sequences))
-    labelset = get_labelset(semantickitti.LABELSET)
-    results = run_jobs(
-        plan.jobs,
-        output,
-        labelset,
-        "semantickitti",
-        semantickitti.FRAME_ID,
-        semantickitti.loader(),
-        workers=workers,
-        quiet=quiet,
+    plan = kitti.plan(root, sequences=parse_names(sequences))
+    facts: dict[str, object] = {"labelled_sequences": plan.labelled_sequences}
+    loader = kitti.loader()
+    job = _Conversion(
+        "semantickitti", kitti.LABELSET, kitti.FRAME_ID, plan.jobs, loader, facts, "SemanticKITTI"
     )
-    source = {
-        "converter": "semantickitti",
-        "root": str(root.resolve()),
-        "labelled_sequences": plan.labelled_sequences,
-    }
-    _finish(output, labelset.name, "semantickitti", results, source, started, "SemanticKITTI")
+    _convert(job, root, output, workers, quiet, started)
 
 
 def register(app: typer.Typer) -> None:

@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from harpnext.presets import PRESETS
-from pipeline.commands.option_group import shared_fields
 
 if TYPE_CHECKING:
     from pipeline.label import LabelOptions
@@ -167,10 +166,11 @@ class LabelFlags:
     quiet: QuietOpt = False
 
     def label_options(self, **fixed: Any) -> LabelOptions:
-        """The job's ``LabelOptions``: these flags, then ``fixed`` (input, output, ...) over them."""
+        """The job's ``LabelOptions``: these flags (every one a ``LabelOptions`` field: a renamed
+        field fails here, not silently), then ``fixed`` (input, output, ...) over them."""
         from pipeline.label import LabelOptions
 
-        values = shared_fields(self, LabelOptions) | {"topics": tuple(self.topics or ())}
+        values = {**vars(self), "topics": tuple(self.topics or ())}
         return LabelOptions(**(values | fixed))
 
 

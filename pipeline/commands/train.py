@@ -6,72 +6,133 @@ Several processes (GPUs, nodes) with the same command line under ``torchrun``.
 from __future__ import annotations
 
 import json
-import sys
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from harpnext.errors import InputError, RunExistsError
-from pipeline.progress import ProgressBar
+from pipeline.commands.option_group import shared_fields, takes_options
+from pipeline.commands.train_display import TrainDisplay
+
+if TYPE_CHECKING:
+    from harpnext.train.loop import TrainConfig, TrainResult
+
+DatasetArg = Annotated[
+    Path,
+    typer.Argument(
+        help="Dataset folder (manifest.json + Parquet scans, from `harpnext convert` or "
+        "`harpnext synth --dataset`), or one scan-schema .parquet (e.g. `harpnext label -o x.parquet`).",
+    ),
+]
+RunOpt = Annotated[
+    Path, typer.Option("-o", "--output", help="Run folder (checkpoint, metrics.jsonl, best.safetensors).")
+]
 
 
-class TrainDisplay:
-    """What ``harpnext train`` shows of a run (a ``harpnext.train.loop.TrainReporter``): a bar per
-    epoch on a terminal, else a line every ``log_every`` iterations (default 10); a line per epoch;
-    notes; nothing but warnings with ``--quiet``."""
+@dataclass(frozen=True)
+class TrainFlags:
+    """``train``'s options; where a name is also a ``TrainConfig`` field it means the same."""
 
-    def __init__(self, quiet: bool, log_every: int) -> None:
-        self.quiet = quiet
-        self.bar: ProgressBar | None = None
-        self.log_every = log_every or (0 if sys.stderr.isatty() else 10)
+    preset: Annotated[str, typer.Option(help="nuscenes or semantickitti.")] = "nuscenes"
+    epochs: Annotated[int, typer.Option(help="Epochs (the paper: 80).")] = 80
+    batch_size: Annotated[
+        int,
+        typer.Option(
+            "--batch-size", help="Scans per batch and process (the paper: 4 nuScenes, 2 SemanticKITTI)."
+        ),
+    ] = 4
+    workers: Annotated[int, typer.Option(help="DataLoader worker processes.")] = 2
+    lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW).")] = 1e-3
+    min_lr: Annotated[
+        float, typer.Option("--min-lr", help="Learning rate at the last iteration (cosine).")
+    ] = 1e-5
+    weight_decay: Annotated[float, typer.Option("--weight-decay", help="AdamW weight decay.")] = 0.003
+    warmup_epochs: Annotated[
+        float, typer.Option("--warmup-epochs", help="Linear warm-up, in epochs (per iteration).")
+    ] = 4.0
+    accum: Annotated[int, typer.Option(help="Gradient accumulation: batches per optimiser step.")] = 1
+    device: Annotated[
+        str, typer.Option(help="auto, cpu, cuda or cuda:N (torchrun sets one GPU per process).")
+    ] = "auto"
+    precision: Annotated[
+        str, typer.Option(help="auto (fp16 autocast on CUDA, fp32 on CPU), fp32, fp16 or bf16.")
+    ] = "auto"
+    seed: Annotated[
+        int, typer.Option(help="Seed of every random draw (order, augmentation, initialisation).")
+    ] = 0
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue the run in OUTPUT from its last checkpoint.")
+    ] = False
+    max_scans: Annotated[
+        int | None, typer.Option("--max-scans", help="Train on a seeded random subset of this many scans.")
+    ] = None
+    scans_per_epoch: Annotated[
+        int | None,
+        typer.Option(
+            "--scans-per-epoch",
+            help="An epoch is this many scans, a new seeded draw from the split each epoch "
+            "(shorter epochs on big datasets).",
+        ),
+    ] = None
+    max_val_scans: Annotated[
+        int | None, typer.Option("--max-val-scans", help="Validate on a subset of this many scans.")
+    ] = None
+    max_points: Annotated[
+        int | None, typer.Option("--max-points", help="Random subset of points per training scan.")
+    ] = None
+    train_split: Annotated[str, typer.Option("--train-split", help="Split to train on.")] = "train"
+    val_split: Annotated[
+        str,
+        typer.Option("--val-split", help="Split for validation and best-weights selection ('' for none)."),
+    ] = "val"
+    no_augment: Annotated[bool, typer.Option("--no-augment", help="Train without augmentation.")] = False
+    augment: Annotated[
+        list[str],
+        typer.Option(
+            "--augment",
+            help="Override an augmentation setting, KEY=VALUE (e.g. frustum_mix=0.3). Repeatable.",
+        ),
+    ] = field(default_factory=list)
+    init: Annotated[
+        Path | None,
+        typer.Option("--init", help="Start from these weights (fine-tuning) instead of a fresh network."),
+    ] = None
+    bn_momentum: Annotated[
+        float | None,
+        typer.Option(
+            "--bn-momentum", help="BatchNorm momentum (network default 0.01; larger suits short runs)."
+        ),
+    ] = None
+    grad_clip: Annotated[float | None, typer.Option("--grad-clip", help="Clip the gradient norm.")] = None
+    deterministic: Annotated[
+        bool,
+        typer.Option(
+            "--deterministic/--fast", help="Deterministic kernels (bit-for-bit --resume) or the fastest ones."
+        ),
+    ] = True
+    threads: Annotated[int | None, typer.Option(help="torch CPU threads.")] = None
+    export: Annotated[
+        Path | None, typer.Option("--export", help="Also write the best weights here when training ends.")
+    ] = None
+    export_fp16: Annotated[
+        bool,
+        typer.Option("--export-fp16", help="Write --export in fp16 (half the size; loading casts to fp32)."),
+    ] = False
+    log_every: Annotated[
+        int,
+        typer.Option(
+            "--log-every",
+            help="Plain log line every N iterations (default: 10 when stderr is not a terminal).",
+        ),
+    ] = 0
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")] = False
 
-    def _display(self, description: str, total: int) -> ProgressBar:
-        if self.bar is None:
-            self.bar = ProgressBar(
-                description,
-                total,
-                quiet=self.quiet,
-                extra=("{task.fields[info]}",),
-                fields={"info": ""},
-                transient=False,
-            )
-        else:
-            self.bar.start(description, total)
-        return self.bar
 
-    def note(self, message: str) -> None:
-        if not self.quiet:
-            typer.echo(f"note: {message}", err=True)
-
-    def epoch_started(self, epoch: int, epochs: int, batches: int) -> None:
-        self._display(f"epoch {epoch}/{epochs}", batches)
-
-    def iteration(self, epoch: int, index: int, batches: int, loss: float, lr: float) -> None:
-        if self.bar is None:  # epoch_started comes first
-            return
-        info = f"loss {loss:.3f} lr {lr:.2e}"
-        if self.bar.active:
-            self.bar.advance(info=info)
-        elif self.log_every and (index + 1) % self.log_every == 0:
-            self.bar.print(f"epoch {epoch} iter {index + 1}/{batches} {info}")
-
-    def epoch_finished(self, record: dict[str, Any], epochs: int) -> None:
-        from harpnext.train.loop import epoch_summary
-
-        if self.bar is not None:
-            self.bar.print(epoch_summary(record, epochs))
-        elif not self.quiet:
-            typer.echo(epoch_summary(record, epochs), err=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def _parse_overrides(items: list[str]) -> dict:
+def _parse_overrides(items: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` pairs (VALUE parsed as JSON when it is JSON, else kept as a string)."""
-    out = {}
+    out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
             raise InputError(f"--augment expects KEY=VALUE, got {item!r}")
@@ -83,155 +144,66 @@ def _parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def train_command(
-    dataset: Path = typer.Argument(
-        ...,
-        help="Dataset folder (manifest.json + Parquet scans, from `harpnext convert` or "
-        "`harpnext synth --dataset`), or one scan-schema .parquet (e.g. `harpnext label -o x.parquet`).",
-    ),
-    output: Path = typer.Option(
-        ..., "-o", "--output", help="Run folder (checkpoint, metrics.jsonl, best.safetensors)."
-    ),
-    preset: str = typer.Option("nuscenes", help="nuscenes or semantickitti."),
-    epochs: int = typer.Option(80, help="Epochs (the paper: 80)."),
-    batch_size: int = typer.Option(
-        4,
-        "--batch-size",
-        help="Scans per batch and process (the paper: 4 nuScenes, 2 SemanticKITTI).",
-    ),
-    workers: int = typer.Option(2, help="DataLoader worker processes."),
-    lr: float = typer.Option(1e-3, help="Peak learning rate (AdamW)."),
-    min_lr: float = typer.Option(1e-5, "--min-lr", help="Learning rate at the last iteration (cosine)."),
-    weight_decay: float = typer.Option(0.003, "--weight-decay", help="AdamW weight decay."),
-    warmup_epochs: float = typer.Option(
-        4.0, "--warmup-epochs", help="Linear warm-up, in epochs (per iteration)."
-    ),
-    accum: int = typer.Option(1, help="Gradient accumulation: batches per optimiser step."),
-    device: str = typer.Option("auto", help="auto, cpu, cuda or cuda:N (torchrun sets one GPU per process)."),
-    precision: str = typer.Option(
-        "auto", help="auto (fp16 autocast on CUDA, fp32 on CPU), fp32, fp16 or bf16."
-    ),
-    seed: int = typer.Option(0, help="Seed of every random draw (order, augmentation, initialisation)."),
-    resume: bool = typer.Option(
-        False, "--resume", help="Continue the run in OUTPUT from its last checkpoint."
-    ),
-    max_scans: int | None = typer.Option(
-        None, "--max-scans", help="Train on a seeded random subset of this many scans."
-    ),
-    scans_per_epoch: int | None = typer.Option(
-        None,
-        "--scans-per-epoch",
-        help="An epoch is this many scans, a new seeded draw from the split each epoch "
-        "(shorter epochs on big datasets).",
-    ),
-    max_val_scans: int | None = typer.Option(
-        None, "--max-val-scans", help="Validate on a subset of this many scans."
-    ),
-    max_points: int | None = typer.Option(
-        None, "--max-points", help="Random subset of points per training scan."
-    ),
-    train_split: str = typer.Option("train", "--train-split", help="Split to train on."),
-    val_split: str = typer.Option(
-        "val", "--val-split", help="Split for validation and best-weights selection ('' for none)."
-    ),
-    no_augment: bool = typer.Option(False, "--no-augment", help="Train without augmentation."),
-    augment: list[str] = typer.Option(
-        [],
-        "--augment",
-        help="Override an augmentation setting, KEY=VALUE (e.g. frustum_mix=0.3). Repeatable.",
-    ),
-    init: Path | None = typer.Option(
-        None, "--init", help="Start from these weights (fine-tuning) instead of a fresh network."
-    ),
-    bn_momentum: float | None = typer.Option(
-        None,
-        "--bn-momentum",
-        help="BatchNorm momentum (network default 0.01; larger suits short runs).",
-    ),
-    grad_clip: float | None = typer.Option(None, "--grad-clip", help="Clip the gradient norm."),
-    deterministic: bool = typer.Option(
-        True,
-        "--deterministic/--fast",
-        help="Deterministic kernels (bit-for-bit --resume) or the fastest ones.",
-    ),
-    threads: int | None = typer.Option(None, help="torch CPU threads."),
-    export: Path | None = typer.Option(
-        None, "--export", help="Also write the best weights here when training ends."
-    ),
-    export_fp16: bool = typer.Option(
-        False,
-        "--export-fp16",
-        help="Write --export in fp16 (half the size; loading casts to fp32).",
-    ),
-    log_every: int = typer.Option(
-        0,
-        "--log-every",
-        help="Plain log line every N iterations (default: 10 when stderr is not a terminal).",
-    ),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
-) -> None:
-    """Train HARP-NeXt: the paper's loss, AdamW with warm-up + cosine, every augmentation with its
-    probability; a checkpoint every epoch, best weights by validation mIoU as OUTPUT/best.safetensors."""
-    import torch
-
+def _check_inputs(dataset: Path, flags: TrainFlags) -> None:
     from harpnext.presets import get_preset
-    from harpnext.train.loop import TrainConfig, train
 
     try:
-        get_preset(preset)
+        get_preset(flags.preset)
     except KeyError as exc:
         raise InputError(str(exc.args[0])) from None
     if not dataset.is_dir() and not (dataset.is_file() and dataset.suffix == ".parquet"):
         raise InputError(f"{dataset}: no such dataset folder or scan-schema .parquet")
-    if threads:
-        torch.set_num_threads(threads)
-    config = TrainConfig(
-        dataset=str(dataset),
-        output=str(output),
-        preset=preset,
-        epochs=epochs,
-        batch_size=batch_size,
-        workers=workers,
-        lr=lr,
-        min_lr=min_lr,
-        weight_decay=weight_decay,
-        warmup_epochs=warmup_epochs,
-        accum=accum,
-        device=device,
-        precision=precision,
-        seed=seed,
-        train_split=train_split,
-        val_split=val_split or None,
-        max_scans=max_scans,
-        scans_per_epoch=scans_per_epoch,
-        max_val_scans=max_val_scans,
-        max_points=max_points,
-        augment=_parse_overrides(augment),
-        no_augment=no_augment,
-        bn_momentum=bn_momentum,
-        init_weights=str(init) if init else None,
-        grad_clip=grad_clip,
-        deterministic=deterministic,
-        log_every=log_every,
-        quiet=quiet,
+
+
+def _train_config(dataset: Path, output: Path, flags: TrainFlags) -> TrainConfig:
+    from harpnext.train.loop import TrainConfig
+
+    return TrainConfig(
+        **shared_fields(flags, TrainConfig)
+        | {
+            "dataset": str(dataset),
+            "output": str(output),
+            "val_split": flags.val_split or None,
+            "augment": _parse_overrides(flags.augment),
+            "init_weights": str(flags.init) if flags.init else None,
+        }
     )
-    if export is not None and export.exists() and export.is_dir():
-        raise InputError(f"--export {export} is a folder; give a file name ending in .safetensors")
-    display = TrainDisplay(quiet, log_every)
+
+
+@takes_options()
+def train_command(dataset: DatasetArg, output: RunOpt, flags: TrainFlags) -> None:
+    """Train HARP-NeXt: the paper's loss, AdamW with warm-up + cosine, every augmentation with its
+    probability; a checkpoint every epoch, best weights by validation mIoU as OUTPUT/best.safetensors."""
+    import torch
+
+    from harpnext.train.loop import train
+
+    _check_inputs(dataset, flags)
+    if flags.threads:
+        torch.set_num_threads(flags.threads)
+    config = _train_config(dataset, output, flags)
+    if flags.export is not None and flags.export.exists() and flags.export.is_dir():
+        raise InputError(f"--export {flags.export} is a folder; give a file name ending in .safetensors")
+    display = TrainDisplay(flags.quiet, flags.log_every)
     try:
-        result = train(config, resume=resume, reporter=display)
+        result = train(config, resume=flags.resume, reporter=display)
     except RunExistsError as exc:
         exc.hint = "use --resume to continue it or choose another folder"
         raise
     finally:
         display.close()
-    if export is not None and result.best_weights is not None:
+    _finish(result, output, flags)
+
+
+def _finish(result: TrainResult, output: Path, flags: TrainFlags) -> None:
+    """Export the best weights when asked, and say where they are."""
+    if flags.export is not None and result.best_weights is not None:
         from harpnext.train.loop import export_run_weights
 
-        export_run_weights(output, export, fp16=export_fp16)
-        if not quiet:
-            typer.echo(f"exported {export}{' (fp16)' if export_fp16 else ''}", err=True)
-    if result.best_weights is not None and not quiet:
+        export_run_weights(output, flags.export, fp16=flags.export_fp16)
+        if not flags.quiet:
+            typer.echo(f"exported {flags.export}{' (fp16)' if flags.export_fp16 else ''}", err=True)
+    if result.best_weights is not None and not flags.quiet:
         best = "-" if result.best_miou is None else f"{100 * result.best_miou:.1f}"
         typer.echo(
             f"{result.epochs_done} epochs, {result.steps} steps; best mIoU {best}; "
