@@ -52,6 +52,32 @@ class Prediction:
     entropy: np.ndarray | None = None
 
 
+def prediction_from_probabilities(
+    probs: torch.Tensor, valid: torch.Tensor, *, uncertainty: bool = False
+) -> Prediction:
+    """A ``Prediction`` from (N, C) class probabilities and the (N,) mask of points that have them.
+
+    Labels and scores are the arg-max and its probability, the entropy (with ``uncertainty``) the
+    normalised softmax entropy, exactly as ``Segmenter.predict`` computes them from logits; points
+    left out get 255, score 0 and entropy 1.
+    """
+    n = probs.shape[0]
+    labels = torch.full((n,), IGNORE_INDEX, dtype=torch.uint8, device=probs.device)
+    scores = torch.zeros(n, dtype=torch.float32, device=probs.device)
+    kept = probs[valid]
+    best, idx = kept.max(dim=1) if kept.shape[0] else (kept.new_zeros(0), kept.new_zeros(0, dtype=torch.long))
+    labels[valid] = idx.to(torch.uint8)
+    scores[valid] = best.float()
+    entropy = None
+    if uncertainty:
+        ent = torch.ones(n, dtype=torch.float32, device=probs.device)
+        ent[valid] = -(kept * torch.log(kept.clamp_min(1e-12))).sum(dim=1) / float(
+            np.log(max(probs.shape[1], 2))
+        )
+        entropy = ent.cpu().numpy()
+    return Prediction(labels.cpu().numpy(), scores.cpu().numpy(), entropy)
+
+
 def resolve_device(device: str | torch.device = "auto") -> torch.device:
     """``auto`` picks CUDA when present, else the CPU."""
     if isinstance(device, torch.device):
@@ -219,6 +245,23 @@ class Segmenter:
             Prediction(lab, sc, ent)
             for lab, sc, ent in zip(np.split(labels_np, cuts), np.split(scores_np, cuts), ents, strict=False)
         ]
+
+    @torch.inference_mode()
+    def probabilities(self, points: torch.Tensor, sizes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Softmax class probabilities of a concatenated batch in ONE network call, on the device.
+
+        ``points`` (M, 4) on ``self.device``, ``sizes`` the per-scan point counts (summing to M).
+        Returns ((M, C) float32 probabilities, 0 in rows of points left out; (M,) bool valid mask).
+        Unlike ``predict``, the whole batch runs as one forward (the views of one scan in
+        ``harpnext.inference.tta``).
+        """
+        logits, valid = self._forward_valid(points, sizes.to(points.device))
+        probs = torch.zeros(
+            points.shape[0], self.preset.num_classes, dtype=torch.float32, device=points.device
+        )
+        if logits.shape[0]:
+            probs[valid] = torch.softmax(logits, dim=1)
+        return probs, valid
 
     @torch.inference_mode()
     def logits(self, points: np.ndarray | torch.Tensor) -> np.ndarray:

@@ -1,0 +1,110 @@
+"""Test-time augmentation: several views of a scan through the network at once, probabilities averaged.
+
+A view is a rigid change of the points the range image sees differently: a mirror of y (the image
+flipped left to right), a rotation about z (the image shifted by a number of columns; a half column
+more puts every point on a pixel border it did not share before, and half a turn moves the seam to
+the front), and a scale (depth and cluster features change, the pixels do not). The network is not
+equivariant to any of them, so each view makes different mistakes and their mean is better than one.
+
+The V views of a scan are concatenated and projected as a batch of V scans: one network call per
+scan (``Segmenter.probabilities``), no Python loop over views. Every view keeps the scan's point
+order, so view ``v``'s probabilities of point ``i`` sit in row ``v * N + i`` and are averaged back
+onto the original points on the device.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from harpnext.errors import InputError
+from harpnext.inference.segmenter import Prediction, Segmenter, _as_points, prediction_from_probabilities
+
+
+@dataclass(frozen=True)
+class View:
+    """One augmentation: mirror y, then rotate about z by ``yaw_columns`` range-image columns, then scale."""
+
+    mirror_y: bool = False
+    yaw_columns: float = 0.0  # rotation about z in columns of the range image (width W = one turn)
+    scale: float = 1.0
+
+    def matrix(self, width: int) -> torch.Tensor:
+        """The (3, 3) float32 linear map of this view for a range image ``width`` columns wide."""
+        yaw = 2.0 * math.pi * self.yaw_columns / width
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+        mirror = torch.diag(torch.tensor([1.0, -1.0 if self.mirror_y else 1.0, 1.0], dtype=torch.float64))
+        return (self.scale * rot @ mirror).float()
+
+
+#: the views ``--tta N`` takes, first N in this order: identity, mirror, the seam moved to the front
+#: half a column off the pixel grid, a 5 % shrink, then their combinations and a 5 % growth
+VIEWS: tuple[View, ...] = (
+    View(),
+    View(mirror_y=True),
+    View(yaw_columns=0.5),
+    View(scale=0.95),
+    View(mirror_y=True, yaw_columns=0.5),
+    View(yaw_columns=-0.5, scale=0.95),
+    View(mirror_y=True, scale=0.95),
+    View(scale=1.05),
+)
+MAX_VIEWS = len(VIEWS)
+
+
+def default_views(n: int, width: int) -> tuple[View, ...]:
+    """The first ``n`` of ``VIEWS``, rotations turned by half a scan (the seam to the front) for ``width``."""
+    if not 1 <= n <= MAX_VIEWS:
+        raise InputError(f"--tta takes 1 to {MAX_VIEWS} views; got {n}")
+    half = width / 2.0
+    return tuple(
+        View(v.mirror_y, v.yaw_columns + (half if v.yaw_columns else 0.0), v.scale) for v in VIEWS[:n]
+    )
+
+
+def view_points(points: torch.Tensor, views: Sequence[View], width: int) -> torch.Tensor:
+    """(V * N, 4) points of every view concatenated in view order; intensity unchanged."""
+    maps = torch.stack([v.matrix(width) for v in views]).to(points.device)  # (V, 3, 3)
+    xyz = torch.einsum("vij,nj->vni", maps, points[:, :3])
+    inten = points[:, 3:4].expand(len(views), -1, -1)
+    return torch.cat([xyz, inten], dim=2).reshape(-1, 4)
+
+
+class AugmentedSegmenter:
+    """A ``Segmenter`` run on several views of each scan, returning the averaged probabilities."""
+
+    def __init__(self, segmenter: Segmenter, views: int | Sequence[View] = 4):
+        self.segmenter = segmenter
+        width = segmenter.preset.width
+        self.views = default_views(views, width) if isinstance(views, int) else tuple(views)
+        if not self.views:
+            raise InputError("test-time augmentation needs at least one view")
+
+    @torch.inference_mode()
+    def probabilities(self, scan: np.ndarray | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """((N, C) mean probabilities over the views, (N,) valid mask) of one scan, on the device."""
+        seg = self.segmenter
+        pts = _as_points(scan, 0).to(seg.device)
+        n, v = pts.shape[0], len(self.views)
+        if n == 0:
+            return pts.new_zeros(0, seg.preset.num_classes), torch.zeros(0, dtype=torch.bool)
+        sizes = torch.full((v,), n, dtype=torch.long)
+        probs, valid = seg.probabilities(view_points(pts, self.views, seg.preset.width), sizes)
+        counts = valid.view(v, n).sum(dim=0)
+        mean = probs.view(v, n, -1).sum(dim=0) / counts.clamp_min(1).unsqueeze(1).float()
+        return mean, counts > 0
+
+    def predict(
+        self, scans: Sequence[np.ndarray | torch.Tensor], *, uncertainty: bool = False
+    ) -> list[Prediction]:
+        """Like ``Segmenter.predict``: labels, scores (and entropy) from the averaged probabilities."""
+        out = []
+        for scan in scans:
+            probs, valid = self.probabilities(scan)
+            out.append(prediction_from_probabilities(probs, valid, uncertainty=uncertainty))
+        return out

@@ -1,0 +1,81 @@
+"""Test-time augmentation: views batched through the network, probabilities averaged back."""
+
+import numpy as np
+import pytest
+import torch
+
+from harpnext import Segmenter, get_preset
+from harpnext.bench.scangen import generate_scan
+from harpnext.errors import InputError
+from harpnext.inference.tta import MAX_VIEWS, AugmentedSegmenter, View, default_views, view_points
+
+
+@pytest.fixture(scope="module")
+def seg():
+    torch.manual_seed(0)
+    s = Segmenter("nuscenes", device="cpu")
+    s.model.train()
+    with torch.no_grad():
+        from harpnext.model.preprocess import preprocess
+
+        for i in range(2):
+            scan = torch.from_numpy(generate_scan(s.preset, 4000, seed=10 + i))
+            s.model(preprocess(scan, [len(scan)], s.preset))
+    s.model.eval()
+    return s
+
+
+@pytest.fixture(scope="module")
+def scan():
+    pts = generate_scan(get_preset("nuscenes"), 3000, seed=1)
+    pts[5] = np.nan  # a point left out keeps 255
+    return pts
+
+
+def test_identity_only_equals_plain_predict(seg, scan):
+    plain = seg.predict([scan], uncertainty=True)[0]
+    tta = AugmentedSegmenter(seg, 1).predict([scan], uncertainty=True)[0]
+    np.testing.assert_array_equal(tta.labels, plain.labels)
+    np.testing.assert_allclose(tta.scores, plain.scores, atol=1e-6)
+    assert tta.entropy is not None and plain.entropy is not None
+    np.testing.assert_allclose(tta.entropy, plain.entropy, atol=1e-5)
+    assert tta.labels[5] == 255 and tta.scores[5] == 0
+
+
+def test_views_change_the_result_in_one_network_call(seg, scan, monkeypatch):
+    calls = []
+    forward = seg._forward_valid
+
+    def counted(points, sizes):
+        calls.append(sizes.tolist())
+        return forward(points, sizes)
+
+    monkeypatch.setattr(seg, "_forward_valid", counted)
+    aug = AugmentedSegmenter(seg, 4)
+    probs, valid = aug.probabilities(scan)
+    assert calls == [[len(scan)] * 4]  # the 4 views as one batch of 4 scans, one forward
+    assert probs.shape == (len(scan), 16) and not bool(valid[5]) and int(valid.sum()) == len(scan) - 1
+    torch.testing.assert_close(probs[valid].sum(dim=1), torch.ones(len(scan) - 1), atol=1e-4, rtol=0)
+    monkeypatch.setattr(seg, "_forward_valid", forward)
+    plain = seg.predict([scan])[0]
+    fused = aug.predict([scan])[0]
+    # the fused probabilities differ from the identity view's: scores everywhere, labels somewhere
+    assert np.abs(fused.scores - plain.scores)[valid.numpy()].mean() > 1e-3
+    assert (fused.labels != plain.labels).any()
+
+
+def test_views_are_the_transforms_they_name():
+    pts = torch.tensor([[10.0, 2.0, -1.0, 7.0]])
+    mirror, turn, shrink = default_views(4, 480)[1:4]
+    assert turn.yaw_columns == 240.5
+    out = view_points(pts, (View(), mirror, View(yaw_columns=240.0), shrink), 480)
+    torch.testing.assert_close(out[0], pts[0])
+    torch.testing.assert_close(out[1], torch.tensor([10.0, -2.0, -1.0, 7.0]))
+    torch.testing.assert_close(out[2], torch.tensor([-10.0, -2.0, -1.0, 7.0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(out[3], torch.tensor([9.5, 1.9, -0.95, 7.0]))
+
+
+@pytest.mark.parametrize("n", [0, MAX_VIEWS + 1])
+def test_view_count_out_of_range(seg, n):
+    with pytest.raises(InputError, match="--tta takes 1 to"):
+        AugmentedSegmenter(seg, n)
