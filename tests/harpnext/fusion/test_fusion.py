@@ -1,0 +1,148 @@
+"""Temporal fusion on constructed scans: corrections, moving things, the window, the voxel search."""
+
+import numpy as np
+import pytest
+import torch
+
+from harpnext.errors import InputError
+from harpnext.fusion import ScanVotes, TemporalFusion, VoxelVotes, movable_mask, neighbour_offsets
+
+C = 16
+CAR, ROAD, MANMADE, VEG = 3, 10, 14, 15
+MOVABLE = movable_mask("nuscenes16")
+
+
+def pose_at(x: float) -> np.ndarray:
+    """Sensor at (x, 0, 0), turned a little so that frames differ by more than a shift."""
+    yaw = 0.02 * x
+    m = np.eye(4)
+    m[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    m[0, 3] = x
+    return m
+
+
+def in_frame(world: np.ndarray, pose: np.ndarray) -> torch.Tensor:
+    """World points (N, 3) in the sensor frame of ``pose``."""
+    inv = np.linalg.inv(pose)
+    return torch.as_tensor(world @ inv[:3, :3].T + inv[:3, 3], dtype=torch.float32)
+
+
+def one_hot(labels: np.ndarray, p: float) -> torch.Tensor:
+    """Probabilities ``p`` on ``labels``, the rest spread evenly."""
+    out = torch.full((len(labels), C), (1 - p) / (C - 1))
+    out[torch.arange(len(labels)), torch.as_tensor(labels)] = p
+    return out
+
+
+def wall(n: int = 400) -> np.ndarray:
+    """A wall 10 m to the left along x in 0..20 m, 0.1 m grid."""
+    g = np.stack(np.meshgrid(np.arange(0, 20, 0.1), np.arange(0, 2, 0.1)), -1).reshape(-1, 2)
+    return np.column_stack([g[: n * 10, 0], np.full(min(len(g), n * 10), 10.0), g[: n * 10, 1]])
+
+
+def fuse_centre(scans: list[tuple[np.ndarray, torch.Tensor]], offsets=(1, 2), **kw) -> torch.Tensor:
+    """Fused probabilities of the middle one of ``scans`` ((world points, probs) at x = 0, 1, ...)."""
+    window = TemporalFusion(offsets, MOVABLE, **kw)
+    out = []
+    for i, (world, probs) in enumerate(scans):
+        pose = pose_at(float(i))
+        out += window.push(
+            ScanVotes(i, in_frame(world, pose), probs, torch.ones(len(world), dtype=torch.bool), pose)
+        )
+    out += window.finish()
+    return {o.key: o for o in out}[len(scans) // 2].probs
+
+
+def test_a_wrong_label_takes_the_neighbours_right_one():
+    pts = wall()
+    patch = (pts[:, 0] > 8) & (pts[:, 0] < 10)
+    wrong = np.where(patch, VEG, MANMADE)
+    scans = [(pts, one_hot(np.full(len(pts), MANMADE), 0.9)) for _ in range(5)]
+    scans[2] = (pts, one_hot(wrong, 0.6))
+    fused = fuse_centre(scans).argmax(1).numpy()
+    assert (fused[patch] == MANMADE).all() and (fused == MANMADE).all()
+    assert (scans[2][1].argmax(1).numpy()[patch] == VEG).all()  # what it was without fusion
+
+
+def test_a_moving_car_keeps_its_label():
+    road = wall()
+    car = road.copy()  # where the car is in the middle scan, the scans before and after see road
+    scans = [(road, one_hot(np.full(len(road), ROAD), 0.95)) for _ in range(5)]
+    scans[2] = (car, one_hot(np.full(len(car), CAR), 0.55))
+    fused = fuse_centre(scans)
+    assert (fused.argmax(1).numpy() == CAR).all()
+    # without the gate (every vote counts) the car would take the road's label
+    ungated = (scans[2][1] + sum(s[1] * 1.0 for i, s in enumerate(scans) if i != 2)) / 5
+    assert (ungated.argmax(1).numpy() == ROAD).all()
+
+
+def test_a_parked_car_seen_both_sides_wins_a_trail_does_not():
+    pts = wall()
+    centre = (pts, one_hot(np.full(len(pts), ROAD), 0.5))
+    parked = [(pts, one_hot(np.full(len(pts), CAR), 0.9)) for _ in range(5)]
+    parked[2] = centre
+    assert (fuse_centre(parked).argmax(1).numpy() == CAR).all()
+    trail = [(pts, one_hot(np.full(len(pts), CAR if i < 2 else ROAD), 0.9)) for i in range(5)]
+    trail[2] = centre
+    assert (fuse_centre(trail).argmax(1).numpy() == ROAD).all()
+
+
+def test_the_window_holds_only_what_it_needs_and_keeps_order():
+    pts = wall(20)
+    window = TemporalFusion((1, 3), MOVABLE)
+    keys, neighbours = [], []
+    for i in range(30):
+        pose = pose_at(0.5 * i)
+        probs = one_hot(np.full(len(pts), MANMADE), 0.8)
+        for out in window.push(
+            ScanVotes(i, in_frame(pts, pose), probs, torch.ones(len(pts), dtype=torch.bool), pose)
+        ):
+            keys.append(out.key)
+            neighbours.append(out.neighbours)
+        assert window.held <= 2 * 3 + 1 and window.waiting <= 3 + 1
+        assert len(keys) == max(0, i - 3 + 1)  # output runs `reach` scans behind the input
+    for out in window.finish():
+        keys.append(out.key)
+        neighbours.append(out.neighbours)
+    assert keys == list(range(30))
+    assert neighbours[0] == 2 and neighbours[15] == 4 and neighbours[-1] == 2  # ends: what exists
+
+
+def test_a_scan_without_a_pose_passes_through():
+    pts = wall(20)
+    window = TemporalFusion((1,), MOVABLE)
+    probs = [one_hot(np.full(len(pts), k), 0.9) for k in (MANMADE, VEG, MANMADE)]
+    poses = [pose_at(0), None, pose_at(2)]
+    valid = torch.ones(len(pts), dtype=torch.bool)
+    out = []
+    for i in range(3):
+        frame = in_frame(pts, poses[i] if poses[i] is not None else np.eye(4))
+        out += window.push(ScanVotes(i, frame, probs[i], valid, poses[i]))
+    out += window.finish()
+    assert out[1].neighbours == 0 and torch.equal(out[1].probs, probs[1]) and window.unposed == 1
+    assert out[0].neighbours == 0  # its only neighbour had no pose to vote with
+
+
+def test_voxel_search_matches_brute_force():
+    g = torch.Generator().manual_seed(0)
+    ref = torch.rand(3000, 3, generator=g) * 10
+    q = torch.rand(2000, 3, generator=g) * 10
+    votes = VoxelVotes.build(ref, torch.rand(3000, C, generator=g), 0.3)
+    index, dist = votes.nearest(q, 0.3)
+    brute = (q.unsqueeze(1) - votes.centroid.unsqueeze(0)).norm(dim=2)
+    best, which = brute.min(dim=1)
+    hit = best <= 0.3
+    clear = (best - 0.3).abs() > 1e-5  # rounding decides at the radius itself
+    assert int(hit.sum()) > 500 and torch.equal((index >= 0)[clear], hit[clear])
+    both = hit & (index >= 0)
+    torch.testing.assert_close(dist[both], best[both])
+    assert torch.equal(index[both], which[both])
+
+
+def test_offsets_spread_over_seconds_and_ranges_are_checked():
+    assert neighbour_offsets(4, 0.1) == (2, 5, 10, 20)
+    assert neighbour_offsets(1, 0.05) == (10,)
+    with pytest.raises(InputError, match="--temporal takes 1 to 8"):
+        neighbour_offsets(9, 0.1)
+    with pytest.raises(InputError, match="--temporal takes 1 to 8"):
+        neighbour_offsets(0, 0.1)
