@@ -101,6 +101,17 @@ def _command():
     return group
 
 
+def _interrupted_line(exc: BaseException) -> str:
+    """What Ctrl-C left: a command's own account (a KeyboardInterrupt with a message, e.g. a fleet's
+    kept and redone logs) found along the exception's chain, else "nothing written"."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, KeyboardInterrupt) and seen.args:
+            return str(seen)
+        seen = seen.__cause__ or seen.__context__
+    return "interrupted; nothing written"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns (and exits with) the exit code."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -116,14 +127,14 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (EXIT_OK if exc.code is None else EXIT_INPUT)
         if code == EXIT_INTERRUPTED:  # typer turns Ctrl-C into Exit(130); outputs are atomic
-            print("interrupted; nothing written", file=sys.stderr)
+            print(_interrupted_line(exc), file=sys.stderr)
     except HarpnextError as exc:
         if debug:
             traceback.print_exc()
         print(f"error: {_one_line(exc)}", file=sys.stderr)
         code = EXIT_INPUT
-    except KeyboardInterrupt:
-        print("interrupted; nothing written", file=sys.stderr)  # outputs are atomic: none was moved in
+    except KeyboardInterrupt as exc:
+        print(_interrupted_line(exc), file=sys.stderr)  # outputs are atomic: none was moved in
         code = EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - a bug: say so in one line (exit 3), never a traceback
         if debug:

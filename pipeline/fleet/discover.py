@@ -1,123 +1,65 @@
-"""Expand ``harpnext fleet`` SOURCES into the list of logs to label.
+"""Expand ``harpnext fleet`` SOURCES into the list of logs to label, and the files skipped on the way.
 
-A source is a file, a folder (searched recursively for ``*.mcap`` files, ROS 1 ``*.bag`` files and
-ROS 2 bag folders, i.e. folders holding ``metadata.yaml``), a glob, ``@list.txt`` (one source per
-line; relative lines are relative to the list's folder; ``#`` starts a comment) or an object-store
-prefix such as ``s3://bucket/drives/``. Each log keeps its path relative to the root it was found
-under, which the output mirrors.
+A source is a file, a folder (searched recursively: see :mod:`pipeline.fleet.kinds` for what is a
+log), a glob, ``@list.txt`` (one source per line; relative lines are relative to the list's
+folder; ``#`` starts a comment) or an object-store prefix such as ``s3://bucket/drives/``. A file
+or folder named as a source is a log whatever its name. Each log keeps its path relative to the
+root it was found under, which the output mirrors (:func:`output_rel`).
 """
 
 from __future__ import annotations
 
 import glob
-import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 from harpnext.errors import InputError
-from pipeline.fleet.layout import PREFIX
-from pipeline.fleet.storage import is_remote, remote_identity, walk_remote
+from pipeline.fleet.kinds import LOG_SUFFIXES, SHOWN_SKIPPED, Skipped, output_rel
+from pipeline.fleet.local_tree import LocalWalk, is_folder_log, local_file, local_folder
+from pipeline.fleet.log_input import LogInput
+from pipeline.fleet.remote_tree import RemoteWalk
+from pipeline.fleet.storage import is_remote
 
-LOG_SUFFIXES = (".mcap", ".bag")
-
-
-@dataclass(frozen=True)
-class LogInput:
-    """One log of the fleet: where it is, what it is called under its root, and its identity."""
-
-    uri: str  # local path or URL; a ROS 2 bag is its folder
-    rel: str  # '/'-separated path relative to the source root
-    size: int  # bytes (all files of a ROS 2 bag folder)
-    identity: str  # mtime (local) or ETag (object store): a changed log is relabelled
-    files: tuple[str, ...] = field(default=())  # remote ROS 2 bag: the folder's object URLs
-
-    @property
-    def remote(self) -> bool:
-        return is_remote(self.uri)
+__all__ = ["LOG_SUFFIXES", "Discovery", "LogInput", "Skipped", "discover", "discover_all", "output_rel"]
 
 
-def output_rel(rel: str, fmt: str) -> str:
-    """The output key of a log: its relative path with the format's suffix (a bag folder gains one)."""
-    p = PurePosixPath(rel)
-    stem = p.with_suffix("") if p.suffix in LOG_SUFFIXES else p
-    return f"{stem}.{fmt}"
+@dataclass
+class Discovery:
+    """The logs SOURCES name (largest first), and the files found beside them that are not labelled."""
+
+    logs: list[LogInput]
+    skipped: list[Skipped] = field(default_factory=list)  # the first SHOWN_SKIPPED of them
+    skipped_count: int = 0
 
 
-def _local_file(path: Path, rel: str) -> LogInput:
-    st = path.stat()
-    return LogInput(str(path), rel, st.st_size, f"mtime_ns={st.st_mtime_ns}")
+class _Expansion:
+    """Logs and skipped files of every source, in the order found."""
 
+    def __init__(self, skip: Path | None) -> None:
+        self.skip = skip
+        self.logs: list[LogInput] = []
+        self.skipped: list[Skipped] = []
 
-def _local_bag_folder(path: Path, rel: str) -> LogInput:
-    stats = [p.stat() for p in path.rglob("*") if p.is_file()]
-    size = sum(s.st_size for s in stats)
-    mtime = max((s.st_mtime_ns for s in stats), default=0)
-    return LogInput(str(path), rel, size, f"mtime_ns={mtime}")
+    def add(self, source: str, depth: int = 0) -> None:
+        if source.startswith("@"):
+            self._listing(source, depth)
+        elif is_remote(source):
+            self._take(RemoteWalk(source).run())
+        elif glob.has_magic(source):
+            matches = sorted(glob.glob(source, recursive=True))
+            if not matches:
+                raise InputError(f"{source}: no file matches")
+            for m in matches:
+                self.add(m, depth)
+        else:
+            self._local(Path(source))
 
+    def _take(self, walk: LocalWalk | RemoteWalk) -> None:
+        self.logs += walk.logs
+        self.skipped += walk.skipped
 
-def _is_bag_folder(path: Path) -> bool:
-    return path.is_dir() and (path / "metadata.yaml").is_file()
-
-
-def _walk_local(root: Path, skip: Path | None) -> list[LogInput]:
-    found = []
-    for dirpath, dirs, files in os.walk(root):
-        here = Path(dirpath)
-        keep = []
-        for d in sorted(dirs):
-            sub = here / d
-            if d.startswith(".") or d == PREFIX or (skip is not None and sub.resolve() == skip):
-                continue
-            if _is_bag_folder(sub):
-                found.append(_local_bag_folder(sub, sub.relative_to(root).as_posix()))
-            else:
-                keep.append(d)
-        dirs[:] = keep
-        for name in sorted(files):
-            if name.endswith(LOG_SUFFIXES) and not name.startswith("."):
-                p = here / name
-                found.append(_local_file(p, p.relative_to(root).as_posix()))
-    return found
-
-
-def _expand_remote(uri: str) -> list[LogInput]:
-    objects = list(walk_remote(uri))
-    if len(objects) == 1 and objects[0][0] == uri:  # one object named exactly
-        url, info = objects[0]
-        return [LogInput(url, url.rsplit("/", 1)[-1], int(info.get("size") or 0), remote_identity(info))]
-    root = uri.rstrip("/")
-    rels = {url: url[len(root) + 1 :] for url, _ in objects}
-    bag_dirs = sorted(
-        {str(PurePosixPath(r).parent) for r in rels.values() if PurePosixPath(r).name == "metadata.yaml"}
-    )
-    found: list[LogInput] = []
-    in_bag: set[str] = set()
-    for d in bag_dirs:
-        members = [(url, info) for url, info in objects if rels[url].startswith("" if d == "." else d + "/")]
-        in_bag.update(url for url, _ in members)
-        rel = d if d != "." else root.rsplit("/", 1)[-1]
-        ident = ",".join(remote_identity(info) for _, info in members)
-        found.append(
-            LogInput(
-                f"{root}/{d}" if d != "." else root,
-                rel,
-                sum(int(i.get("size") or 0) for _, i in members),
-                ident,
-                tuple(url for url, _ in members),
-            )
-        )
-    for url, info in objects:
-        name = PurePosixPath(rels[url]).name
-        if url in in_bag or not name.endswith(LOG_SUFFIXES) or name.startswith("."):
-            continue
-        if any(part == PREFIX for part in PurePosixPath(rels[url]).parts):
-            continue
-        found.append(LogInput(url, rels[url], int(info.get("size") or 0), remote_identity(info)))
-    return found
-
-
-def _expand(source: str, skip: Path | None, depth: int = 0) -> list[LogInput]:
-    if source.startswith("@"):
+    def _listing(self, source: str, depth: int) -> None:
         if depth > 4:
             raise InputError(f"{source}: lists nested too deeply")
         listing = Path(source[1:])
@@ -125,43 +67,56 @@ def _expand(source: str, skip: Path | None, depth: int = 0) -> list[LogInput]:
             lines = listing.read_text(encoding="utf-8").splitlines()
         except OSError as exc:
             raise InputError(f"{listing}: cannot read the list: {exc.strerror or exc}") from None
-        out = []
         for line in lines:
             line = line.split("#", 1)[0].strip()
             if not line:
                 continue
             if not is_remote(line) and not line.startswith("@") and not Path(line).is_absolute():
                 line = str(listing.parent / line)
-            out += _expand(line, skip, depth + 1)
-        return out
-    if is_remote(source):
-        return _expand_remote(source)
-    if glob.has_magic(source):
-        matches = sorted(glob.glob(source, recursive=True))
-        if not matches:
-            raise InputError(f"{source}: no file matches")
-        return [x for m in matches for x in _expand(m, skip, depth)]
-    path = Path(source)
-    if not path.exists():
-        raise InputError(f"{source}: no such file or folder")
-    if path.is_file() or _is_bag_folder(path):
-        return [_local_file(path, path.name) if path.is_file() else _local_bag_folder(path, path.name)]
-    return _walk_local(path, skip)
+            self.add(line, depth + 1)
+
+    def _local(self, path: Path) -> None:
+        if not path.exists():
+            raise InputError(f"{path}: no such file or folder")
+        if path.is_file():
+            self.logs.append(local_file(path, path.name))
+        elif is_folder_log(path):
+            self.logs.append(local_folder(path, path.name))
+        else:
+            self._take(LocalWalk(path, self.skip).run())
 
 
-def discover(sources: list[str], *, fmt: str, skip: Path | None = None) -> list[LogInput]:
+def discover_all(sources: list[str], *, fmt: str, skip: Path | None = None) -> Discovery:
     """Every log named by ``sources``, once each, largest first; refuses two logs with one output.
 
     ``skip`` (the local output folder) is never searched, so OUT may sit inside a source folder.
     """
-    skip = skip.resolve() if skip is not None else None
-    seen: dict[str, LogInput] = {}
+    found = _Expansion(skip.resolve() if skip is not None else None)
     for source in sources:
-        for log in _expand(str(source), skip):
-            key = log.uri if log.remote else str(Path(log.uri).resolve())
-            seen.setdefault(key, log)
+        found.add(str(source))
+    seen: dict[str, LogInput] = {}
+    for log in found.logs:
+        seen.setdefault(log.uri if log.remote else str(Path(log.uri).resolve()), log)
+    _refuse_shared_outputs(seen.values(), fmt)
+    if not seen:
+        raise InputError(
+            "no logs found in "
+            + ", ".join(map(str, sources))
+            + " (looked for *.mcap, *.bag, *.pcap, ROS 2 bag folders, scan files and datasets)"
+        )
+    logs = sorted(seen.values(), key=lambda log: (-log.size, log.rel))
+    return Discovery(logs, found.skipped[:SHOWN_SKIPPED], len(found.skipped))
+
+
+def discover(sources: list[str], *, fmt: str, skip: Path | None = None) -> list[LogInput]:
+    """The logs of :func:`discover_all` alone."""
+    return discover_all(sources, fmt=fmt, skip=skip).logs
+
+
+def _refuse_shared_outputs(logs: Iterable[LogInput], fmt: str) -> None:
+    """An ``InputError`` naming two logs that the naming rule would write to one output."""
     by_output: dict[str, LogInput] = {}
-    for log in seen.values():
+    for log in logs:
         out = output_rel(log.rel, fmt)
         other = by_output.get(out)
         if other is not None:
@@ -170,10 +125,3 @@ def discover(sources: list[str], *, fmt: str, skip: Path | None = None) -> list[
                 "label them in separate runs or give their folders as sources"
             )
         by_output[out] = log
-    if not seen:
-        raise InputError(
-            "no logs found in "
-            + ", ".join(map(str, sources))
-            + " (looked for *.mcap, *.bag, ROS 2 bag folders)"
-        )
-    return sorted(seen.values(), key=lambda log: (-log.size, log.rel))

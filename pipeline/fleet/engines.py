@@ -1,8 +1,9 @@
 """The engines the driver can run tasks on (``local`` processes or ``ray`` actors), and how many workers.
 
-An engine only runs tasks: ``submit`` hands one to a free worker (the driver never submits more
-than ``slots`` at once), ``wait`` returns the outcomes that ended within a timeout, ``close`` stops
-every worker. Both are imported only when chosen: Ray is an optional extra.
+An engine only runs tasks: ``submit`` hands one to a free worker (the driver never has more than
+``capacity()`` in flight: the workers ready now), ``wait`` returns the outcomes that ended within a
+timeout, ``close`` stops every worker once the run is over and ``abort`` kills them at once (an
+interrupted run). Both are imported only when chosen: Ray is an optional extra.
 """
 
 from __future__ import annotations
@@ -18,13 +19,15 @@ from pipeline.label import LabelOptions
 class Engine(Protocol):
     """What the driver needs of an engine (``LocalEngine``, ``RayEngine``)."""
 
-    slots: int
+    def capacity(self) -> int: ...
 
     def submit(self, task: Task) -> None: ...
 
     def wait(self, timeout: float) -> list[tuple[Task, Outcome]]: ...
 
     def close(self) -> None: ...
+
+    def abort(self) -> None: ...
 
 
 def worker_count(requested: int, device: str, todo: int) -> int:
@@ -49,7 +52,7 @@ def make_engine(opts: FleetOptions, template: LabelOptions, workers: int) -> Eng
             workers=workers,
             address=opts.address,
             gpus_per_worker=opts.gpus_per_worker,
-            cpus_per_worker=opts.cpus_per_worker or 1.0,
+            cpus_per_worker=opts.cpus_per_worker,
         )
     if opts.engine != "local":
         raise InputError(f"unknown engine {opts.engine!r}; choose local or ray")

@@ -9,7 +9,10 @@ raises: it returns an :class:`Outcome` whose ``kind`` tells the driver what to d
 - ``bad-input``: a ``HarpnextError`` (corrupt, unsupported, no clouds): quarantined after one try;
 - ``transient``: ``OSError`` (I/O, network, object-store timeouts), ``TimeoutError``: retried with
   backoff up to ``--retries``; a worker that dies is treated the same way by the engines;
-- ``internal``: anything else (a bug): failed, not retried.
+- ``internal``: anything else (a bug): failed, not retried;
+- ``worker-lost`` (set by the engines, never by a worker): the worker died with the log in hand;
+  retried like a transient failure, and quarantined once it has happened ``--retries`` + 1 times
+  (a log that crashes or exhausts every worker it is given must not be retried forever).
 """
 
 from __future__ import annotations
@@ -23,12 +26,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from harpnext.errors import HarpnextError
-from pipeline.fleet.discover import LogInput, output_rel
+from pipeline.fleet.kinds import output_rel
+from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.result import LogResult
 from pipeline.fleet.storage import Store, download, is_remote
 from pipeline.label import LabelOptions, resolve_weights, run_label
 
 DONE, BAD_INPUT, TRANSIENT, INTERNAL = "done", "bad-input", "transient", "internal"
+WORKER_LOST = "worker-lost"  # the engine lost the worker running the task (killed, crashed, node gone)
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,7 @@ class Worker:
         self.fmt = fmt
         self.name = name or f"{socket.gethostname()}:{os.getpid()}"
         self.device = str(self.segmenter.device)
+        self.node = ""  # the Ray node id, set by the Ray actor
 
     def label(self, task: Task) -> Outcome:
         """Label ``task.log``; never raises (see the module docstring for the outcome kinds)."""
@@ -106,6 +112,7 @@ class Worker:
                 seconds=time.perf_counter() - t0,
                 worker=self.name,
                 device=self.device,
+                node=self.node,
                 class_counts=[int(c) for c in summary.class_counts],
                 review=[[s, t, lt] for s, t, lt in summary.review],
             )
@@ -115,6 +122,7 @@ class Worker:
                 seconds=time.perf_counter() - t0,
                 worker=self.name,
                 device=self.device,
+                node=self.node,
                 error=one_line(exc),
             )
         finally:
@@ -129,6 +137,8 @@ class Worker:
         if not log.files:
             dest = tmp / "in" / name
             download(log.uri, dest)
+            for url in log.sidecars:  # a pcap's metadata JSON, beside it as the pcap reader looks for it
+                download(url, dest.parent / url.rsplit("/", 1)[-1])
             return dest
         folder = tmp / "in" / name
         prefix = log.uri.rstrip("/") + "/"

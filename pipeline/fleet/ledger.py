@@ -9,8 +9,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from pipeline.fleet.discover import LogInput
 from pipeline.fleet.job import Outcome, Task
+from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.manifest import DONE, Manifest, Record
 from pipeline.fleet.progress import FleetProgress
 from pipeline.fleet.resume import ResumeKey

@@ -15,10 +15,11 @@ import contextlib
 import multiprocessing as mp
 import os
 import sys
+import time
 from concurrent.futures.process import BrokenProcessPool
 from typing import TYPE_CHECKING
 
-from pipeline.fleet.job import TRANSIENT, Outcome, Task, Worker
+from pipeline.fleet.job import WORKER_LOST, Outcome, Task, Worker
 from pipeline.label import LabelOptions
 
 if TYPE_CHECKING:
@@ -26,6 +27,23 @@ if TYPE_CHECKING:
 
 _WORKER: Worker | None = None
 _INIT_ERROR: BaseException | None = None
+_BUSY = False  # a log in hand: a stop request interrupts it (its upload aborted, its temp removed)
+ABORT_GRACE_S = 5.0  # how long an interrupted run waits for its workers to drop their logs
+
+
+def _on_stop(signum: int, frame: object) -> None:
+    """SIGTERM from the driver: drop the log in hand (KeyboardInterrupt unwinds it), or just exit."""
+    if _BUSY:
+        raise KeyboardInterrupt("stopped by the fleet driver")
+    os._exit(0)
+
+
+def _signals() -> None:
+    """Ctrl-C is the driver's to act on; the driver stops a worker with SIGTERM (``LocalEngine.abort``)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_stop)
 
 
 def _die_with_parent() -> None:
@@ -40,6 +58,7 @@ def _die_with_parent() -> None:
 def _init(template: LabelOptions, out_root: str, fmt: str, devices: Queue[str], threads: int) -> None:
     global _WORKER, _INIT_ERROR
     _die_with_parent()
+    _signals()
     import dataclasses
 
     import torch
@@ -59,10 +78,15 @@ def _init(template: LabelOptions, out_root: str, fmt: str, devices: Queue[str], 
 
 
 def _label(task: Task) -> Outcome:
+    global _BUSY
     if _INIT_ERROR is not None:
         raise _INIT_ERROR
     assert _WORKER is not None
-    return _WORKER.label(task)
+    _BUSY = True
+    try:
+        return _WORKER.label(task)
+    finally:
+        _BUSY = False
 
 
 def worker_devices(device: str, workers: int) -> list[str]:
@@ -111,11 +135,17 @@ class LocalEngine:
             )
         return self.pool
 
+    def capacity(self) -> int:
+        """Logs that can run at once: one per worker process."""
+        return self.slots
+
     def submit(self, task: Task) -> None:
         self.inflight[self._pool().submit(_label, task)] = task
 
     def wait(self, timeout: float) -> list[tuple[Task, Outcome]]:
+        """The outcomes that ended within ``timeout`` (nothing running: a sleep of ``timeout``)."""
         if not self.inflight:
+            time.sleep(timeout)
             return []
         done, _ = cf.wait(list(self.inflight), timeout=timeout, return_when=cf.FIRST_COMPLETED)
         out, broken = [], False
@@ -125,17 +155,35 @@ class LocalEngine:
                 out.append((task, fut.result()))
             except BrokenProcessPool:
                 broken = True
-                out.append((task, Outcome(TRANSIENT, error="worker lost: its process died")))
+                out.append((task, Outcome(WORKER_LOST, error="worker lost: its process died")))
         if broken:
             for fut, task in list(self.inflight.items()):  # the rest of the pool went with it
                 self.inflight.pop(fut)
-                out.append((task, Outcome(TRANSIENT, error="worker lost: its process died")))
+                out.append((task, Outcome(WORKER_LOST, error="worker lost: its process died")))
             assert self.pool is not None
             self.pool.shutdown(wait=False, cancel_futures=True)
             self.pool = None
         return out
 
     def close(self) -> None:
+        """Stop the workers once their logs are done (none are when the driver closes the engine)."""
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
             self.pool = None
+
+    def abort(self) -> None:
+        """Stop the workers now (an interrupted run): each drops its log, then is killed after a grace."""
+        if self.pool is None:
+            return
+        procs = list(getattr(self.pool, "_processes", {}).values())  # no public way to stop a pool's workers
+        for proc in procs:
+            with contextlib.suppress(OSError):
+                proc.terminate()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        deadline = time.monotonic() + ABORT_GRACE_S
+        for proc in procs:
+            proc.join(max(deadline - time.monotonic(), 0.0))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        self.pool = None

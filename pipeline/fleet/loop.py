@@ -6,12 +6,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from pipeline.fleet.discover import LogInput
 from pipeline.fleet.engines import Engine
 from pipeline.fleet.job import Outcome, Task
 from pipeline.fleet.ledger import Ledger
+from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.options import FleetOptions
-from pipeline.fleet.policy import RETRY, backoff, drop_partial_output, next_step
+from pipeline.fleet.policy import RETRY, backoff, drop_partial_output, final_error, next_step
 from pipeline.fleet.schedule import TaskQueue
 
 
@@ -24,6 +24,7 @@ def label_all(
     def on_outcome(task: Task, out: Outcome) -> None:
         step = next_step(out, task.attempt, opts.retries)
         if step != RETRY:
+            out.error = final_error(out, task.attempt)
             ledger.end(task, out, step)
             return
         drop_partial_output(local_out, task.log.rel, opts.fmt)
@@ -40,18 +41,13 @@ def drain(engine: Engine, queue: TaskQueue, on_outcome: Callable[[Task, Outcome]
     try:
         while queue or busy:
             queue.release_due(time.monotonic())
-            while queue.ready and busy < engine.slots:
+            while queue.ready and busy < engine.capacity():
                 engine.submit(queue.pop())
                 busy += 1
-            timeout = queue.wait_timeout()
-            for task, out in engine.wait(timeout) if busy else _idle(timeout):
+            for task, out in engine.wait(queue.wait_timeout()):
                 busy -= 1
                 on_outcome(task, out)
-    finally:
-        engine.close()
-
-
-def _idle(timeout: float) -> list[tuple[Task, Outcome]]:
-    """Nothing is running: sleep until the next look at the retries; no outcomes."""
-    time.sleep(timeout)
-    return []
+    except BaseException:
+        engine.abort()  # interrupted or failed: no worker goes on writing into OUT
+        raise
+    engine.close()

@@ -19,8 +19,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from pipeline.fleet.discover import LogInput
 from pipeline.fleet.layout import MANIFEST, PREFIX, RECORDS, REPORT
+from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.result import LogResult
 from pipeline.fleet.storage import Store
 
@@ -155,6 +155,7 @@ def _parquet_schema() -> Any:
             ("seconds", pa.float64()),
             ("worker", pa.string()),
             ("device", pa.string()),
+            ("node", pa.string()),
             ("error", pa.string()),
             ("attempts", pa.int64()),
             ("finished_at", pa.float64()),

@@ -3,7 +3,9 @@
 Bad input is quarantined after one try (labelling it again gives the same error). A transient
 failure (I/O, object-store errors, a lost worker) goes back in the queue after a backoff of
 ``backoff_s * 2**(attempt-1)``, at most :data:`MAX_BACKOFF_S`, until ``retries`` more tries are
-spent; then, like an internal error, it fails the input.
+spent; then, like an internal error, it fails the input. A lost worker (killed, crashed, its node
+gone) is retried the same way, on any live worker, but once it has happened on every try the input
+is quarantined with that reason: a log that kills each worker it is given is not retried forever.
 """
 
 from __future__ import annotations
@@ -11,8 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from harpnext.atomic import stale_temps
-from pipeline.fleet.discover import output_rel
-from pipeline.fleet.job import BAD_INPUT, DONE, TRANSIENT, Outcome
+from pipeline.fleet.job import BAD_INPUT, DONE, TRANSIENT, WORKER_LOST, Outcome
+from pipeline.fleet.kinds import output_rel
 from pipeline.fleet.manifest import DONE as DONE_STATUS
 from pipeline.fleet.manifest import FAILED, QUARANTINED
 
@@ -26,9 +28,16 @@ def next_step(out: Outcome, attempt: int, retries: int) -> str:
         return DONE_STATUS
     if out.kind == BAD_INPUT:
         return QUARANTINED
-    if out.kind == TRANSIENT and attempt <= retries:
+    if out.kind in (TRANSIENT, WORKER_LOST) and attempt <= retries:
         return RETRY
-    return FAILED
+    return QUARANTINED if out.kind == WORKER_LOST else FAILED
+
+
+def final_error(out: Outcome, attempt: int) -> str:
+    """The error an input ends with: a lost worker's says how many workers the log took down."""
+    if out.kind == WORKER_LOST and attempt > 1:
+        return f"lost its worker on all {attempt} tries (the log may crash or exhaust a worker): {out.error}"
+    return out.error
 
 
 def backoff(base_s: float, attempt: int) -> float:

@@ -96,6 +96,7 @@ def input_row(r: Record) -> dict[str, Any]:
         "seconds": r.seconds,
         "worker": r.worker,
         "device": r.device,
+        "node": r.node,
         "attempts": r.attempts,
         "error": r.error,
     }

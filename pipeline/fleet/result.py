@@ -19,6 +19,7 @@ class LogResult:
     seconds: float = 0.0
     worker: str = ""
     device: str = ""
+    node: str = ""  # the Ray node id the log was labelled on ("" on the local engine)
     error: str = ""
     class_counts: list[int] = field(default_factory=list)  # by class id, 256 long, for the report
     review: list[list[Any]] = field(default_factory=list)  # [[mean score, topic, log time ns], ...]

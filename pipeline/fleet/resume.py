@@ -11,7 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from pipeline.fleet.discover import LogInput, output_rel
+from pipeline.fleet.kinds import output_rel
+from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.manifest import DONE, FAILED, QUARANTINED, Record
 from pipeline.fleet.storage import Store
 from pipeline.label import LabelOptions

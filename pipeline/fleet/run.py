@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from harpnext.errors import InputError
-from pipeline.fleet.discover import LogInput, discover
+from pipeline.fleet.discover import Discovery, LogInput, discover_all
 from pipeline.fleet.engines import make_engine, worker_count
+from pipeline.fleet.interrupt import interrupted
 from pipeline.fleet.layout import MANIFEST, REPORT
 from pipeline.fleet.ledger import Ledger
 from pipeline.fleet.loop import label_all
@@ -40,12 +41,14 @@ class FleetResult:
     """What a fleet run ended with: every input's record, and where the manifest and report are."""
 
     records: list[Record]
-    skipped: int
+    skipped: int  # logs already done by an earlier run
     wall_s: float
     engine: str
     workers: int
     manifest: str
     report: str
+    labelled: int = 0  # logs labelled (done) by this run: the report's ``labelled_this_run``
+    not_logs: Discovery | None = None  # the files found under the sources that are not logs
 
     @property
     def not_done(self) -> list[Record]:
@@ -66,7 +69,8 @@ def run_fleet(
     t0 = time.perf_counter()
     store = Store(opts.output)
     local_out = _local_output(store, opts.output)
-    logs = discover(opts.sources, fmt=opts.fmt, skip=local_out)
+    found = discover_all(opts.sources, fmt=opts.fmt, skip=local_out)
+    logs = found.logs
     template, weights = _prepare(template, opts, local_out)
     key = _resume_key(template, weights, opts.fmt)
     manifest = Manifest(store)
@@ -75,7 +79,10 @@ def run_fleet(
     ledger = Ledger(manifest, key, kept, FleetProgress.after_plan(len(logs), kept.values()), on_progress)
     workers = worker_count(opts.workers, template.device, len(todo))
     ledger.tell()
-    engine_start_s = _label(todo, opts, template, workers, ledger, local_out)
+    try:
+        engine_start_s = _label(todo, opts, template, workers, ledger, local_out)
+    except KeyboardInterrupt:
+        raise interrupted(ledger.progress, local_out) from None
     records = ledger.in_order(logs)
     manifest.compact()
     class_names = _class_names(weights)
@@ -91,10 +98,19 @@ def run_fleet(
         engine_start_s=engine_start_s,
         wall_s=wall,
     )
+    run["not_logs"] = {"count": found.skipped_count, "first": [vars(s) for s in found.skipped]}
     report = build_report(records, class_names=class_names, run=run, review_scans=opts.review_scans)
     write_report(store, report)
     return FleetResult(
-        records, ledger.progress.skipped, wall, opts.engine, workers, store.url(MANIFEST), store.url(REPORT)
+        records,
+        ledger.progress.skipped,
+        wall,
+        opts.engine,
+        workers,
+        store.url(MANIFEST),
+        store.url(REPORT),
+        labelled=ledger.progress.done,
+        not_logs=found,
     )
 
 
@@ -153,7 +169,7 @@ def _run_facts(
     weights: Path,
     key: ResumeKey,
     workers: int,
-    labelled: int,
+    tried: int,
     progress: FleetProgress,
     *,
     engine_start_s: float,
@@ -170,7 +186,9 @@ def _run_facts(
         "weights_sha256": key.weights_sha256,
         "settings_hash": key.settings_hash,
         "settings": output_settings(template, opts.fmt),
-        "labelled_this_run": labelled,
+        "labelled_this_run": progress.done,  # done by this run (the summary's "labelled")
+        "tried_this_run": tried,  # the logs this run handed to workers (done, failed or quarantined)
+        "retried": progress.retried,
         "skipped_done": progress.skipped,
         "engine_start_s": engine_start_s,
         "wall_s": wall_s,

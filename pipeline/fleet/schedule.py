@@ -5,8 +5,8 @@ from __future__ import annotations
 import heapq
 import time
 
-from pipeline.fleet.discover import LogInput
 from pipeline.fleet.job import Task
+from pipeline.fleet.log_input import LogInput
 
 POLL_S = 0.5  # the longest the driver waits for an outcome before looking at the retries again
 MIN_WAIT_S = 0.01

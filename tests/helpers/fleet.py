@@ -7,10 +7,15 @@ Every log is written by the real writers (``tests.helpers.logs``); outputs are r
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from tests.helpers.logs import make_cloud, read_mcap, write_ros1_bag, write_ros2_bag, write_ros2_mcap
 
+ROOT = Path(__file__).resolve().parents[2]
 POINTS = 300  # points per scan: the network's cost is per range image, so keep the scans few
 
 
@@ -67,3 +72,46 @@ def check_fleet(out: Path, logs: dict[str, int], fmt: str = "mcap") -> None:
         check_output(out / output_name(rel, fmt), scans)
     temps = [p for p in out.rglob("*") if ".tmp-" in p.name]
     assert temps == []
+
+
+def fleet_command(src: Path, out: Path, weights: Path, *extra: str) -> list[str]:
+    """``python -m pipeline fleet`` of ``src`` into ``out`` on the CPU, one worker, quiet."""
+    import sys
+
+    cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
+    return [*cmd, "--device", "cpu", "--workers", "1", "--cpus-per-worker", "1", "-q", *extra]
+
+
+def start_fleet(cmd: list[str], **popen: object) -> subprocess.Popen[bytes]:
+    """Start ``cmd`` from the repository root (stdout and stderr piped)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **popen)  # type: ignore[call-overload]
+
+
+def done_records(out: Path) -> set[str]:
+    """The inputs with a done status record under OUT (before compaction)."""
+    records = (out / "_harpnext" / "records").glob("*.json")
+    return {r["rel"] for r in (json.loads(p.read_text()) for p in records) if r["status"] == "done"}
+
+
+def writing(out: Path) -> list[Path]:
+    """The outputs being written now: their hidden temporary files."""
+    return [p for p in out.rglob(".*.tmp-*") if "_harpnext" not in p.parts]
+
+
+def wait_for(
+    proc: subprocess.Popen[bytes], what: str, check: Callable[[], object], limit: float = 240.0
+) -> None:
+    """Poll ``check`` until it holds; fail the test when the run ends first or ``limit`` s pass."""
+    import pytest
+
+    t_end = time.monotonic() + limit
+    while time.monotonic() < t_end:
+        if check():
+            return
+        if proc.poll() is not None:
+            assert proc.stderr is not None
+            pytest.fail(f"the run ended (rc {proc.returncode}) before {what}: {proc.stderr.read().decode()}")
+        time.sleep(0.01)
+    proc.kill()
+    pytest.fail(f"timed out waiting for {what}")

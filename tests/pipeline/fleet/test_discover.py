@@ -57,3 +57,50 @@ def test_output_paths_and_failure_kinds():
     assert classify(OSError("connection reset")) == TRANSIENT
     assert classify(TimeoutError()) == TRANSIENT
     assert classify(ValueError("a bug")) == INTERNAL
+
+
+def _every_kind(root):
+    """One input of every kind ``harpnext label`` takes, and files that are not logs (names only)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    files = [
+        "a.mcap", "cap.pcap", "cap.json", "lone.json", "notes.txt", "x.pcapng",
+        "kitti/seq08/velodyne/000000.bin", "kitti/seq08/velodyne/000001.bin",
+        "kitti/seq08/labels/000000.label",
+        "scans/a.pcd", "scans/sub/b.ply", "scans/c.mcap", "ds/manifest.json", "ds/scans/0.npz",
+        "bag/metadata.yaml", "bag/bag_0.db3",
+    ]  # fmt: skip
+    for rel in files:
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(b"x")
+    pq.write_table(pa.table({"v": [1]}), root / "other.parquet")  # not in the scan schema
+    logs = ["a.mcap", "cap.pcap", "kitti/seq08/velodyne", "scans", "scans/c.mcap", "ds", "bag"]
+    outputs = ["a.mcap", "cap.mcap", "kitti/seq08/velodyne.mcap", "scans.mcap", "scans/c.mcap", "ds.mcap"]
+    skipped = {"lone.json", "notes.txt", "x.pcapng", "kitti/seq08/labels/000000.label", "other.parquet"}
+    return logs, [*outputs, "bag.mcap"], skipped
+
+
+def test_every_input_kind_of_label_and_the_files_skipped(tmp_path):
+    from pipeline.fleet.discover import discover_all
+
+    logs, outputs, skipped = _every_kind(tmp_path / "in")
+    found = discover_all([str(tmp_path / "in")], fmt="mcap")
+    assert sorted(x.rel for x in found.logs) == sorted(logs)
+    assert sorted(output_rel(x.rel, "mcap") for x in found.logs) == sorted(outputs)
+    scans = next(x for x in found.logs if x.rel == "scans")
+    assert scans.size == 2  # its scan files, the sub-folder's too (as `harpnext label scans/` reads them)
+    why = {s.path.split("/in/", 1)[1]: s.reason for s in found.skipped}
+    assert set(why) == skipped and found.skipped_count == len(skipped)
+    assert "pcapng" in why["x.pcapng"] and "scan schema" in why["other.parquet"]
+    assert "not a log" in why["notes.txt"]
+    # a file named as a source is a log, named by the same rule
+    (only,) = discover([str(tmp_path / "in" / "cap.pcap")], fmt="parquet")
+    assert output_rel(only.rel, "parquet") == "cap.parquet"
+
+
+def test_one_naming_rule():
+    assert output_rel("x.pcap", "mcap") == "x.mcap"
+    assert output_rel("d/s.pcd.bin", "parquet") == "d/s.parquet"
+    assert output_rel("day2/b", "mcap") == "day2/b.mcap"
+    assert output_rel("run.v2", "mcap") == "run.v2.mcap"  # a folder keeps its dots

@@ -9,17 +9,16 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from tests.helpers.fleet import check_fleet, output_name, write_fleet
+from tests.helpers.fleet import check_fleet, fleet_command, output_name, start_fleet, write_fleet
+from tests.helpers.fleet import done_records as _done
+from tests.helpers.fleet import wait_for as _wait_for
+from tests.helpers.fleet import writing as _writing
 from tests.helpers.logs import make_weights
-
-ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
@@ -28,31 +27,7 @@ def weights(tmp_path_factory):
 
 
 def _start(src, out, weights):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
-    cmd += ["--device", "cpu", "--workers", "1", "--cpus-per-worker", "1", "-q"]
-    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-
-
-def _done(out):
-    records = (out / "_harpnext" / "records").glob("*.json")
-    return {r["rel"] for r in (json.loads(p.read_text()) for p in records) if r["status"] == "done"}
-
-
-def _writing(out):
-    return [p for p in out.rglob(".*.tmp-*") if "_harpnext" not in p.parts]
-
-
-def _wait_for(proc, what, check, limit=240.0):
-    t_end = time.monotonic() + limit
-    while time.monotonic() < t_end:
-        if check():
-            return
-        if proc.poll() is not None:
-            pytest.fail(f"the run ended (rc {proc.returncode}) before {what}: {proc.stderr.read().decode()}")
-        time.sleep(0.01)
-    proc.kill()
-    pytest.fail(f"timed out waiting for {what}")
+    return start_fleet(fleet_command(src, out, weights))
 
 
 def _children(pid):

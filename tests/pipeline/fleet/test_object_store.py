@@ -137,3 +137,19 @@ def test_a_worker_whose_upload_fails_reports_a_transient_failure(tmp_path, s3, m
     assert out.kind == TRANSIENT and "timed out" in out.error
     s3.invalidate_cache()
     assert not s3.exists("labels/run2/old0.mcap")
+
+
+def test_listing_a_prefix_finds_every_input_kind(tmp_path, s3):
+    from pipeline.fleet.discover import discover_all, output_rel
+    from tests.pipeline.fleet.test_discover import _every_kind
+
+    logs, outputs, skipped = _every_kind(tmp_path / "in")
+    _upload_tree(s3, tmp_path / "in", "drives/tree")
+    found = discover_all(["s3://drives/tree/"], fmt="mcap")
+    assert sorted(x.rel for x in found.logs) == sorted(logs)
+    assert sorted(output_rel(x.rel, "mcap") for x in found.logs) == sorted(outputs)
+    pcap = next(x for x in found.logs if x.rel == "cap.pcap")
+    assert pcap.sidecars == ("s3://drives/tree/cap.json",)  # fetched beside the pcap by the worker
+    scans = next(x for x in found.logs if x.rel == "scans")
+    assert sorted(u.rsplit("/", 2)[-2:][-1] for u in scans.files) == ["a.pcd", "b.ply"]
+    assert {s.path.split("/tree/", 1)[1] for s in found.skipped} == skipped

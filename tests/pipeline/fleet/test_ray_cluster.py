@@ -1,0 +1,75 @@
+"""``harpnext fleet --engine ray --address auto`` on a real three-node cluster on this machine.
+
+A head with no CPUs and two worker nodes of one CPU each (separate raylets, ``ray start`` one
+after another). The fleet spreads over both workers (each log's Ray node id is in the report);
+once both nodes have labelled a log, one worker node is killed (its raylet and its processes, by
+pid) with logs in flight. Every log must end labelled exactly once on the surviving node, with no
+temporary file left and a consistent manifest; the cluster is always stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from tests.helpers.fleet import check_fleet, start_fleet, wait_for, write_fleet, writing
+from tests.helpers.logs import make_weights
+from tests.helpers.ray_cluster import LocalCluster
+
+pytest.importorskip("ray", reason="the ray extra is not installed")
+
+
+def _done_nodes(out: Path) -> set[str]:
+    """The Ray node ids of the done status records under OUT so far."""
+    nodes = set()
+    for p in (out / "_harpnext" / "records").glob("*.json"):
+        try:
+            rec = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if rec["status"] == "done":
+            nodes.add(rec["node"])
+    return nodes
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="finds the raylets through /proc (Linux)")
+def test_fleet_over_two_nodes_survives_losing_one(tmp_path):
+    import sys
+
+    weights = make_weights(tmp_path / "random.safetensors")
+    src, out = tmp_path / "in", tmp_path / "out"
+    logs = write_fleet(src, scans=2, copies=3)  # 9 logs: a window to kill a node mid-write
+    cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
+    cmd += ["--device", "cpu", "-q", "--engine", "ray", "--address", "auto", "--workers", "2"]
+    cluster = LocalCluster()
+    try:
+        cluster.start(workers=2, cpus=1)
+        os.environ["RAY_ADDRESS"] = cluster.address  # what --address auto resolves (not a stale cluster)
+        try:
+            proc = start_fleet(cmd)
+        finally:
+            os.environ.pop("RAY_ADDRESS")
+        try:
+            wait_for(
+                proc, "logs done on both nodes", lambda: len(_done_nodes(out)) == 2 and writing(out), 300
+            )
+            cluster.kill_node(1)
+            _, err = proc.communicate(timeout=300)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    finally:
+        cluster.stop()
+    assert proc.returncode == 0, err.decode()
+    check_fleet(out, logs)  # every output complete, exactly once, no temporary file
+    manifest = pq.read_table(out / "_harpnext" / "manifest.parquet").to_pylist()
+    assert sorted(r["rel"] for r in manifest) == sorted(logs)
+    assert {r["status"] for r in manifest} == {"done"}
+    assert max(r["attempts"] for r in manifest) >= 2  # the lost node's log, retried on the survivor
+    report = json.loads((out / "_harpnext" / "report.json").read_text())
+    assert len({r["node"] for r in report["inputs"]}) == 2  # both workers labelled
+    assert report["run"]["labelled_this_run"] == len(logs)
