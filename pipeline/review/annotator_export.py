@@ -21,7 +21,7 @@ from __future__ import annotations
 import heapq
 import json
 import re
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +30,7 @@ import numpy as np
 from harpnext.atomic import atomic_target, write_text_atomic
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
+from pipeline.output_guard import check_overwrite
 from pipeline.review.colors import color_table, label_colors, pack_rgb
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
 from pipeline.review.uncertainty import scan_uncertainty
@@ -92,7 +93,7 @@ def segments_label(labels: np.ndarray) -> dict:
     }
 
 
-def segments_categories(class_names, colors) -> dict:
+def segments_categories(class_names: Sequence[str], colors: Sequence[Sequence[int]]) -> dict:
     """The Segments.ai category list of a label set (id = class id + 1)."""
     return {
         "format_version": "0.1",
@@ -111,6 +112,8 @@ def scan_name(log: LabelledLog, frame: LabelledFrame) -> str:
 
 @dataclass(frozen=True)
 class ExportedScan:
+    """One exported scan: where it came from, how sure the network was, the files written."""
+
     name: str
     topic: str
     log_time_ns: int
@@ -119,13 +122,16 @@ class ExportedScan:
     files: tuple[Path, ...]
 
 
-def _review(frames: Iterator[LabelledFrame], k: int | None, threshold: float):
+def _review(
+    frames: Iterator[LabelledFrame], k: int | None, threshold: float
+) -> Iterator[tuple[LabelledFrame, float, float]]:
     """(frame, mean score, low share): all frames in log order, or the ``k`` with the lowest mean score."""
     if k is None:
         for f in frames:
             yield (f, *scan_uncertainty(f.labels, f.scores, threshold))
         return
-    heap: list = []  # the k lowest mean scores as a max-heap on (-mean)
+    # the k lowest mean scores as a max-heap on (-mean)
+    heap: list[tuple[float, float, int, LabelledFrame]] = []
     for seq, f in enumerate(frames):
         mean, low = scan_uncertainty(f.labels, f.scores, threshold)
         item = (-mean, low, -seq, f)
@@ -157,20 +163,10 @@ def export_scans(
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: the output is a folder")
     table = color_table(log.colors)
-    done: list[ExportedScan] = []
-    for frame, mean, low in _review(iter_frames(log, topic, truth=False), review, threshold):
-        name = scan_name(log, frame)
-        files = [out / f"{name}.pcd"]
-        if fmt == "segments":
-            files.append(out / f"{name}.segments.json")
-        for p in files:
-            if p.exists() and not overwrite:
-                raise InputError(f"{p} exists; pass --overwrite to replace it")
-        with atomic_target(files[0]) as tmp:
-            tmp.write_bytes(pcd_bytes(frame, table))
-        if fmt == "segments":
-            write_text_atomic(files[1], json.dumps(segments_label(frame.labels), separators=(",", ":")))
-        done.append(ExportedScan(name, frame.topic, frame.log_time_ns, mean, low, tuple(files)))
+    done = [
+        _write_scan(log, frame, mean, low, out, fmt, table, overwrite)
+        for frame, mean, low in _review(iter_frames(log, topic, truth=False), review, threshold)
+    ]
     if not done:
         raise InputError(f"{log_path}: no labelled scans{f' on {topic}' if topic else ''} to export")
     if fmt == "segments":
@@ -178,6 +174,36 @@ def export_scans(
             out / "segments_categories.json",
             json.dumps(segments_categories(log.class_names, log.colors), indent=2) + "\n",
         )
+    _write_review_index(out, log_path, done)
+    return done
+
+
+def _write_scan(
+    log: LabelledLog,
+    frame: LabelledFrame,
+    mean: float,
+    low: float,
+    out: Path,
+    fmt: str,
+    table: np.ndarray,
+    overwrite: bool,
+) -> ExportedScan:
+    """The PCD of one frame (and its Segments.ai label for ``segments``); refuses to overwrite unasked."""
+    name = scan_name(log, frame)
+    files = [out / f"{name}.pcd"]
+    if fmt == "segments":
+        files.append(out / f"{name}.segments.json")
+    for p in files:
+        check_overwrite(p, overwrite)
+    with atomic_target(files[0]) as tmp:
+        tmp.write_bytes(pcd_bytes(frame, table))
+    if fmt == "segments":
+        write_text_atomic(files[1], json.dumps(segments_label(frame.labels), separators=(",", ":")))
+    return ExportedScan(name, frame.topic, frame.log_time_ns, mean, low, tuple(files))
+
+
+def _write_review_index(out: Path, log_path: str | Path, done: list[ExportedScan]) -> None:
+    """``review.json``: the exported scans in order, with their scores and files."""
     index = [
         {
             "name": s.name,
@@ -190,4 +216,3 @@ def export_scans(
         for s in done
     ]
     write_text_atomic(out / "review.json", json.dumps({"source": str(log_path), "scans": index}, indent=2))
-    return done
