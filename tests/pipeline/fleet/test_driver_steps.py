@@ -90,3 +90,27 @@ def test_report_sections():
     assert report["review_first"] == [{"log": "/logs/b", "topic": "/p", "log_time_ns": 7, "mean_score": 0.2}]
     assert [r["input"] for r in report["inputs"]] == ["/logs/a", "/logs/b"]
     assert report["inputs"][0]["error"] == "boom"
+
+
+def test_a_log_that_keeps_killing_its_worker_is_quarantined():
+    from pipeline.fleet.job import WORKER_LOST
+    from pipeline.fleet.policy import final_error
+
+    lost = Outcome(WORKER_LOST, error="worker lost: its process died")
+    assert [next_step(lost, a, 3) for a in (1, 2, 3)] == [RETRY] * 3  # on any live worker
+    assert next_step(lost, 4, 3) == "quarantined"  # not retried forever
+    assert final_error(lost, 4).startswith("lost its worker on all 4 tries")
+    assert final_error(Outcome(TRANSIENT, error="OSError: gone"), 4) == "OSError: gone"
+
+
+def test_room_and_default_cpus_on_ray_nodes():
+    from pipeline.fleet.ray_cluster import cpus_per_actor, fits, room
+
+    head, one, big = {"CPU": 0.0}, {"CPU": 1.0}, {"CPU": 16.0, "GPU": 2.0}
+    assert cpus_per_actor({"h": head, "a": one, "b": one}, 2, 0.0) == 1.0  # two one-CPU nodes
+    assert cpus_per_actor({"n": big}, 4, 0.0) == 4.0  # a node's CPUs per worker
+    assert cpus_per_actor({"n": {"CPU": 2.0}}, 3, 0.0) == 1.0  # at least one (Ray queues the rest)
+    assert fits(big, 4.0, 1.0) == 2 and fits(head, 1.0, 0.0) == 0
+    nodes = {"h": head, "a": one, "b": one}
+    assert room(nodes, ["a"], 1.0, 0.0) == 1  # our actor holds a; b is free
+    assert room(nodes, ["a", "b"], 1.0, 0.0) == 0  # a replacement would never start: none asked for

@@ -73,3 +73,33 @@ def test_fleet_over_two_nodes_survives_losing_one(tmp_path):
     report = json.loads((out / "_harpnext" / "report.json").read_text())
     assert len({r["node"] for r in report["inputs"]}) == 2  # both workers labelled
     assert report["run"]["labelled_this_run"] == len(logs)
+
+
+def test_no_address_is_a_fresh_local_ray_and_a_gone_cluster_one_line(tmp_path, monkeypatch):
+    import time
+
+    import ray
+
+    from harpnext.errors import InputError
+    from pipeline.fleet.ray_cluster import check_reachable, connect
+
+    dead = f"127.0.0.1:{_closed_port()}"
+    t0 = time.monotonic()
+    with pytest.raises(InputError, match=f"cannot reach the Ray cluster at {dead}") as err:
+        check_reachable(ray, dead)
+    assert time.monotonic() - t0 < 10 and "\n" not in str(err.value)
+    monkeypatch.setenv("RAY_ADDRESS", dead)  # what a cluster gone since would leave behind
+    with pytest.raises(InputError, match="cannot reach"):
+        check_reachable(ray, "auto")
+    assert not ray.is_initialized()
+    try:
+        assert connect(ray, None)  # ignores RAY_ADDRESS: a local Ray of its own
+        assert any(n["Alive"] for n in ray.nodes())
+    finally:
+        ray.shutdown()
+
+
+def _closed_port() -> int:
+    from tests.helpers.ray_cluster import free_port
+
+    return free_port()  # bound and released: nothing listens there
