@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from pipeline.review.render import RenderOptions, png_bytes, render_scan
 
 @dataclass
 class RenderRequest:
+    """What ``harpnext render`` was asked: one scan (by index or time) or every n-th, and the picture."""
+
     log: Path
     output: Path
     scan: int | None = None
@@ -57,28 +60,49 @@ def run_render(req: RenderRequest) -> list[Path]:
     """Render the requested scan(s); returns the PNGs written."""
     log = open_labelled(req.log)
     opts = RenderOptions(bev_px=req.bev_px, extent_m=req.extent_m)
-    topic = req.topic
-    frames = iter_frames(log, topic)
+    frames = iter_frames(log, req.topic)
     if req.every is not None:
-        out = Path(req.output)
-        if out.exists() and not out.is_dir():
-            raise InputError(f"{out}: with --every, -o is a folder")
-        out.mkdir(parents=True, exist_ok=True)
-        written = []
-        first: str | None = None
-        for frame in frames:
-            first = first or frame.topic
-            if frame.topic != first or frame.index % req.every:
-                continue
-            path = out / f"{log.name}{frame.topic.replace('/', '_')}_{frame.log_time_ns}.png"
-            _write(path, frame_png(log, frame, opts), req.overwrite)
-            written.append(path)
-        if not written:
-            raise InputError(f"{req.log}: no labelled scans{f' on {topic}' if topic else ''}")
-        return written
+        return _render_every(log, frames, req.every, req, opts)
+    chosen, topic = _choose(frames, req)
+    if chosen is None:
+        what = f"scan {req.scan}" if req.scan is not None else "a labelled scan"
+        raise InputError(f"{req.log}: no {what}{f' on {topic}' if topic else ''}")
+    out = Path(req.output)
+    if out.suffix.lower() != ".png":
+        raise InputError(f"{out}: the picture is a .png")
+    _write(out, frame_png(log, chosen, opts), req.overwrite)
+    return [out]
+
+
+def _render_every(
+    log: LabelledLog, frames: Iterator[LabelledFrame], every: int, req: RenderRequest, opts: RenderOptions
+) -> list[Path]:
+    """Every ``every``-th scan of the first topic (or of ``req.topic``), one PNG each in the ``-o`` folder."""
+    out = Path(req.output)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: with --every, -o is a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    first: str | None = None
+    for frame in frames:
+        first = first or frame.topic
+        if frame.topic != first or frame.index % every:
+            continue
+        path = out / f"{log.name}{frame.topic.replace('/', '_')}_{frame.log_time_ns}.png"
+        _write(path, frame_png(log, frame, opts), req.overwrite)
+        written.append(path)
+    if not written:
+        raise InputError(f"{req.log}: no labelled scans{f' on {req.topic}' if req.topic else ''}")
+    return written
+
+
+def _choose(frames: Iterator[LabelledFrame], req: RenderRequest) -> tuple[LabelledFrame | None, str | None]:
+    """(the scan asked for, its topic): the one nearest ``req.time_s`` seconds after the topic's first
+    scan, else scan ``req.scan`` (0 if unset); the topic is ``req.topic`` or the first one met."""
+    topic = req.topic
     chosen: LabelledFrame | None = None
     t0: int | None = None
-    best = None
+    best: float | None = None
     for frame in frames:
         if topic is None:
             topic = frame.topic
@@ -91,13 +115,5 @@ def run_render(req: RenderRequest) -> list[Path]:
                 best, chosen = gap, frame
             continue
         if frame.index == (req.scan or 0):
-            chosen = frame
-            break
-    if chosen is None:
-        what = f"scan {req.scan}" if req.scan is not None else "a labelled scan"
-        raise InputError(f"{req.log}: no {what}{f' on {topic}' if topic else ''}")
-    out = Path(req.output)
-    if out.suffix.lower() != ".png":
-        raise InputError(f"{out}: the picture is a .png")
-    _write(out, frame_png(log, chosen, opts), req.overwrite)
-    return [out]
+            return frame, topic
+    return chosen, topic
