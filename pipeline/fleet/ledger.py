@@ -58,7 +58,7 @@ class Ledger:
         rec = record_of(task, out, status, self.key)
         self.manifest.write(rec)
         self.records[rec.rel] = rec
-        self.progress.count(status, out.scans)
+        self.progress.count(status, out.scans, out.seconds)
         rel = task.log.rel
         self.tell(f"done {rel}" if status == DONE else f"{status} {rel}: {out.error}")
 

@@ -20,6 +20,7 @@ class FleetProgress:
     quarantined: int = 0
     retried: int = 0
     scans: int = 0
+    label_s: float = 0.0  # the workers' seconds on the logs that ended this run (done or not)
     started: float = field(default_factory=time.perf_counter)
     last: str = ""
 
@@ -34,8 +35,9 @@ class FleetProgress:
             quarantined=statuses.count(QUARANTINED),
         )
 
-    def count(self, status: str, scans: int) -> None:
-        """One input ended this run with ``status`` (a manifest status) after labelling ``scans`` scans."""
+    def count(self, status: str, scans: int, seconds: float = 0.0) -> None:
+        """One input ended this run with ``status`` (a manifest status): ``scans`` scans in ``seconds``."""
+        self.label_s += seconds
         if status == DONE:
             self.done += 1
             self.scans += scans

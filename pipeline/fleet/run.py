@@ -192,6 +192,9 @@ def _run_facts(
         "skipped_done": progress.skipped,
         "engine_start_s": engine_start_s,
         "wall_s": wall_s,
+        "label_s": progress.label_s,
+        # worker-seconds not spent labelling (start-up, scheduling, records), per log tried
+        "overhead_per_log_s": (wall_s * workers - progress.label_s) / tried if tried else 0.0,
         "scans_per_s": progress.scans / wall_s if wall_s > 0 else 0.0,
     }
 
