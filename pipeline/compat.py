@@ -19,7 +19,7 @@ from types import ModuleType
 #: old module path -> new module path
 MOVED: dict[str, str] = {
     "pipeline.annotator_export": "pipeline.review.annotator_export",
-    "pipeline.colors": "pipeline.review.colors",
+    "pipeline.colors": "pipeline.pointcloud.colors",
     "pipeline.evaluate_log": "pipeline.evaluate.log",
     "pipeline.evaluate_parquet": "pipeline.evaluate.parquet",
     "pipeline.evaluate_scans": "pipeline.evaluate.scans",

@@ -2,7 +2,8 @@
 
 ``codec`` lays numpy dtypes over ROS PointCloud2 and foxglove.PointCloud messages (and encodes the
 labelled copy back); ``message`` builds the PointCloud2 messages (ROS 1 or ROS 2) of the clouds we
-make from structured point arrays.
+make from structured point arrays; ``colors`` holds the class colours and the per-point colour
+fields (PCL ``rgb``, foxglove RGBA) that labelled clouds carry.
 """
 
 from pipeline.pointcloud.codec import (

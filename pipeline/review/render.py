@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from harpnext.data.labelsets import IGNORE_INDEX
-from pipeline.review.colors import color_table
+from pipeline.pointcloud.colors import color_table
 
 if TYPE_CHECKING:
     from PIL import Image, ImageDraw, ImageFont

@@ -25,8 +25,8 @@ import numpy as np
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
 from pipeline.fleet.layout import REPORT
+from pipeline.pointcloud.colors import IGNORE_COLOR, hex_color
 from pipeline.review import report_charts as charts
-from pipeline.review.colors import IGNORE_COLOR, hex_color
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
 from pipeline.review.render import RenderOptions
 from pipeline.review.render_job import frame_png

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 from harpnext import __version__
 from harpnext.data.labelsets import get_labelset
-from pipeline.review.colors import color_table
+from pipeline.pointcloud.colors import color_table
 from pipeline.sinks.base import FOLDER_FORMATS, Sink
 from pipeline.sinks.folder_sinks import open_folder_sink, pose_lookup
 from pipeline.sinks.mcap_sink import McapSink, labelled_suffix

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import LogError
+from pipeline.pointcloud.colors import color_fields
 from pipeline.records import (
     AttachmentRecord,
     ChannelInfo,
@@ -34,7 +35,6 @@ from pipeline.records import (
     Record,
     SchemaInfo,
 )
-from pipeline.review.colors import color_fields
 from pipeline.sinks.atomic import AtomicFile
 from pipeline.sinks.base import LabelledScan
 from pipeline.sinks.mcap_writer import ChunkedWriter, check_compression

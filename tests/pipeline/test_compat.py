@@ -21,7 +21,7 @@ def test_an_old_path_is_the_module_at_its_new_place(old: str) -> None:
 
 def test_from_import_of_an_old_path_in_a_fresh_interpreter() -> None:
     code = (
-        "from pipeline.colors import color_table; import pipeline.review.colors as c; "
+        "from pipeline.colors import color_table; import pipeline.pointcloud.colors as c; "
         "print(color_table is c.color_table)"
     )
     out = subprocess.run(

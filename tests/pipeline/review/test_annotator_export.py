@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from harpnext.data.labelsets import get_labelset
 from pipeline.cli import main
 from pipeline.commands.export import ExportGroup
-from pipeline.review.colors import unpack_rgb
+from pipeline.pointcloud.colors import unpack_rgb
 from pipeline.review.labelled_log import iter_frames, open_labelled
 from tests.helpers.scene import CAR, label_scene, write_scene_log
 

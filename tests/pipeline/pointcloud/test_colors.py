@@ -10,7 +10,7 @@ import pytest
 
 from harpnext.data.labelsets import get_labelset
 from pipeline.pointcloud import FoxgloveJsonCodec, PointCloud2Codec
-from pipeline.review.colors import IGNORE_COLOR, color_fields, color_table, pack_rgb, unpack_rgb
+from pipeline.pointcloud.colors import IGNORE_COLOR, color_fields, color_table, pack_rgb, unpack_rgb
 from tests.helpers.logs import (
     make_cloud,
     make_weights,
