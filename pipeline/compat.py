@@ -34,7 +34,7 @@ MOVED: dict[str, str] = {
     "pipeline.sources.records": "pipeline.records",
     "pipeline.tf_messages": "pipeline.tf.messages",
     "pipeline.tf_tree": "pipeline.tf.tree",
-    "pipeline.uncertainty": "pipeline.review.uncertainty",
+    "pipeline.uncertainty": "pipeline.label.uncertainty",
 }
 
 

@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING
 from harpnext import __version__
 from harpnext.data.labelsets import get_labelset
 from pipeline.label.options import LabelOptions
+from pipeline.label.uncertainty import ScanUncertainty, uncertainty_json
 from pipeline.packets.assembler import ScanAssembler
-from pipeline.review.uncertainty import ScanUncertainty, uncertainty_json
 from pipeline.sources.base import Source
 
 if TYPE_CHECKING:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from pipeline.review.uncertainty import ScanUncertainty
+    from pipeline.label.uncertainty import ScanUncertainty
     from pipeline.sources.damage import Damage
 
 #: the undecodable messages the summary text lists by name; the rest are counted

@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.label.options import LabelSummary
 from pipeline.label.plan import _Item
 from pipeline.label.progress import _Progress
-from pipeline.review.uncertainty import ScanUncertainty, scan_uncertainty
+from pipeline.label.uncertainty import ScanUncertainty, scan_uncertainty
 from pipeline.sinks import Sink
 
 if TYPE_CHECKING:

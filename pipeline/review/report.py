@@ -25,12 +25,12 @@ import numpy as np
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
 from pipeline.fleet.layout import REPORT
+from pipeline.label.uncertainty import scan_uncertainty
 from pipeline.pointcloud.colors import IGNORE_COLOR, hex_color
 from pipeline.review import report_charts as charts
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
 from pipeline.review.render import RenderOptions
 from pipeline.review.render_job import frame_png
-from pipeline.review.uncertainty import scan_uncertainty
 
 if TYPE_CHECKING:
     from harpnext.evaluation.evaluate import EvaluationReport

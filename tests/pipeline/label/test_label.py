@@ -31,11 +31,11 @@ from pipeline.label import LabelOptions, LabelSummary, TopicPlan, resolve_weight
 from pipeline.label.plan import _auto_source_max
 from pipeline.label.progress import _Progress
 from pipeline.label.reading import _END, _decode_loop, _put
+from pipeline.label.uncertainty import uncertainty_json
 from pipeline.label.writing import _Writer
 from pipeline.packets.assembler import ScanAssembler
 from pipeline.pointcloud import Cloud, PointField
 from pipeline.records import ChannelInfo
-from pipeline.review.uncertainty import uncertainty_json
 from pipeline.sources import MessageRecord, open_source
 from pipeline.sources.damage import Damage, damage_json
 from tests.helpers.logs import (
