@@ -80,8 +80,11 @@ class SequenceWriter:
         ring: np.ndarray | None = None,
         time: np.ndarray | None = None,
         pose: np.ndarray | None = None,
+        topic: str | None = None,
+        log_time_ns: int | None = None,
     ) -> None:
-        """Append one scan. ``points`` (N,4) x,y,z,intensity; ``labels`` (N,) class ids, 255 = ignore.
+        """Append one scan. ``points`` (N,4) x,y,z,intensity; ``labels`` (N,) class ids, 255 = ignore;
+        ``topic`` and ``log_time_ns`` where the scan came from a log (e.g. annotated exports).
 
         Raises ``InputError`` for empty scans, non-finite values, mismatched lengths or out-of-range labels.
         """
@@ -126,6 +129,8 @@ class SequenceWriter:
             ring=ring,
             time=time,
             labels=labels,
+            topic=topic,
+            log_time_ns=log_time_ns,
         )
         self._writer.write_table(table)
         self.stats.add(n, counts)

@@ -22,7 +22,7 @@ import heapq
 import json
 import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +30,11 @@ import numpy as np
 from harpnext.atomic import atomic_target, write_text_atomic
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
-from pipeline.label.uncertainty import scan_uncertainty
 from pipeline.output_guard import check_overwrite
 from pipeline.pointcloud.colors import color_table, label_colors, pack_rgb
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
+from pipeline.review.scan_identity import identity_fields, intensity_scale_of
+from pipeline.label.uncertainty import scan_uncertainty
 
 FORMATS = ("pcd", "segments")
 PCD_FIELDS = ("x", "y", "z", "intensity", "label", "rgb", "score")
@@ -120,6 +121,7 @@ class ExportedScan:
     mean_score: float
     low_score_share: float
     files: tuple[Path, ...]
+    identity: dict = field(default_factory=dict)  # review.json's trace of the scan (scan_identity)
 
 
 def _review(
@@ -174,7 +176,7 @@ def export_scans(
             out / "segments_categories.json",
             json.dumps(segments_categories(log.class_names, log.colors), indent=2) + "\n",
         )
-    _write_review_index(out, log_path, done)
+    _write_review_index(out, log_path, done, log.facts.get("labelset"))
     return done
 
 
@@ -199,11 +201,29 @@ def _write_scan(
         tmp.write_bytes(pcd_bytes(frame, table))
     if fmt == "segments":
         write_text_atomic(files[1], json.dumps(segments_label(frame.labels), separators=(",", ":")))
-    return ExportedScan(name, frame.topic, frame.log_time_ns, mean, low, tuple(files))
+    identity = identity_fields(
+        frame.xyz,
+        frame.labels,
+        stamp_ns=frame.stamp_ns,
+        frame_id=frame.frame_id,
+        intensity_scale=_intensity_scale(log, frame.topic),
+    )
+    return ExportedScan(name, frame.topic, frame.log_time_ns, mean, low, tuple(files), identity)
 
 
-def _write_review_index(out: Path, log_path: str | Path, done: list[ExportedScan]) -> None:
-    """``review.json``: the exported scans in order, with their scores and files."""
+def _intensity_scale(log: LabelledLog, topic: str) -> float | None:
+    """The factor the label job applied to the topic's raw intensity (its ``intensity`` rules)."""
+    try:
+        rules = json.loads(log.facts.get("intensity") or "{}")
+    except ValueError:
+        return None
+    return intensity_scale_of(rules.get(topic)) if isinstance(rules, dict) else None
+
+
+def _write_review_index(
+    out: Path, log_path: str | Path, done: list[ExportedScan], labelset: str | None = None
+) -> None:
+    """``review.json``: the exported scans in order, with their scores, files and identity."""
     index = [
         {
             "name": s.name,
@@ -212,7 +232,11 @@ def _write_review_index(out: Path, log_path: str | Path, done: list[ExportedScan
             "mean_score": round(s.mean_score, 5),
             "low_score_share": round(s.low_score_share, 5),
             "files": [p.name for p in s.files],
+            **s.identity,
         }
         for s in done
     ]
-    write_text_atomic(out / "review.json", json.dumps({"source": str(log_path), "scans": index}, indent=2))
+    write_text_atomic(
+        out / "review.json",
+        json.dumps({"source": str(log_path), "labelset": labelset, "scans": index}, indent=2),
+    )

@@ -48,6 +48,7 @@ class LabelledFrame:
     scores: np.ndarray  # (N,) float32
     entropy: np.ndarray | None = None
     truth: np.ndarray | None = None  # (N,) uint8 where the log has ground truth
+    frame_id: str = ""  # the sensor frame of the cloud's header
 
 
 @dataclass
@@ -142,7 +143,11 @@ def _parquet_frames(log: LabelledLog, topic: str | None) -> Iterator[LabelledFra
 
     pf = pq.ParquetFile(log.path)
     names = set(pf.schema_arrow.names)
-    cols = [c for c in ("topic", "sequence", "frame_index", "timestamp_ns", "log_time_ns") if c in names]
+    cols = [
+        c
+        for c in ("topic", "sequence", "frame_index", "timestamp_ns", "log_time_ns", "frame_id")
+        if c in names
+    ]
     cols += [c for c in ("x", "y", "z", "intensity", "label", "score", "entropy") if c in names]
     if not {"x", "y", "z", "label"} <= names:
         raise InputError(f"{log.path}: not a scan-schema Parquet file (needs x, y, z, label)")
@@ -191,6 +196,7 @@ def _parquet_frame(row: dict[str, Any], name: str, idx: int, path: Path) -> Labe
         labels=labels,
         scores=scores if scores is not None else np.ones(len(labels), np.float32),
         entropy=_row_values(row, "entropy", np.float32),
+        frame_id=str(row["frame_id"].as_py()) if row.get("frame_id") is not None else "",
     )
 
 
@@ -357,4 +363,5 @@ def _frame(cloud: Cloud, base: str, counters: dict[str, int], log_time: int) -> 
             else np.ones(len(labels), np.float32)
         ),
         entropy=cloud.column("entropy").astype(np.float32) if "entropy" in names else None,
+        frame_id=cloud.frame_id,
     )
