@@ -145,5 +145,7 @@ class TemporalFusion:
         found = index >= 0
         at = index.clamp_min(0)
         if votes.keys.numel() == 0:
-            return Neighbour(votes.probs.new_zeros(xyz.shape[0], votes.probs.shape[1]), found, own_range, side)
+            return Neighbour(
+                votes.probs.new_zeros(xyz.shape[0], votes.probs.shape[1]), found, own_range, side
+            )
         return Neighbour(votes.probs[at], found, own_range / votes.range[at].clamp_min(1e-3), side)
