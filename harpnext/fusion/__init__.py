@@ -2,7 +2,8 @@
 
 ``voxels`` finds, for every point, the nearest point of another scan with a sorted voxel hash on
 the device; ``vote`` weighs and gates the neighbours' votes so that moving things are not smeared;
-``window`` slides over a log holding only the scans the vote still needs; ``registration`` (optional, KISS-ICP) gives poses to logs that carry none.
+``window`` slides over a log holding only the scans the vote still needs; ``registration``
+(optional, KISS-ICP) gives poses to logs that carry none.
 """
 
 from harpnext.fusion.classes import movable_mask
