@@ -1,0 +1,125 @@
+"""Fine-tuning: a few to a few hundred corrected scans on top of existing weights, in minutes.
+
+:class:`FinetuneRecipe` is the recipe as settings of :class:`harpnext.train.loop.TrainConfig`:
+
+- a short schedule: about ``scans_seen`` training scans in all (240: 40 epochs of 6 scans), at
+  least ``min_epochs`` and at most ``max_epochs`` epochs;
+- a peak learning rate of 3e-4 (a third of the paper's 1e-3: the start weights are already good),
+  one warm-up epoch, cosine to 1e-5;
+- BatchNorm momentum 0.1 (the network's 0.01 would leave the running statistics mostly those of
+  the old sensor after a few dozen steps; the new sensor's must take over);
+- augmentation on (the preset's, as in full training);
+- batch 2 and no DataLoader workers: on a CPU the batch's activations and each worker's copy of
+  torch and the data are what cost memory, and two scans a step is as fast per scan;
+- best weights by validation mIoU when the dataset has the validation split, else the last
+  epoch's (a few scans' training mIoU says nothing about the held-out sensor).
+
+:func:`finetune_config` applies the recipe to a config, keeping every setting the caller changed
+from ``TrainConfig``'s default; :func:`finetune` runs it and makes ``best.safetensors`` the last
+weights when there was no validation.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from harpnext.atomic import atomic_target
+from harpnext.errors import InputError
+from harpnext.train.loop import BEST, LAST, TrainConfig, TrainReporter, TrainResult, train
+
+
+@dataclass(frozen=True)
+class FinetuneRecipe:
+    """The fine-tuning settings (see the module docstring for why each has its value)."""
+
+    scans_seen: int = 240
+    min_epochs: int = 3
+    max_epochs: int = 40
+    lr: float = 3e-4
+    min_lr: float = 1e-5
+    warmup_epochs: float = 1.0
+    bn_momentum: float = 0.1
+    batch_size: int = 2
+    workers: int = 0
+
+    def epochs_for(self, scans: int) -> int:
+        """Epochs for a training split of ``scans`` scans: ``scans_seen`` scans in all, within bounds."""
+        return max(self.min_epochs, min(self.max_epochs, math.ceil(self.scans_seen / max(scans, 1))))
+
+    def settings(self, scans: int) -> dict[str, Any]:
+        """The ``TrainConfig`` fields the recipe sets for a split of ``scans`` scans."""
+        return {
+            "epochs": self.epochs_for(scans),
+            "lr": self.lr,
+            "min_lr": self.min_lr,
+            "warmup_epochs": self.warmup_epochs,
+            "bn_momentum": self.bn_momentum,
+            "batch_size": self.batch_size,
+            "workers": self.workers,
+            "no_augment": False,
+        }
+
+    def describe(self, scans: int) -> str:
+        """One line: what the recipe will do for ``scans`` training scans."""
+        s = self.settings(scans)
+        return (
+            f"fine-tuning {scans} scans: {s['epochs']} epochs, lr {s['lr']:g} "
+            f"(warm-up {s['warmup_epochs']:g} epoch, cosine to {s['min_lr']:g}), "
+            f"BatchNorm momentum {s['bn_momentum']:g}, batch {s['batch_size']}, augmentation on"
+        )
+
+
+FINETUNE = FinetuneRecipe()
+
+_DEFAULTS = {f.name: f.default for f in fields(TrainConfig)}
+
+
+def training_scans(config: TrainConfig) -> int:
+    """How many scans the run trains on (the split's size, or ``max_scans`` when smaller)."""
+    from harpnext.data import ScanDataset
+
+    n = len(ScanDataset(config.dataset, config.train_split))
+    return min(n, config.max_scans) if config.max_scans else n
+
+
+def finetune_config(
+    config: TrainConfig, recipe: FinetuneRecipe = FINETUNE, scans: int | None = None
+) -> TrainConfig:
+    """``config`` with the recipe's settings where ``config`` keeps ``TrainConfig``'s defaults.
+
+    Needs start weights (``init_weights``); ``scans`` (the training split's size) is read from the
+    dataset when not given."""
+    if not config.init_weights:
+        raise InputError("fine-tuning starts from weights: give --init WEIGHTS")
+    n = training_scans(config) if scans is None else scans
+    if config.scans_per_epoch:
+        n = config.scans_per_epoch
+    chosen = {k: v for k, v in recipe.settings(n).items() if getattr(config, k) == _DEFAULTS[k]}
+    return replace(config, **chosen)
+
+
+def _validated(result: TrainResult) -> bool:
+    return any(r.get("val_miou") is not None for r in result.history)
+
+
+def finetune(
+    config: TrainConfig,
+    recipe: FinetuneRecipe = FINETUNE,
+    *,
+    resume: bool = False,
+    reporter: TrainReporter | None = None,
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train with the recipe; without validation, ``best.safetensors`` is the last epoch's weights."""
+    result = train(finetune_config(config, recipe), resume=resume, on_epoch=on_epoch, reporter=reporter)
+    if not _validated(result) and result.last_weights is not None:
+        best = result.run / BEST
+        with atomic_target(best) as tmp:
+            shutil.copyfile(result.run / LAST, tmp)
+        last = result.history[-1] if result.history else {}
+        return replace(result, best_weights=best, best_miou=last.get("train_miou"))
+    return result

@@ -1,0 +1,90 @@
+"""The fine-tuning recipe: its settings for a few scans, what the caller set stays, and a run on a
+tiny dataset that must change the start weights and lower the loss."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from harpnext.data import ScanDataset
+from harpnext.errors import InputError
+from harpnext.inference.weights_file import load_weights
+from harpnext.model.network import HARPNeXt
+from harpnext.model.preprocess import preprocess
+from harpnext.train.export import export_weights
+from harpnext.train.finetune import FINETUNE, finetune, finetune_config
+from harpnext.train.loop import TrainConfig
+from harpnext.train.losses import LossWeights, harpnext_loss
+from tests.helpers.training import MICRO_PRESET, write_street_dataset
+
+
+def test_the_recipe_for_six_scans_is_the_measured_one():
+    s = FINETUNE.settings(6)
+    assert (s["epochs"], s["lr"], s["warmup_epochs"], s["bn_momentum"]) == (40, 3e-4, 1.0, 0.1)
+    assert not s["no_augment"] and s["batch_size"] == 2 and s["workers"] == 0
+    assert FINETUNE.epochs_for(300) == 3 and FINETUNE.epochs_for(1) == 40
+    assert "40 epochs" in FINETUNE.describe(6)
+
+
+def test_settings_the_caller_changed_stay(tmp_path):
+    base = TrainConfig(dataset="ds", output=str(tmp_path), init_weights="w.safetensors")
+    cfg = finetune_config(replace(base, lr=1e-4, epochs=12), scans=6)
+    assert (cfg.lr, cfg.epochs, cfg.bn_momentum, cfg.batch_size) == (1e-4, 12, 0.1, 2)
+    with pytest.raises(InputError, match="--init"):
+        finetune_config(replace(base, init_weights=None), scans=6)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    torch.set_num_threads(2)
+    return write_street_dataset(tmp_path_factory.mktemp("ft") / "ds", train=4, val=0, seed=1)
+
+
+def _start_weights(path: Path) -> Path:
+    torch.manual_seed(5)
+    return export_weights(HARPNeXt(MICRO_PRESET), path, MICRO_PRESET, {})
+
+
+def _loss(weights: Path, root: Path) -> float:
+    """The training loss of ``weights`` over the scans of ``root`` (no augmentation, eval mode)."""
+    state, _ = load_weights(weights)
+    model = HARPNeXt(MICRO_PRESET)
+    model.load_state_dict(state)
+    model.eval()
+    ds = ScanDataset(root, "train")
+    total = 0.0
+    with torch.no_grad():
+        for i in range(len(ds)):
+            pts, lab = ds[i]
+            pb = preprocess(torch.from_numpy(pts), [len(pts)], MICRO_PRESET)
+            out = model(pb, with_aux=True)
+            labels = torch.from_numpy(lab.astype(np.int64))
+            loss, _ = harpnext_loss(out["logits"], out["aux"], labels, pb.pixel, LossWeights(), 255)
+            total += float(loss)
+    return total / len(ds)
+
+
+def test_finetune_changes_the_weights_and_lowers_the_loss(tiny, tmp_path):
+    start = _start_weights(tmp_path / "start.safetensors")
+    recipe = replace(FINETUNE, scans_seen=32)  # 8 epochs of 4 scans: the test's budget
+    config = TrainConfig(
+        dataset=str(tiny),
+        output=str(tmp_path / "run"),
+        preset=MICRO_PRESET,
+        init_weights=str(start),
+        quiet=True,
+    )
+    result = finetune(config, recipe)
+    assert result.epochs_done == 8 and result.steps == 16
+    run = tmp_path / "run"
+    # no validation split: the weights kept are the last epoch's
+    assert (run / "best.safetensors").read_bytes() == (run / "last.safetensors").read_bytes()
+    before, after = load_weights(start)[0], load_weights(run / "best.safetensors")[0]
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert len(changed) > 0.9 * len(before)
+    before_loss, after_loss = _loss(start, tiny), _loss(run / "best.safetensors", tiny)
+    assert after_loss < 0.8 * before_loss, (before_loss, after_loss)
