@@ -1,9 +1,15 @@
-"""Quirks of real ROS 2 bags' ``metadata.yaml``, worked around without touching the input.
+"""Quirks of real ROS 2 bags' metadata, worked around without touching the input.
 
 Some recorders write ``serialization_format: ""``; the ROS 2 tools read such topics as CDR, but
 rosbags refuses them. rosbags reads ``metadata.yaml`` from the bag folder, so the fix is a shadow
 folder: a corrected copy of ``metadata.yaml`` beside symlinks to the bag's own storage files. The
 input folder is never written to.
+
+The same recorders leave the field empty in the storage file too (the sqlite3 ``topics`` table).
+rosbags >= 0.11 pairs each storage connection with a ``metadata.yaml`` connection by topic, type
+*and* serialization format, so an empty format there drops the topic's messages without a word;
+:func:`read_empty_storage_formats_as_cdr` corrects the open reader's storage connections in memory.
+rosbags 0.9 and 0.10 pair them by topic alone and keep no per-storage connections to correct.
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 from pathlib import Path, PurePath
+from typing import Any
 
 
 def _load(path: Path) -> dict | None:
@@ -58,3 +65,32 @@ def shadow_if_quirky(folder: Path) -> tuple[Path | None, list[str]]:
         f"({', '.join(empty[:4])}{' ...' if len(empty) > 4 else ''}); read as cdr, as the ROS 2 tools do"
     )
     return shadow, [note]
+
+
+def read_empty_storage_formats_as_cdr(reader: Any) -> list[str]:
+    """Topics whose storage connections give no serialization_format, now read as cdr (in memory).
+
+    ``reader``: an open ``rosbags.rosbag2.Reader``. The connections of its folder reader's storages
+    (``reader.storage.storages``, rosbags >= 0.11) are replaced with copies whose format is 'cdr', so
+    that they pair with the ``metadata.yaml`` connections again; the storage files are not touched.
+    """
+    topics: list[str] = []
+    for storage in getattr(getattr(reader, "storage", None), "storages", None) or []:
+        conns = getattr(storage, "connections", None)
+        if not isinstance(conns, list):
+            continue
+        for i, conn in enumerate(conns):
+            ext: Any = getattr(conn, "ext", None)
+            if getattr(ext, "serialization_format", "cdr") in ("", None) and hasattr(ext, "_replace"):
+                conns[i] = conn._replace(ext=ext._replace(serialization_format="cdr"))
+                topics.append(str(conn.topic))
+    return topics
+
+
+def storage_note(folder: Path, topics: list[str]) -> str:
+    """The note for :func:`read_empty_storage_formats_as_cdr`'s topics."""
+    names = ", ".join(sorted(set(topics))[:4]) + (" ..." if len(set(topics)) > 4 else "")
+    return (
+        f"{folder}: the storage file gives no serialization_format for {len(set(topics))} topic(s) "
+        f"({names}); read as cdr, as the ROS 2 tools do"
+    )

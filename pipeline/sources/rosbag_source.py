@@ -127,7 +127,18 @@ class _BagSource(ClosingSource):
             raise self._wrap(exc, "open") from exc
         self._total = reader.message_count
         self._reader_class = reader_class
+        if self.container == "ros2-bag":
+            self._read_empty_formats_as_cdr(reader)
         self._opened_in = threading.get_ident()
+
+    def _read_empty_formats_as_cdr(self, reader: _BagReader) -> None:
+        """Pair storage connections with an empty serialization_format (see ``ros2_metadata``); noted once."""
+        from pipeline.sources.ros2_metadata import read_empty_storage_formats_as_cdr, storage_note
+
+        topics = read_empty_storage_formats_as_cdr(reader)
+        note = storage_note(self.path, topics) if topics else ""
+        if note and note not in self.notes:
+            self.notes.append(note)
 
     def _opened(self) -> _BagReader:
         """The open reader; ``LogError`` once the source is closed."""

@@ -45,3 +45,26 @@ def test_empty_serialization_format_reads_as_cdr(tmp_path, storage, capsys):
     out = capsys.readouterr().out
     assert out.count("read as cdr") == 1 and "/points" in out
     assert _tree(bag) == before
+
+
+def test_empty_serialization_format_in_the_db3_topics_table_too_reads_as_cdr(tmp_path):
+    """The VLS-128 sample's quirk: the sqlite3 ``topics`` table is empty as well; rosbags >= 0.11
+    then paired no storage topic with the metadata's and read no message at all."""
+    import sqlite3
+
+    bag = tmp_path / "bag"
+    write_ros2_bag(bag, {"/points": [make_cloud("plain", 50, seed=i) for i in range(3)]}, storage="sqlite3")
+    meta = bag / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("serialization_format: cdr", 'serialization_format: ""'))
+    (db3,) = bag.glob("*.db3")
+    with sqlite3.connect(db3) as db:
+        db.execute("UPDATE topics SET serialization_format = ''")
+    db.close()
+    before = _tree(bag)
+
+    with open_source(bag) as src:
+        msgs = [r for r in src.records() if isinstance(r, MessageRecord) and r.channel.topic == "/points"]
+        notes = list(src.notes)
+    assert len(msgs) == 3
+    assert len(notes) == 2 and "storage file gives no serialization_format" in notes[1]
+    assert _tree(bag) == before
