@@ -1,0 +1,187 @@
+"""The offline stage of a label job: ``--tta N`` views and ``--temporal K`` fusion, in place of ``Batches``.
+
+Each scan's class probabilities come from ``AugmentedSegmenter`` (N views in one network call; one
+view is the plain pass). With ``--temporal``, each topic's scans go through a ``TemporalFusion``
+window; the items (scans and the records between them) wait in log order until every scan among
+them is fused, then go to the writer unchanged, so the output runs as far behind the input as the
+window reaches ahead and memory holds the window, never the log.
+
+Poses, per topic, decided at its first scan: the TF chain from the fixed frame to the cloud's frame
+(``pipeline.tf.messages.TfPoses``) when it resolves there, else KISS-ICP registration
+(``harpnext.fusion.registration``). A scan whose TF lookup fails later passes through unfused and is
+counted (``fallbacks``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+import torch
+
+from pipeline.label.plan import _Item
+from pipeline.label.writing import _Writer
+from pipeline.records import MessageRecord
+
+if TYPE_CHECKING:
+    from harpnext import Segmenter
+    from harpnext.fusion import FusedScan, ScanVotes, TemporalFusion
+    from harpnext.fusion.registration import ScanOdometry
+    from harpnext.inference.segmenter import Prediction
+    from pipeline.pointcloud.codec import Cloud
+
+#: seconds between scans assumed until a topic's second scan gives its own
+DEFAULT_PERIOD_S = 0.1
+
+
+class PoseLookup(Protocol):
+    """``(frame_id, stamp_ns, topic) -> 4x4 sensor -> fixed frame, or None``."""
+
+    def __call__(self, frame_id: str, stamp_ns: int, topic: str) -> np.ndarray | None: ...
+
+
+@dataclass(eq=False)  # hashed by identity: the window's key for the scan
+class _Waiting:
+    item: _Item
+    pred: Prediction | None = None
+    done: bool = True
+
+
+@dataclass
+class _TopicWindow:
+    """One topic's fusion state: the first scan (held until the second gives the period), the window."""
+
+    source: str  # "tf" or "registration"
+    odometry: ScanOdometry | None = None
+    window: TemporalFusion | None = None
+    first: ScanVotes | None = None
+    first_stamp: int = 0
+    fallbacks: int = 0
+
+
+@dataclass
+class OfflineStage:
+    """``Batches``' interface (``add``, ``flush``) for the views and the temporal window."""
+
+    seg: Segmenter
+    writer: _Writer
+    views: int
+    neighbours: int  # K each way; 0: no temporal fusion
+    poses: PoseLookup | None
+    uncertainty: bool
+    timings: dict[str, float]
+    note: Callable[[str], None]
+    topics: dict[str, _TopicWindow] = field(default_factory=dict)
+    _queue: deque[_Waiting] = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        from harpnext.inference.tta import AugmentedSegmenter
+
+        self.augmented = AugmentedSegmenter(self.seg, self.views)
+
+    def add(self, item: _Item) -> None:
+        """Label or queue ``item``; hand the writer every item whose scans are all fused."""
+        if item.points is None:
+            self._queue.append(_Waiting(item))
+        else:
+            t0 = time.perf_counter()
+            probs, valid = self.augmented.probabilities(item.points)
+            waiting = _Waiting(item, done=False)
+            self._queue.append(waiting)
+            if self.neighbours:
+                self._push(waiting, probs, valid)
+            else:
+                self._fused(waiting, probs, valid)
+            self.timings["predict"] += time.perf_counter() - t0
+        self._release()
+
+    def flush(self) -> None:
+        """At the end of the log: fuse what waits with the scans there are, write everything."""
+        for state in self.topics.values():
+            self._drain(state, final=True)
+        self._release()
+
+    @property
+    def pose_sources(self) -> dict[str, str]:
+        """Where each topic's poses came from ("tf" or "registration")."""
+        return {topic: state.source for topic, state in self.topics.items()}
+
+    def _fused(self, waiting: _Waiting, probs: torch.Tensor, valid: torch.Tensor) -> None:
+        from harpnext.inference.segmenter import prediction_from_probabilities
+
+        waiting.pred = prediction_from_probabilities(probs, valid, uncertainty=self.uncertainty)
+        waiting.done = True
+
+    def _push(self, waiting: _Waiting, probs: torch.Tensor, valid: torch.Tensor) -> None:
+        from harpnext.fusion import ScanVotes
+
+        cloud, record = waiting.item.cloud, waiting.item.record
+        assert cloud is not None and waiting.item.points is not None and isinstance(record, MessageRecord)
+        name = record.channel.topic
+        state = self.topics.get(name) or self._new_topic(name, cloud.frame_id, cloud.stamp_ns)
+        xyz = torch.as_tensor(waiting.item.points[:, :3]).to(probs.device)
+        votes = ScanVotes(waiting, xyz, probs, valid, self._pose(state, name, cloud, waiting.item.points))
+        if state.window is None:
+            if state.first is None:  # the period is known at the second scan
+                state.first, state.first_stamp = votes, cloud.stamp_ns
+                return
+            period = (cloud.stamp_ns - state.first_stamp) / 1e9
+            state.window = self._window(period if period > 0 else DEFAULT_PERIOD_S)
+            self._emit(state.window.push(state.first))
+            state.first = None
+        self._emit(state.window.push(votes))
+
+    def _new_topic(self, topic: str, frame_id: str, stamp_ns: int) -> _TopicWindow:
+        tf_pose = self.poses(frame_id, stamp_ns, topic) if self.poses is not None else None
+        if tf_pose is not None:
+            state = _TopicWindow("tf")
+        else:
+            from harpnext.fusion.registration import ScanOdometry
+
+            state = _TopicWindow("registration", ScanOdometry())
+            self.note(
+                f"{topic}: no TF pose for frame {frame_id!r}; --temporal registers its scans (KISS-ICP)"
+            )
+        self.topics[topic] = state
+        return state
+
+    def _pose(self, state: _TopicWindow, topic: str, cloud: Cloud, points: np.ndarray) -> np.ndarray | None:
+        if state.odometry is not None:
+            return state.odometry.pose(points[:, :3])
+        assert self.poses is not None
+        pose = self.poses(cloud.frame_id, cloud.stamp_ns, topic)
+        if pose is None:
+            state.fallbacks += 1
+        return pose
+
+    def _window(self, period_s: float) -> TemporalFusion:
+        from harpnext.fusion import TemporalFusion, movable_mask, neighbour_offsets
+
+        movable = movable_mask(self.seg.preset.labelset, self.seg.device)
+        return TemporalFusion(neighbour_offsets(self.neighbours, period_s), movable)
+
+    def _drain(self, state: _TopicWindow, *, final: bool) -> None:
+        if state.window is None and state.first is not None:
+            state.window = self._window(DEFAULT_PERIOD_S)
+            self._emit(state.window.push(state.first))
+            state.first = None
+        if final and state.window is not None:
+            self._emit(state.window.finish())
+
+    def _emit(self, fused: list[FusedScan]) -> None:
+        for out in fused:
+            waiting = out.key
+            assert isinstance(waiting, _Waiting)
+            self._fused(waiting, out.probs, out.valid)
+
+    def _release(self) -> None:
+        ready = []
+        while self._queue and self._queue[0].done:
+            w = self._queue.popleft()
+            ready.append((w.item, w.pred))
+        if ready:
+            self.writer.submit(ready)
