@@ -42,7 +42,10 @@ FieldsOpt = Annotated[
     typer.Option(
         "--fields",
         help="Columns of headerless scan files (.bin, .npy), e.g. x,y,z,intensity,ring (_ skips one). "
-        "Default: x,y,z,intensity for .bin, x,y,z,intensity,ring for nuScenes .pcd.bin.",
+        "Default: x,y,z,intensity for .bin, x,y,z,intensity,ring for nuScenes .pcd.bin. "
+        "For files with a header (PCD, PLY, LAS, structured .npy; names matched without case): "
+        "NAME=FIELD renames, e.g. intensity=scalar_Intensity (LAS: intensity=user_data), "
+        "or a list names the fields in order.",
     ),
 ]
 OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Replace an existing output.")]

@@ -60,7 +60,14 @@ def _harpnext_metadata(
         "uncertainty": uncertainty_json(scans or [], opts.low_score_threshold),
         **_damage_metadata(source),
         **_bad_messages_metadata(bad_messages or []),
+        **_source_notes_metadata(source),
     }
+
+
+def _source_notes_metadata(source: Source) -> dict[str, str]:
+    """What the source worked around or changed (a LAS map recentred, with its offset), as JSON."""
+    notes = list(getattr(source, "notes", ()))
+    return {"source_notes": json.dumps(notes)} if notes else {}
 
 
 def _damage_metadata(source: Source) -> dict[str, str]:

@@ -48,5 +48,9 @@ def read_scan_file(path: Path, *, fields: tuple[str, ...] | None = None) -> Scan
     scan = reader_for(path, fmt)(path, fmt=fmt, fields=fields)
     for axis in ("x", "y", "z"):
         if scan.points.dtype.names is None or axis not in scan.points.dtype.names:
-            raise InputError(f"{path}: the points have no {axis} field (fields: {scan.points.dtype.names})")
+            names = ", ".join(scan.points.dtype.names or ())
+            raise InputError(
+                f"{path}: the points have no {axis} field (fields: {names}); "
+                f"name the field with --fields {axis}=FIELD"
+            )
     return scan

@@ -1,5 +1,6 @@
 """``.npy`` / ``.npz`` scans: an (N, K) float array (columns by ``--fields``, default x, y, z[, intensity])
-or a structured array whose field names say what they are. In an ``.npz`` the array named ``points``
+or a structured array whose field names say what they are (matched without regard to case;
+``--fields`` renames them, ``base.header_fields``). In an ``.npz`` the array named ``points``
 is used, else the only array."""
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
-from pipeline.scanfiles.base import ScanPoints, columns_to_records
+from pipeline.scanfiles.base import ScanPoints, columns_to_records, header_fields, refuse_renames
 
 
 def _load(path: Path, fmt: str) -> np.ndarray:
@@ -30,9 +31,9 @@ def _load(path: Path, fmt: str) -> np.ndarray:
 def read_numpy(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> ScanPoints:
     data = _load(path, fmt)
     if data.dtype.names:
-        if fields:
-            raise InputError(f"{path}: a structured array names its own fields; drop --fields")
-        return ScanPoints(data, fmt, "header")
+        points, named = header_fields(data, fields, str(path))
+        return ScanPoints(points, fmt, named)
+    refuse_renames(fields, str(path))
     if data.ndim != 2 or data.dtype.kind not in "fiu":
         raise InputError(f"{path}: expected an (N, K) numeric array, found shape {data.shape} {data.dtype}")
     names = fields or (("x", "y", "z", "intensity") if data.shape[1] >= 4 else ("x", "y", "z"))

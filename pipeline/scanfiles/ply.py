@@ -1,18 +1,17 @@
-"""PLY files (ascii or binary) through ``plyfile``: the ``vertex`` element's properties are the fields."""
+"""PLY files (ascii or binary) through ``plyfile``: the ``vertex`` element's properties are the fields
+(matched without regard to case; ``--fields`` renames them, ``base.header_fields``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from harpnext.errors import InputError
-from pipeline.scanfiles.base import ScanPoints
+from pipeline.scanfiles.base import ScanPoints, header_fields
 
 
 def read_ply(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> ScanPoints:
     from plyfile import PlyData
 
-    if fields:
-        raise InputError(f"{path}: a PLY header names its own fields; drop --fields")
     try:
         ply = PlyData.read(str(path))
         vertex = ply["vertex"]
@@ -23,4 +22,5 @@ def read_ply(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> ScanPoi
     data = vertex.data
     if any(data.dtype[n].kind == "O" for n in data.dtype.names):  # list properties
         data = data[[n for n in data.dtype.names if data.dtype[n].kind != "O"]]
-    return ScanPoints(data, fmt, "header")
+    points, named = header_fields(data, fields, str(path))
+    return ScanPoints(points, fmt, named)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.errors import InputError
-from pipeline.scanfiles.base import ScanPoints, columns_to_records
+from pipeline.scanfiles.base import ScanPoints, columns_to_records, refuse_renames
 
 DEFAULT_FIELDS = {
     "kitti-bin": ("x", "y", "z", "intensity"),
@@ -17,14 +17,15 @@ DEFAULT_FIELDS = {
 
 
 def read_raw_bin(path: Path, *, fmt: str, fields: tuple[str, ...] | None) -> ScanPoints:
+    refuse_renames(fields, str(path))
     names = fields or DEFAULT_FIELDS[fmt]
     try:
         size = path.stat().st_size
         point = 4 * len(names)
         if size % point:  # np.fromfile would drop the stray bytes without a word
             raise InputError(
-                f"{path}: {size} bytes is not a whole number of {point}-byte points "
-                f"({len(names)} float32: {','.join(names)}; {size % point} bytes left over); "
+                f"{path}: {size} bytes is not a whole number of {len(names)}-float32 points "
+                f"({','.join(names)}, {point} bytes each: {size % point} bytes left over); "
                 "pass --fields with the file's layout"
             )
         flat = np.fromfile(path, dtype="<f4")

@@ -94,6 +94,8 @@ class ScanFilesSource(ClosingSource):
         self._first: ScanPoints | None = None
         if self.paths:
             self._first = read_scan_file(self.paths[0], fields=self.fields)
+        #: what the readers did that the user should hear (a LAS map recentred, 8-bit intensity)
+        self.notes: list[str] = list(self._first.notes) if self._first is not None else []
 
     def scan_meta(self, topic: str, index: int) -> ScanMeta | None:
         return self._meta.get((topic, index))
@@ -105,6 +107,7 @@ class ScanFilesSource(ClosingSource):
             first, self._first = self._first, None  # read once: a second pass re-reads the file
             scan = first if i == 0 and first is not None else read_scan_file(path, fields=self.fields)
             self.fields_from = scan.fields_from
+            self.notes.extend(n for n in scan.notes if n not in self.notes)
             topic = _topic(path)
             cid = channels.setdefault(topic, len(channels) + 1)
             index = counts.get(topic, 0)
