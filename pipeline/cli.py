@@ -11,6 +11,7 @@ import sys
 import traceback
 
 import typer
+from typer.core import TyperGroup, TyperOption
 
 from harpnext.errors import HarpnextError
 
@@ -68,7 +69,7 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.split())
 
 
-def _debug_option():
+def _debug_option() -> TyperOption:
     """A typer ``--debug`` flag (built through typer's public API so it fits typer's click)."""
     probe = typer.Typer()
 
@@ -79,11 +80,13 @@ def _debug_option():
         pass
 
     option = typer.main.get_command(probe).params[0]
+    if not isinstance(option, TyperOption):
+        raise TypeError(f"typer built {type(option).__name__} for --debug, not a TyperOption")
     option.expose_value = False
     return option
 
 
-def _command():
+def _command() -> TyperGroup:
     """The click command of the app, with ``--debug`` listed in the help of every command.
 
     ``main`` takes ``--debug`` off the command line before click parses it, so the option is
@@ -91,6 +94,8 @@ def _command():
     """
     _register_commands()
     group = typer.main.get_command(app)
+    if not isinstance(group, TyperGroup):
+        raise TypeError(f"typer built {type(group).__name__} for the app, not a TyperGroup")
     debug = _debug_option()
     todo = [group]
     while todo:
