@@ -63,19 +63,20 @@ class FinetuneRecipe:
             "no_augment": False,
         }
 
-    def describe(self, scans: int) -> str:
-        """One line: what the recipe will do for ``scans`` training scans."""
-        s = self.settings(scans)
-        return (
-            f"fine-tuning {scans} scans: {s['epochs']} epochs, lr {s['lr']:g} "
-            f"(warm-up {s['warmup_epochs']:g} epoch, cosine to {s['min_lr']:g}), "
-            f"BatchNorm momentum {s['bn_momentum']:g}, batch {s['batch_size']}, augmentation on"
-        )
-
 
 FINETUNE = FinetuneRecipe()
 
 _DEFAULTS = {f.name: f.default for f in fields(TrainConfig)}
+
+
+def describe(config: TrainConfig, scans: int) -> str:
+    """One line: what a (fine-tuning) run of ``config`` does with its ``scans`` training scans."""
+    return (
+        f"fine-tuning {scans} scans: {config.epochs} epochs, lr {config.lr:g} (warm-up "
+        f"{config.warmup_epochs:g} epochs, cosine to {config.min_lr:g}), BatchNorm momentum "
+        f"{config.bn_momentum if config.bn_momentum is not None else 'of the network'}, batch "
+        f"{config.batch_size}, augmentation {'off' if config.no_augment else 'on'}"
+    )
 
 
 def training_scans(config: TrainConfig) -> int:

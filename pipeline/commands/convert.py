@@ -1,4 +1,5 @@
-"""``harpnext convert nuscenes|semantickitti ROOT -o OUT``: public datasets -> the harpnext dataset format."""
+"""``harpnext convert nuscenes|semantickitti ROOT -o OUT``: public datasets -> the harpnext dataset format;
+``harpnext convert annotations DIR -o OUT``: annotated exports back into one."""
 
 from __future__ import annotations
 
@@ -135,6 +136,48 @@ def convert_semantickitti(
     _convert(job, root, output, workers, quiet, started)
 
 
+def convert_annotations(
+    folder: Annotated[
+        Path,
+        typer.Argument(
+            help="folder of annotated exports, searched recursively: each drop's review.json (from "
+            "`harpnext export scans`), its PCD files with the label field edited, Segments.ai label or "
+            "release files",
+            show_default=False,
+        ),
+    ],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "-o", "--output", help="dataset folder (created; converting again adds to it)", show_default=False
+        ),
+    ],
+    labelset: Annotated[
+        str | None, typer.Option("--labelset", help="label set of the labels (default: review.json's)")
+    ] = None,
+    split: Annotated[
+        str, typer.Option("--split", help="split the scans go to (val: a held-out drop)")
+    ] = "train",
+    skip_bad: Annotated[
+        bool, typer.Option("--skip-bad", help="leave out the files that fail a check, convert the rest")
+    ] = False,
+    quiet: Quiet = False,
+) -> None:
+    """Convert annotated scans (PCD with an edited label field, Segments.ai labels) back into a
+    dataset: one row per scan, every point in its exported order, the scan's log identity kept."""
+    from pipeline.convert.annotations import convert_annotations as run
+    from pipeline.convert.common import warn
+
+    _check_out(folder, output)
+    summary = run(folder, output, labelset=labelset, split=split, skip_bad=skip_bad)
+    for line in summary.skipped:
+        warn(f"left out: {line}")
+    if not quiet:
+        for note in summary.notes:
+            typer.echo(note, err=True)
+    typer.echo(summary.text())
+
+
 def register(app: typer.Typer) -> None:
     convert = typer.Typer(
         help="Convert public LiDAR datasets into the harpnext dataset format (Parquet + manifest).",
@@ -142,4 +185,5 @@ def register(app: typer.Typer) -> None:
     )
     convert.command("nuscenes")(convert_nuscenes)
     convert.command("semantickitti")(convert_semantickitti)
+    convert.command("annotations")(convert_annotations)
     app.add_typer(convert, name="convert")

@@ -6,6 +6,7 @@ Several processes (GPUs, nodes) with the same command line under ``torchrun``.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -99,6 +100,15 @@ class TrainFlags:
         Path | None,
         typer.Option("--init", help="Start from these weights (fine-tuning) instead of a fresh network."),
     ] = None
+    finetune: Annotated[
+        bool,
+        typer.Option(
+            "--finetune",
+            help="Fine-tune --init WEIGHTS on a few to a few hundred scans: a short schedule, lr 3e-4, "
+            "BatchNorm momentum 0.1, augmentation on, batch 2 (options left at their defaults take the "
+            "recipe's values; see docs/training.md).",
+        ),
+    ] = False
     bn_momentum: Annotated[
         float | None,
         typer.Option(
@@ -184,15 +194,29 @@ def train_command(dataset: DatasetArg, output: RunOpt, flags: TrainFlags) -> Non
     config = _train_config(dataset, output, flags)
     if flags.export is not None and flags.export.exists() and flags.export.is_dir():
         raise InputError(f"--export {flags.export} is a folder; give a file name ending in .safetensors")
+    run = train
+    if flags.finetune:
+        config, run = _finetune(config, flags.quiet)
     display = TrainDisplay(flags.quiet, flags.log_every)
     try:
-        result = train(config, resume=flags.resume, reporter=display)
+        result = run(config, resume=flags.resume, reporter=display)
     except RunExistsError as exc:
         exc.hint = "use --resume to continue it or choose another folder"
         raise
     finally:
         display.close()
     _finish(result, output, flags)
+
+
+def _finetune(config: TrainConfig, quiet: bool) -> tuple[TrainConfig, Callable[..., TrainResult]]:
+    """The config under the fine-tuning recipe (said in one line), and the recipe's runner."""
+    from harpnext.train.finetune import describe, finetune, finetune_config, training_scans
+
+    scans = training_scans(config)
+    tuned = finetune_config(config, scans=scans)
+    if not quiet:
+        typer.echo(describe(tuned, config.scans_per_epoch or scans), err=True)
+    return tuned, finetune
 
 
 def _finish(result: TrainResult, output: Path, flags: TrainFlags) -> None:

@@ -76,6 +76,15 @@ class AnnotationsSummary:
     sequences: list[str] = field(default_factory=list)
     manifest: dict[str, Any] = field(default_factory=dict)
 
+    def text(self) -> str:
+        """The end-of-run summary: scans added, replaced and unchanged, and the dataset's size."""
+        total = self.manifest.get("scans", 0)
+        line = (
+            f"annotations -> {self.output}: {self.added} scans added, {self.replaced} replaced by newer "
+            f"files, {self.unchanged} already there; the dataset holds {total} scans"
+        )
+        return line + (f" ({len(self.skipped)} files left out)" if self.skipped else "")
+
 
 def sequence_name(log: str, topic: str) -> str:
     """``<log>__<topic with / as _>``: one sequence file per source log and topic."""

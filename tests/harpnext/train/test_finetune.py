@@ -16,7 +16,7 @@ from harpnext.inference.weights_file import load_weights
 from harpnext.model.network import HARPNeXt
 from harpnext.model.preprocess import preprocess
 from harpnext.train.export import export_weights
-from harpnext.train.finetune import FINETUNE, finetune, finetune_config
+from harpnext.train.finetune import FINETUNE, describe, finetune, finetune_config
 from harpnext.train.loop import TrainConfig
 from harpnext.train.losses import LossWeights, harpnext_loss
 from tests.helpers.training import MICRO_PRESET, write_street_dataset
@@ -27,13 +27,13 @@ def test_the_recipe_for_six_scans_is_the_measured_one():
     assert (s["epochs"], s["lr"], s["warmup_epochs"], s["bn_momentum"]) == (40, 3e-4, 1.0, 0.1)
     assert not s["no_augment"] and s["batch_size"] == 2 and s["workers"] == 0
     assert FINETUNE.epochs_for(300) == 3 and FINETUNE.epochs_for(1) == 40
-    assert "40 epochs" in FINETUNE.describe(6)
 
 
 def test_settings_the_caller_changed_stay(tmp_path):
     base = TrainConfig(dataset="ds", output=str(tmp_path), init_weights="w.safetensors")
     cfg = finetune_config(replace(base, lr=1e-4, epochs=12), scans=6)
     assert (cfg.lr, cfg.epochs, cfg.bn_momentum, cfg.batch_size) == (1e-4, 12, 0.1, 2)
+    assert "12 epochs, lr 0.0001" in describe(cfg, 6) and "augmentation on" in describe(cfg, 6)
     with pytest.raises(InputError, match="--init"):
         finetune_config(replace(base, init_weights=None), scans=6)
 
@@ -88,3 +88,11 @@ def test_finetune_changes_the_weights_and_lowers_the_loss(tiny, tmp_path):
     assert len(changed) > 0.9 * len(before)
     before_loss, after_loss = _loss(start, tiny), _loss(run / "best.safetensors", tiny)
     assert after_loss < 0.8 * before_loss, (before_loss, after_loss)
+
+
+def test_cli_finetune_needs_start_weights(tiny, tmp_path, capsys):
+    from pipeline.cli import main
+
+    assert main(["train", str(tiny), "--finetune", "-o", str(tmp_path / "run"), "-q"]) == 1
+    assert "--init" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

@@ -253,3 +253,19 @@ def test_segments_categories_outside_the_class_set_and_stray_objects(labelled, t
     _refused(out, tmp_path / "ds3", str(label), f"{n - 1} point annotations")
     label.write_text('{"annotations": [], "point_annotations": [0, 0')
     _refused(out, tmp_path / "ds4", str(label), "truncated")
+
+
+def test_cli_converts_and_says_what_it_did(labelled, tmp_path, capsys):
+    from pipeline.cli import main
+
+    folder = tmp_path / "returned"
+    _fresh_export(labelled, folder)
+    out = tmp_path / "ds"
+    assert main(["convert", "annotations", str(folder), "-o", str(out)]) == 0
+    assert "3 scans added" in capsys.readouterr().out
+    assert main(["convert", "annotations", str(folder), "-o", str(out)]) == 0
+    assert "0 scans added, 0 replaced by newer files, 3 already there" in capsys.readouterr().out
+    next(folder.glob("*.pcd")).write_bytes(b"# .PCD v0.7\nVERSION 0.7\n")
+    assert main(["convert", "annotations", str(folder), "-o", str(tmp_path / "ds2")]) == 1
+    assert "not a readable PCD file" in capsys.readouterr().err
+    assert main(["convert", "annotations", str(folder), "-o", str(folder / "inside")]) == 1
