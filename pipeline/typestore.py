@@ -38,3 +38,21 @@ def _store(member: str) -> Typestore:
 def ros_typestore(ros1: bool) -> Typestore:
     """The store for a message encoding: ``ros1`` for ROS 1 serialisation, else ``ros2`` (CDR)."""
     return typestore("ros1" if ros1 else "ros2")
+
+
+def ros2_msgdef(msgtype: str) -> str:
+    """The ros2msg definition of ``msgtype`` with its dependencies, as an MCAP ``ros2msg`` schema holds
+    it; '' for a type no store of ours knows.
+
+    rosbags' newest release knows the standard messages; the packet types we decode
+    (``velodyne_msgs``, ``ouster_ros`` ...) are known once ``pipeline.packets.messages`` has registered
+    them, so that a bag which carries no definitions still gets schemas the ``mcap`` decoders read.
+    """
+    from pipeline.packets.messages import is_packet_schema
+    from pipeline.packets.messages import typestore as packet_typestore
+
+    store = packet_typestore(False) if is_packet_schema(msgtype) else typestore("latest")
+    try:
+        return str(store.generate_msgdef(msgtype, ros_version=2)[0])
+    except Exception:  # noqa: BLE001 - rosbags raises several types for a type it does not know
+        return ""

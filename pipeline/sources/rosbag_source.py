@@ -18,7 +18,7 @@ from pipeline.errors import CorruptLogError, LogError
 from pipeline.records import ChannelInfo, MessageRecord, Record, SchemaInfo
 from pipeline.sources.base import ClosingSource
 from pipeline.sources.containers import SALVAGE_HINT
-from pipeline.typestore import typestore
+from pipeline.typestore import ros2_msgdef
 
 
 def connection_msgdef(conn: Any) -> tuple[str, str]:
@@ -223,17 +223,9 @@ class Ros2BagSource(_BagSource):
             else:
                 enc = "ros2msg"
                 if not text:
-                    text = _generated_msgdef(c.msgtype)
+                    text = ros2_msgdef(c.msgtype)
                     enc = "ros2msg" if text else ""
             key = (c.msgtype, text)
             if key not in schemas:
                 schemas[key] = SchemaInfo(len(schemas) + 1, c.msgtype, enc, text.encode())
             self._channels[c.id] = ChannelInfo(c.id, c.topic, c.ext.serialization_format, schemas[key], {})
-
-
-def _generated_msgdef(msgtype: str) -> str:
-    """A ros2msg definition from rosbags' type store, or '' for a type it does not know."""
-    try:
-        return typestore("latest").generate_msgdef(msgtype, ros_version=2)[0]
-    except Exception:  # noqa: BLE001 - unknown type: the bag carries no definition either
-        return ""

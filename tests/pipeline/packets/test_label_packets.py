@@ -134,3 +134,27 @@ def test_unreadable_sensor_metadata_exits_1_and_leaves_nothing(tmp_path, weights
     err = capsys.readouterr().err
     assert "missing.json: cannot read the sensor metadata" in err and "Traceback" not in err
     assert list(out.parent.iterdir()) == []
+
+
+def test_a_ros2_bag_without_definitions_labels_into_channels_mcaps_decoders_read(shared, tmp_path, weights):
+    """The VLP-16 sample bag embeds no message definitions: the output's VelodyneScan schema is the
+    definition we know (it was copied empty, and mcap's ros2 decoder refused the channel)."""
+    pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from tests.helpers.packets import VELODYNE_SAMPLE
+
+    out = tmp_path / "out.mcap"
+    assert _label(shared / "samples" / VELODYNE_SAMPLE, out, weights) == 0
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        schemas = {s.name: s for s in reader.get_summary().schemas.values()}
+        decoded = [(ch.topic, msg) for _, ch, _, msg in reader.iter_decoded_messages()]
+    scan = schemas["velodyne_msgs/msg/VelodyneScan"]
+    assert scan.encoding == "ros2msg" and b"uint8[1206] data" in scan.data
+    assert len(decoded) == 8 and {t for t, _ in decoded} == {
+        "/velodyne_packets",
+        "/velodyne_packets/labelled",
+    }
+    assert all(len(m.packets) > 100 for t, m in decoded if t == "/velodyne_packets")
