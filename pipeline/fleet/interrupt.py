@@ -2,7 +2,8 @@
 
 Every log that ended before the interruption has its record and its complete output: those are
 kept. The logs in flight are dropped by their workers (a local output's temporary file removed, an
-object-store upload aborted) and, with the queued ones, labelled again by the same command.
+object-store upload aborted; what a killed worker left is removed by the driver) and, with the
+queued ones, labelled again by the same command.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.fleet.progress import FleetProgress
-from pipeline.fleet.storage import clean_stale_temps
+from pipeline.fleet.storage import Store, abort_stale_uploads, clean_stale_temps
 
 
 class FleetInterrupted(KeyboardInterrupt):
@@ -24,12 +25,16 @@ class FleetInterrupted(KeyboardInterrupt):
         return self.message
 
 
-def interrupted(progress: FleetProgress, local_out: Path | None) -> FleetInterrupted:
-    """The interruption of a run at ``progress``, once the temporary files left in ``local_out`` are gone."""
-    removed = clean_stale_temps(local_out) if local_out is not None else []
+def interrupted(progress: FleetProgress, store: Store, local_out: Path | None) -> FleetInterrupted:
+    """The interruption of a run at ``progress``, once what its workers left half-written is gone.
+
+    That is the temporary files in a local ``OUT``, or the multipart uploads open under an S3 one.
+    """
+    removed = len(clean_stale_temps(local_out)) if local_out is not None else 0
+    removed += abort_stale_uploads(store)
     kept = progress.skipped + progress.done
     again = progress.total - progress.finished
-    temps = f"; {len(removed)} temporary file(s) removed" if removed else ""
+    temps = f"; {removed} temporary file(s) or upload(s) removed" if removed else ""
     return FleetInterrupted(
         f"interrupted: {kept} of {progress.total} logs done and kept ({progress.done} labelled in this run); "
         f"{again} not done will be labelled by the same command again{temps}"

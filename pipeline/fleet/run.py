@@ -30,7 +30,7 @@ from pipeline.fleet.options import FleetOptions
 from pipeline.fleet.progress import FleetProgress
 from pipeline.fleet.report import build_report, write_report
 from pipeline.fleet.resume import ResumeKey, ResumeRules, output_settings, plan
-from pipeline.fleet.storage import Store, clean_stale_temps
+from pipeline.fleet.storage import Store, abort_stale_uploads, clean_stale_temps
 from pipeline.label import LabelOptions, resolve_weights
 
 __all__ = ["FleetOptions", "FleetProgress", "FleetResult", "output_settings", "run_fleet"]
@@ -72,6 +72,7 @@ def run_fleet(
     found = discover_all(opts.sources, fmt=opts.fmt, skip=local_out)
     logs = found.logs
     template, weights = _prepare(template, opts, local_out)
+    abort_stale_uploads(store)  # what killed writers left open under an S3 OUT (never visible)
     key = _resume_key(template, weights, opts.fmt)
     manifest = Manifest(store)
     rules = ResumeRules(key, opts.fmt, force=opts.force, retry_failed=opts.retry_failed)
@@ -82,7 +83,7 @@ def run_fleet(
     try:
         engine_start_s = _label(todo, opts, template, workers, ledger, local_out)
     except KeyboardInterrupt:
-        raise interrupted(ledger.progress, local_out) from None
+        raise interrupted(ledger.progress, store, local_out) from None
     records = ledger.in_order(logs)
     manifest.compact()
     class_names = _class_names(weights)

@@ -150,6 +150,23 @@ def remote_identity(info: dict) -> str:
     return ""
 
 
+def abort_stale_uploads(store: Store) -> int:
+    """Abort the multipart uploads a killed writer left open under an S3 output prefix; how many.
+
+    They are never visible as objects, but they hold storage until aborted. Other object stores
+    (no multipart listing) are left as they are: 0.
+    """
+    call = getattr(store.fs, "call_s3", None) if store.remote else None
+    if call is None:
+        return 0
+    bucket, _, prefix = store.base.partition("/")
+    prefix = prefix.rstrip("/") + "/" if prefix else ""
+    uploads = call("list_multipart_uploads", Bucket=bucket, Prefix=prefix).get("Uploads", [])
+    for up in uploads:
+        call("abort_multipart_upload", Bucket=bucket, Key=up["Key"], UploadId=up["UploadId"])
+    return len(uploads)
+
+
 def clean_stale_temps(root: Path) -> list[Path]:
     """Delete the temporary files (``.NAME.tmp-*``) that a killed writer left under ``root``."""
     removed: list[Path] = []

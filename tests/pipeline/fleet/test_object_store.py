@@ -153,3 +153,13 @@ def test_listing_a_prefix_finds_every_input_kind(tmp_path, s3):
     scans = next(x for x in found.logs if x.rel == "scans")
     assert sorted(u.rsplit("/", 2)[-2:][-1] for u in scans.files) == ["a.pcd", "b.ply"]
     assert {s.path.split("/tree/", 1)[1] for s in found.skipped} == skipped
+
+
+def test_uploads_a_killed_writer_left_open_are_aborted(s3):
+    from pipeline.fleet.storage import Store, abort_stale_uploads
+
+    for key in ("labels/v1/a.mcap", "labels/v1/day1/b.mcap", "labels/other/c.mcap"):
+        s3.call_s3("create_multipart_upload", Bucket="labels", Key=key.split("/", 1)[1])
+    assert abort_stale_uploads(Store("s3://labels/v1/")) == 2  # only those under the output prefix
+    left = s3.call_s3("list_multipart_uploads", Bucket="labels").get("Uploads", [])
+    assert [u["Key"] for u in left] == ["other/c.mcap"]
