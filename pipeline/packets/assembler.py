@@ -22,12 +22,13 @@ from typing import TYPE_CHECKING, cast
 from pipeline.errors import LogError
 from pipeline.packets.base import Rotation, SensorDescription
 from pipeline.packets.cloud_message import encode_pointcloud2, pointcloud2_schema
-from pipeline.packets.messages import deserialize, is_string_schema, packet_kind
+from pipeline.packets.messages import deserialize, is_string_schema, packet_kind, undecoded_packets
 from pipeline.records import ChannelInfo, MessageRecord, Record
 
 if TYPE_CHECKING:  # the decoders' modules load when a packet topic is met
     from pipeline.packets.ouster import OusterDecoder
     from pipeline.packets.velodyne import VelodyneScanDecoder
+    from pipeline.packets.velodyne_settings import VelodyneSettings
 
 _MAX_WAITING_PACKETS = 20_000  # Ouster packets held while the metadata topic has not appeared yet
 
@@ -75,8 +76,10 @@ class ScanAssembler:
         sensor_metadata: str | None = None,
         note: Callable[[str], None] = lambda text: None,
         topics: set[str] | None = None,
+        velodyne: VelodyneSettings | None = None,
     ):
         self.sensor_metadata = sensor_metadata
+        self.velodyne = velodyne  # the Velodyne model, calibration and range window (None: defaults)
         self.note = note
         self.topics = topics  # only these packet topics (None: all)
         self._packets: dict[int, _PacketTopic | None] = {}
@@ -131,6 +134,9 @@ class ScanAssembler:
             return self._packets[ch.id]
         kind = packet_kind(ch.schema_name)
         pt = None
+        why = undecoded_packets(ch.schema_name)
+        if why is not None and (self.topics is None or ch.topic in self.topics):
+            self.note(f"{ch.topic}: {why}")
         if kind is not None and (self.topics is None or ch.topic in self.topics):
             if ch.message_encoding not in ("ros1", "cdr"):
                 raise LogError(
@@ -144,9 +150,12 @@ class ScanAssembler:
             if kind == "velodyne":
                 from pipeline.packets.velodyne import VelodyneScanDecoder
 
-                pt.decoder = VelodyneScanDecoder()
+                pt.decoder = VelodyneScanDecoder(self.velodyne, note=self._topic_note(ch.topic))
         self._packets[ch.id] = pt
         return pt
+
+    def _topic_note(self, topic: str) -> Callable[[str], None]:
+        return lambda text: self.note(f"{topic}: {text}")
 
     def _records(
         self, pt: _PacketTopic, rotations: list[Rotation], rec: MessageRecord | None

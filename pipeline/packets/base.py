@@ -62,6 +62,9 @@ class SensorDescription:
     columns_per_rotation: int
     rotation_hz: float | None
     decoder: str  # library and version that decoded the packets
+    notes: tuple[str, ...] = ()  # what was decided about the packets (e.g. a model told apart by its firing)
 
     def as_dict(self) -> dict[str, object]:
-        return asdict(self)
+        out = asdict(self)
+        out["notes"] = list(self.notes)
+        return out

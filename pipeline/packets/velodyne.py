@@ -14,6 +14,7 @@ packets have been seen.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -22,6 +23,13 @@ import numpy as np
 
 from pipeline.errors import LogError
 from pipeline.packets.base import Rotation, SensorDescription, require
+from pipeline.packets.velodyne_settings import (
+    VelodyneSettings,
+    fires_like_vlp16,
+    model_named,
+    read_calibration,
+    with_factory_byte,
+)
 
 BEAMS = {
     "HDL64E_S1": 64,
@@ -61,16 +69,19 @@ def library_version() -> str:
     return f"velodyne-decoder {version('velodyne-decoder')}"
 
 
-def _config_for(model: Any) -> Any:
-    """A Config with the bundled calibration for ``model`` when the library ships one."""
+def _config_for(model: Any, settings: VelodyneSettings) -> tuple[Any, list[str]]:
+    """(Config, notes): the user's calibration file, else the bundled one for ``model`` where the
+    library ships one, else its built-in one; the settings' range window."""
     vd = _vd()
+    ranges = {"min_range": settings.min_range, "max_range": settings.max_range}
+    if settings.calibration is not None:
+        calibration, notes = read_calibration(settings.calibration, model)
+        return vd.Config(model=model, calibration=calibration, **ranges), notes
     name = _BUNDLED_CALIBRATION.get(model.name)
-    if name is None:
-        return vd.Config(model=model)
-    path = Path(vd.__path__[0]) / "calibrations" / name
-    if not path.is_file():
-        return vd.Config(model=model)
-    return vd.Config(model=model, calibration=vd.Calibration.read(str(path)))
+    path = Path(vd.__path__[0]) / "calibrations" / name if name else None
+    if path is None or not path.is_file():
+        return vd.Config(model=model, **ranges), []
+    return vd.Config(model=model, calibration=vd.Calibration.read(str(path)), **ranges), []
 
 
 def _is_hdl64e(packets: list[bytes]) -> bool:
@@ -88,19 +99,42 @@ def _packet_vector(packets: list[tuple[float, bytes]]) -> Any:
     return pv
 
 
-def _probed_config(packets: list[tuple[float, bytes]]) -> tuple[Any, Any]:
-    """(model, Config) for packets whose factory bytes name the model (all but the HDL-64E)."""
+def _packet_model(packets: list[tuple[float, bytes]]) -> Any:
+    """The model the packets' factory bytes name, as the library reads them."""
     vd = _vd()
     probe = vd.ScanDecoder(vd.Config())
-    pv = _packet_vector(packets)
     try:
-        probe.decode(pv)
+        probe.decode(_packet_vector(packets))
     except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
         raise LogError(f"velodyne-decoder cannot decode the packets: {exc}") from exc
-    return probe.model_id, _config_for(probe.model_id)
+    return probe.model_id
 
 
-def _hdl64e_config(raw: list[bytes], refusal: str) -> tuple[Any, Any] | None:
+def _probed_config(
+    packets: list[tuple[float, bytes]], settings: VelodyneSettings
+) -> tuple[Any, Any, list[str]]:
+    """(model, Config, notes) for packets whose factory bytes name the model (all but the HDL-64E).
+
+    The user's ``settings.model`` wins; HDL-32E packets that fire as a VLP-16 does are a VLP-16
+    (older VLP-16 firmware sends the HDL-32E byte).
+    """
+    vd = _vd()
+    notes: list[str] = []
+    if settings.model is not None:
+        model = model_named(settings.model)
+    else:
+        model = _packet_model(packets)
+        if model.name == "HDL32E" and fires_like_vlp16([d for _, d in packets]):
+            model = vd.Model.VLP16
+            notes.append(
+                "the packets carry the HDL-32E factory byte (0x21) but fire as a VLP-16 (each block "
+                "fires the same 16 lasers twice): decoded as VLP-16; --sensor-model names the model"
+            )
+    config, calibration_notes = _config_for(model, settings)
+    return model, config, notes + calibration_notes
+
+
+def _hdl64e_config(raw: list[bytes], refusal: str, settings: VelodyneSettings) -> tuple[Any, Any] | None:
     """(model, Config) from the calibration in HDL-64E status bytes; None while it is incomplete.
 
     ``refusal``: the ``LogError`` message once more than ``_HDL64E_MAX_BUFFERED_PACKETS`` packets
@@ -117,7 +151,10 @@ def _hdl64e_config(raw: list[bytes], refusal: str) -> tuple[Any, Any] | None:
 
     calib = vd.hdl64e.status_info_to_calib_dict(status)
     model = vd.Model.HDL64E_S2 if calib["status"].get("Model") == "S2" else vd.Model.HDL64E_S3
-    return model, vd.Config(model=model, calibration=vd.Calibration.from_string(yaml.dump(calib)))
+    calibration = vd.Calibration.from_string(yaml.dump(calib))
+    return model, vd.Config(
+        model=model, calibration=calibration, min_range=settings.min_range, max_range=settings.max_range
+    )
 
 
 def to_rotation(stamp_s: float, points: np.ndarray) -> Rotation:
@@ -139,11 +176,15 @@ def to_rotation(stamp_s: float, points: np.ndarray) -> Rotation:
 
 
 class _Described:
-    """What both decoders note for ``describe``: the model, the widest column and each rotation's span."""
+    """What both decoders share: the settings, the model, the notes, and for ``describe`` the widest
+    column and each rotation's span."""
 
-    def __init__(self) -> None:
+    def __init__(self, settings: VelodyneSettings | None, note: Callable[[str], None]) -> None:
         _vd()  # fail early, in one line, without the extra
-        self.model: Any = None  # the library's Model, once the packets have named it
+        self.settings = settings or VelodyneSettings()
+        self._say = note
+        self.notes: list[str] = []  # what was decided about the packets, said once through ``note``
+        self.model: Any = None  # the library's Model, once the packets (or the user) have named it
         self.columns = 0
         self.spans: list[float] = []
 
@@ -151,6 +192,27 @@ class _Described:
         if points.shape[0]:
             self.columns = max(self.columns, int(points[:, 5].max()) + 1)
             self.spans.append(float(points[:, 4].max() - points[:, 4].min()))
+
+    def _configure(self, head: list[tuple[float, bytes]], refusal: str) -> Any | None:
+        """The library's Config for the first packets (``head``), the model and notes set; None while
+        an HDL-64E calibration is incomplete (``refusal``: the error once it never completes)."""
+        raw = [d for _, d in head]
+        notes: list[str] = []
+        if _is_hdl64e(raw) and self.settings.calibration is None and self.settings.model is None:
+            found = _hdl64e_config(raw, refusal, self.settings)
+            if found is None:
+                return None
+            self.model, config = found
+        else:
+            self.model, config, notes = _probed_config(head, self.settings)
+        for text in notes:
+            self.notes.append(text)
+            self._say(text)
+        return config
+
+    def _packets(self, packets: list[tuple[float, bytes]]) -> list[tuple[float, bytes]]:
+        """The packets as the library is to see them: with the factory byte of the model decided on."""
+        return with_factory_byte(packets, self.model)
 
     def describe(self) -> SensorDescription:
         """Model, beams, firing columns per rotation and rotation rate (from a rotation's time span)."""
@@ -163,19 +225,22 @@ class _Described:
             columns_per_rotation=self.columns,
             rotation_hz=round(1.0 / span, 2) if span > 0 else None,
             decoder=library_version(),
+            notes=tuple(self.notes),
         )
 
 
 class VelodyneScanDecoder(_Described):
     """``VelodyneScan`` packets (one rotation a message) -> :class:`Rotation` s."""
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(
+        self, settings: VelodyneSettings | None = None, note: Callable[[str], None] = lambda text: None
+    ) -> None:
+        super().__init__(settings, note)
         self._decoder: Any = None  # the library's ScanDecoder, once the model is known
         self._pending: list[list[tuple[float, bytes]]] = []
 
     def _decode(self, packets: list[tuple[float, bytes]]) -> Rotation:
-        pv = _packet_vector(packets)
+        pv = _packet_vector(self._packets(packets))
         try:
             stamp, points = self._decoder.decode(pv)
         except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
@@ -183,29 +248,18 @@ class VelodyneScanDecoder(_Described):
         self._note(points)
         return to_rotation(stamp.host, points)
 
-    def _start(self, packets: list[tuple[float, bytes]]) -> bool:
-        """Pick the decoder from the first packets; False while an HDL-64E calibration is incomplete."""
-        raw = [d for _, d in packets]
-        if _is_hdl64e(raw):
-            flat = [d for scan in self._pending for _, d in scan] + raw
-            found = _hdl64e_config(
-                flat, f"HDL-64E packets: no valid calibration in their status bytes after {len(flat)} packets"
-            )
-            if found is None:
-                return False
-        else:
-            found = _probed_config(packets)
-        self.model, config = found
-        self._decoder = _vd().ScanDecoder(config)
-        return True
-
     def add(self, packets: list[tuple[float, bytes]]) -> list[Rotation]:
         """One scan message's packets as (host stamp in seconds, 1206 bytes); the rotations ready."""
         if not packets:
             return []
-        if self._decoder is None and not self._start(packets):
-            self._pending.append(packets)
-            return []
+        if self._decoder is None:
+            head = [p for scan in self._pending for p in scan] + packets
+            refusal = f"HDL-64E packets: no valid calibration in their status bytes after {len(head)} packets"
+            config = self._configure(head, refusal)
+            if config is None:
+                self._pending.append(packets)
+                return []
+            self._decoder = _vd().ScanDecoder(config)
         scans, self._pending = [*self._pending, packets], []
         return [self._decode(s) for s in scans]
 
@@ -218,8 +272,10 @@ class VelodyneScanDecoder(_Described):
 class VelodyneStreamDecoder(_Described):
     """A plain stream of packets (pcap) -> full rotations, cut by the library at its cut angle."""
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(
+        self, settings: VelodyneSettings | None = None, note: Callable[[str], None] = lambda text: None
+    ) -> None:
+        super().__init__(settings, note)
         self._decoder: Any = None  # the library's StreamDecoder, once the model is known
         self._head: list[tuple[float, bytes]] = []
         self._emitted = 0
@@ -246,20 +302,16 @@ class VelodyneStreamDecoder(_Described):
     def add(self, stamp_s: float, data: bytes) -> list[Rotation]:
         """One pcap packet (capture stamp in seconds, 1206 bytes); the rotations it completes."""
         if self._decoder is not None:
+            ((stamp_s, data),) = self._packets([(stamp_s, data)])
             return self._take(self._decoder.decode(stamp_s, data))
         self._head.append((stamp_s, data))
         if len(self._head) < 5:
             return []
-        raw = [d for _, d in self._head]
-        if _is_hdl64e(raw):
-            found = _hdl64e_config(raw, "HDL-64E pcap: no valid calibration in the status bytes")
-            if found is None:
-                return []
-        else:
-            found = _probed_config(self._head)
-        self.model, config = found
+        config = self._configure(self._head, "HDL-64E pcap: no valid calibration in the status bytes")
+        if config is None:
+            return []
         self._decoder = _vd().StreamDecoder(config)
-        head, self._head = self._head, []
+        head, self._head = self._packets(self._head), []
         out: list[Rotation] = []
         for s, d in head:
             out += self._take(self._decoder.decode(s, d))

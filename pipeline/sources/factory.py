@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pipeline.sources.base import Source
 from pipeline.sources.containers import detect_container
+
+if TYPE_CHECKING:
+    from pipeline.packets.velodyne_settings import VelodyneSettings
 
 
 def open_source(
@@ -14,6 +18,7 @@ def open_source(
     *,
     sensor_metadata: str | Path | None = None,
     fields: str | None = None,
+    velodyne: VelodyneSettings | None = None,
 ) -> Source:
     """Open a log read-only with the source for its container.
 
@@ -23,7 +28,9 @@ def open_source(
     stream. A ROS 2 bag with sqlite3 storage has no salvage reader and is read through rosbags.
 
     A pcap of LiDAR packets is decoded into clouds (``pcap_source``); an Ouster pcap needs its
-    metadata JSON: ``sensor_metadata``, else ``<name>.json`` beside it.
+    metadata JSON: ``sensor_metadata``, else ``<name>.json`` beside it. ``velodyne``: the Velodyne
+    decoder's model, calibration and range window for a Velodyne pcap (packet topics of logs take
+    theirs through ``pipeline.packets.assembler.ScanAssembler``).
 
     Scan files, dataset folders and scan-schema Parquet files are sources too (``scan_files``,
     ``dataset_source``); ``fields`` ("x,y,z,intensity,...") gives the column layout of headerless
@@ -50,7 +57,7 @@ def open_source(
     if kind == "pcap":
         from pipeline.sources.pcap_source import PcapSource
 
-        return PcapSource(path, sensor_metadata=sensor_metadata)
+        return PcapSource(path, sensor_metadata=sensor_metadata, velodyne=velodyne)
     return _open_bag(path, kind, salvage)
 
 

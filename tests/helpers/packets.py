@@ -260,13 +260,15 @@ def vlp16_packet(azimuth_deg: float, distance_m: float, t_us: int, product_id: i
     0xFFEE, azimuth (0.01 deg) and 2 x 16 (distance in 2 mm, reflectivity), then the timestamp (us
     past the hour), return mode 0x37 and product id 0x22. Every return at ``distance_m``; test data
     for the decoder, which is velodyne-decoder's. Another ``product_id`` (0x21 HDL-32E, 0x28 VLP-32C)
-    labels the same 32-channel blocks as that model."""
+    labels the same 32-channel blocks as that model; their channels 16-31 are other lasers than 0-15,
+    so they return at ``distance_m`` + 3 m (a VLP-16 block fires its 16 lasers twice: equal ranges)."""
     out = bytearray()
-    dist = round(distance_m / 0.002)
     for b in range(12):
         az = round((azimuth_deg + b * 0.4) * 100) % 36000
         out += b"\xff\xee" + az.to_bytes(2, "little")
         for k in range(32):
+            far = 3.0 if product_id != 0x22 and k >= 16 else 0.0
+            dist = round((distance_m + far) / 0.002)
             out += dist.to_bytes(2, "little") + bytes([(k * 7) % 256])
     out += (t_us % 3_600_000_000).to_bytes(4, "little") + bytes([0x37, product_id])
     assert len(out) == 1206
@@ -318,3 +320,49 @@ def vls128_scan(packets: int = 600, start_s: float = 1_700_000_000.0) -> list[tu
     hdr = T["std_msgs/msg/Header"](stamp=pkts[-1].stamp, frame_id="velodyne")
     msg = T["velodyne_msgs/msg/VelodyneScan"](header=hdr, packets=pkts)
     return [(round((start_s + 0.1) * 1e9), bytes(ts.serialize_cdr(msg, "velodyne_msgs/msg/VelodyneScan")))]
+
+
+def within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
+    """Whether every row of ``a`` has a row of ``b`` within ``radius`` metres (both (N, 3)).
+
+    A grid of ``radius``-sized cells: each point of ``a`` is compared with the points of ``b`` in its
+    own and the 26 neighbouring cells, so large clouds (a VLS-128 scan, 200,000 points) take
+    seconds where all pairs would take hours.
+    """
+    cells_b = np.floor(b / radius).astype(np.int64)
+    cells_a = np.floor(a / radius).astype(np.int64)
+    lo = np.minimum(cells_a.min(0), cells_b.min(0)) - 1
+    span = np.maximum(cells_a.max(0), cells_b.max(0)) - lo + 2
+
+    def key(c: np.ndarray) -> np.ndarray:
+        c = c - lo
+        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    order = np.argsort(key(cells_b), kind="stable")
+    keys, pts = key(cells_b)[order], b[order]
+    found = np.zeros(len(a), bool)
+    for off in np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3):
+        k = key(cells_a + off)
+        start, stop = np.searchsorted(keys, k, "left"), np.searchsorted(keys, k, "right")
+        for j in range(int((stop - start).max(initial=0))):
+            idx = start + j
+            ok = (idx < stop) & ~found
+            if not ok.any():
+                break
+            d = np.linalg.norm(pts[np.minimum(idx, len(pts) - 1)] - a, axis=1)
+            found |= ok & (d <= radius)
+    return found
+
+
+def with_factory_byte(scans: list[tuple[int, bytes]], byte: int) -> list[tuple[int, bytes]]:
+    """The VelodyneScan messages with every packet's factory byte (offset 1205) set to ``byte``: e.g.
+    0x21 makes the VLP-16 sample's packets look like those of older VLP-16 firmware (HDL-32E byte)."""
+    ts = _typestore(False)
+    out = []
+    for t, raw in scans:
+        msg = ts.deserialize_cdr(raw, "velodyne_msgs/msg/VelodyneScan")
+        for p in msg.packets:
+            p.data = p.data.copy()
+            p.data[1205] = byte
+        out.append((t, bytes(ts.serialize_cdr(msg, "velodyne_msgs/msg/VelodyneScan"))))
+    return out
