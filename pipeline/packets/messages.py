@@ -22,6 +22,19 @@ OUSTER_PACKET = (
     "ouster_msgs/msg/PacketMsg",
 )
 STRING = ("std_msgs/String", "std_msgs/msg/String")
+#: packet messages of other vendors' drivers, recognised so that they are named, not decoded
+UNDECODED_PACKETS = {
+    "pandar_msgs/msg/PandarScan": "Hesai",
+    "pandar_msgs/msg/PandarPacket": "Hesai",
+    "hesai_ros_driver/msg/UdpFrame": "Hesai",
+    "hesai_ros_driver/msg/UdpPacket": "Hesai",
+    "hesai_lidar/msg/PandarScan": "Hesai",
+    "nebula_msgs/msg/NebulaPackets": "nebula (Hesai, Robosense, ...)",
+    "rslidar_msgs/msg/rslidarScan": "Robosense",
+    "rslidar_msg/msg/RslidarPacket": "Robosense",
+    "livox_ros_driver/msg/CustomMsg": "Livox",
+    "livox_ros_driver2/msg/CustomMsg": "Livox",
+}
 
 _VELODYNE_PACKET_DEF = "builtin_interfaces/Time stamp\nuint8[1206] data\n"
 _VELODYNE_SCAN_DEF = "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
@@ -35,6 +48,18 @@ def packet_kind(schema_name: str) -> str | None:
     if schema_name in OUSTER_PACKET:
         return "ouster"
     return None
+
+
+def undecoded_packets(schema_name: str) -> str | None:
+    """Why a packet message type that is not decoded here is not, naming its vendor; None for others."""
+    name = _ros2_name(schema_name)
+    vendor = UNDECODED_PACKETS.get(name)
+    if vendor is None:
+        return None
+    return (
+        f"{name} messages are {vendor} packets, which harpnext does not decode (it decodes Velodyne "
+        "VelodyneScan and Ouster PacketMsg packets); record the driver's sensor_msgs/PointCloud2 instead"
+    )
 
 
 def is_packet_schema(schema_name: str) -> bool:

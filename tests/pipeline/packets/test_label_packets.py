@@ -158,3 +158,24 @@ def test_a_ros2_bag_without_definitions_labels_into_channels_mcaps_decoders_read
         "/velodyne_packets/labelled",
     }
     assert all(len(m.packets) > 100 for t, m in decoded if t == "/velodyne_packets")
+
+
+def test_hesai_packets_are_named_not_called_no_point_clouds(tmp_path, weights, capsys):
+    from mcap.writer import Writer
+
+    inp = tmp_path / "hesai.mcap"
+    with open(inp, "wb") as f:
+        w = Writer(f)
+        w.start("ros2", "test")
+        sid = w.register_schema("pandar_msgs/msg/PandarScan", "ros2msg", b"std_msgs/Header header\n")
+        cid = w.register_channel("/pandar_packets", "cdr", sid)
+        for i in range(3):
+            w.add_message(cid, log_time=i, publish_time=i, data=b"\0\1\0\0" + bytes(16))
+        w.finish()
+    capsys.readouterr()
+    assert (
+        main(["label", str(inp), "-o", str(tmp_path / "out.mcap"), "-w", str(weights), "--device", "cpu"])
+        == 1
+    )
+    err = capsys.readouterr().err
+    assert "pandar_msgs/msg/PandarScan messages are Hesai packets, which harpnext does not decode" in err

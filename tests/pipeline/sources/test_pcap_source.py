@@ -92,3 +92,20 @@ def test_made_vlp16_pcap_always_runs(tmp_path):
     assert 2 <= len(recs) <= 3
     for rec in recs:
         assert abs(PointCloud2Codec(cdr=True).decode(rec.data).num_points - 1800 * 16) <= 24 * 16
+
+
+def test_less_than_a_rotation_of_velodyne_packets_gets_no_ouster_hint(shared, tmp_path):
+    pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
+    from tests.helpers.packets import _typestore
+
+    ts = _typestore(False)
+    t, raw = velodyne_scans(shared)[1]
+    msg = ts.deserialize_cdr(raw, "velodyne_msgs/msg/VelodyneScan")
+    msg.packets = msg.packets[:20]  # a tenth of a turn
+    velodyne_pcap(
+        tmp_path / "short.pcap", [(t, bytes(ts.serialize_cdr(msg, "velodyne_msgs/msg/VelodyneScan")))]
+    )
+    with open_source(tmp_path / "short.pcap") as src, pytest.raises(LogError) as err:
+        list(src.records())
+    assert "20 Velodyne data packets" in str(err.value) and "less than one turn" in str(err.value)
+    assert err.value.hint is None or "Ouster" not in err.value.hint
