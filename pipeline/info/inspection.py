@@ -18,7 +18,15 @@ from pipeline.info.geometry import beams_from_scan_order, elevation_deg, estimat
 from pipeline.info.preset_advice import best_preset
 from pipeline.packets import MissingExtraError, is_packet_schema
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
-from pipeline.pointcloud import CloudDecodeError, Codec, codec_for, is_pointcloud_schema
+from pipeline.pointcloud import (
+    Cloud,
+    CloudDecodeError,
+    Codec,
+    codec_for,
+    find_intensity,
+    is_pointcloud_schema,
+)
+from pipeline.pointcloud.intensity import source_range
 from pipeline.sources import (
     AttachmentRecord,
     ChannelInfo,
@@ -47,6 +55,7 @@ class _Lidar:
         self.rings: set[int] = set()
         self.has_ring = False
         self.order_beams: int | None = None  # rings counted in stored point order (first scan)
+        self.intensity: dict[str, Any] | None = None  # the labeller's intensity rule, from the first scan
         self.errors = 0
 
     def add(self, data: bytes | memoryview) -> None:
@@ -70,6 +79,7 @@ class _Lidar:
                 for f in cloud.fields
             ]
             self.shape = [cloud.height, cloud.width]
+            self.intensity = _intensity_entry(cloud)
         if len(self.elev) < ANALYSED_SCANS and cloud.num_points:
             xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
             self.elev.append(elevation_deg(xyz))
@@ -107,8 +117,25 @@ class _Lidar:
             "beams_from": how if beams else None,
             "vertical_fov_deg": {"up": up, "down": down} if up is not None else None,
             "best_preset": best_preset(beams, up, down),
+            "intensity": self.intensity,
             "undecodable_messages": self.errors,
         }
+
+
+def _intensity_entry(cloud: Cloud) -> dict[str, Any]:
+    """The intensity field the labeller would use, its values and the rule that reads them."""
+    name = find_intensity(cloud.field_names)
+    if name is None:
+        return {"field": None, "rule": "none: labelled with intensity 0", "fits": False}
+    found = source_range(cloud.column(name))
+    return {
+        "field": name,
+        "min": found.low,
+        "max": found.high,
+        "full_scale": found.full_scale,
+        "rule": found.reason,
+        "fits": found.fits,
+    }
 
 
 def _records_until_damage(source: Source, salvage: bool, damage: list[str]) -> Iterator[Record]:
@@ -375,6 +402,18 @@ def _lidar_lines(t: dict[str, Any]) -> list[str]:
         + (f"; vertical FOV {fov['up']:+.1f} / {fov['down']:+.1f} deg" if fov else "")
     )
     lines.append(f"  best preset: {c['best_preset'] or 'unknown'}")
+    lines.extend(_intensity_lines(c.get("intensity")))
     if c["undecodable_messages"]:
         lines.append(f"  undecodable messages: {c['undecodable_messages']}")
     return lines
+
+
+def _intensity_lines(entry: dict[str, Any] | None) -> list[str]:
+    """The intensity line: the field, its values and the rule; a warning where none fits."""
+    if entry is None:
+        return []
+    if entry["field"] is None:
+        return ["  intensity: none found; labelled with intensity 0 (warning)"]
+    seen = "no finite values" if entry["max"] is None else f"values {entry['min']:g}..{entry['max']:g}"
+    line = f"  intensity: {entry['field']}, {seen}, read as 0..{entry['full_scale']:g} ({entry['rule']})"
+    return [line + ("" if entry["fits"] else "; warning: pass --intensity-scale to say the scale")]

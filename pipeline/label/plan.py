@@ -1,11 +1,14 @@
 """The topic plan: per channel, whether its clouds are labelled and how their intensity is scaled.
 
 Intensity scaling (``intensity_scale=None``, the default rule, per topic, decided on its first scan):
-the field is looked up as intensity, i, reflectivity, remission; a uint8/int8 field is taken as
-0..255; any other field is taken as 0..1 if every finite value of the first scan is within 0..1,
-else as 0..255; values are then scaled to the preset's training range (nuScenes 0..255,
-SemanticKITTI 0..1). An explicit ``intensity_scale`` multiplies raw values instead. A cloud
-without an intensity field gets 0 and one warning per topic.
+the field is looked up as intensity, i, reflectivity, remission, reflectance (any case, or with
+CloudCompare's ``scalar_`` prefix); its raw full scale is read from the first scan's values by
+``pipeline.pointcloud.intensity.source_range`` (8-bit field 0..255; within 0..1; a float within 0..2
+as a 0..1 reflectance; within 0..255; within 0..65535), and values are scaled from it to the preset's
+training range (nuScenes 0..255, SemanticKITTI 0..1). When no rule fits, or the values are ≈ 0 on
+the scale found, one warning per topic says so. An explicit ``intensity_scale`` multiplies raw values
+instead. A cloud without an intensity field gets 0 and one warning per topic. ``rules`` says per
+topic which rule was applied (the output metadata's ``intensity``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from pipeline.pointcloud import (
     is_pointcloud_schema,
     xyz_intensity,
 )
+from pipeline.pointcloud.codec import intensity_names_text
+from pipeline.pointcloud.intensity import SourceRange, source_range
 from pipeline.sinks import LabelledScan
 from pipeline.sources import ChannelInfo, MessageRecord, Record
 
@@ -84,15 +89,16 @@ class _Item:
         )
 
 
-def _auto_source_max(cloud: Cloud, name: str) -> float:
-    """The raw range of an intensity field: 255 for 8-bit integers, 1 if the scan is within 0..1."""
-    col = cloud.column(name)
-    if col.dtype.kind in "ui" and col.dtype.itemsize == 1:
-        return 255.0
-    finite = col[np.isfinite(col)] if col.dtype.kind == "f" else col
-    if finite.size and float(finite.min()) >= 0.0 and float(finite.max()) <= 1.0:
-        return 1.0
-    return 255.0
+def _auto_range(cloud: Cloud, name: str) -> SourceRange:
+    """The raw range of intensity field ``name`` in ``cloud`` (the topic's first scan)."""
+    return source_range(cloud.column(name))
+
+
+def _rule_text(name: str, found: SourceRange, scale: float, intensity_max: float) -> str:
+    """``rules``' entry: ``"intensity 0..1 x 255 -> 0..255"``, the reason added where the range does
+    not say it by itself (``"reflectance 0..1 (0..1.9: a reflectance, ...) x 255 -> 0..255"``)."""
+    why = "" if found.plain else f" ({found.reason})"
+    return f"{name} 0..{found.full_scale:g}{why} x {scale:g} -> 0..{intensity_max:g}"
 
 
 class TopicPlan:
@@ -165,16 +171,18 @@ class TopicPlan:
             t.scale = 0.0
             self.rules[topic] = "none (0)"
             self.note(
-                f"warning: {topic} has no intensity field (looked for intensity, i, reflectivity, "
-                "remission); labelling with intensity 0"
+                f"warning: {topic} has no intensity field (looked for {intensity_names_text()}); "
+                "labelling with intensity 0"
             )
         elif self.intensity_scale is not None:
             t.scale = float(self.intensity_scale)
             self.rules[topic] = f"{t.intensity} x {t.scale:g} (--intensity-scale)"
         else:
-            src = _auto_source_max(cloud, t.intensity)
-            t.scale = self.intensity_max / src
-            self.rules[topic] = f"{t.intensity} 0..{src:g} x {t.scale:g} -> 0..{self.intensity_max:g}"
+            found = _auto_range(cloud, t.intensity)
+            t.scale = self.intensity_max / found.full_scale
+            self.rules[topic] = _rule_text(t.intensity, found, t.scale, self.intensity_max)
+            if not found.fits:
+                self.note(f"warning: {topic}: intensity field {t.intensity!r}: {found.warning()}")
 
     def _decode(self, rec: MessageRecord, t: _Topic) -> Cloud | None:
         """The record's cloud; None for an undecodable one under --bad-messages skip (listed in ``bad``)."""

@@ -59,7 +59,8 @@ _FOXGLOVE_NAMES = {
 _ROS_CODES = {v: k for k, v in ROS_DATATYPES.items()}
 _FOXGLOVE_CODES = {v: k for k, v in FOXGLOVE_DATATYPES.items()}
 
-INTENSITY_NAMES: tuple[str, ...] = ("intensity", "i", "reflectivity", "remission")
+#: an intensity field's names, by preference; matched without case and after CloudCompare's ``scalar_``
+INTENSITY_NAMES: tuple[str, ...] = ("intensity", "i", "reflectivity", "remission", "reflectance")
 ROS2_POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 ROS1_POINTCLOUD2 = "sensor_msgs/PointCloud2"
 FOXGLOVE_POINTCLOUD = "foxglove.PointCloud"
@@ -128,11 +129,22 @@ class Cloud:
 
 
 def find_intensity(names: tuple[str, ...] | list[str]) -> str | None:
-    """The intensity field under its common names (intensity, i, reflectivity, remission)."""
-    for n in INTENSITY_NAMES:
-        if n in names:
-            return n
+    """The intensity field, as the cloud spells it, under one of ``INTENSITY_NAMES``: exactly, else
+    without regard to case or a ``scalar_`` prefix (CloudCompare's ``scalar_Intensity``)."""
+    loose: dict[str, str] = {}
+    for n in names:
+        loose.setdefault(n.lower().removeprefix("scalar_"), n)
+    for want in INTENSITY_NAMES:
+        if want in names:
+            return want
+        if want in loose:
+            return loose[want]
     return None
+
+
+def intensity_names_text() -> str:
+    """The names ``find_intensity`` looks for, as said in a warning."""
+    return ", ".join(INTENSITY_NAMES) + " (any case, or with a scalar_ prefix)"
 
 
 def xyz_intensity(cloud: Cloud, intensity: str | None, scale: float) -> np.ndarray:

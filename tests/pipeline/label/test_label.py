@@ -28,7 +28,7 @@ from harpnext.errors import InputError, WeightsError
 from harpnext.presets import SEMANTICKITTI
 from pipeline.errors import LogError
 from pipeline.label import LabelOptions, LabelSummary, TopicPlan, resolve_weights, run_label
-from pipeline.label.plan import _auto_source_max
+from pipeline.label.plan import _auto_range
 from pipeline.label.progress import _Progress
 from pipeline.label.reading import _END, _decode_loop, _put
 from pipeline.label.uncertainty import uncertainty_json
@@ -188,18 +188,19 @@ def test_summary_text_reports_damage_or_the_salvage_point():
         ([0, 2, 1], "<u2", 255.0),
         ([0.0, 0.5, 1.0], "<f4", 1.0),  # both ends included
         ([0.0, np.nan, np.inf, 0.2], "<f4", 1.0),  # non-finite values do not count
-        ([0.0, 1.01], "<f4", 255.0),
+        ([0.0, 1.01], "<f4", 1.0),  # a float within 0..2: a reflectance, over 1 on retro-reflectors
+        ([0.0, 2.5], "<f4", 255.0),
         ([-0.01, 0.5], "<f4", 255.0),
         ([np.nan, np.nan], "<f4", 255.0),  # nothing finite: 0..255
         ([0.0, 0.5], "<f8", 1.0),
     ],
 )
 def test_auto_source_max(values, dtype, expected):
-    assert _auto_source_max(_cloud(values, dtype), "v") == expected
+    assert _auto_range(_cloud(values, dtype), "v").full_scale == expected
 
 
 def test_empty_first_scan_counts_as_0_to_255():
-    assert _auto_source_max(_cloud([], "<f4"), "v") == 255.0
+    assert _auto_range(_cloud([], "<f4"), "v").full_scale == 255.0
 
 
 def _with_i(cloud, values: np.ndarray):
@@ -239,8 +240,8 @@ def test_topic_plan_rules_notes_and_frames(plan_log):
     assert sorted(notes) == [
         "skipping /gt: its clouds already carry a label field (name it with --topic to label it)",
         "skipping /x/labelled: its clouds already carry a label field (name it with --topic to label it)",
-        "warning: /none has no intensity field (looked for intensity, i, reflectivity, remission); "
-        "labelling with intensity 0",
+        "warning: /none has no intensity field (looked for intensity, i, reflectivity, remission, "
+        "reflectance (any case, or with a scalar_ prefix)); labelling with intensity 0",
     ]
     assert plan.seen_topics == {
         "/unit": "sensor_msgs/msg/PointCloud2",

@@ -215,3 +215,82 @@ def test_info_on_the_real_nuscenes_sweep(tmp_path):
     assert cloud["vertical_fov_deg"]["up"] == pytest.approx(10.7, abs=0.5)
     assert cloud["vertical_fov_deg"]["down"] == pytest.approx(-30.7, abs=0.5)
     assert cloud["best_preset"] == "nuscenes"
+
+
+# ------------------------------------------------------------ intensity that fits the older rule badly
+def _with_field(layout: Layout, name: str, values: np.ndarray, seed: int):
+    """A cloud of ``layout`` whose field ``name`` (at offset 12) holds ``values``."""
+    cloud = make_cloud(layout, len(values), seed=seed)
+    data = np.frombuffer(cloud.data, np.uint8).copy()
+    fmt = {f[0]: f[1] for f in layout.fields}[name]
+    view = data.view(
+        np.dtype({"names": [name], "formats": [fmt], "offsets": [12], "itemsize": layout.point_step})
+    )
+    view[name] = values
+    cloud.data = data.tobytes()
+    return cloud
+
+
+def _xyz_and(name: str, fmt: str) -> Layout:
+    return Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), (name, fmt, 12, 1)], 16)
+
+
+@pytest.fixture(scope="module")
+def odd_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("odd") / "odd.mcap"
+    write_ros2_mcap(
+        path,
+        {
+            "/luminar": [_with_field(_xyz_and("reflectance", "f4"), "reflectance", np.linspace(0, 2, 40), 1)],
+            "/cc": [
+                _with_field(_xyz_and("scalar_Intensity", "u2"), "scalar_Intensity", np.arange(40) * 1600, 2)
+            ],
+            "/neg": [_with_field(_xyz_and("intensity", "f4"), "intensity", np.linspace(-5, 5, 40), 3)],
+        },
+        chatter=0,
+    )
+    return path
+
+
+def test_intensity_read_from_its_values(odd_log):
+    """A 0..2 reflectance is read as 0..1, CloudCompare's scalar_Intensity is found and its 16-bit
+    range used, and values no rule fits are labelled with a warning; rules say which rule."""
+    plan, notes = _plan()
+    items = {
+        it.record.channel.topic: it for it in map(plan.prepare, _records(odd_log)) if it.points is not None
+    }
+    assert plan.rules == {
+        "/luminar": "reflectance 0..1 (0..2: a reflectance, over 1 on retro-reflectors) x 255 -> 0..255",
+        "/cc": "scalar_Intensity 0..65535 (within 0..65535: 16-bit) x 0.00389105 -> 0..255",
+        "/neg": "intensity 0..255 (negative values (-5..5): no rule fits, 0..255 assumed) x 1 -> 0..255",
+    }
+    np.testing.assert_allclose(items["/luminar"].points[:, 3], np.linspace(0, 2, 40) * 255, rtol=1e-5)
+    np.testing.assert_allclose(items["/cc"].points[:, 3], np.arange(40) * 1600 * 255 / 65535, rtol=1e-5)
+    assert notes == [
+        "warning: /neg: intensity field 'intensity': negative values (-5..5): no rule fits, 0..255 assumed; "
+        "pass --intensity-scale to say the scale"
+    ]
+
+
+def test_info_says_the_intensity_rule(odd_log):
+    from pipeline.info import format_info
+
+    info = inspect_log(odd_log)
+    by_topic = {t["topic"]: t["cloud"]["intensity"] for t in info["topics"]}
+    assert by_topic["/luminar"] == {
+        "field": "reflectance",
+        "min": 0.0,
+        "max": 2.0,
+        "full_scale": 1.0,
+        "rule": "0..2: a reflectance, over 1 on retro-reflectors",
+        "fits": True,
+    }
+    text = format_info(info)
+    assert (
+        "  intensity: reflectance, values 0..2, read as 0..1 "
+        "(0..2: a reflectance, over 1 on retro-reflectors)" in text
+    )
+    assert (
+        "  intensity: scalar_Intensity, values 0..62400, read as 0..65535 (within 0..65535: 16-bit)" in text
+    )
+    assert "no rule fits, 0..255 assumed); warning: pass --intensity-scale to say the scale" in text
