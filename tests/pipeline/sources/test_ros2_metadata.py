@@ -66,5 +66,7 @@ def test_empty_serialization_format_in_the_db3_topics_table_too_reads_as_cdr(tmp
         msgs = [r for r in src.records() if isinstance(r, MessageRecord) and r.channel.topic == "/points"]
         notes = list(src.notes)
     assert len(msgs) == 3
-    assert len(notes) == 2 and "storage file gives no serialization_format" in notes[1]
+    assert "metadata.yaml gives no serialization_format" in notes[0]
+    # rosbags >= 0.11 keeps the storage's own connections, corrected and noted; 0.9/0.10 pair by topic
+    assert len(notes) <= 2 and all("storage file gives no" in n for n in notes[1:])
     assert _tree(bag) == before
