@@ -11,6 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
+#: the columns worth dictionary-encoding: the repeated scalar strings. A per-point list gains nothing
+#: from it and costs memory: the writer holds a dictionary column chunk's encoded pages (and the
+#: dictionary's hash table) until the row group ends.
+DICTIONARY_COLUMNS = ["dataset", "sequence", "frame_id", "topic"]
+#: the columns whose row-group statistics are written (readers filter on them)
+STATISTICS_COLUMNS = ["frame_index", "timestamp_ns"]
+
 
 def _list(values: np.ndarray, type_: pa.DataType) -> pa.Array:
     """A one-row list array holding ``values``."""

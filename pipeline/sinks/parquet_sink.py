@@ -24,7 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from harpnext.data.scan_schema import scan_schema
-from harpnext.data.scan_table import scan_table
+from harpnext.data.scan_table import DICTIONARY_COLUMNS, STATISTICS_COLUMNS, scan_table
 from harpnext.inference.allocator import release_freed_memory
 from pipeline.records import Record
 from pipeline.sinks.atomic import AtomicFile
@@ -80,6 +80,8 @@ class ParquetSink:
             self.schema,
             compression=None if compression == "none" else compression,
             compression_level=compression_level,  # None: pyarrow's default for the codec
+            use_dictionary=DICTIONARY_COLUMNS,
+            write_statistics=STATISTICS_COLUMNS,
         )
         self.rows = 0
         self.scans_per_group = scans_per_group
@@ -134,7 +136,12 @@ class ParquetSink:
         release_freed_memory()  # the row group's scans, kept, would fragment the heap (README: Memory)
 
     def commit(self, metadata: dict[str, str]) -> None:
+        """Write what is buffered, the job's intensity rules and source notes (``harpnext.intensity``,
+        ``harpnext.source_notes``: known only now) into the footer, and move the file into place."""
         self._flush()
+        known = {f"harpnext.{k}": metadata[k] for k in ("intensity", "source_notes") if metadata.get(k)}
+        if known:
+            self._writer.add_key_value_metadata(known)
         self._writer.close()
         self._file.commit()
 

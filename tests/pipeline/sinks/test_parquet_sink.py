@@ -228,3 +228,32 @@ def test_abort_after_the_output_stream_broke_still_removes_the_temporary(tmp_pat
     sink._file.file.close()  # the stream under the writer is gone (as after a failed write): close() raises
     sink.abort()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_job_metadata_known_at_commit_reaches_the_footer(tmp_path):
+    """The intensity rule and the source's notes are known only after the scans: written at commit."""
+    sink = _sink(tmp_path / "s.parquet")
+    sink.add_scan(labelled_scan([1]))
+    sink.commit(
+        {"intensity": json.dumps({"/p": "intensity 0..1 x 255 -> 0..255"}), "source_notes": "", "x": "y"}
+    )
+    meta = pq.read_metadata(tmp_path / "s.parquet").metadata  # the footer's key-value pairs
+    assert json.loads(meta[b"harpnext.intensity"]) == {"/p": "intensity 0..1 x 255 -> 0..255"}
+    assert b"harpnext.source_notes" not in meta and b"harpnext.x" not in meta  # empty and unknown: left out
+
+
+def test_only_the_scalar_strings_are_dictionary_encoded(tmp_path):
+    """A dictionary-encoded per-point column keeps its encoded pages and hash table in memory until the
+    row group ends (a 32-scan group of nuScenes-sized scans: ~17 MB more at every flush), and unique
+    floats gain nothing from it."""
+    scans = [labelled_scan(list(range(16)) * 20, sequence=i, frame_index=i) for i in range(4)]
+    _write(tmp_path / "s.parquet", scans)
+    group = pq.read_metadata(tmp_path / "s.parquet").row_group(0)
+    dictionary = {
+        group.column(i).path_in_schema.split(".")[0]
+        for i in range(group.num_columns)
+        if "RLE_DICTIONARY" in group.column(i).encodings or "PLAIN_DICTIONARY" in group.column(i).encodings
+    }
+    assert dictionary == {"dataset", "sequence", "frame_id", "topic"}
+    stats = {group.column(i).path_in_schema for i in range(group.num_columns) if group.column(i).is_stats_set}
+    assert stats == {"frame_index", "timestamp_ns"}
