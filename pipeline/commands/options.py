@@ -79,8 +79,9 @@ IntensityScaleOpt = Annotated[
     float | None,
     typer.Option(
         "--intensity-scale",
-        help="Multiply raw intensity by this instead of the automatic rule (0..1 or 0..255 scaled to the "
-        "preset's range).",
+        help="Multiply raw intensity by this instead of the automatic rule (the raw range read from the "
+        "first scan's values: 8-bit, 0..1, a 0..2 reflectance, 0..255 or 0..65535, scaled to the preset's "
+        "range; info shows it).",
     ),
 ]
 SalvageOpt = Annotated[
