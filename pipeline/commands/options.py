@@ -108,6 +108,23 @@ SensorMetadataOpt = Annotated[
         "(default: the log's metadata topic; for a pcap, NAME.json beside it).",
     ),
 ]
+CalibrationOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--calibration",
+        help="Velodyne calibration YAML in the ROS driver's layout (per-laser rotation, vertical "
+        "correction, offsets), for packet logs and pcaps (default: velodyne-decoder's for the model).",
+    ),
+]
+SensorModelOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--sensor-model",
+        help="Velodyne model of packet logs and pcaps, e.g. VLP16, HDL32E, VLS128 (default: read from "
+        "the packets; VLP-16s whose old firmware writes the HDL-32E byte are recognised by their firing "
+        "pattern).",
+    ),
+]
 ColorOpt = Annotated[
     bool,
     typer.Option(
@@ -160,6 +177,8 @@ class LabelFlags:
     salvage: SalvageOpt = False
     bad_messages: BadMessagesOpt = "fail"
     sensor_metadata: SensorMetadataOpt = None
+    calibration: CalibrationOpt = None
+    sensor_model: SensorModelOpt = None
     color: ColorOpt = True
     uncertainty: UncertaintyOpt = False
     low_score_threshold: LowScoreOpt = 0.5

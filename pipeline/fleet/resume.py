@@ -41,6 +41,9 @@ def output_settings(template: LabelOptions, fmt: str) -> dict[str, Any]:
         "salvage": template.salvage,
         "bad_messages": template.bad_messages,
         "sensor_metadata": str(template.sensor_metadata) if template.sensor_metadata else None,
+        # only when set, so fleets labelled before the options existed still resume
+        **({"calibration": str(template.calibration)} if template.calibration else {}),
+        **({"sensor_model": template.sensor_model} if template.sensor_model else {}),
         "color": template.color,
         "uncertainty": template.uncertainty,
         "low_score_threshold": template.low_score_threshold,

@@ -18,6 +18,7 @@ from pipeline.info.geometry import beams_from_scan_order, elevation_deg, estimat
 from pipeline.info.preset_advice import best_preset
 from pipeline.packets import MissingExtraError, is_packet_schema
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
+from pipeline.packets.velodyne_settings import VelodyneSettings
 from pipeline.pointcloud import (
     Cloud,
     CloudDecodeError,
@@ -259,19 +260,24 @@ class _Inspection:
 
 
 def inspect_log(
-    path: str | Path, salvage: bool = False, sensor_metadata: str | Path | None = None
+    path: str | Path,
+    salvage: bool = False,
+    sensor_metadata: str | Path | None = None,
+    *,
+    velodyne: VelodyneSettings | None = None,
 ) -> dict[str, Any]:
     """Container, profile, duration, topics (type, encoding, count) and LiDAR details of a log.
 
     With ``salvage``, a truncated or corrupt log is described up to the damage (``damaged_at``).
     Packet topics (Velodyne scans, Ouster packets) are decoded into clouds and reported as LiDAR
     with their sensor (vendor, model, beams, columns per rotation, rotation rate); without the
-    optional decoding library they are listed as packets with the extra to install.
+    optional decoding library they are listed as packets with the extra to install. ``velodyne``:
+    the Velodyne model and calibration to decode with (``--sensor-model``, ``--calibration``).
     """
     path = Path(path)
-    with open_source(path, salvage=salvage, sensor_metadata=sensor_metadata) as source:
+    with open_source(path, salvage=salvage, sensor_metadata=sensor_metadata, velodyne=velodyne) as source:
         metadata = read_metadata_file(Path(sensor_metadata)) if sensor_metadata else None
-        seen = _Inspection(ScanAssembler(sensor_metadata=metadata))
+        seen = _Inspection(ScanAssembler(sensor_metadata=metadata, velodyne=velodyne))
         for rec in _records_until_damage(source, salvage, seen.damage):
             seen.add(rec)
         topics = seen.topic_entries(seen.sensors(source))

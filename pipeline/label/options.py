@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.packets.velodyne_settings import VelodyneSettings
+
 if TYPE_CHECKING:
     from pipeline.label.uncertainty import ScanUncertainty
     from pipeline.sources.damage import Damage
@@ -43,10 +45,18 @@ class LabelOptions:
     uncertainty: bool = False  # labelled clouds / rows carry per-point entropy
     low_score_threshold: float = 0.5  # per-scan share of points below this score (pipeline/uncertainty.py)
     sensor_metadata: Path | None = None  # Ouster metadata JSON for packet logs and pcaps
+    calibration: Path | None = None  # Velodyne calibration YAML (the ROS driver's layout)
+    sensor_model: str | None = None  # Velodyne model; None: read from the packets
     format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
     fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
     compile: bool = False  # the network through torch.compile (harpnext.inference.compiled)
     overlap: bool | None = None  # decode and write on threads of their own; None: off the CPU (io_on_threads)
+
+    def velodyne(self) -> VelodyneSettings | None:
+        """The Velodyne decoder settings these options name; None: the decoder's defaults."""
+        if self.calibration is None and self.sensor_model is None:
+            return None
+        return VelodyneSettings(model=self.sensor_model, calibration=self.calibration)
 
 
 @dataclass

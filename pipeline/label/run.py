@@ -62,7 +62,11 @@ def run_label(opts: LabelOptions, *, segmenter: Segmenter | None = None) -> Labe
     fmt = _checked_output_format(opts)
     # opened before the weights load, so that a useless input is refused first
     source = open_source(
-        Path(opts.input), salvage=opts.salvage, sensor_metadata=opts.sensor_metadata, fields=opts.fields
+        Path(opts.input),
+        salvage=opts.salvage,
+        sensor_metadata=opts.sensor_metadata,
+        fields=opts.fields,
+        velodyne=opts.velodyne(),
     )
     try:  # the source is closed whatever happens from here on
         progress = _Progress(
@@ -188,6 +192,7 @@ def _prepare(
         sensor_metadata=read_metadata_file(opts.sensor_metadata) if opts.sensor_metadata else None,
         note=notes.put,
         topics=set(opts.topics) or None,
+        velodyne=opts.velodyne(),
     )
     threaded = io_on_threads(seg, opts.overlap)
     sink = _open_sink(opts, fmt, source, seg, threaded, notes.put)

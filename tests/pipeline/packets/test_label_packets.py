@@ -179,3 +179,23 @@ def test_hesai_packets_are_named_not_called_no_point_clouds(tmp_path, weights, c
     )
     err = capsys.readouterr().err
     assert "pandar_msgs/msg/PandarScan messages are Hesai packets, which harpnext does not decode" in err
+
+
+def test_sensor_model_and_calibration_reach_the_decoder(tmp_path, weights, capsys):
+    """``--sensor-model`` and ``--calibration`` of ``label`` and ``info`` decide how packets decode."""
+    pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
+    inp = tmp_path / "vlp16.mcap"
+    write_velodyne_mcap(inp, vlp16_scans(rotations=1))
+    assert _label(inp, tmp_path / "forced.mcap", weights, "--sensor-model", "VLP-16") == 0
+    meta = read_mcap(tmp_path / "forced.mcap")["metadata"]["harpnext"]
+    assert json.loads(meta["sensors"])["/velodyne_packets"]["model"] == "VLP16"
+
+    capsys.readouterr()
+    assert _label(inp, tmp_path / "bad.mcap", weights, "--sensor-model", "VLP-99") == 1
+    assert "--sensor-model 'VLP-99'" in capsys.readouterr().err
+    assert not (tmp_path / "bad.mcap").exists()
+    assert _label(inp, tmp_path / "nocal.mcap", weights, "--calibration", str(tmp_path / "none.yaml")) == 1
+    assert "none.yaml" in capsys.readouterr().err
+    assert not (tmp_path / "nocal.mcap").exists()
+    assert main(["info", str(inp), "--sensor-model", "HDL-32E"]) == 0  # the user's word wins
+    assert "sensor: Velodyne HDL32E, 32 beams" in capsys.readouterr().out
