@@ -55,8 +55,13 @@ class EvaluateFlags:
     device: Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")] = "auto"
     precision: Annotated[
         str,
-        typer.Option("--precision", help="fp32, bf16, fp16 or auto (fp16 on CUDA, bf16 on CPUs with AMX)."),
-    ] = "fp32"
+        typer.Option(
+            "--precision",
+            help="auto (as label: fp16 on CUDA, bf16 on CPUs with AMX/AVX-512 BF16, else fp32), fp32, "
+            "bf16 or fp16. The default is label's, so the score is that of the labels label writes; "
+            "the precision used is printed and in --json.",
+        ),
+    ] = "auto"
     batch_size: Annotated[int, typer.Option("--batch-size", "-b", min=1, help="Scans per network call.")] = 4
     workers: Annotated[int, typer.Option("--workers", min=0, help="Processes reading dataset scans.")] = 0
     max_scans: Annotated[
@@ -150,7 +155,12 @@ def _score_network(path: Path, flags: EvaluateFlags) -> tuple[EvaluationReport, 
         report = _score_dataset(path, seg, flags)
     else:
         report = _score_log(path, seg, flags)
-    report.extra.update(weights=str(weights_path), weights_sha256=seg.weights_sha256, preset=seg.preset.name)
+    report.extra.update(
+        weights=str(weights_path),
+        weights_sha256=seg.weights_sha256,
+        preset=seg.preset.name,
+        precision=seg.precision,
+    )
     return report, weights_path.name
 
 
@@ -238,7 +248,11 @@ def _print(report: EvaluationReport, as_json: bool, weights_name: str | None) ->
         typer.echo(json.dumps(report.to_dict(), indent=2))
         return
     s = report.scores
-    what = f"weights {weights_name}" if weights_name else f"labels of {report.extra.get('labels_from')}"
+    what = (
+        f"weights {weights_name} in {report.extra.get('precision')}"
+        if weights_name
+        else f"labels of {report.extra.get('labels_from')}"
+    )
     typer.echo(
         f"{report.scans} scans, {s.points:,} points scored"
         + (f" ({report.unscored_points:,} non-finite points left out)" if report.unscored_points else "")

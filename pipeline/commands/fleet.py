@@ -1,7 +1,7 @@
 """``harpnext fleet SOURCES... -o OUT``: label many logs, on this machine or a Ray cluster, resumably.
 
 Every ``harpnext label`` job option is accepted, declared once for both commands
-(:class:`pipeline.commands.options.LabelFlags`); only ``--bad-messages`` has a default of its own.
+(:class:`pipeline.commands.options.LabelFlags`), with the same defaults.
 """
 
 from __future__ import annotations
@@ -19,22 +19,6 @@ from pipeline.commands.options import LabelFlags
 
 if TYPE_CHECKING:
     from pipeline.fleet.run import FleetProgress, FleetResult
-
-FleetBadMessagesOpt = Annotated[
-    str,
-    typer.Option(
-        "--bad-messages",
-        help="An undecodable message: skip (copy it through unlabelled, count and list it; the "
-        "fleet's default) or fail (the whole log is quarantined).",
-    ),
-]
-
-
-@dataclass(frozen=True)
-class FleetLabelFlags(LabelFlags):
-    """The label job's options as ``fleet`` takes them: an undecodable message is skipped by default."""
-
-    bad_messages: FleetBadMessagesOpt = "skip"
 
 
 @dataclass(frozen=True)
@@ -105,7 +89,7 @@ def _check_engine(run: FleetFlags) -> None:
 
 
 @takes_options()
-def fleet(run: FleetFlags, job: FleetLabelFlags) -> None:
+def fleet(run: FleetFlags, job: LabelFlags) -> None:
     """Label every log of SOURCES into OUT; rerun the same command to finish an interrupted fleet."""
     from pathlib import Path
 

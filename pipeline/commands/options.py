@@ -96,8 +96,11 @@ BadMessagesOpt = Annotated[
     str,
     typer.Option(
         "--bad-messages",
-        help="fail: stop at an undecodable point cloud; skip: copy it through unlabelled, go on, "
-        "and list it (topic, log time, reason) in the summary and the harpnext metadata.",
+        help="fail (the default of label and fleet alike): stop the log at an undecodable point cloud "
+        "(label exits 1; fleet quarantines that log with the reason and goes on); skip: copy it through "
+        "unlabelled, go on, and list it (topic, log time, reason) in the summary and the harpnext metadata. "
+        "A scan is left unlabelled only when asked; fleet --retry-failed --bad-messages skip relabels just "
+        "the quarantined logs.",
     ),
 ]
 SensorMetadataOpt = Annotated[

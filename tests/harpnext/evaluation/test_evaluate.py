@@ -122,3 +122,13 @@ def test_labelled_log_scores_like_labelling_on_the_fly(drive, tmp_path, capsys):
     assert stored["oacc"] == pytest.approx(on_the_fly["oacc"], abs=1e-9)
     assert main(["evaluate", str(log), "--labels"]) == 1  # nothing labelled in the original drive
     assert "harpnext label" in capsys.readouterr().err
+
+
+def test_evaluate_scores_at_labels_default_precision_and_says_which(drive, capsys):
+    from harpnext.inference.precision import resolve_precision
+
+    log, _, weights = drive
+    report = _json(capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q", "--device", "cpu"])
+    assert report["precision"] == resolve_precision("auto", torch.device("cpu"))
+    assert main(["evaluate", str(log), "-w", str(weights), "-q", "--device", "cpu"]) == 0
+    assert f"in {report['precision']}" in capsys.readouterr().out.splitlines()[0]

@@ -80,6 +80,17 @@ def test_label_and_fleet_share_the_job_options():
     for f in dataclasses.fields(LabelFlags):
         a, b = label[f.name], fleet[f.name]
         assert (a.opts, a.secondary_opts) == (b.opts, b.secondary_opts), f.name
-        if f.name != "bad_messages":  # fleet skips an undecodable message by default
-            assert (a.help, a.default) == (b.help, b.default), f.name
-    assert (label["bad_messages"].default, fleet["bad_messages"].default) == ("fail", "skip")
+        assert (a.help, a.default) == (b.help, b.default), f.name
+
+
+def test_one_default_per_option_across_commands():
+    """An option two commands take has one default: --bad-messages fail in label and fleet (a scan is
+    left unlabelled only when asked), --precision auto in label and evaluate (scores at the
+    precision the labels are made at)."""
+    from pipeline.cli import _command
+
+    group = _command()
+    params = {name: {p.name: p for p in cmd.params} for name, cmd in group.commands.items()}
+    assert params["label"]["bad_messages"].default == params["fleet"]["bad_messages"].default == "fail"
+    assert params["label"]["precision"].default == params["evaluate"]["precision"].default == "auto"
+    assert "auto" in (params["evaluate"]["precision"].help or "")
