@@ -14,6 +14,7 @@ counted (``fallbacks``).
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from collections.abc import Callable
@@ -23,6 +24,8 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 import torch
 
+from pipeline.label.batching import Batches
+from pipeline.label.options import LabelOptions
 from pipeline.label.plan import _Item
 from pipeline.label.writing import _Writer
 from pipeline.records import MessageRecord
@@ -33,6 +36,7 @@ if TYPE_CHECKING:
     from harpnext.fusion.registration import ScanOdometry
     from harpnext.inference.segmenter import Prediction
     from pipeline.pointcloud.codec import Cloud
+    from pipeline.sources import Source
 
 #: seconds between scans assumed until a topic's second scan gives its own
 DEFAULT_PERIOD_S = 0.1
@@ -185,3 +189,48 @@ class OfflineStage:
             ready.append((w.item, w.pred))
         if ready:
             self.writer.submit(ready)
+
+
+def label_stage(
+    opts: LabelOptions,
+    seg: Segmenter,
+    writer: _Writer,
+    batch_size: int,
+    timings: dict[str, float],
+    source: Source,
+    note: Callable[[str], None],
+    *,
+    views: int = 1,
+    neighbours: int = 0,
+) -> Batches | OfflineStage:
+    """``Batches`` for a plain job; the ``OfflineStage`` for ``views`` > 1 (``--tta``) or
+    ``neighbours`` > 0 (``--temporal``).
+
+    Both counts are checked here, before the first scan is read; with ``--temporal`` the log's TF
+    is read first (one extra pass, ``pipeline.tf.messages.tf_poses_for``).
+    """
+    if views == 1 and neighbours == 0:
+        return Batches(seg, writer, batch_size, opts.uncertainty, timings)
+    from harpnext.fusion import neighbour_offsets
+    from harpnext.inference.tta import default_views
+    from pipeline.tf.messages import tf_poses_for
+
+    default_views(views, seg.preset.width)  # InputError for N out of range
+    if neighbours:
+        neighbour_offsets(neighbours, DEFAULT_PERIOD_S)  # InputError for K out of range
+    poses = tf_poses_for(source, opts.input, opts.salvage, note) if neighbours else None
+    return OfflineStage(seg, writer, views, neighbours, poses, opts.uncertainty, timings, note)
+
+
+def offline_metadata(stage: Batches | OfflineStage) -> dict[str, str]:
+    """The ``harpnext`` record's keys for the offline settings; none for a plain job."""
+    if not isinstance(stage, OfflineStage):
+        return {}
+    windows = {t: s.window for t, s in stage.topics.items() if s.window is not None}
+    return {
+        "tta_views": str(stage.views),
+        "temporal_neighbours": str(stage.neighbours),
+        "temporal_offsets": json.dumps({t: list(w.offsets) for t, w in windows.items()}),
+        "pose_source": json.dumps(stage.pose_sources),
+        "pose_fallbacks": json.dumps({t: s.fallbacks for t, s in stage.topics.items() if s.fallbacks}),
+    }

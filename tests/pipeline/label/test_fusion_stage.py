@@ -98,3 +98,27 @@ def test_a_broken_tf_chain_mid_log_falls_back_per_scan():
     stage, _, written, _ = run(1, poses)
     assert stage.topics["/lidar"].fallbacks == 1
     assert sum(1 for i, _ in written if i.points is not None) == 12
+
+
+def test_label_stage_is_batches_for_a_plain_job_and_checks_the_counts():
+    import pytest
+
+    from harpnext.errors import InputError
+    from pipeline.label.batching import Batches
+    from pipeline.label.fusion_stage import label_stage, offline_metadata
+
+    seg = SimpleNamespace(
+        preset=SimpleNamespace(labelset="nuscenes16", width=480), device=torch.device("cpu")
+    )
+    opts = SimpleNamespace(uncertainty=False, input="x.mcap", salvage=False)
+    args = (opts, seg, Writer([]), 4, {"predict": 0.0}, None, lambda s: None)
+    plain = label_stage(*args)
+    assert isinstance(plain, Batches) and offline_metadata(plain) == {}
+    with pytest.raises(InputError, match="--tta takes 1 to 8"):
+        label_stage(*args, views=9)
+    with pytest.raises(InputError, match="--temporal takes 1 to 8"):
+        label_stage(*args, neighbours=9)
+    stage, _, _, _ = run(1, lambda frame, stamp, topic: np.eye(4))
+    meta = offline_metadata(stage)
+    assert meta["tta_views"] == "1" and meta["temporal_neighbours"] == "1"
+    assert meta["pose_source"] == '{"/lidar": "tf"}' and meta["temporal_offsets"] == '{"/lidar": [5]}'
