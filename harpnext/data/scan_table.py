@@ -19,10 +19,22 @@ DICTIONARY_COLUMNS = ["dataset", "sequence", "frame_id", "topic"]
 STATISTICS_COLUMNS = ["frame_index", "timestamp_ns"]
 
 
+def _arrow_copy(values: np.ndarray, type_: pa.DataType) -> pa.Array:
+    """``values`` copied into a buffer of Arrow's own memory pool, as an array of ``type_``.
+
+    Not a zero-copy wrap of numpy memory: a row waiting in a sink's row group would pin its numpy
+    blocks (and the network's output arrays) in the heap the network allocates from between scans,
+    and those scattered blocks kept the heap from reusing its freed space (a 40-scan fp32 label job
+    to Parquet peaked ~145 MiB higher with 32 scans per group waiting than with 8)."""
+    dtype = np.dtype(type_.to_pandas_dtype())
+    buf = pa.allocate_buffer(values.shape[0] * dtype.itemsize)
+    np.frombuffer(buf, dtype=dtype)[:] = values
+    return pa.Array.from_buffers(type_, values.shape[0], [None, buf])
+
+
 def _list(values: np.ndarray, type_: pa.DataType) -> pa.Array:
-    """A one-row list array holding ``values``."""
-    values = np.ascontiguousarray(values)
-    return pa.ListArray.from_arrays(pa.array([0, len(values)], type=pa.int32()), pa.array(values, type=type_))
+    """A one-row list array holding ``values`` (copied into Arrow's memory)."""
+    return pa.ListArray.from_arrays(pa.array([0, len(values)], type=pa.int32()), _arrow_copy(values, type_))
 
 
 def _optional_list(values: np.ndarray | None, type_: pa.DataType) -> pa.Array:

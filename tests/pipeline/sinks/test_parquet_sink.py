@@ -257,3 +257,18 @@ def test_only_the_scalar_strings_are_dictionary_encoded(tmp_path):
     assert dictionary == {"dataset", "sequence", "frame_id", "topic"}
     stats = {group.column(i).path_in_schema for i in range(group.num_columns) if group.column(i).is_stats_set}
     assert stats == {"frame_index", "timestamp_ns"}
+
+
+def test_a_waiting_row_holds_no_numpy_memory(tmp_path):
+    """A row waiting for its row group holds copies in Arrow's pool, not the caller's arrays: numpy
+    blocks pinned between scans kept the network's heap from reusing its freed space."""
+    import weakref
+
+    scan = labelled_scan(list(range(16)) * 4)
+    refs = [weakref.ref(scan.labels), weakref.ref(scan.scores), weakref.ref(scan.points)]
+    sink = _sink(tmp_path / "s.parquet")
+    sink.add_scan(scan)
+    del scan
+    assert sink._pending and all(r() is None for r in refs)
+    sink.commit({})
+    assert pq.read_table(tmp_path / "s.parquet").column("label").to_pylist() == [list(range(16)) * 4]
