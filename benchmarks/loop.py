@@ -1,0 +1,193 @@
+"""The annotation loop end to end, on a sensor the bundled weights never saw (the simulator's VLP-16).
+
+    python benchmarks/loop.py [--pool 30] [--heldout 20] [--k 6] [--seed 0] [--epochs N]
+                              [--precision bf16] [--work DIR] [--json OUT]
+
+1. simulates a VLP-16 drive of ``--pool`` scans (the team's log) and another of ``--heldout`` scans
+   (the held-out drive, with its ground truth as a dataset);
+2. labels the pool drive with the demo weights (``harpnext label``);
+3. exports ``--k`` scans by uncertainty (``harpnext export scans --review K``) and ``--k`` scans
+   drawn at random (seeded);
+4. writes the simulator's truth into the exported PCD files' ``label`` field, as an annotator would;
+5. converts both (``harpnext convert annotations``) and fine-tunes the demo weights on each
+   (``harpnext train --init demo --finetune``, each in its own process: minutes and peak RSS are
+   its own);
+6. scores the demo weights and both fine-tuned ones on the held-out drive.
+
+Prints a table: before, after (uncertain), after (random), minutes and peak RSS of each fine-tune.
+``--epochs`` shortens the fine-tunes (the recipe's schedule otherwise), for a quick run on a busy
+machine; a run with it is not the recipe's figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HARPNEXT = [sys.executable, "-m", "pipeline"]
+SENSOR = "vlp16"
+
+
+def sh(*args: str) -> None:
+    """Run a harpnext command; stop with its error output when it fails."""
+    res = subprocess.run([*HARPNEXT, *args], capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise SystemExit(f"harpnext {' '.join(args)} failed:\n{res.stderr.strip()[-3000:]}")
+
+
+def measured(*args: str) -> tuple[float, float]:
+    """Run a harpnext command in its own process: (minutes, peak RSS GiB of that process)."""
+    started = time.monotonic()
+    proc = subprocess.Popen([*HARPNEXT, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"harpnext {' '.join(args)} failed:\n{err.strip()[-3000:]}")
+    return (time.monotonic() - started) / 60, usage.ru_maxrss / 2**20
+
+
+def simulate(work: Path, pool: int, heldout: int, seed: int) -> tuple[Path, Path]:
+    """The pool drive's labelled log and the held-out drive's dataset."""
+    pool_log = str(work / "pool.mcap")
+    sh("synth", "-n", str(pool), "--sensor", SENSOR, "--seed", str(seed), "-o", pool_log, "-q", "--overwrite")
+    held = work / "heldout"
+    held_log = str(work / "heldout.mcap")
+    sh("synth", "-n", str(heldout), "--sensor", SENSOR, "--seed", str(seed + 1000), "-o", held_log, "-q",
+       "--dataset", str(held), "--split", "val", "--overwrite")  # fmt: skip
+    sh("label", str(work / "pool.mcap"), "-o", str(work / "pool_labelled.mcap"), "--overwrite", "-q")
+    return work / "pool_labelled.mcap", held
+
+
+def annotate(folder: Path, truth: dict[int, np.ndarray]) -> None:
+    """Write the simulator's truth into every exported PCD's label field (binary PCD, as tools do)."""
+    from pypcd4 import Encoding, PointCloud
+
+    index = json.loads((folder / "review.json").read_text())
+    for scan in index["scans"]:
+        path = folder / f"{scan['name']}.pcd"
+        if not path.exists():
+            continue
+        data = PointCloud.from_path(path).pc_data.copy()
+        data["label"] = truth[int(scan["log_time_ns"])]
+        names = data.dtype.names or ()
+        cloud = PointCloud.from_points([data[n] for n in names], names, [data.dtype[n] for n in names])
+        cloud.save(path, encoding=Encoding.BINARY)
+
+
+def exports(labelled: Path, work: Path, k: int, seed: int) -> dict[str, Path]:
+    """K scans by uncertainty and K at random, each in its own folder."""
+    from pipeline.review.annotator_export import export_scans
+
+    picked = work / "uncertain"
+    export_scans(labelled, picked, fmt="pcd", review=k, overwrite=True)
+    every = work / "every"
+    export_scans(labelled, every, fmt="pcd", overwrite=True)
+    chance = work / "random"
+    chance.mkdir(exist_ok=True)
+    shutil.copy(every / "review.json", chance / "review.json")
+    for p in random.Random(seed).sample(sorted(every.glob("*.pcd")), k):
+        shutil.copy(p, chance / p.name)
+    return {"uncertain": picked, "random": chance}
+
+
+def truth_of(labelled: Path) -> dict[int, np.ndarray]:
+    """The simulator's labels of every scan of the labelled log, by log time."""
+    from pipeline.review.labelled_log import iter_frames, open_labelled
+
+    out = {}
+    for f in iter_frames(open_labelled(labelled), truth=True):
+        if f.truth is None:
+            raise SystemExit(f"{labelled}: scan at {f.log_time_ns} has no ground truth")
+        out[f.log_time_ns] = f.truth
+    return out
+
+
+def score(weights: str, heldout: Path, precision: str) -> float:
+    """mIoU (%) of ``weights`` on the held-out drive."""
+    from harpnext import Segmenter
+    from harpnext.evaluation.evaluate import evaluate_dataset
+
+    seg = Segmenter.from_weights(weights, device="cpu", precision=precision)
+    miou = evaluate_dataset(seg, heldout, split="val").scores.miou
+    return 100 * float(miou or 0.0)
+
+
+def finetune(work: Path, name: str, folder: Path, epochs: int | None) -> tuple[Path, float, float]:
+    """Convert one folder of annotations and fine-tune on it: (best weights, minutes, peak RSS GiB)."""
+    from pipeline.convert.annotations import convert_annotations
+
+    ds, run = work / f"ds_{name}", work / f"run_{name}"
+    shutil.rmtree(ds, ignore_errors=True)
+    shutil.rmtree(run, ignore_errors=True)
+    convert_annotations(folder, ds)
+    from harpnext.inference.weights_file import demo_weights
+
+    extra = ["--epochs", str(epochs)] if epochs else []
+    init = str(demo_weights())
+    minutes, rss = measured("train", str(ds), "--init", init, "--finetune", "-o", str(run), "-q", *extra)
+    return run / "best.safetensors", minutes, rss
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--pool", type=int, default=30)
+    ap.add_argument("--heldout", type=int, default=20)
+    ap.add_argument("--k", type=int, default=6)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--epochs", type=int, default=None, help="shorter fine-tunes than the recipe's")
+    ap.add_argument("--precision", default="bf16", help="precision of the scoring runs")
+    ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args()
+    work = a.work or Path(f"/tmp/harpnext-loop-{a.seed}")
+    work.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    labelled, heldout = simulate(work, a.pool, a.heldout, a.seed)
+    folders = exports(labelled, work, a.k, a.seed)
+    truth = truth_of(labelled)
+    rows = {"before": {"miou": score("demo", heldout, a.precision)}}
+    for name, folder in folders.items():
+        annotate(folder, truth)
+        weights, minutes, rss = finetune(work, name, folder, a.epochs)
+        rows[name] = {
+            "miou": score(str(weights), heldout, a.precision),
+            "minutes": minutes,
+            "peak_rss_gib": rss,
+        }
+    print_table(rows, a)
+    print(f"whole benchmark: {(time.monotonic() - started) / 60:.1f} min; files in {work}")
+    if a.json:
+        a.json.write_text(
+            json.dumps({"settings": vars(a) | {"work": str(work)}, "rows": rows}, indent=2, default=str)
+        )
+
+
+def print_table(rows: dict[str, dict[str, float]], a: argparse.Namespace) -> None:
+    """The table: mIoU on the held-out drive before and after each fine-tune, its minutes and memory."""
+    print(
+        f"VLP-16 (simulated): {a.k} corrected scans of a {a.pool}-scan drive, held-out drive of {a.heldout}"
+    )
+    print(f"{'weights':<18} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'peak RSS GiB':>13}")
+    base = rows["before"]["miou"]
+    for name, label in (
+        ("before", "demo (before)"),
+        ("uncertain", "after (uncertain)"),
+        ("random", "after (random)"),
+    ):
+        r = rows[name]
+        minutes = f"{r['minutes']:.1f}" if "minutes" in r else "-"
+        rss = f"{r['peak_rss_gib']:.2f}" if "peak_rss_gib" in r else "-"
+        print(f"{label:<18} {r['miou']:>7.1f} {r['miou'] - base:>+6.1f} {minutes:>8} {rss:>13}")
+
+
+if __name__ == "__main__":
+    main()
