@@ -76,6 +76,7 @@ class LabelSummary:
         default_factory=lambda: {"read_decode": 0.0, "predict": 0.0, "encode_write": 0.0}
     )
     salvaged_at: str | None = None
+    salvage_reason: str = ""  # why --salvage stopped reading (the corrupt log's message, no path)
     damage: list[Damage] = field(default_factory=list)  # regions --salvage skipped
     bad_messages: list[tuple[str, int, str]] = field(default_factory=list)  # (topic, log_time, reason)
     weights: str = ""
@@ -119,17 +120,28 @@ class LabelSummary:
         return lines
 
     def _salvage_lines(self) -> list[str]:
-        """What --salvage skipped: the damaged regions, else where the input broke off."""
+        """What --salvage recovered and lost, as one line (nothing when the log was whole)."""
+        line = self.salvage_line()
+        return [f"  {line}"] if line else []
+
+    def salvage_line(self) -> str | None:
+        """``salvaged: N scans labelled, what was lost; why: ...``: the one account of a damaged log
+        (the summary's line, and the error when nothing before the damage could be labelled)."""
         if self.damage:
             from pipeline.sources.damage import damage_total
 
             n_bytes, n_msgs = damage_total(self.damage)
             lost = "an unknown number of" if n_msgs is None else str(n_msgs)
-            return [
-                f"  salvaged: skipped {len(self.damage)} damaged region(s), {n_bytes} bytes and {lost} "
-                "messages lost; everything else was labelled",
-                *(f"    {d.describe()}" for d in self.damage),
-            ]
+            regions = "; ".join(f"bytes {d.start}-{d.end}: {d.what}" for d in self.damage[:3])
+            more = f"; and {len(self.damage) - 3} more" if len(self.damage) > 3 else ""
+            return (
+                f"salvaged: {self.scans} scans labelled; scans lost: not known ({n_bytes} bytes and {lost} "
+                f"messages of any topic skipped); why: {len(self.damage)} damaged region(s): {regions}{more}"
+            )
         if self.salvaged_at:
-            return [f"  salvaged: input broken at {self.salvaged_at}; everything before it was labelled"]
-        return []
+            why = self.salvage_reason or f"the input breaks at {self.salvaged_at}"
+            return (
+                f"salvaged: {self.scans} scans labelled; scans lost: those from {self.salvaged_at} on; "
+                f"why: {why}"
+            )
+        return None

@@ -304,7 +304,7 @@ def _stop_at_damage(job: _Job, exc: BaseException) -> None:
     if not (job.opts.salvage and isinstance(exc, CorruptLogError)):
         raise exc
     job.summary.salvaged_at = exc.where or "unknown position"
-    job.say(f"warning: {exc.message}; --salvage: labelled every complete message before the damage")
+    job.summary.salvage_reason = exc.message.removeprefix(f"{job.opts.input}: ")  # said in the summary
 
 
 def _finish_writing(job: _Job, writer: _Writer) -> None:
@@ -329,6 +329,9 @@ def _refuse_nothing_labelled(job: _Job) -> None:
             f"topic(s) not in {inp}: {', '.join(missing)} "
             f"(topics: {', '.join(sorted(plan.seen_topics)) or 'none'})"
         )
+    salvaged = job.summary.salvage_line()
+    if job.summary.scans == 0 and salvaged:
+        raise LogError(f"{inp}: {salvaged}")
     if job.summary.scans == 0:
         kinds = ", ".join(f"{t} ({s or 'schemaless'})" for t, s in sorted(plan.seen_topics.items()))
         raise LogError(

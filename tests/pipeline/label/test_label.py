@@ -162,20 +162,21 @@ def test_summary_text_lists_bad_messages_up_to_twenty():
     assert lines[-1] == "    ... and 1 more (all in the harpnext metadata)"
 
 
-def test_summary_text_reports_damage_or_the_salvage_point():
-    s = LabelSummary(output=Path("o.mcap"), salvaged_at="byte 10")
+def test_summary_text_reports_damage_or_the_salvage_point_in_one_line():
+    s = LabelSummary(output=Path("o.mcap"), scans=4, salvaged_at="byte 10", salvage_reason="truncated")
     assert s.format().splitlines()[-1] == (
-        "  salvaged: input broken at byte 10; everything before it was labelled"
+        "  salvaged: 4 scans labelled; scans lost: those from byte 10 on; why: truncated"
     )
     s.damage = [Damage(10, 30, "bad chunk", 2), Damage(50, 55, "bad record", 1)]
     lines = s.format().splitlines()
-    assert lines[-3:] == [
-        "  salvaged: skipped 2 damaged region(s), 25 bytes and 3 messages lost; everything else was labelled",
-        "    bytes 10-30 (20 bytes, 2 messages): bad chunk",
-        "    bytes 50-55 (5 bytes, 1 messages): bad record",
-    ]
+    assert lines[-1] == (
+        "  salvaged: 4 scans labelled; scans lost: not known (25 bytes and 3 messages of any topic "
+        "skipped); why: 2 damaged region(s): bytes 10-30: bad chunk; bytes 50-55: bad record"
+    )
+    assert lines[-2].startswith("  classes:")  # one line for the salvage, nothing said against it
     s.damage = [Damage(0, 4, "x", None)]
-    assert "4 bytes and an unknown number of messages lost" in s.format()
+    assert "4 bytes and an unknown number of messages of any topic skipped" in s.format()
+    assert LabelSummary(output=Path("o.mcap")).salvage_line() is None
 
 
 # --------------------------------------------------------------------------------- the intensity rule
@@ -836,7 +837,7 @@ def test_salvage_labels_what_comes_before_the_cut(tmp_path, seg, capsys, overlap
     assert s.salvaged_at == f"byte {s.damage[0].start}"
     meta = read_mcap(tmp_path / "b.mcap")["metadata"]["harpnext"]
     assert meta["salvaged_at"] == s.salvaged_at and meta["salvage_damage"] == damage_json(s.damage)
-    assert "  salvaged: skipped 1 damaged region(s)" in err
+    assert "  salvaged: 2 scans labelled; scans lost: not known (" in err and "why: 1 damaged region" in err
     whole = run_label(_opts(full, tmp_path / "c.mcap", salvage=True), segmenter=seg)
     assert whole.scans == 4 and whole.damage == [] and whole.salvaged_at is None
     assert "salvage_damage" not in read_mcap(tmp_path / "c.mcap")["metadata"]["harpnext"]

@@ -170,4 +170,4 @@ def test_label_salvage_reports_what_was_lost(tmp_path, capsys):
     assert meta["salvaged_at"] == f"byte {offset}"
     (d,) = json.loads(meta["salvage_damage"])
     assert (d["start"], d["bytes_lost"], d["messages_lost"]) == (offset, 9 + length, in_chunk)
-    assert f"{9 + length} bytes and {in_chunk} messages lost" in text
+    assert f"{9 + length} bytes and {in_chunk} messages of any topic skipped" in text
