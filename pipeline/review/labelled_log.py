@@ -196,7 +196,7 @@ def _parquet_frame(row: dict[str, Any], name: str, idx: int, path: Path) -> Labe
         labels=labels,
         scores=scores if scores is not None else np.ones(len(labels), np.float32),
         entropy=_row_values(row, "entropy", np.float32),
-        frame_id=str(row["frame_id"].as_py()) if row.get("frame_id") is not None else "",
+        frame_id=str(row["frame_id"].as_py() or "") if row.get("frame_id") is not None else "",
     )
 
 

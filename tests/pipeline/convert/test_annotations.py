@@ -269,3 +269,18 @@ def test_cli_converts_and_says_what_it_did(labelled, tmp_path, capsys):
     assert main(["convert", "annotations", str(folder), "-o", str(tmp_path / "ds2")]) == 1
     assert "not a readable PCD file" in capsys.readouterr().err
     assert main(["convert", "annotations", str(folder), "-o", str(folder / "inside")]) == 1
+
+
+def test_round_trip_from_a_parquet_labelled_output(tmp_path):
+    labelled = label_scene(write_scene_log(tmp_path / "scene.mcap", scans=2), tmp_path / "drive.parquet")
+    frames = {f.log_time_ns: f for f in iter_frames(open_labelled(labelled), truth=False)}
+    out = tmp_path / "returned"
+    export_scans(labelled, out, fmt="pcd")
+    want = edit_pcds(out)
+    convert_annotations(out, tmp_path / "ds")
+    got = dataset_scans(tmp_path / "ds")
+    for name, labels in want.items():
+        scan = got[int(name.rsplit("__", 1)[1])]
+        np.testing.assert_array_equal(scan["label"], labels)
+        np.testing.assert_array_equal(scan["points"][:, :3], frames[scan["log_time_ns"]].xyz)
+        assert scan["frame_id"] == frames[scan["log_time_ns"]].frame_id != ""
