@@ -54,7 +54,10 @@ class FleetFlags:
     address: Annotated[
         str | None,
         typer.Option(
-            "--address", help="Ray cluster: auto, HOST:6379 or ray://HOST:10001 (default: a local Ray)."
+            "--address",
+            help="Ray cluster: auto, HOST:6379 or ray://HOST:10001 (default: a fresh local Ray for this "
+            "run, whatever cluster an earlier one left behind; an address that cannot be reached is an "
+            "error within seconds).",
         ),
     ] = None
     gpus_per_worker: Annotated[
@@ -63,7 +66,10 @@ class FleetFlags:
     cpus_per_worker: Annotated[
         float,
         typer.Option(
-            "--cpus-per-worker", min=0.0, help="CPU threads per worker (Ray: CPUs per actor, default 1)."
+            "--cpus-per-worker",
+            min=0.0,
+            help="CPU threads per worker (default: the CPUs divided by the workers; Ray: CPUs per actor, "
+            "default the most whole CPUs a node offers each worker with all of them fitting).",
         ),
     ] = 0.0
     retries: Annotated[
@@ -121,6 +127,12 @@ def _report(result: FleetResult, quiet: bool) -> None:
             f"{result.workers} {result.engine} worker(s)",
             err=True,
         )
+        if result.not_logs is not None and result.not_logs.skipped_count:
+            typer.echo(
+                f"  {result.not_logs.skipped_count} file(s) found are not logs and were skipped "
+                f"(reasons in {result.report}, run.not_logs)",
+                err=True,
+            )
     elif bad:
         typer.echo(f"error: {len(bad)} of {len(result.records)} logs not done; see {result.report}", err=True)
     for r in bad:

@@ -49,9 +49,10 @@ def test_ctrl_c_keeps_the_done_logs_and_cleans_up(tmp_path):
     assert writing(out) == []  # the interrupted log's temporary file is gone
     stamps = {rel: (out / output_name(rel, "mcap")).stat().st_mtime_ns for rel in kept}
 
-    rerun = start_fleet(fleet_command(src, out, weights))
+    rerun = start_fleet([a for a in fleet_command(src, out, weights) if a != "-q"])  # with its summary
     _, err = rerun.communicate(timeout=300)
     assert rerun.returncode == 0, err.decode()
+    assert "1 file(s) found are not logs and were skipped" in err.decode()
     check_fleet(out, logs)
     assert {rel: (out / output_name(rel, "mcap")).stat().st_mtime_ns for rel in kept} == stamps
     report = json.loads((out / "_harpnext" / "report.json").read_text())
