@@ -175,6 +175,92 @@ def _time_classical(
     return times
 
 
+def _time_ours_with_memory(
+    model: torch.nn.Module,
+    batches: list[list[np.ndarray]],
+    preset: Preset,
+    device: torch.device,
+    warmup: int,
+) -> tuple[list[float], list[float], list[np.ndarray], float]:
+    """:func:`_time_ours`, plus the peak memory it added in MB (CUDA allocator, else process RSS)."""
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+        base = torch.cuda.memory_allocated(device)
+    else:
+        _reset_peak_rss()
+        base = _rss_kb("VmRSS")
+    pre, inf, labels = _time_ours(model, batches, preset, device, warmup)
+    if device.type == "cuda":
+        peak_mb = (torch.cuda.max_memory_allocated(device) - base) / 2**20
+    else:
+        peak_mb = max(_rss_kb("VmHWM") - base, 0) / 1024
+    return pre, inf, labels, peak_mb
+
+
+def _versus_fp32(
+    unfolded: HARPNeXt,
+    sequence: list[list[np.ndarray]],
+    preset: Preset,
+    device: torch.device,
+    warmup: int,
+    timed: tuple[list[float], list[np.ndarray]],
+) -> dict[str, Any]:
+    """The fp32 inference times of the same batches, and the speed-up and label agreement of the
+    precision ``timed`` (its inference times and labels) against them."""
+    inf, labels = timed
+    _, inf32, labels32 = _time_ours(fold_batchnorm(unfolded), sequence, preset, device, warmup)
+    agree = np.concatenate([a == b for a, b in zip(labels, labels32, strict=False)]).mean()
+    return {
+        "fp32_inference_ms": _stats(inf32),
+        "speedup_vs_fp32": round(float(np.median(inf32) / np.median(inf)), 2),
+        "label_agreement_vs_fp32": round(float(agree), 4),
+    }
+
+
+def _speed_figures(
+    pre: list[float], inf: list[float], classical: list[float], macs: int, batch_size: int, rate: float
+) -> dict[str, Any]:
+    """Times (median, p90), throughput and achieved rate of one run, in :func:`run_benchmark`'s keys."""
+    total = [a + b for a, b in zip(pre, inf, strict=False)]
+    inference = _stats(inf)
+    achieved = 2 * macs * batch_size / (inference["median"] / 1e3) / 1e9
+    return {
+        "scans_per_s": round(batch_size * 1e3 / float(np.median(total)), 2),
+        "preprocess_ms": _stats(pre),
+        "inference_ms": inference,
+        "total_ms": _stats(total),
+        "classical_preprocess_ms": _stats(classical),
+        "preprocess_speedup": round(float(np.median(classical) / np.median(pre)), 2),
+        "matmul_gflops": round(rate, 1),
+        "achieved_gflops": round(achieved, 1),
+        "achieved_fraction": round(achieved / rate, 3),
+    }
+
+
+#: the keys of a :func:`run_benchmark` result, in order (the JSON output keeps it)
+_RESULT_KEYS = (
+    "preset",
+    "device",
+    "precision",
+    "threads",
+    "scans",
+    "batch_size",
+    "scans_per_s",
+    "points_per_scan",
+    "params",
+    "macs",
+    "preprocess_ms",
+    "inference_ms",
+    "total_ms",
+    "peak_memory_mb",
+    "classical_preprocess_ms",
+    "preprocess_speedup",
+    "matmul_gflops",
+    "achieved_gflops",
+    "achieved_fraction",
+)
+
+
 def run_benchmark(
     preset: Preset | str = "nuscenes",
     device: str = "auto",
@@ -191,113 +277,91 @@ def run_benchmark(
     ``scans_per_s`` is the throughput)."""
     preset = get_preset(preset)
     dev = resolve_device(device)
-    model = (model or HARPNeXt(preset)).to(dev).eval()
-    params = count_parameters(model)
-    unfolded = model
-    model = fold_batchnorm(unfolded, PRECISIONS[precision])  # what the Segmenter runs
+    unfolded = (model or HARPNeXt(preset)).to(dev).eval()
+    params = count_parameters(unfolded)
+    folded = fold_batchnorm(unfolded, PRECISIONS[precision])  # what the Segmenter runs
     if scans is None:
         scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
     sequence = _batches(scans, batch_size, warmup + num_scans)
-    macs = count_macs(model, torch.from_numpy(sequence[0][0]).to(dev), preset)
+    macs = count_macs(folded, torch.from_numpy(sequence[0][0]).to(dev), preset)
     rate = matmul_gflops(dev)
-
-    if dev.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(dev)
-        base = torch.cuda.memory_allocated(dev)
-    else:
-        _reset_peak_rss()
-        base = _rss_kb("VmRSS")
-    pre, inf, labels = _time_ours(model, sequence, preset, dev, warmup)
-    if dev.type == "cuda":
-        peak_mb = (torch.cuda.max_memory_allocated(dev) - base) / 2**20
-    else:
-        peak_mb = max(_rss_kb("VmHWM") - base, 0) / 1024
+    pre, inf, labels, peak_mb = _time_ours_with_memory(folded, sequence, preset, dev, warmup)
     classical = _time_classical(sequence, preset, dev, warmup)
-
-    total = [a + b for a, b in zip(pre, inf, strict=False)]
-    inference = _stats(inf)
-    achieved = 2 * macs * batch_size / (inference["median"] / 1e3) / 1e9
-    result = {
+    figures = {
+        **_speed_figures(pre, inf, classical, macs, batch_size, rate),
         "preset": preset.name,
         "device": str(dev) if dev.type != "cuda" else torch.cuda.get_device_name(dev),
         "precision": precision,
         "threads": torch.get_num_threads(),
         "scans": num_scans,
         "batch_size": batch_size,
-        "scans_per_s": round(batch_size * 1e3 / float(np.median(total)), 2),
         "points_per_scan": int(np.median([len(s) for b in sequence for s in b])),
         "params": params,
         "macs": macs,
-        "preprocess_ms": _stats(pre),
-        "inference_ms": inference,
-        "total_ms": _stats(total),
         "peak_memory_mb": round(peak_mb, 1),
-        "classical_preprocess_ms": _stats(classical),
-        "preprocess_speedup": round(float(np.median(classical) / np.median(pre)), 2),
-        "matmul_gflops": round(rate, 1),
-        "achieved_gflops": round(achieved, 1),
-        "achieved_fraction": round(achieved / rate, 3),
     }
+    result = {key: figures[key] for key in _RESULT_KEYS}
     if precision != "fp32":
-        _, inf32, labels32 = _time_ours(fold_batchnorm(unfolded), sequence, preset, dev, warmup)
-        agree = np.concatenate([a == b for a, b in zip(labels, labels32, strict=False)]).mean()
-        result["fp32_inference_ms"] = _stats(inf32)
-        result["speedup_vs_fp32"] = round(float(np.median(inf32) / np.median(inf)), 2)
-        result["label_agreement_vs_fp32"] = round(float(agree), 4)
+        result.update(_versus_fp32(unfolded, sequence, preset, dev, warmup, (inf, labels)))
     return result
+
+
+#: the columns of :func:`format_table`
+_TABLE_HEAD = (
+    "preset",
+    "device",
+    "prec",
+    "batch",
+    "params (M)",
+    "MACs (G)",
+    "pre-proc ms",
+    "inference ms",
+    "total ms",
+    "memory MB",
+    "classical pre ms",
+    "pre speed-up",
+    "scans/s",
+    "matmul GF/s",
+    "achieved",
+    "vs fp32",
+)
+
+
+def _table_row(r: dict[str, Any]) -> list[str]:
+    """The cells of one result in the columns of ``_TABLE_HEAD``."""
+
+    def ms(k: str) -> str:
+        return f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"
+
+    vs = (
+        f"{r['speedup_vs_fp32']:.2f}x, {100 * r['label_agreement_vs_fp32']:.2f}% agree"
+        if "speedup_vs_fp32" in r
+        else "-"
+    )
+    return [
+        r["preset"],
+        r["device"],
+        r["precision"],
+        str(r.get("batch_size", 1)),
+        f"{r['params'] / 1e6:.3f}",
+        f"{r['macs'] / 1e9:.1f}",
+        ms("preprocess_ms"),
+        ms("inference_ms"),
+        ms("total_ms"),
+        f"{r['peak_memory_mb']:.0f}",
+        ms("classical_preprocess_ms"),
+        f"{r['preprocess_speedup']:.2f}x",
+        f"{r.get('scans_per_s', 0):.1f}",
+        f"{r['matmul_gflops']:.0f}",
+        f"{r['achieved_fraction']:.2f}",
+        vs,
+    ]
 
 
 def format_table(results: list[dict]) -> str:
     """Results as a text table in the form of the paper's Table I."""
-    head = [
-        "preset",
-        "device",
-        "prec",
-        "batch",
-        "params (M)",
-        "MACs (G)",
-        "pre-proc ms",
-        "inference ms",
-        "total ms",
-        "memory MB",
-        "classical pre ms",
-        "pre speed-up",
-        "scans/s",
-        "matmul GF/s",
-        "achieved",
-        "vs fp32",
-    ]
-    rows = []
-    for r in results:
-
-        def ms(k: str, r: dict[str, Any] = r) -> str:
-            return f"{r[k]['median']:.1f} / {r[k]['p90']:.1f}"
-
-        vs = (
-            f"{r['speedup_vs_fp32']:.2f}x, {100 * r['label_agreement_vs_fp32']:.2f}% agree"
-            if "speedup_vs_fp32" in r
-            else "-"
-        )
-        rows.append(
-            [
-                r["preset"],
-                r["device"],
-                r["precision"],
-                str(r.get("batch_size", 1)),
-                f"{r['params'] / 1e6:.3f}",
-                f"{r['macs'] / 1e9:.1f}",
-                ms("preprocess_ms"),
-                ms("inference_ms"),
-                ms("total_ms"),
-                f"{r['peak_memory_mb']:.0f}",
-                ms("classical_preprocess_ms"),
-                f"{r['preprocess_speedup']:.2f}x",
-                f"{r.get('scans_per_s', 0):.1f}",
-                f"{r['matmul_gflops']:.0f}",
-                f"{r['achieved_fraction']:.2f}",
-                vs,
-            ]
-        )
+    head = list(_TABLE_HEAD)
+    rows = [_table_row(r) for r in results]
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(head)]
 
     def line(cells: list[str]) -> str:

@@ -44,6 +44,27 @@ _DICTIONARY_COLUMNS = ["dataset", "sequence", "frame_id", "topic"]
 _STAT_COLUMNS = ["frame_index", "timestamp_ns"]
 
 
+def _checked_points(where: str, points: np.ndarray) -> np.ndarray:
+    """``points`` as a non-empty, finite (N, 4) float32 array; ``InputError`` otherwise."""
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 4:
+        raise InputError(f"{where}: points must be (N, 4), got shape {pts.shape}")
+    if pts.shape[0] == 0:
+        raise InputError(f"{where}: empty scan")
+    pts = pts.astype(np.float32, copy=False)
+    if not np.isfinite(pts).all():
+        raise InputError(f"{where}: points contain NaN or inf")
+    return pts
+
+
+def _checked_pose(where: str, pose: np.ndarray) -> np.ndarray:
+    """``pose`` as a finite 4x4 float64 matrix; ``InputError`` otherwise."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.isfinite(pose).all():
+        raise InputError(f"{where}: pose must be a finite 4x4 matrix")
+    return pose
+
+
 class SequenceWriter:
     """Appends scans of one sequence; each ``add`` writes one row group.
 
@@ -89,34 +110,17 @@ class SequenceWriter:
         Raises ``InputError`` for empty scans, non-finite values, mismatched lengths or out-of-range labels.
         """
         where = f"{self._sequence} frame {frame_index}"
-        pts = np.asarray(points)
-        if pts.ndim != 2 or pts.shape[1] != 4:
-            raise InputError(f"{where}: points must be (N, 4), got shape {pts.shape}")
+        pts = _checked_points(where, points)
         n = pts.shape[0]
-        if n == 0:
-            raise InputError(f"{where}: empty scan")
-        pts = pts.astype(np.float32, copy=False)
-        if not np.isfinite(pts).all():
-            raise InputError(f"{where}: points contain NaN or inf")
         counts = None
         if labels is not None:
-            labels = self._check_len(where, "labels", labels, n)
-            if labels.dtype != np.uint8:
-                if not np.issubdtype(labels.dtype, np.integer) or labels.min() < 0 or labels.max() > 255:
-                    raise InputError(f"{where}: labels must be integer class ids 0..255")
-                labels = labels.astype(np.uint8)
-            counts = np.bincount(labels, minlength=256)
-            bad = counts[self._labelset.num_classes : 255].sum()
-            if bad:
-                raise InputError(f"{where}: {bad} labels outside 0..{self._labelset.num_classes - 1} and 255")
+            labels, counts = self._checked_labels(where, labels, n)
         if ring is not None:
             ring = self._check_len(where, "ring", ring, n).astype(np.uint16, copy=False)
         if time is not None:
             time = self._check_len(where, "time", time, n).astype(np.float32, copy=False)
         if pose is not None:
-            pose = np.asarray(pose, dtype=np.float64)
-            if pose.shape != (4, 4) or not np.isfinite(pose).all():
-                raise InputError(f"{where}: pose must be a finite 4x4 matrix")
+            pose = _checked_pose(where, pose)
         table = scan_table(
             self._schema,
             dataset=self._dataset,
@@ -134,6 +138,20 @@ class SequenceWriter:
         )
         self._writer.write_table(table)
         self.stats.add(n, counts)
+
+    def _checked_labels(self, where: str, labels: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``labels`` as uint8 class ids and their 256-bin histogram; ``InputError`` for a wrong
+        length, non-integer ids, or ids beyond the label set other than 255 (ignore)."""
+        labels = self._check_len(where, "labels", labels, n)
+        if labels.dtype != np.uint8:
+            if not np.issubdtype(labels.dtype, np.integer) or labels.min() < 0 or labels.max() > 255:
+                raise InputError(f"{where}: labels must be integer class ids 0..255")
+            labels = labels.astype(np.uint8)
+        counts = np.bincount(labels, minlength=256)
+        bad = counts[self._labelset.num_classes : 255].sum()
+        if bad:
+            raise InputError(f"{where}: {bad} labels outside 0..{self._labelset.num_classes - 1} and 255")
+        return labels, counts
 
     @staticmethod
     def _check_len(where: str, name: str, values: np.ndarray, n: int) -> np.ndarray:
@@ -251,44 +269,57 @@ def read_file_stats(path: Path, labelset: LabelSet) -> tuple[SequenceStats, int]
     return stats, meta.num_rows
 
 
+def _split_dirs(root: Path) -> list[Path]:
+    """The split folders of a dataset root (not hidden), sorted; none when root is no folder."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def _split_manifest(split_dir: Path, labelset: LabelSet) -> tuple[SequenceStats, dict[str, Any]] | None:
+    """The summed stats and the manifest entry of one split folder; None when it holds no file."""
+    files = sorted(split_dir.glob("*.parquet"))
+    if not files:
+        return None
+    split_stats = SequenceStats(labelset.num_classes)
+    entries = []
+    for path in files:
+        if path.name.startswith("."):
+            continue
+        stats, _ = read_file_stats(path, labelset)
+        split_stats.merge(stats)
+        entries.append(
+            {
+                "path": f"{split_dir.name}/{path.name}",
+                "sequence": path.stem,
+                "scans": stats.scans,
+                "points": stats.points,
+                "labelled_scans": stats.labelled_scans,
+            }
+        )
+    return split_stats, {
+        "scans": split_stats.scans,
+        "points": split_stats.points,
+        "labelled_scans": split_stats.labelled_scans,
+        "sequences": len(entries),
+        "files": entries,
+        "histogram": split_stats.histogram_dict(labelset.class_names),
+        "ignored": split_stats.ignored,
+    }
+
+
 def build_manifest(root: Path, labelset: LabelSet, dataset: str) -> dict[str, Any]:
     """The manifest of every ``root/<split>/*.parquet`` file (footers only, no point data read)."""
     splits: dict[str, Any] = {}
     total = SequenceStats(labelset.num_classes)
-    for split_dir in (
-        sorted(p for p in Path(root).iterdir() if p.is_dir() and not p.name.startswith("."))
-        if Path(root).is_dir()
-        else []
-    ):
-        files = sorted(split_dir.glob("*.parquet"))
-        if not files:
+    for split_dir in _split_dirs(root):
+        found = _split_manifest(split_dir, labelset)
+        if found is None:
             continue
-        split_stats = SequenceStats(labelset.num_classes)
-        entries = []
-        for path in files:
-            if path.name.startswith("."):
-                continue
-            stats, _ = read_file_stats(path, labelset)
-            split_stats.merge(stats)
-            entries.append(
-                {
-                    "path": f"{split_dir.name}/{path.name}",
-                    "sequence": path.stem,
-                    "scans": stats.scans,
-                    "points": stats.points,
-                    "labelled_scans": stats.labelled_scans,
-                }
-            )
+        split_stats, entry = found
+        splits[split_dir.name] = entry
         total.merge(split_stats)
-        splits[split_dir.name] = {
-            "scans": split_stats.scans,
-            "points": split_stats.points,
-            "labelled_scans": split_stats.labelled_scans,
-            "sequences": len(entries),
-            "files": entries,
-            "histogram": split_stats.histogram_dict(labelset.class_names),
-            "ignored": split_stats.ignored,
-        }
     return {
         "format": DATASET_FORMAT,
         "format_version": DATASET_FORMAT_VERSION,
