@@ -38,12 +38,18 @@ class EvaluationReport:
     seconds: float
     source: str
     extra: dict = field(default_factory=dict)
+    #: every point of the scans, and those whose truth is no class (ignore_index): with
+    #: ``unscored_points`` they place ``scores.points`` (scored = total - no truth - unscored)
+    total_points: int = 0
+    no_truth_points: int = 0
 
     def to_dict(self) -> dict:
         out = self.scores.to_dict()
         out.update(
             scans=self.scans,
             unscored_points=self.unscored_points,
+            total_points=self.total_points,
+            no_truth_points=self.no_truth_points,
             seconds=round(self.seconds, 3),
             source=self.source,
             **self.extra,
@@ -60,6 +66,8 @@ class ScoreAccumulator:
         self.ignore_index = ignore_index
         self.scans = 0
         self.unscored = 0
+        self.total = 0
+        self.no_truth = 0
 
     def add(self, truth: np.ndarray, pred: np.ndarray) -> None:
         truth = np.asarray(truth)
@@ -73,14 +81,17 @@ class ScoreAccumulator:
                 f"{', '.join(self.class_names[:3])}... ({self.meter.num_classes} classes, 255 = ignore)"
             )
         predicted = pred != self.ignore_index
+        self.total += truth.size
+        self.no_truth += truth.size - known.size
         self.unscored += int(np.count_nonzero(~predicted & (truth != self.ignore_index)))
         self.meter.update(truth.astype(np.int64), np.where(predicted, pred, 0).astype(np.int64), predicted)
         self.scans += 1
 
     def report(self, source: str, seconds: float, **extra: Any) -> EvaluationReport:
         """The scores so far, with what they were computed over."""
+        scores = self.meter.scores(self.class_names)
         return EvaluationReport(
-            self.meter.scores(self.class_names), self.scans, self.unscored, seconds, source, extra
+            scores, self.scans, self.unscored, seconds, source, extra, self.total, self.no_truth
         )
 
 

@@ -120,7 +120,8 @@ def load_weights(
     meta = read_metadata(path)
     if preset is not None and get_preset(preset).name != meta["preset"]:
         raise WeightsError(
-            f"{path}: weights are for preset '{meta['preset']}', not '{get_preset(preset).name}'"
+            f"{path}: weights are for preset '{meta['preset']}', not '{get_preset(preset).name}'",
+            hint=f"pass --preset {meta['preset']} (what the weights file records), or leave --preset out",
         )
     try:
         state = load_file(str(path), device="cpu")

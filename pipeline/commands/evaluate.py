@@ -253,15 +253,21 @@ def _print(report: EvaluationReport, as_json: bool, weights_name: str | None) ->
         if weights_name
         else f"labels of {report.extra.get('labels_from')}"
     )
-    typer.echo(
-        f"{report.scans} scans, {s.points:,} points scored"
-        + (f" ({report.unscored_points:,} non-finite points left out)" if report.unscored_points else "")
-        + f"; {report.source}; {what}"
-    )
+    typer.echo(f"{report.scans} scans, {_points_line(report)}; {report.source}; {what}")
     typer.echo(format_iou_table(s, title="HARP-NeXt"))
     miou = "-" if s.miou is None else f"{100 * s.miou:.1f} %"
     oacc = "-" if s.oacc is None else f"{100 * s.oacc:.1f} %"
     typer.echo(f"mIoU {miou}   oAcc {oacc}   (IoU in %, '-' = class absent from truth and prediction)")
+
+
+def _points_line(report: EvaluationReport) -> str:
+    """Which points the scores count: those with a truth class that the network predicted, of all."""
+    parts = [f"{report.scores.points:,} of {report.total_points:,} points scored (those with a truth class)"]
+    if report.no_truth_points:
+        parts.append(f"{report.no_truth_points:,} without one (ignored)")
+    if report.unscored_points:
+        parts.append(f"{report.unscored_points:,} with one left out (non-finite or zero range)")
+    return ", ".join(parts)
 
 
 def _take(items: Iterable[T], n: int | None) -> Iterator[T]:

@@ -132,3 +132,14 @@ def test_evaluate_scores_at_labels_default_precision_and_says_which(drive, capsy
     assert report["precision"] == resolve_precision("auto", torch.device("cpu"))
     assert main(["evaluate", str(log), "-w", str(weights), "-q", "--device", "cpu"]) == 0
     assert f"in {report['precision']}" in capsys.readouterr().out.splitlines()[0]
+
+
+def test_evaluate_says_which_points_it_scored(drive, capsys):
+    log, _, weights = drive
+    r = _json(capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q"])
+    assert r["total_points"] == r["points"] + r["no_truth_points"] + r["unscored_points"]
+    assert r["no_truth_points"] > 0  # the simulated drive has ignored points
+    assert main(["evaluate", str(log), "-w", str(weights), "-q"]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert f"{r['points']:,} of {r['total_points']:,} points scored (those with a truth class)" in head
+    assert f"{r['no_truth_points']:,} without one (ignored)" in head

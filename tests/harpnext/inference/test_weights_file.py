@@ -285,7 +285,8 @@ def test_preset_mismatch_message(tmp_path):
     path = save_weights(Tiny(), tmp_path / "w.safetensors", "nuscenes")
     with pytest.raises(WeightsError) as err:
         load_weights(path, get_preset("semantickitti"))
-    assert str(err.value) == f"{path}: weights are for preset 'nuscenes', not 'semantickitti'"
+    assert err.value.message == f"{path}: weights are for preset 'nuscenes', not 'semantickitti'"
+    assert err.value.hint == "pass --preset nuscenes (what the weights file records), or leave --preset out"
 
 
 def test_corrupt_tensor_data(tmp_path, monkeypatch):
