@@ -1,7 +1,7 @@
 """``harpnext export``: a command group whose first argument is a subcommand name or a labelled LOG.
 
 ``harpnext export LOG --to pcd|segments -o DIR [--review K]`` hands scans to annotators (it runs
-the hidden ``scans`` subcommand); other exports are subcommands of the group (``harpnext export
+the ``scans`` subcommand, listed in ``export --help``); other exports are subcommands of the group (``harpnext export
 NAME ...``), e.g. ``harpnext export onnx WEIGHTS -o model.onnx``. A first argument that is not a
 subcommand name is taken as a LOG. A new export is
 one more ``@export_app.command("NAME")`` (here or in a module that imports ``export_app``).
@@ -20,7 +20,7 @@ SCANS = "scans"
 
 
 class ExportGroup(TyperGroup):
-    """A group that falls back to the hidden ``scans`` subcommand when its first argument is a LOG."""
+    """A group that falls back to the ``scans`` subcommand when its first argument is a LOG."""
 
     # typer.Context: what typer passes; the base class names typer's private vendored click Context
     def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:  # type: ignore[override]
@@ -38,12 +38,12 @@ export_app = typer.Typer(
     name="export",
     cls=ExportGroup,
     no_args_is_help=True,
-    help="Export labelled scans for annotators (export LOG --to pcd|segments -o DIR), or run an "
-    "export subcommand.",
+    help="Export labelled scans for annotators (export scans LOG --to pcd|segments -o DIR; "
+    "`export LOG ...` is short for it), or the network (export onnx WEIGHTS -o FILE).",
 )
 
 
-@export_app.command(SCANS, hidden=True, no_args_is_help=True)
+@export_app.command(SCANS, no_args_is_help=True)
 def scans(
     log: Path = typer.Argument(..., help="Labelled .mcap (from `harpnext label`) or our .parquet output."),
     to: str = typer.Option(
@@ -57,7 +57,8 @@ def scans(
     low_score: float = typer.Option(0.5, "--low-score", min=0.0, max=1.0, help="Low-score threshold."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
 ) -> None:
-    """Write PCD files (x y z intensity label rgb score) or Segments.ai segmentation labels per scan."""
+    """Write PCD files (x y z intensity label rgb score) or Segments.ai segmentation labels per scan
+    (``export LOG ...`` without the word ``scans`` does the same)."""
     from pipeline.review.annotator_export import FORMATS, export_scans
 
     if to not in FORMATS:
