@@ -30,11 +30,11 @@ import numpy as np
 from harpnext.atomic import atomic_target, write_text_atomic
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
+from pipeline.label.uncertainty import scan_uncertainty
 from pipeline.output_guard import check_overwrite
 from pipeline.pointcloud.colors import color_table, label_colors, pack_rgb
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
 from pipeline.review.scan_identity import identity_fields, intensity_scale_of
-from pipeline.label.uncertainty import scan_uncertainty
 
 FORMATS = ("pcd", "segments")
 PCD_FIELDS = ("x", "y", "z", "intensity", "label", "rgb", "score")
