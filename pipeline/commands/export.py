@@ -1,10 +1,10 @@
 """``harpnext export``: a command group whose first argument is a subcommand name or a labelled LOG.
 
 ``harpnext export LOG --to pcd|segments -o DIR [--review K]`` hands scans to annotators (it runs
-the ``scans`` subcommand, listed in ``export --help``); other exports are subcommands of the group (``harpnext export
-NAME ...``), e.g. ``harpnext export onnx WEIGHTS -o model.onnx``. A first argument that is not a
-subcommand name is taken as a LOG. A new export is
-one more ``@export_app.command("NAME")`` (here or in a module that imports ``export_app``).
+the ``scans`` subcommand, listed in ``export --help``); other exports are subcommands of the group
+(``harpnext export NAME ...``), e.g. ``harpnext export onnx WEIGHTS -o model.onnx``. A first
+argument that is not a subcommand name is taken as a LOG. A new export is one more
+``@export_app.command("NAME")`` (here or in a module that imports ``export_app``).
 """
 
 from __future__ import annotations
