@@ -135,8 +135,8 @@ def _report(result: FleetResult, quiet: bool) -> None:
             )
     elif bad:
         typer.echo(f"error: {len(bad)} of {len(result.records)} logs not done; see {result.report}", err=True)
-    for r in bad:
-        typer.echo(f"  {r.status}: {r.input}: {r.error}", err=True)
+    for r in bad:  # the reason names the log too ("PATH: truncated ..."): said once
+        typer.echo(f"  {r.status}: {r.input}: {r.error.removeprefix(f'{r.input}: ')}", err=True)
     if not quiet:
         typer.echo(f"  manifest: {result.manifest}\n  report: {result.report}", err=True)
 
