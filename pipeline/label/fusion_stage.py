@@ -64,7 +64,8 @@ class _TopicWindow:
     window: TemporalFusion | None = None
     first: ScanVotes | None = None
     first_stamp: int = 0
-    fallbacks: int = 0
+    fallbacks: int = 0  # scans whose TF lookup failed (labelled unfused)
+    first_fallback_ns: int = 0
 
 
 @dataclass
@@ -105,8 +106,13 @@ class OfflineStage:
 
     def flush(self) -> None:
         """At the end of the log: fuse what waits with the scans there are, write everything."""
-        for state in self.topics.values():
+        for topic, state in self.topics.items():
             self._drain(state, final=True)
+            if state.fallbacks:
+                self.note(
+                    f"warning: {topic}: {state.fallbacks} scan(s) had no TF pose at their stamp "
+                    f"(first at {state.first_fallback_ns} ns); --temporal labelled them unfused"
+                )
         self._release()
 
     @property
@@ -160,6 +166,7 @@ class OfflineStage:
         pose = self.poses(cloud.frame_id, cloud.stamp_ns, topic)
         if pose is None:
             state.fallbacks += 1
+            state.first_fallback_ns = state.first_fallback_ns or cloud.stamp_ns
         return pose
 
     def _window(self, period_s: float) -> TemporalFusion:

@@ -54,13 +54,13 @@ def log(n: int) -> list[_Item]:
     return items
 
 
-def run(neighbours: int, poses, n: int = 12):
+def run(neighbours: int, poses, n: int = 12, note=lambda s: None):
     seg = SimpleNamespace(
         preset=SimpleNamespace(labelset="nuscenes16", width=480), device=torch.device("cpu")
     )
     scans_in: list[int] = []
     writer = Writer(scans_in)
-    stage = OfflineStage(seg, writer, 1, neighbours, poses, False, {"predict": 0.0}, note=lambda s: None)
+    stage = OfflineStage(seg, writer, 1, neighbours, poses, False, {"predict": 0.0}, note=note)
     stage.augmented = Views()
     lag = []
     items = log(n)
@@ -95,8 +95,13 @@ def test_a_broken_tf_chain_mid_log_falls_back_per_scan():
     def poses(frame, stamp, topic):
         return None if stamp == 1_300_000_000 else np.eye(4)
 
-    stage, _, written, _ = run(1, poses)
+    notes = []
+    stage, _, written, _ = run(1, poses, note=notes.append)
     assert stage.topics["/lidar"].fallbacks == 1
+    assert notes == [
+        "warning: /lidar: 1 scan(s) had no TF pose at their stamp (first at 1300000000 ns); "
+        "--temporal labelled them unfused"
+    ]
     assert sum(1 for i, _ in written if i.points is not None) == 12
 
 
