@@ -90,6 +90,30 @@ def ladder_size(n: int) -> int:
     return -(-n // step) * step
 
 
+def _raw_points(points: torch.Tensor) -> torch.Tensor:
+    """The (N, 4) float32 x, y, z, intensity columns of ``points``; ``ValueError`` for another shape."""
+    if points.ndim != 2 or points.shape[1] < 4:
+        raise ValueError(f"points must be (N, 4) x, y, z, intensity; got {tuple(points.shape)}")
+    return points[:, :4].float()
+
+
+def pixel_means(xyz: torch.Tensor, pixel: torch.Tensor, num_pixels: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points per pixel (``num_pixels``,) and, for every point, the mean xyz of its pixel (N, 3)."""
+    count = torch.bincount(pixel, minlength=num_pixels)
+    sums = torch.zeros(num_pixels, 3, dtype=xyz.dtype, device=xyz.device).index_add_(0, pixel, xyz)
+    mean = sums[pixel] / count[pixel].unsqueeze(1).to(xyz.dtype)
+    return count, mean
+
+
+def pad_rows(tensors: tuple[torch.Tensor, ...], padded_size: int) -> tuple[torch.Tensor, ...]:
+    """Each tensor's rows followed by copies of its last row, to ``padded_size`` rows (one gather)."""
+    n = tensors[0].shape[0]
+    device = tensors[0].device
+    fill = torch.full((padded_size - n,), n - 1, dtype=torch.long, device=device)
+    take = torch.cat([torch.arange(n, device=device), fill])
+    return tuple(t.index_select(0, take) for t in tensors)
+
+
 def preprocess(
     points: torch.Tensor,
     sizes: torch.Tensor | list[int],
@@ -103,31 +127,23 @@ def preprocess(
     With ``padded_size`` larger than the point count, the batch is padded to that many rows with
     copies of the last point (see the module docstring); ``num_points`` keeps the real count.
     """
-    if points.ndim != 2 or points.shape[1] < 4:
-        raise ValueError(f"points must be (N, 4) x, y, z, intensity; got {tuple(points.shape)}")
-    points = points[:, :4].float()
-    device = points.device
+    points = _raw_points(points)
     sizes_t = torch.as_tensor(sizes, dtype=torch.long)
     batch_size = int(sizes_t.numel())
-    batch = batch_index(sizes_t, device)
+    batch = batch_index(sizes_t, points.device)
     xyz = points[:, :3]
     depth = point_depth(xyz)
     rows, cols = spherical_projection(xyz, preset.height, preset.width, preset.fov_up, preset.fov_down, depth)
     h, w = preset.height, preset.width
     pixel = (batch * h + rows) * w + cols
-    num_pixels = batch_size * h * w
-    count = torch.bincount(pixel, minlength=num_pixels)
-    sums = torch.zeros(num_pixels, 3, dtype=xyz.dtype, device=device).index_add_(0, pixel, xyz)
-    mean = sums[pixel] / count[pixel].unsqueeze(1).to(xyz.dtype)
+    count, mean = pixel_means(xyz, pixel, batch_size * h * w)
     features = torch.cat([points, depth.unsqueeze(1), xyz - mean], dim=1)
     n = points.shape[0]
     num_points = -1
     if padded_size is not None and padded_size > n > 0:
         num_points = n
-        fill = torch.full((padded_size - n,), n - 1, dtype=torch.long, device=device)
-        take = torch.cat([torch.arange(n, device=device), fill])
-        points, batch, rows, cols, pixel, features = (
-            t.index_select(0, take) for t in (points, batch, rows, cols, pixel, features)
+        points, batch, rows, cols, pixel, features = pad_rows(
+            (points, batch, rows, cols, pixel, features), padded_size
         )
     return PointBatch(
         points=points,

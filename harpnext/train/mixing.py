@@ -139,6 +139,51 @@ def grid_instances(
     return idx, inverse.reshape(-1), uniq[:, 0]
 
 
+def _choose_instances(inst_class: np.ndarray, rng: np.random.Generator, max_instances: int) -> np.ndarray:
+    """A (K,) mask of the instances kept: a random ``max_instances`` of each class, classes in order."""
+    chosen = []
+    for c in np.unique(inst_class):  # at most a handful of classes
+        ids = np.flatnonzero(inst_class == c)
+        chosen.append(rng.permutation(ids)[:max_instances])
+    selected = np.zeros(len(inst_class), dtype=bool)
+    selected[np.concatenate(chosen)] = True
+    return selected
+
+
+def _instance_frames(pts: np.ndarray, inst: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each of the ``k`` instances' ground-plane centre (K, 2) and lowest height (K,)."""
+    count = np.bincount(inst, minlength=k).astype(np.float64)
+    centre = (
+        np.stack([np.bincount(inst, pts[:, d], minlength=k) for d in range(2)], axis=1)
+        / np.maximum(count, 1)[:, None]
+    )
+    zmin = np.full(k, np.inf)
+    np.minimum.at(zmin, inst, pts[:, 2])
+    return centre, zmin
+
+
+def _place_instances(
+    pts: np.ndarray,
+    inst: np.ndarray,
+    frames: tuple[np.ndarray, np.ndarray],
+    moves: tuple[np.ndarray, np.ndarray, np.ndarray],
+    target: np.ndarray,
+) -> np.ndarray:
+    """The points of every instance flipped, rotated about and rescaled from its centre (``moves``:
+    per-instance angle, flip sign, scale factor), then moved so that the centre lies over ``target``
+    and the lowest point at its height."""
+    centre, zmin = frames
+    angle, flip, factor = moves
+    local = pts[:, :2] - centre[inst]
+    local[:, 1] *= flip[inst]
+    c, s = np.cos(angle[inst]), np.sin(angle[inst])
+    rot = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]], axis=1)
+    out = pts.copy()
+    out[:, :2] = rot * factor[inst, None] + target[inst, :2]
+    out[:, 2] = (pts[:, 2] - zmin[inst]) * factor[inst] + target[inst, 2]
+    return out
+
+
 def instance_cutmix(
     points: np.ndarray,
     labels: np.ndarray,
@@ -160,35 +205,14 @@ def instance_cutmix(
     idx, inst, inst_class = grid_instances(other, other_labels, classes)
     if len(ground) == 0 or len(idx) == 0:
         return points, labels
-    chosen = []
-    for c in np.unique(inst_class):  # at most a handful of classes
-        ids = np.flatnonzero(inst_class == c)
-        chosen.append(rng.permutation(ids)[:max_instances])
-    chosen_ids = np.concatenate(chosen)
-    k = len(inst_class)
-    selected = np.zeros(k, dtype=bool)
-    selected[chosen_ids] = True
-    keep = selected[inst]
+    keep = _choose_instances(inst_class, rng, max_instances)[inst]
     idx, inst = idx[keep], inst[keep]
     pts = other[idx].astype(np.float64)
-    lab = other_labels[idx]
-    # per-instance centre, transform and target, gathered to the points
-    count = np.bincount(inst, minlength=k).astype(np.float64)
-    centre = (
-        np.stack([np.bincount(inst, pts[:, d], minlength=k) for d in range(2)], axis=1)
-        / np.maximum(count, 1)[:, None]
-    )
-    zmin = np.full(k, np.inf)
-    np.minimum.at(zmin, inst, pts[:, 2])
+    k = len(inst_class)
+    frames = _instance_frames(pts, inst, k)
     angle = rng.uniform(-math.pi, math.pi, k)
     flip = np.where(rng.random(k) < 0.5, -1.0, 1.0)
     factor = rng.uniform(scale[0], scale[1], k)
     target = points[rng.choice(ground, size=k)].astype(np.float64)
-    local = pts[:, :2] - centre[inst]
-    local[:, 1] *= flip[inst]
-    c, s = np.cos(angle[inst]), np.sin(angle[inst])
-    rot = np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]], axis=1)
-    out = pts.copy()
-    out[:, :2] = rot * factor[inst, None] + target[inst, :2]
-    out[:, 2] = (pts[:, 2] - zmin[inst]) * factor[inst] + target[inst, 2]
-    return (np.concatenate([points, out.astype(points.dtype)]), np.concatenate([labels, lab]))
+    out = _place_instances(pts, inst, frames, (angle, flip, factor), target)
+    return (np.concatenate([points, out.astype(points.dtype)]), np.concatenate([labels, other_labels[idx]]))
