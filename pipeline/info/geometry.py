@@ -37,15 +37,27 @@ def estimate_beams(elev: np.ndarray, bin_deg: float = 0.05) -> int | None:
     return int(starts.sum())
 
 
+#: a step against the sweep direction up to this (radians) is jitter, not a jump to the next ring
+_BACKTRACK_RAD = math.radians(30.0)
+
+
 def beams_from_scan_order(xyz: np.ndarray, min_points_per_ring: int = 200) -> int | None:
-    """Rings in a cloud stored laser by laser: one azimuth wrap-around (a jump over 180 degrees
-    between consecutive points) ends each ring. None when the cloud is not stored that way."""
+    """Rings in a cloud stored laser by laser (KITTI ``.bin``): the azimuth turns the stored order sweeps.
+
+    Each ring sweeps the full circle once, so the rings are the total azimuth swept, in turns. Steps
+    are signed along the sweep direction: a small step back (a laser's offset, range noise near the
+    -180/+180 deg cut) cancels the step forward it undoes instead of counting as a wrap-around, and a
+    large step back (the next ring starting a little behind where the last ended) counts as nearly
+    nothing. None when the cloud is not stored that way (azimuth-major or unordered).
+    """
     xyz = xyz[np.isfinite(xyz).all(axis=1)]
     if xyz.shape[0] < 1000:
         return None
     az = np.arctan2(xyz[:, 1], xyz[:, 0])
-    wraps = int((np.abs(np.diff(az)) > math.pi).sum())
-    rings = wraps + 1
+    step = np.remainder(np.diff(az) + math.pi, 2 * math.pi) - math.pi  # wrapped to [-pi, pi)
+    along = step if np.median(step) >= 0 else -step
+    forward = np.remainder(along + _BACKTRACK_RAD, 2 * math.pi) - _BACKTRACK_RAD
+    rings = round(float(forward.sum()) / (2 * math.pi))
     if rings < 8 or xyz.shape[0] / rings < min_points_per_ring:
-        return None  # azimuth-major order (nuScenes, most drivers): one or a few wraps only
+        return None  # azimuth-major order (nuScenes, most drivers) sweeps once; unordered points sweep wildly
     return rings

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import CorruptLogError, LogError
-from pipeline.info.geometry import beams_from_scan_order, elevation_deg, estimate_beams
-from pipeline.info.preset_advice import best_preset
+from pipeline.info.geometry import elevation_deg
+from pipeline.info.preset_advice import best_preset, cloud_beams
 from pipeline.packets import MissingExtraError, is_packet_schema
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
 from pipeline.packets.velodyne_settings import VelodyneSettings
@@ -53,9 +53,8 @@ class _Lidar:
         self.organised = False
         self.shape: list[int] | None = None
         self.elev: list[np.ndarray] = []
-        self.rings: set[int] = set()
-        self.has_ring = False
-        self.order_beams: int | None = None  # rings counted in stored point order (first scan)
+        #: (beams, how) of the first scan, as the label job's preset-fit warning counts them
+        self.beams: tuple[int | None, str | None] = (None, None)
         self.intensity: dict[str, Any] | None = None  # the labeller's intensity rule, from the first scan
         self.errors = 0
 
@@ -85,24 +84,13 @@ class _Lidar:
             xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
             self.elev.append(elevation_deg(xyz))
             if len(self.elev) == 1:
-                self.order_beams = beams_from_scan_order(xyz)
-            if "ring" in cloud.field_names:
-                self.has_ring = True
-                self.rings.update(np.unique(cloud.column("ring")).tolist())
+                self.beams = cloud_beams(cloud, xyz)
 
     def report(self) -> dict[str, Any]:
-        """The topic's ``cloud`` entry; beams from the best source there is (see ``preset_advice``)."""
+        """The topic's ``cloud`` entry; the first scan's beams by ``cloud_beams``, as ``label`` counts."""
         sizes = np.array(self.sizes or [0])
         elev = np.concatenate(self.elev) if self.elev else np.zeros(0)
-        beams: int | None
-        if self.has_ring:
-            beams, how = len(self.rings), "ring field"
-        elif self.organised and self.shape and 1 < self.shape[0] <= 256:
-            beams, how = self.shape[0], "organised height"
-        elif self.order_beams is not None:
-            beams, how = self.order_beams, "scan order"
-        else:
-            beams, how = estimate_beams(elev), "elevation histogram"
+        beams, how = self.beams
         up = float(np.percentile(elev, 99.9)) if elev.size else None
         down = float(np.percentile(elev, 0.1)) if elev.size else None
         return {

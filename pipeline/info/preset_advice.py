@@ -6,7 +6,7 @@ empty. The FOV decides the choice; the beam count (log ratio to the rows) breaks
 beam estimates from unorganised clouds are the less reliable figure.
 
 Beam count, best source first: a ``ring`` field, the height of an organised cloud, the number of
-azimuth wrap-arounds in stored point order (KITTI ``.bin`` files store the scan laser by laser),
+azimuth turns the stored point order sweeps (KITTI ``.bin`` files store the scan laser by laser),
 and last the elevation histogram.
 """
 
@@ -87,11 +87,28 @@ def measure(
     return beams, ("elevation histogram" if beams else None), up, down
 
 
+def _cloud_xyz(cloud: Cloud) -> np.ndarray:
+    """(N,3) float64 points of a decoded cloud."""
+    return np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
+
+
+def cloud_measure(
+    cloud: Cloud, xyz: np.ndarray | None = None
+) -> tuple[int | None, str | None, float | None, float | None]:
+    """``measure`` of one decoded cloud (``xyz``: its points when the caller has them already)."""
+    ring = cloud.column("ring") if "ring" in cloud.field_names else None
+    return measure(_cloud_xyz(cloud) if xyz is None else xyz, ring, cloud.height)
+
+
+def cloud_beams(cloud: Cloud, xyz: np.ndarray | None = None) -> tuple[int | None, str | None]:
+    """(beams, how) of one decoded cloud: the one count ``info`` reports and ``label`` warns with."""
+    beams, how, _, _ = cloud_measure(cloud, xyz)
+    return beams, how
+
+
 def cloud_fit_warning(cloud: Cloud, preset: Preset) -> str | None:
     """``fit_warning`` for one decoded cloud (``pipeline.pointcloud.Cloud``)."""
     if cloud.num_points == 0:
         return None
-    xyz = np.stack([cloud.column(c).astype(np.float64) for c in "xyz"], 1)
-    ring = cloud.column("ring") if "ring" in cloud.field_names else None
-    beams, _, up, down = measure(xyz, ring, cloud.height)
+    beams, _, up, down = cloud_measure(cloud)
     return fit_warning(preset, beams, up, down)

@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from harpnext.presets import get_preset
 from pipeline.info import inspect_log
-from pipeline.info.preset_advice import beams_from_scan_order, best_preset, fit_warning, measure
+from pipeline.info.preset_advice import (
+    beams_from_scan_order,
+    best_preset,
+    cloud_beams,
+    fit_warning,
+    measure,
+)
 
 
 def _rotating(elev_deg: np.ndarray, columns: int, ring_major: bool, seed: int = 0) -> np.ndarray:
@@ -81,3 +89,70 @@ def test_label_warns_once_per_topic(tmp_path):
     with open_source(folder) as src:
         [plan.prepare(rec) for rec in src.records()]
     assert not [n for n in notes if "does not fit" in n]
+
+
+def _hdl64_kitti(seed: int = 0, columns: int = 2000, elev_noise_deg: float = 0.0) -> np.ndarray:
+    """A real-looking HDL-64E scan stored laser by laser, as KITTI ``.bin`` files are: 64 lasers at the
+    HDL-64E's uneven elevations, each laser's own rotational correction and horizontal offset (points
+    near the -180/+180 deg cut behind the car jitter across it), range noise, upper lasers missing
+    many returns (sky)."""
+    rng = np.random.default_rng(seed)
+    rings = []
+    for k, el in enumerate(np.radians(HDL64_REAL)):
+        az = np.pi - np.arange(columns) * (2 * np.pi / columns) + np.radians(rng.uniform(-4.0, 4.0))
+        near = rng.random(columns) < 0.3
+        r = np.where(near, rng.uniform(2.0, 6.0, columns), rng.uniform(6.0, 60.0, columns))
+        r = r + rng.normal(0.0, 0.02, columns)
+        e = el + np.radians(rng.normal(0.0, elev_noise_deg, columns))
+        off = rng.uniform(-0.026, 0.026)
+        x = r * np.cos(e) * np.cos(az) - off * np.sin(az)
+        y = r * np.cos(e) * np.sin(az) + off * np.cos(az)
+        keep = rng.random(columns) > (0.4 if k < 16 else 0.05)
+        rings.append(np.stack([x, y, r * np.sin(e)], 1)[keep])
+    return np.concatenate(rings).astype(np.float32)
+
+
+#: HDL-64E elevations: upper block 32 lasers ~0.33 deg apart, lower block 32 lasers ~0.5 deg apart
+HDL64_REAL = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
+
+
+def test_kitti_hdl64_scan_order_says_64() -> None:
+    for seed in range(3):
+        xyz = _hdl64_kitti(seed)
+        assert beams_from_scan_order(xyz) == 64
+        assert measure(xyz)[:2] == (64, "scan order")
+    # azimuth-major and unordered points are not read as rings
+    assert beams_from_scan_order(_rotating(HDL64_REAL, 2000, ring_major=False)) is None
+    xyz = _hdl64_kitti(0)
+    assert beams_from_scan_order(xyz[np.random.default_rng(0).permutation(len(xyz))]) is None
+
+
+def _write_bins(folder: Path, scans: list[np.ndarray]) -> None:
+    folder.mkdir(parents=True)
+    for i, xyz in enumerate(scans):
+        np.concatenate([xyz, np.full((len(xyz), 1), 0.5, np.float32)], 1).tofile(folder / f"{i:06d}.bin")
+
+
+def test_info_and_label_count_the_same_beams(tmp_path: Path) -> None:
+    from pipeline.pointcloud import codec_for
+    from pipeline.sources import MessageRecord, open_source
+
+    folder = tmp_path / "kitti" / "sequences" / "00" / "velodyne"
+    _write_bins(folder, [_hdl64_kitti(0)])
+    assert inspect_log(folder)["topics"][0]["cloud"]["beams"] == 64
+    # unordered, noisy scans: the elevation histogram; info counts the first scan as label does
+    rng = np.random.default_rng(0)
+    scans = [_hdl64_kitti(s, 600, elev_noise_deg=0.04) for s in range(3)]
+    scans = [x[rng.permutation(len(x))] for x in scans]
+    folder = tmp_path / "noisy" / "sequences" / "00" / "velodyne"
+    _write_bins(folder, scans)
+    cloud = inspect_log(folder)["topics"][0]["cloud"]
+    beams, how, _, _ = measure(scans[0].astype(np.float64))
+    assert (cloud["beams"], cloud["beams_from"]) == (beams, how) == (beams, "elevation histogram")
+    with open_source(folder) as src:
+        first = next(r for r in src.records() if isinstance(r, MessageRecord))
+        schema = first.channel.schema
+        assert schema is not None
+        codec = codec_for(schema.name, schema.encoding, schema.data, first.channel.message_encoding)
+        assert codec is not None
+        assert cloud_beams(codec.decode(first.data)) == (beams, how)  # what label's fit warning counts
