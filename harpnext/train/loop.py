@@ -15,10 +15,11 @@ Resuming loads checkpoint.pt and continues at the next epoch; since every random
 of (seed, epoch, sample) and the learning rate a function of the step, the resumed run is the one
 that would have run uninterrupted.
 
-:func:`train` is a sequence of named steps: :func:`check_resume`, :func:`open_splits`,
-:func:`build_loaders`, :func:`build_model` (with the optimiser), the checkpoint load, then per epoch
-:func:`train_epoch` (one :func:`train_step` per batch) and :func:`end_epoch` (validation, best
-weights, metrics line, checkpoint). Progress goes to a :class:`TrainReporter` (default: ``logging``);
+:func:`train` is a sequence of named steps: :func:`check_resume`, :func:`build_run`
+(:func:`open_splits`, :func:`build_loaders`, :func:`build_model`, the optimiser and schedule),
+:func:`start_run` (checkpoint load, DDP, run folder), then per epoch :func:`train_epoch` (one
+:func:`train_step` per batch) and :func:`end_epoch` (validation, best weights, metrics line,
+checkpoint). Progress goes to a :class:`TrainReporter` (default: ``logging``);
 the library never prints.
 """
 
@@ -29,8 +30,8 @@ import logging
 import math
 import os
 import time
-from collections.abc import Callable
-from contextlib import AbstractContextManager, nullcontext
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, cast
@@ -561,28 +562,24 @@ def evaluate_model(
     return meter
 
 
-def end_epoch(
-    r: _Run, record: dict[str, Any], started: float, on_epoch: Callable[[dict[str, Any]], None] | None
-) -> None:
-    """Step 7: validation, then on the main process the best weights, the metrics line and the
-    checkpoint; then the reports."""
-    if r.loaders.val is not None:
-        # the bare network, not through DDP: no collectives but the confusion sum
-        vs = evaluate_model(r.core, r.loaders.val, r.preset, r.device, r.amp, r.d).scores(r.class_names)
-        record.update(
-            val_miou=vs.miou,
-            val_oacc=vs.oacc,
-            val_iou=dict(zip(vs.class_names, vs.iou, strict=False)),
-            val_points=vs.points,
-        )
-        score = vs.miou
-    else:
-        score = record["train_miou"]
-    record["time_s"] = round(time.time() - started, 2)
-    r.history.append(record)
-    if not r.d.main:
-        return
-    epoch = record["epoch"]
+def _validate(r: _Run, record: dict[str, Any]) -> float | None:
+    """The validation scores added to ``record``; returns the epoch's score (validation mIoU, or the
+    training mIoU without a validation split)."""
+    if r.loaders.val is None:
+        return record["train_miou"]
+    # the bare network, not through DDP: no collectives but the confusion sum
+    vs = evaluate_model(r.core, r.loaders.val, r.preset, r.device, r.amp, r.d).scores(r.class_names)
+    record.update(
+        val_miou=vs.miou,
+        val_oacc=vs.oacc,
+        val_iou=dict(zip(vs.class_names, vs.iou, strict=False)),
+        val_points=vs.points,
+    )
+    return vs.miou
+
+
+def _keep_if_best(r: _Run, epoch: int, score: float | None) -> bool:
+    """best.safetensors from the current weights when ``score`` beats the best so far; True if so."""
     improved = score is not None and (r.best is None or score > r.best)
     if improved:
         r.best = score
@@ -597,9 +594,11 @@ def end_epoch(
                 "miou": score,
             },
         )
-    record["best"] = improved
-    with open(r.folder / METRICS, "a") as fh:
-        fh.write(json.dumps(record) + "\n")
+    return improved
+
+
+def _save_run_state(r: _Run, epoch: int) -> None:
+    """checkpoint.pt: everything a resume needs after ``epoch`` (1-based)."""
     save_checkpoint(
         {
             "model": r.core.state_dict(),
@@ -614,6 +613,23 @@ def end_epoch(
         },
         r.folder / CHECKPOINT,
     )
+
+
+def end_epoch(
+    r: _Run, record: dict[str, Any], started: float, on_epoch: Callable[[dict[str, Any]], None] | None
+) -> None:
+    """Step 7: validation, then on the main process the best weights, the metrics line and the
+    checkpoint; then the reports."""
+    score = _validate(r, record)
+    record["time_s"] = round(time.time() - started, 2)
+    r.history.append(record)
+    if not r.d.main:
+        return
+    epoch = record["epoch"]
+    record["best"] = _keep_if_best(r, epoch, score)
+    with open(r.folder / METRICS, "a") as fh:
+        fh.write(json.dumps(record) + "\n")
+    _save_run_state(r, epoch)
     r.reporter.epoch_finished(record, r.config.epochs)
     if on_epoch is not None:
         on_epoch(record)
@@ -631,6 +647,81 @@ def _final_weights(r: _Run) -> Path | None:
 
 
 # ----------------------------------------------------------------------------- the loop
+def _reporter_of(config: TrainConfig, reporter: TrainReporter | None, d: Dist) -> TrainReporter:
+    """The caller's reporter (default: :class:`LogReporter`, or silence when ``config.quiet``) on the
+    main process; silence on the others."""
+    if not d.main:
+        return _Silent()
+    if reporter is None:
+        return _Silent() if config.quiet else LogReporter(config.log_every)
+    return reporter
+
+
+def build_run(
+    config: TrainConfig,
+    preset: Preset,
+    d: Dist,
+    device: torch.device,
+    amp: torch.dtype | None,
+    reporter: TrainReporter,
+    resume: bool,
+) -> _Run:
+    """Steps 2 to 4: splits, loaders, network, then the optimiser, grad scaler, learning-rate
+    schedule and loss weights of the run."""
+    train_scans, val_scans = open_splits(config, preset, reporter)
+    loaders = build_loaders(config, preset, train_scans, val_scans, d, device)
+    model = build_model(config, preset, device, resume)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    steps_per_epoch = math.ceil(len(loaders.train) / config.accum)
+    return _Run(
+        config=config,
+        preset=preset,
+        d=d,
+        device=device,
+        amp=amp,
+        folder=Path(config.output),
+        reporter=reporter,
+        loaders=loaders,
+        class_names=tuple(train_scans.labelset.class_names),
+        model=model,
+        core=model,
+        optimizer=optimizer,
+        scaler=torch.amp.GradScaler("cuda", enabled=amp is torch.float16),
+        schedule=WarmupCosine.for_epochs(
+            config.lr, config.min_lr, config.warmup_epochs, config.epochs, steps_per_epoch
+        ),
+        weights=LossWeights(**config.loss),
+        meta={"preset": preset.name, "dataset": config.dataset, "seed": config.seed},
+    )
+
+
+def start_run(r: _Run, resume: bool) -> None:
+    """Step 5: the checkpoint's state on resume, the network under DDP when distributed, and the
+    run folder (main process)."""
+    if resume:
+        _load_checkpoint(r)
+    r.model = wrap_model(r.core, r.d, r.device)
+    if r.d.enabled:  # SyncBatchNorm conversion makes a new module: the network is the one DDP holds
+        r.core = cast(torch.nn.Module, r.model.module)
+    if r.d.main:
+        _prepare_folder(r, resume)
+
+
+@contextmanager
+def _run_settings(config: TrainConfig, d: Dist) -> Iterator[None]:
+    """Deterministic kernels for the run when asked (the previous setting restored after), and the
+    process group shut down at the end."""
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
+    if config.deterministic:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(was_deterministic)
+        shutdown_distributed(d)
+
+
 def train(
     config: TrainConfig,
     resume: bool = False,
@@ -647,58 +738,18 @@ def train(
     if config.accum < 1 or config.batch_size < 1 or config.epochs < 1:
         raise InputError("epochs, batch size and accumulation must be at least 1")
     d = init_distributed(config.device)
-    if reporter is None:
-        reporter = _Silent() if config.quiet else LogReporter(config.log_every)
-    if not d.main:
-        reporter = _Silent()
+    reporter = _reporter_of(config, reporter, d)
     device = pick_device(config.device, d)
     amp = autocast_dtype(config.precision, device)
     folder = Path(config.output)
     check_resume(config, folder, resume, reporter)
-    train_scans, val_scans = open_splits(config, preset, reporter)
-    loaders = build_loaders(config, preset, train_scans, val_scans, d, device)
-    model = build_model(config, preset, device, resume)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    steps_per_epoch = math.ceil(len(loaders.train) / config.accum)
-    r = _Run(
-        config=config,
-        preset=preset,
-        d=d,
-        device=device,
-        amp=amp,
-        folder=folder,
-        reporter=reporter,
-        loaders=loaders,
-        class_names=tuple(train_scans.labelset.class_names),
-        model=model,
-        core=model,
-        optimizer=optimizer,
-        scaler=torch.amp.GradScaler("cuda", enabled=amp is torch.float16),
-        schedule=WarmupCosine.for_epochs(
-            config.lr, config.min_lr, config.warmup_epochs, config.epochs, steps_per_epoch
-        ),
-        weights=LossWeights(**config.loss),
-        meta={"preset": preset.name, "dataset": config.dataset, "seed": config.seed},
-    )
-    if resume:
-        _load_checkpoint(r)
-    r.model = wrap_model(model, d, device)
-    if d.enabled:  # SyncBatchNorm conversion makes a new module: the network is the one DDP holds
-        r.core = cast(torch.nn.Module, r.model.module)
-    if d.main:
-        _prepare_folder(r, resume)
-    was_deterministic = torch.are_deterministic_algorithms_enabled()
-    if config.deterministic:
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    try:
+    r = build_run(config, preset, d, device, amp, reporter, resume)
+    start_run(r, resume)
+    with _run_settings(config, d):
         for epoch in range(r.start_epoch, config.epochs):
             started = time.time()
             record = train_epoch(r, epoch)
             end_epoch(r, record, started, on_epoch)
         last_path = _final_weights(r)
-    finally:
-        torch.use_deterministic_algorithms(was_deterministic)
-        shutdown_distributed(d)
     best_path = (folder / BEST) if d.main else None
     return TrainResult(folder, len(r.history), r.step, r.best, best_path, last_path, r.history)
