@@ -16,8 +16,9 @@ import numpy as np
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.info.geometry import elevation_deg
 from pipeline.info.preset_advice import best_preset, cloud_beams
-from pipeline.packets import MissingExtraError, is_packet_schema
+from pipeline.packets import MissingExtraError, is_packet_schema, packet_kind
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
+from pipeline.packets.ouster import require_sdk
 from pipeline.packets.velodyne_settings import VelodyneSettings
 from pipeline.pointcloud import (
     Cloud,
@@ -205,6 +206,8 @@ class _Inspection:
     def _add_packet(self, rec: MessageRecord) -> None:
         """Feed a record to the packet assembler; analyse the rotations it completes."""
         try:
+            if packet_kind(rec.channel.schema_name) == "ouster":
+                require_sdk()
             clouds = self.assembler.expand(rec)
         except (MissingExtraError, LogError) as exc:
             self.packet_notes[rec.channel.topic] = str(exc)

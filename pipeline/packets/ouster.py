@@ -27,6 +27,12 @@ def _core() -> ModuleType:
     return require("ouster.sdk.core", "ouster", "decoding Ouster packets")
 
 
+def require_sdk() -> None:
+    """Raise :class:`MissingExtraError` now when ``ouster-sdk`` is missing: checked on a topic's first
+    packet, so the error names that topic, before its packets wait for a metadata topic."""
+    _core()
+
+
 def library_version() -> str:
     from importlib.metadata import version
 
