@@ -29,7 +29,8 @@ BACKGROUND = (18, 18, 22)
 TEXT = (230, 230, 230)
 WRONG = (255, 40, 40)
 RIGHT = (90, 90, 90)
-_PAD, _HEAD, _LEGEND_W = 8, 26, 230  # picture layout (pixels): margin, title band, legend width
+_PAD, _HEAD, _LEGEND_W = 8, 26, 230  # picture layout (pixels): margin, one-line title band, legend width
+_TITLE_PX, _TITLE_LINE = 16, 20  # title font size and line height (pixels)
 
 #: a panel's place in the picture: left, top and size (or width, height) in pixels, BEV extent in metres
 Panels = dict[str, dict[str, float]]
@@ -108,6 +109,45 @@ def _font(size: int) -> Font:
         return ImageFont.load_default()
 
 
+def _break_word(word: str, font: Font, width: int) -> list[str]:
+    """``word`` cut into pieces no wider than ``width`` pixels (a long file name has no spaces)."""
+    pieces = [""]
+    for ch in word:
+        if pieces[-1] and font.getlength(pieces[-1] + ch) > width:
+            pieces.append("")
+        pieces[-1] += ch
+    return pieces
+
+
+def title_lines(title: str, font: Font, width: int) -> list[str]:
+    """``title`` wrapped at spaces into lines no wider than ``width`` pixels in ``font``.
+
+    Words wider than a line (a long log name) are cut; the separating spaces are kept inside a
+    line and dropped at a break, so the words read in order.
+    """
+    lines: list[str] = []
+    line = ""
+    for word in title.split(" "):
+        candidate = f"{line} {word}" if line else word
+        if not line or font.getlength(candidate) <= width:
+            line = candidate
+        else:
+            lines.append(line.rstrip())
+            line = word
+        if font.getlength(line) > width:
+            *done, line = _break_word(line, font, width)
+            lines += done
+    if line.strip() or not lines:
+        lines.append(line.rstrip())
+    return lines
+
+
+def _draw_title(draw: ImageDraw.ImageDraw, lines: list[str], font: Font) -> None:
+    """The title's lines, one under the other, in the band at the top of the picture."""
+    for i, line in enumerate(lines):
+        draw.text((_PAD, 5 + i * _TITLE_LINE), line, fill=TEXT, font=font)
+
+
 def _columns(labels: np.ndarray, truth: np.ndarray | None, table: np.ndarray) -> list[tuple[str, np.ndarray]]:
     """(title, per-point colours) of each picture column: the prediction, or truth | prediction | diff."""
     if truth is None:
@@ -127,17 +167,19 @@ def _draw_column(
     draw: ImageDraw.ImageDraw,
     font: Font,
     left: int,
+    head: int,
     name: str,
     xyz: np.ndarray,
     rgb: np.ndarray,
     opts: RenderOptions,
 ) -> Panels:
-    """One picture column at ``left``: its BEV with the range image under it; returns their places."""
+    """One picture column at ``left``, below ``head``: its BEV with the range image under it; returns
+    their places."""
     from PIL import Image
 
-    top, key = _HEAD + 18, name.split(" ")[0]
+    top, key = head + 18, name.split(" ")[0]
     range_w, range_h = opts.bev_px, max(opts.range_h * 2, 32)
-    draw.text((left, _HEAD), f"{name}: bird's-eye view", fill=TEXT, font=font)
+    draw.text((left, head), f"{name}: bird's-eye view", fill=TEXT, font=font)
     canvas.paste(Image.fromarray(bev_image(xyz, rgb, opts)), (left, top))
     rtop = top + opts.bev_px + _PAD + 18
     draw.text((left, top + opts.bev_px + _PAD), f"{key}: range image", fill=TEXT, font=font)
@@ -153,17 +195,18 @@ def _draw_legend(
     draw: ImageDraw.ImageDraw,
     font: Font,
     lx: int,
+    head: int,
     labels: np.ndarray,
     truth: np.ndarray | None,
     class_names: Sequence[str],
     table: np.ndarray,
 ) -> None:
     """The classes present (in truth or prediction) with their predicted share, at column ``lx``."""
-    draw.text((lx, _HEAD), "classes (predicted share)", fill=TEXT, font=font)
+    draw.text((lx, head), "classes (predicted share)", fill=TEXT, font=font)
     counts = np.bincount(labels, minlength=256)
     shown = counts + (np.bincount(truth, minlength=256) if truth is not None else 0)
     total = max(int(counts.sum()), 1)
-    y = _HEAD + 22
+    y = head + 22
     entries = [(c, class_names[c]) for c in range(len(class_names)) if shown[c]]
     if shown[IGNORE_INDEX]:
         entries.append((IGNORE_INDEX, "ignored"))
@@ -202,17 +245,20 @@ def render_scan(
     columns = _columns(labels, truth, table)
     ncol = len(columns)
     width = _PAD + ncol * (opts.bev_px + _PAD) + _LEGEND_W
-    height = _HEAD + 18 + opts.bev_px + _PAD + 18 + max(opts.range_h * 2, 32) + _PAD
+    title_font = _font(_TITLE_PX)
+    lines = title_lines(title, title_font, width - 2 * _PAD) if title else []
+    head = _HEAD + max(len(lines) - 1, 0) * _TITLE_LINE  # the panels move down by the extra title lines
+    height = head + 18 + opts.bev_px + _PAD + 18 + max(opts.range_h * 2, 32) + _PAD
     canvas = Image.new("RGB", (width, height), BACKGROUND)
     draw = ImageDraw.Draw(canvas)
-    draw.text((_PAD, 5), title, fill=TEXT, font=_font(16))
+    _draw_title(draw, lines, title_font)
     small = _font(13)
     panels: Panels = {}
     for i, (name, rgb) in enumerate(columns):
         panels.update(
-            _draw_column(canvas, draw, small, _PAD + i * (opts.bev_px + _PAD), name, xyz, rgb, opts)
+            _draw_column(canvas, draw, small, _PAD + i * (opts.bev_px + _PAD), head, name, xyz, rgb, opts)
         )
-    _draw_legend(draw, small, _PAD + ncol * (opts.bev_px + _PAD), labels, truth, class_names, table)
+    _draw_legend(draw, small, _PAD + ncol * (opts.bev_px + _PAD), head, labels, truth, class_names, table)
     return canvas, panels
 
 

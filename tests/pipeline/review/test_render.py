@@ -134,3 +134,31 @@ def test_parquet_scan_with_a_null_coordinate_is_an_input_error(scene, tmp_path, 
     assert main(["render", str(path), "-o", str(tmp_path / "x.png")]) == 1
     err = capsys.readouterr().err
     assert "null x column" in err and "Traceback" not in err
+
+
+def test_a_long_title_wraps_within_the_picture(scene, tmp_path):
+    import shutil
+
+    from PIL import ImageDraw
+
+    from pipeline.review.render import _PAD, _TITLE_LINE, _font, title_lines
+
+    log = tmp_path / ("2024-05-17-14-32-08_vehicle-07_downtown-loop-northbound_" + "x" * 60 + ".mcap")
+    shutil.copy(scene["parquet"], log.with_suffix(".parquet"))
+    out = tmp_path / "scan.png"
+    assert main(["render", str(log.with_suffix(".parquet")), "-o", str(out)]) == 0
+    img = Image.open(out)
+    img.load()
+    width = img.size[0]
+    title = f"{log.with_suffix('.parquet').name}  /points  scan 0  log time 12.300 s  mean score 0.81"
+    # the title as render_job.frame_title writes it, wrapped to the picture: every line fits
+    font = _font(16)
+    lines = title_lines(title, font, width - 2 * _PAD)
+    assert len(lines) > 1 and "".join(lines).replace(" ", "") == title.replace(" ", "")
+    draw = ImageDraw.Draw(Image.new("RGB", (width, 100)))
+    assert all(draw.textbbox((_PAD, 0), line, font=font)[2] <= width - _PAD for line in lines)
+    # the rendered title band has no text in its right margin, and the panels sit below its lines
+    band = np.asarray(img.convert("RGB"))[: 5 + 2 * _TITLE_LINE]
+    assert (band[:, width - _PAD + 1 :] == (18, 18, 22)).all()
+    assert (band[:, : width // 2] != (18, 18, 22)).any(axis=-1).sum() > 0
+    assert min(p["top"] for p in _panels(img).values()) >= 5 + 2 * _TITLE_LINE
