@@ -300,41 +300,70 @@ def read_fleet_report(folder: str | Path) -> dict:
 _OK = {"done", "skipped", "ok", "labelled"}
 
 
+def number_text(v: float) -> str:
+    """A figure rounded for reading: thousands grouped, 2 decimals from 1 up, 3 significant below 1."""
+    if v != v or v in (float("inf"), float("-inf")):
+        return str(v)
+    if abs(v) >= 1000:
+        return f"{v:,.0f}"
+    if abs(v) >= 1:
+        return f"{v:.2f}"
+    return f"{v:.3g}"
+
+
+def cell_html(v: object) -> str:
+    """One value of the fleet report as table-cell HTML: a dict as a key/value table, a list of
+    dicts as a table, other lists comma-separated, floats rounded (``number_text``), text escaped."""
+    if isinstance(v, dict):
+        return _table(None, [[escape(str(k)), cell_html(x)] for k, x in v.items()]) if v else ""
+    if isinstance(v, list | tuple):
+        if v and all(isinstance(x, dict) for x in v):
+            keys = list(dict.fromkeys(k for x in v for k in x))
+            return _table(keys, [[cell_html(x.get(k)) for k in keys] for x in v])
+        return ", ".join(cell_html(x) for x in v)
+    if isinstance(v, float):
+        return number_text(v)
+    return "" if v is None else escape(str(v))
+
+
+def _failures_section(failed: list[dict]) -> list[str]:
+    """The failed inputs with their status and error, or "none"."""
+    out = [f"<h2>Failures ({len(failed)})</h2>"]
+    if not failed:
+        return [*out, '<p class="muted">none</p>']
+    rows = [
+        [
+            cell_html(r.get("input", "")),
+            f'<span class="bad">{cell_html(r.get("status", ""))}</span>',
+            cell_html(r.get("error") or ""),
+        ]
+        for r in failed
+    ]
+    return [*out, _table(["input", "status", "error"], rows)]
+
+
+def _fleet_summary(data: dict) -> list[str]:
+    """The run's facts, the totals and the workers' speeds, as tables."""
+    out = []
+    run, totals, workers = data.get("run"), data.get("totals"), data.get("workers")
+    if isinstance(run, dict) and run:
+        out += ["<h2>Run</h2>", cell_html(run)]
+    if isinstance(totals, dict) and totals:
+        out += ["<h2>Totals</h2>", _table(list(map(str, totals)), [[cell_html(v) for v in totals.values()]])]
+    if isinstance(workers, list) and workers and all(isinstance(w, dict) for w in workers):
+        out += ["<h2>Workers</h2>", cell_html(workers)]
+    return out
+
+
 def fleet_report_html(folder: str | Path) -> str:
     """The report page of a fleet output folder: totals, per-log table, failures, review list."""
     data = read_fleet_report(folder)
     inputs = data["inputs"]
     cols = ["input", "status", "output", "scans", "points", "seconds", "worker", "device", "attempts"]
-    rows = [[escape(str(r.get(c, "")) if r.get(c) is not None else "") for c in cols] for r in inputs]
+    rows = [[cell_html(r.get(c)) for c in cols] for r in inputs]
     failed = [r for r in inputs if str(r.get("status", "")).lower() not in _OK or r.get("error")]
-    body = [f"<h1>harpnext fleet report: {escape(Path(folder).resolve().name)}</h1>"]
-    run = data.get("run")
-    if isinstance(run, dict) and run:
-        body += ["<h2>Run</h2>", _table(None, [[escape(str(k)), escape(str(v))] for k, v in run.items()])]
-    totals = data.get("totals")
-    if isinstance(totals, dict) and totals:
-        body += [
-            "<h2>Totals</h2>",
-            _table(list(map(str, totals)), [[escape(str(v)) for v in totals.values()]]),
-        ]
-    body += [f"<h2>Logs ({len(inputs)})</h2>", _table(cols, rows, {3, 4, 5, 8})]
-    body.append(f"<h2>Failures ({len(failed)})</h2>")
-    if failed:
-        body.append(
-            _table(
-                ["input", "status", "error"],
-                [
-                    [
-                        escape(str(r.get("input", ""))),
-                        f'<span class="bad">{escape(str(r.get("status", "")))}</span>',
-                        escape(str(r.get("error") or "")),
-                    ]
-                    for r in failed
-                ],
-            )
-        )
-    else:
-        body.append('<p class="muted">none</p>')
+    body = [f"<h1>harpnext fleet report: {escape(Path(folder).resolve().name)}</h1>", *_fleet_summary(data)]
+    body += [f"<h2>Logs ({len(inputs)})</h2>", _table(cols, rows, {3, 4, 5, 8}), *_failures_section(failed)]
     shares = data.get("class_shares")
     if isinstance(shares, dict) and shares:
         vals = {str(k): float(v) for k, v in shares.items() if isinstance(v, int | float) and v > 0}
@@ -347,7 +376,7 @@ def fleet_report_html(folder: str | Path) -> str:
         keys = ["log", "topic", "log_time_ns", "mean_score"]
         body += [
             "<h2>Scans to review first</h2>",
-            _table(keys, [[escape(str(r.get(k, ""))) for k in keys] for r in review if isinstance(r, dict)]),
+            _table(keys, [[cell_html(r.get(k, "")) for k in keys] for r in review if isinstance(r, dict)]),
         ]
     return _page(f"harpnext fleet report: {Path(folder).name}", body)
 

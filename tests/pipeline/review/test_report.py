@@ -9,6 +9,7 @@ import re
 import pytest
 
 from pipeline.cli import main
+from pipeline.review.report import fleet_report_html, number_text
 from tests.helpers.browser import check_page, chromium_path
 from tests.helpers.scene import label_scene, write_scene_log
 
@@ -130,3 +131,40 @@ def test_time_charts_of_long_logs_are_binned():
     assert np.all(np.diff(bt) > 0)
     np.testing.assert_allclose(bv[:, 0], bt)
     np.testing.assert_allclose(bv[:, 1], 2 * bt)
+
+
+def test_fleet_report_shows_dicts_as_tables_and_rounds_floats(tmp_path):
+    out = _fleet(tmp_path)
+    path = out / "_harpnext" / "report.json"
+    report = json.loads(path.read_text())
+    report["run"].update(
+        {
+            "settings": {"precision": "bf16", "bad_messages": "skip"},
+            "wall_s": 12.345678901,
+            "scans_per_s": 0.0123456,
+        }
+    )
+    report["totals"]["label_seconds"] = 1234.5678
+    report["workers"] = [
+        {"worker": "w0", "device": "cpu", "logs": 2, "seconds": 3.14159265, "scans_per_s": 12.7323954}
+    ]
+    report["inputs"][0]["seconds"] = 1.23456789
+    path.write_text(json.dumps(report))
+    html = fleet_report_html(out)
+    assert "{" not in html.split("</style>", 1)[1] and "&#x27;" not in html  # no Python dict reprs
+    assert "<td>settings</td><td><table><tr><td>precision</td><td>bf16</td></tr>" in html
+    assert "<td>wall_s</td><td>12.35</td>" in html and "<td>scans_per_s</td><td>0.0123</td>" in html
+    assert "1,235" in html and "1234.5678" not in html and "1.23456789" not in html
+    assert "<h2>Workers</h2>" in html and "<td>3.14</td>" in html and "<td>12.73</td>" in html
+    assert ">1.23</td>" in html
+
+
+def test_number_text() -> None:
+    assert [number_text(v) for v in (0.0, 0.41, 0.000123456, 3.14159, 999.994, 1234567.8)] == [
+        "0",
+        "0.41",
+        "0.000123",
+        "3.14",
+        "999.99",
+        "1,234,568",
+    ]
