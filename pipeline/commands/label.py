@@ -56,7 +56,7 @@ ORDER = (
     *("batch_size", "topics", "labelled_suffix", "compression", "compression_level", "intensity_scale"),
     *("salvage", "bad_messages", "sensor_metadata", "calibration", "sensor_model", "overwrite", "quiet"),
     *("color", "uncertainty"),
-    *("compile", "low_score_threshold"),
+    *("compile", "low_score_threshold", "tta", "temporal"),
 )
 
 

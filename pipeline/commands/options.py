@@ -160,6 +160,22 @@ CompileOpt = Annotated[
         "(15-60 s on 2 cores); for long jobs. Needs a C++ compiler (CPU) or Triton (CUDA).",
     ),
 ]
+TtaOpt = Annotated[
+    int,
+    typer.Option(
+        "--tta",
+        help="Test-time augmentation: N views of each scan (identity, mirror, half turn, 0.95 scale, ...) "
+        "in one network call, their probabilities averaged (score and entropy from them); 1 to 8.",
+    ),
+]
+TemporalOpt = Annotated[
+    int,
+    typer.Option(
+        "--temporal",
+        help="Fuse each scan with K scans each way spread over 0.2-2 s (K=4), brought into its frame by "
+        "the log's /tf poses, else by KISS-ICP registration; movable classes are not smeared; 0 to 8.",
+    ),
+]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar, no summary.")]
 
 
@@ -186,6 +202,8 @@ class LabelFlags:
     uncertainty: UncertaintyOpt = False
     low_score_threshold: LowScoreOpt = 0.5
     compile: CompileOpt = False
+    tta: TtaOpt = 1
+    temporal: TemporalOpt = 0
     quiet: QuietOpt = False
 
     def label_options(self, **fixed: Any) -> LabelOptions:

@@ -50,6 +50,8 @@ class LabelOptions:
     format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
     fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
     compile: bool = False  # the network through torch.compile (harpnext.inference.compiled)
+    tta: int = 1  # views of each scan, probabilities averaged (harpnext.inference.tta); 1: one pass
+    temporal: int = 0  # neighbour scans each way fused with each scan (harpnext.fusion); 0: none
     overlap: bool | None = None  # decode and write on threads of their own; None: off the CPU (io_on_threads)
 
     def velodyne(self) -> VelodyneSettings | None:

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 from harpnext.errors import InputError
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.label.batching import Batches
+from pipeline.label.fusion_stage import OfflineStage, label_stage, offline_metadata
 from pipeline.label.metadata import _harpnext_metadata, parquet_metadata, sensors_metadata
 from pipeline.label.network import load_network, with_batch_size
 from pipeline.label.options import LabelOptions, LabelSummary
@@ -153,11 +154,21 @@ def _run(job: _Job) -> LabelSummary:
     """The job once its source is open and its network loaded: read, label, write, check, commit."""
     reader, writer = _start_io(job)
     try:
-        batches = Batches(job.seg, writer, job.batch_size, job.opts.uncertainty, job.summary.timings)
+        batches = label_stage(
+            job.opts,
+            job.seg,
+            writer,
+            job.batch_size,
+            job.summary.timings,
+            job.source,
+            job.say,
+            views=job.opts.tta,
+            neighbours=job.opts.temporal,
+        )
         _label_every_item(job, reader, batches)
         _finish_writing(job, writer)
         _refuse_nothing_labelled(job)
-        _commit(job)
+        _commit(job, offline_metadata(batches))
     except BaseException:
         reader.stop.set()
         writer.close()
@@ -282,7 +293,7 @@ def _start_io(job: _Job) -> tuple[Reader, _Writer]:
     return reader, writer
 
 
-def _label_every_item(job: _Job, reader: Reader, batches: Batches) -> None:
+def _label_every_item(job: _Job, reader: Reader, batches: Batches | OfflineStage) -> None:
     """Every item of the log through the batches, the decode side's notes said on the way.
 
     An error the reading raised is re-raised here; under --salvage a corrupt log ends the reading.
@@ -341,7 +352,7 @@ def _refuse_nothing_labelled(job: _Job) -> None:
         )
 
 
-def _commit(job: _Job) -> None:
+def _commit(job: _Job, offline: dict[str, str]) -> None:
     """The ``harpnext`` metadata record written and the output moved into place."""
     t0 = time.perf_counter()
     summary, sink = job.summary, job.sink
@@ -358,6 +369,7 @@ def _commit(job: _Job) -> None:
         job.plan.bad,
     )
     meta.update(sensors_metadata(job.assembler, job.source))
+    meta.update(offline)  # --tta / --temporal settings and pose sources (none for a plain job)
     sink.commit(meta)
     summary.timings["encode_write"] += time.perf_counter() - t0
     summary.messages = sink.messages

@@ -1,0 +1,53 @@
+"""``harpnext label --tta N --temporal K`` on a simulated MCAP log with /tf: lossless, recorded, fused."""
+
+import json
+
+from mcap.reader import make_reader
+
+from pipeline.label import LabelOptions, run_label
+from pipeline.synth import Drive, write_drive_mcap
+
+
+def _read(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        messages = [(c.topic, m.log_time, bytes(m.data)) for _, c, m in reader.iter_messages()]
+        meta = {r.name: r.metadata for r in reader.iter_metadata()}
+    return messages, meta
+
+
+def test_tta_and_temporal_keep_every_message_and_record_their_settings(tmp_path):
+    log = tmp_path / "drive.mcap"
+    write_drive_mcap(log, Drive(0, 6, "vlp16"))
+    fused_out, plain_out = tmp_path / "fused.mcap", tmp_path / "plain.mcap"
+    run_label(LabelOptions(log, fused_out, precision="fp32", quiet=True, tta=2, temporal=1))
+    run_label(LabelOptions(log, plain_out, precision="fp32", quiet=True))
+    original, _ = _read(log)
+    fused, meta = _read(fused_out)
+    plain, plain_meta = _read(plain_out)
+    assert set(original) <= set(fused) and set(original) <= set(plain)  # every input message, byte for byte
+    record = meta["harpnext"]
+    assert record["tta_views"] == "2" and record["temporal_neighbours"] == "1"
+    assert json.loads(record["pose_source"]) == {"/lidar/points": "tf"}
+    assert json.loads(record["temporal_offsets"]) == {"/lidar/points": [5]}
+    assert "tta_views" not in plain_meta["harpnext"]
+    labelled = [m for m in fused if m[0] == "/lidar/points/labelled"]
+    assert len(labelled) == 6
+    assert labelled != [m for m in plain if m[0] == "/lidar/points/labelled"]  # the fusion changed labels
+
+
+def test_counts_out_of_range_are_one_line_errors(tmp_path, capsys):
+    from pipeline.cli import main
+
+    log = tmp_path / "drive.mcap"
+    write_drive_mcap(log, Drive(0, 1, "vlp16"))
+    for flag, value, message in (
+        ("--tta", "9", "--tta takes 1 to 8"),
+        ("--temporal", "9", "--temporal takes 1 to 8"),
+    ):
+        code = main(
+            ["label", str(log), "-o", str(tmp_path / "out.mcap"), "--device", "cpu", "-q", flag, value]
+        )
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code != 0 and len(err) == 1 and message in err[0]
+        assert not (tmp_path / "out.mcap").exists()
