@@ -103,4 +103,6 @@ def parquet_metadata(seg: Segmenter, opts: LabelOptions) -> dict[str, str]:
         "harpnext.device": str(getattr(seg, "device", "")),
         "harpnext.precision": str(getattr(seg, "precision", opts.precision)),
         "harpnext.low_score_threshold": str(opts.low_score_threshold),
+        **({"harpnext.tta_views": str(opts.tta)} if opts.tta != 1 else {}),
+        **({"harpnext.temporal_neighbours": str(opts.temporal)} if opts.temporal else {}),
     }

@@ -51,3 +51,13 @@ def test_counts_out_of_range_are_one_line_errors(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert code != 0 and len(err) == 1 and message in err[0]
         assert not (tmp_path / "out.mcap").exists()
+
+
+def test_parquet_output_records_the_settings(tmp_path):
+    import pyarrow.parquet as pq
+
+    log = tmp_path / "drive.mcap"
+    write_drive_mcap(log, Drive(0, 2, "vlp16"))
+    run_label(LabelOptions(log, tmp_path / "out.parquet", precision="fp32", quiet=True, tta=2, temporal=1))
+    meta = pq.read_metadata(tmp_path / "out.parquet").metadata
+    assert meta[b"harpnext.tta_views"] == b"2" and meta[b"harpnext.temporal_neighbours"] == b"1"
