@@ -44,6 +44,8 @@ def output_settings(template: LabelOptions, fmt: str) -> dict[str, Any]:
         # only when set, so fleets labelled before the options existed still resume
         **({"calibration": str(template.calibration)} if template.calibration else {}),
         **({"sensor_model": template.sensor_model} if template.sensor_model else {}),
+        **({"tta": template.tta} if template.tta != 1 else {}),
+        **({"temporal": template.temporal} if template.temporal else {}),
         "color": template.color,
         "uncertainty": template.uncertainty,
         "low_score_threshold": template.low_score_threshold,

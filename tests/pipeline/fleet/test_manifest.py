@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pyarrow.parquet as pq
 
@@ -56,3 +57,17 @@ def test_resume_key():
     leveled = LabelOptions(input=None, output=None, compression_level=5)
     assert h != settings_hash(output_settings(leveled, "mcap"))
     assert "compression_level" not in output_settings(base, "mcap")  # fleets from before it still resume
+
+
+def test_resume_key_names_the_decoder_and_offline_settings_only_when_set():
+    base = settings_hash(output_settings(LabelOptions(input=None, output=None), "mcap"))
+    for changed in (
+        {"tta": 4},
+        {"temporal": 2},
+        {"sensor_model": "VLP16"},
+        {"calibration": Path("VLS128.yaml")},
+    ):
+        key = output_settings(LabelOptions(input=None, output=None, **changed), "mcap")
+        assert settings_hash(key) != base, changed
+    plain = output_settings(LabelOptions(input=None, output=None), "mcap")
+    assert not {"tta", "temporal", "sensor_model", "calibration"} & set(plain)  # older fleets resume
