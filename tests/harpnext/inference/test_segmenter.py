@@ -7,22 +7,12 @@ import torch
 from harpnext import Segmenter, get_preset
 from harpnext.bench.scangen import generate_scan
 from harpnext.errors import InputError
+from tests.helpers.segmenters import varied_segmenter
 
 
 @pytest.fixture(scope="module")
 def seg():
-    torch.manual_seed(0)
-    s = Segmenter("nuscenes", device="cpu")
-    # give BatchNorm non-trivial statistics so that predictions vary across points
-    s.model.train()
-    with torch.no_grad():
-        from harpnext.model.preprocess import preprocess
-
-        for i in range(3):
-            scan = torch.from_numpy(generate_scan(s.preset, 6000, seed=10 + i))
-            s.model(preprocess(scan, [len(scan)], s.preset))
-    s.model.eval()
-    return s
+    return varied_segmenter(scans=3, points=6000)
 
 
 def scans():

@@ -4,25 +4,16 @@ import numpy as np
 import pytest
 import torch
 
-from harpnext import Segmenter, get_preset
+from harpnext import get_preset
 from harpnext.bench.scangen import generate_scan
 from harpnext.errors import InputError
 from harpnext.inference.tta import MAX_VIEWS, AugmentedSegmenter, View, default_views, view_points
+from tests.helpers.segmenters import varied_segmenter
 
 
 @pytest.fixture(scope="module")
 def seg():
-    torch.manual_seed(0)
-    s = Segmenter("nuscenes", device="cpu")
-    s.model.train()
-    with torch.no_grad():
-        from harpnext.model.preprocess import preprocess
-
-        for i in range(2):
-            scan = torch.from_numpy(generate_scan(s.preset, 4000, seed=10 + i))
-            s.model(preprocess(scan, [len(scan)], s.preset))
-    s.model.eval()
-    return s
+    return varied_segmenter(scans=2, points=4000)
 
 
 @pytest.fixture(scope="module")
