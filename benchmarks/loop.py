@@ -1,12 +1,13 @@
 """The annotation loop end to end, on a sensor the bundled weights never saw (the simulator's VLP-16).
 
     python benchmarks/loop.py [--pool 30] [--heldout 20] [--k 6] [--seed 0] [--epochs N]
-                              [--precision bf16] [--work DIR] [--json OUT]
+                              [--rank score,entropy,balanced] [--precision bf16] [--work DIR] [--json OUT]
 
 1. simulates a VLP-16 drive of ``--pool`` scans (the team's log) and another of ``--heldout`` scans
    (the held-out drive, with its ground truth as a dataset);
-2. labels the pool drive with the demo weights (``harpnext label``);
-3. exports ``--k`` scans by uncertainty (``harpnext export scans --review K``) and ``--k`` scans
+2. labels the pool drive with the demo weights (``harpnext label --uncertainty``);
+3. exports ``--k`` scans by each ranking of ``--rank`` (``harpnext export scans --review K --rank R``:
+   score, entropy, balanced; the default is the export's default ranking alone) and ``--k`` scans
    drawn at random (seeded);
 4. writes the simulator's truth into the exported PCD files' ``label`` field, as an annotator would;
 5. converts both (``harpnext convert annotations``) and fine-tunes the demo weights on each
@@ -14,7 +15,7 @@
    its own);
 6. scores the demo weights and both fine-tuned ones on the held-out drive.
 
-Prints a table: before, after (uncertain), after (random), minutes and peak RSS of each fine-tune.
+Prints a table: before, after (each ranking), after (random), minutes and peak RSS of each fine-tune.
 ``--epochs`` shortens the fine-tunes (the recipe's schedule otherwise), for a quick run on a busy
 machine; a run with it is not the recipe's figure.
 """
@@ -63,7 +64,8 @@ def simulate(work: Path, pool: int, heldout: int, seed: int) -> tuple[Path, Path
     held_log = str(work / "heldout.mcap")
     sh("synth", "-n", str(heldout), "--sensor", SENSOR, "--seed", str(seed + 1000), "-o", held_log, "-q",
        "--dataset", str(held), "--split", "val", "--overwrite")  # fmt: skip
-    sh("label", str(work / "pool.mcap"), "-o", str(work / "pool_labelled.mcap"), "--overwrite", "-q")
+    sh("label", str(work / "pool.mcap"), "-o", str(work / "pool_labelled.mcap"), "--uncertainty",
+       "--overwrite", "-q")  # fmt: skip
     return work / "pool_labelled.mcap", held
 
 
@@ -83,20 +85,24 @@ def annotate(folder: Path, truth: dict[int, np.ndarray]) -> None:
         cloud.save(path, encoding=Encoding.BINARY)
 
 
-def exports(labelled: Path, work: Path, k: int, seed: int) -> dict[str, Path]:
-    """K scans by uncertainty and K at random, each in its own folder."""
+def exports(labelled: Path, work: Path, k: int, seed: int, rankings: list[str]) -> dict[str, Path]:
+    """K scans by each ranking and K at random, each in its own folder."""
     from pipeline.review.annotator_export import export_scans
 
-    picked = work / "uncertain"
-    export_scans(labelled, picked, fmt="pcd", review=k, overwrite=True)
+    out = {}
+    for ranking in rankings:
+        out[ranking] = work / f"rank_{ranking}"
+        shutil.rmtree(out[ranking], ignore_errors=True)
+        export_scans(labelled, out[ranking], fmt="pcd", review=k, overwrite=True, ranking=ranking)
     every = work / "every"
     export_scans(labelled, every, fmt="pcd", overwrite=True)
     chance = work / "random"
-    chance.mkdir(exist_ok=True)
+    shutil.rmtree(chance, ignore_errors=True)
+    chance.mkdir()
     shutil.copy(every / "review.json", chance / "review.json")
     for p in random.Random(seed).sample(sorted(every.glob("*.pcd")), k):
         shutil.copy(p, chance / p.name)
-    return {"uncertain": picked, "random": chance}
+    return out | {"random": chance}
 
 
 def truth_of(labelled: Path) -> dict[int, np.ndarray]:
@@ -145,6 +151,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--epochs", type=int, default=None, help="shorter fine-tunes than the recipe's")
     ap.add_argument("--precision", default="bf16", help="precision of the scoring runs")
+    ap.add_argument(
+        "--rank", default=None, help="rankings to compare, comma-separated (default: the export's)"
+    )
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
@@ -152,7 +161,10 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     labelled, heldout = simulate(work, a.pool, a.heldout, a.seed)
-    folders = exports(labelled, work, a.k, a.seed)
+    from pipeline.review.ranking import DEFAULT_RANKING
+
+    rankings = a.rank.split(",") if a.rank else [DEFAULT_RANKING]
+    folders = exports(labelled, work, a.k, a.seed, rankings)
     truth = truth_of(labelled)
     rows = {"before": {"miou": score("demo", heldout, a.precision)}}
     for name, folder in folders.items():
@@ -178,12 +190,8 @@ def print_table(rows: dict[str, dict[str, float]], a: argparse.Namespace) -> Non
     )
     print(f"{'weights':<18} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'peak RSS GiB':>13}")
     base = rows["before"]["miou"]
-    for name, label in (
-        ("before", "demo (before)"),
-        ("uncertain", "after (uncertain)"),
-        ("random", "after (random)"),
-    ):
-        r = rows[name]
+    for name, r in rows.items():
+        label = "demo (before)" if name == "before" else f"after ({name})"
         minutes = f"{r['minutes']:.1f}" if "minutes" in r else "-"
         rss = f"{r['peak_rss_gib']:.2f}" if "peak_rss_gib" in r else "-"
         print(f"{label:<18} {r['miou']:>7.1f} {r['miou'] - base:>+6.1f} {minutes:>8} {rss:>13}")

@@ -51,7 +51,14 @@ def scans(
     ),
     output: Path = typer.Option(..., "--output", "-o", help="Folder to write the files into."),
     review: int | None = typer.Option(
-        None, "--review", min=1, help="Export only the K scans to review first (lowest mean score)."
+        None, "--review", min=1, help="Export only the K scans to review first (see --rank)."
+    ),
+    rank: str = typer.Option(
+        "score",
+        "--rank",
+        help="How --review picks scans: score (lowest mean score), entropy (highest mean entropy; "
+        "needs a log labelled with --uncertainty) or balanced (uncertain points of every predicted "
+        "class covered, rare ones too). See docs/review.md.",
     ),
     topic: str | None = typer.Option(None, "--topic", "-t", help="Only scans of this input topic."),
     low_score: float = typer.Option(0.5, "--low-score", min=0.0, max=1.0, help="Low-score threshold."),
@@ -60,11 +67,21 @@ def scans(
     """Write PCD files (x y z intensity label rgb score) or Segments.ai segmentation labels per scan
     (``export LOG ...`` without the word ``scans`` does the same)."""
     from pipeline.review.annotator_export import FORMATS, export_scans
+    from pipeline.review.ranking import RANKINGS
 
     if to not in FORMATS:
         raise typer.BadParameter(f"{to!r} is not one of {', '.join(FORMATS)}", param_hint="--to")
+    if rank not in RANKINGS:
+        raise typer.BadParameter(f"{rank!r} is not one of {', '.join(RANKINGS)}", param_hint="--rank")
     done = export_scans(
-        log, output, fmt=to, review=review, topic=topic, overwrite=overwrite, threshold=low_score
+        log,
+        output,
+        fmt=to,
+        review=review,
+        topic=topic,
+        overwrite=overwrite,
+        threshold=low_score,
+        ranking=rank,
     )
     for s in done:
         typer.echo(f"{s.name}  mean score {s.mean_score:.3f}  low {s.low_score_share:.1%}")

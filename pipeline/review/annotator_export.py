@@ -18,7 +18,6 @@ Files are named after their log, topic and log time: ``drive__lidar_points__1717
 
 from __future__ import annotations
 
-import heapq
 import json
 import re
 from collections.abc import Iterator, Sequence
@@ -30,10 +29,10 @@ import numpy as np
 from harpnext.atomic import atomic_target, write_text_atomic
 from harpnext.data.labelsets import IGNORE_INDEX
 from harpnext.errors import InputError
-from pipeline.label.uncertainty import scan_uncertainty
 from pipeline.output_guard import check_overwrite
 from pipeline.pointcloud.colors import color_table, label_colors, pack_rgb
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
+from pipeline.review.ranking import DEFAULT_RANKING, RANKINGS, ScanSummary, rank, summarise
 from pipeline.review.scan_identity import identity_fields, intensity_scale_of
 
 FORMATS = ("pcd", "segments")
@@ -122,27 +121,29 @@ class ExportedScan:
     low_score_share: float
     files: tuple[Path, ...]
     identity: dict = field(default_factory=dict)  # review.json's trace of the scan (scan_identity)
+    mean_entropy: float | None = None  # with a log labelled with --uncertainty
 
 
 def _review(
-    frames: Iterator[LabelledFrame], k: int | None, threshold: float
-) -> Iterator[tuple[LabelledFrame, float, float]]:
-    """(frame, mean score, low share): all frames in log order, or the ``k`` with the lowest mean score."""
+    log: LabelledLog, topic: str | None, k: int | None, threshold: float, ranking: str
+) -> Iterator[tuple[LabelledFrame, ScanSummary]]:
+    """(frame, summary): every frame in log order, or (``k`` given) the ``k`` to review first in
+    ``ranking``'s order; the log is read twice then (summaries first), never held whole."""
+    classes = len(log.class_names)
+
+    def summary(seq: int, f: LabelledFrame) -> ScanSummary:
+        return summarise(seq, f.log_time_ns, f.labels, f.scores, f.entropy, classes, threshold)
+
+    frames = iter_frames(log, topic, truth=False)
     if k is None:
-        for f in frames:
-            yield (f, *scan_uncertainty(f.labels, f.scores, threshold))
+        for seq, f in enumerate(frames):
+            yield f, summary(seq, f)
         return
-    # the k lowest mean scores as a max-heap on (-mean)
-    heap: list[tuple[float, float, int, LabelledFrame]] = []
-    for seq, f in enumerate(frames):
-        mean, low = scan_uncertainty(f.labels, f.scores, threshold)
-        item = (-mean, low, -seq, f)
-        if len(heap) < k:
-            heapq.heappush(heap, item)
-        elif item[:3] > heap[0][:3]:
-            heapq.heapreplace(heap, item)
-    for neg, low, _, f in sorted(heap, key=lambda t: (-t[0], -t[1], -t[2])):
-        yield f, -neg, low
+    chosen = rank([summary(seq, f) for seq, f in enumerate(frames)], k, ranking)
+    place = {s.seq: i for i, s in enumerate(chosen)}
+    picked = [(place[seq], f) for seq, f in enumerate(iter_frames(log, topic, truth=False)) if seq in place]
+    for i, f in sorted(picked, key=lambda t: t[0]):
+        yield f, chosen[i]
 
 
 def export_scans(
@@ -154,10 +155,14 @@ def export_scans(
     topic: str | None = None,
     overwrite: bool = False,
     threshold: float = 0.5,
+    ranking: str = DEFAULT_RANKING,
 ) -> list[ExportedScan]:
-    """Write the scans of a labelled log (or the ``review`` least sure ones, lowest mean score first)."""
+    """Write the scans of a labelled log, or the ``review`` to correct first in ``ranking``'s order
+    (:mod:`pipeline.review.ranking`: score, entropy or balanced)."""
     if fmt not in FORMATS:
         raise InputError(f"unknown export format {fmt!r}; choose {' or '.join(FORMATS)}")
+    if ranking not in RANKINGS:
+        raise InputError(f"unknown ranking {ranking!r}; choose {', '.join(RANKINGS)}")
     if review is not None and review < 1:
         raise InputError("--review must be at least 1")
     log = open_labelled(log_path)
@@ -166,8 +171,8 @@ def export_scans(
         raise InputError(f"{out}: the output is a folder")
     table = color_table(log.colors)
     done = [
-        _write_scan(log, frame, mean, low, out, fmt, table, overwrite)
-        for frame, mean, low in _review(iter_frames(log, topic, truth=False), review, threshold)
+        _write_scan(log, frame, summary, out, fmt, table, overwrite)
+        for frame, summary in _review(log, topic, review, threshold, ranking)
     ]
     if not done:
         raise InputError(f"{log_path}: no labelled scans{f' on {topic}' if topic else ''} to export")
@@ -176,15 +181,14 @@ def export_scans(
             out / "segments_categories.json",
             json.dumps(segments_categories(log.class_names, log.colors), indent=2) + "\n",
         )
-    _write_review_index(out, log_path, done, log.facts.get("labelset"))
+    _write_review_index(out, log_path, done, log.facts.get("labelset"), ranking if review else None)
     return done
 
 
 def _write_scan(
     log: LabelledLog,
     frame: LabelledFrame,
-    mean: float,
-    low: float,
+    summary: ScanSummary,
     out: Path,
     fmt: str,
     table: np.ndarray,
@@ -208,7 +212,17 @@ def _write_scan(
         frame_id=frame.frame_id,
         intensity_scale=_intensity_scale(log, frame.topic),
     )
-    return ExportedScan(name, frame.topic, frame.log_time_ns, mean, low, tuple(files), identity)
+    s = summary
+    return ExportedScan(
+        name,
+        frame.topic,
+        frame.log_time_ns,
+        s.mean_score,
+        s.low_score_share,
+        tuple(files),
+        identity,
+        s.mean_entropy,
+    )
 
 
 def _intensity_scale(log: LabelledLog, topic: str) -> float | None:
@@ -221,9 +235,14 @@ def _intensity_scale(log: LabelledLog, topic: str) -> float | None:
 
 
 def _write_review_index(
-    out: Path, log_path: str | Path, done: list[ExportedScan], labelset: str | None = None
+    out: Path,
+    log_path: str | Path,
+    done: list[ExportedScan],
+    labelset: str | None = None,
+    ranking: str | None = None,
 ) -> None:
-    """``review.json``: the exported scans in order, with their scores, files and identity."""
+    """``review.json``: the exported scans in order, with their scores, files and identity, and the
+    ranking that picked them (absent when every scan was exported)."""
     index = [
         {
             "name": s.name,
@@ -231,6 +250,7 @@ def _write_review_index(
             "log_time_ns": s.log_time_ns,
             "mean_score": round(s.mean_score, 5),
             "low_score_share": round(s.low_score_share, 5),
+            **({} if s.mean_entropy is None else {"mean_entropy": round(s.mean_entropy, 5)}),
             "files": [p.name for p in s.files],
             **s.identity,
         }
@@ -238,5 +258,13 @@ def _write_review_index(
     ]
     write_text_atomic(
         out / "review.json",
-        json.dumps({"source": str(log_path), "labelset": labelset, "scans": index}, indent=2),
+        json.dumps(
+            {
+                "source": str(log_path),
+                "labelset": labelset,
+                **({"ranking": ranking} if ranking else {}),
+                "scans": index,
+            },
+            indent=2,
+        ),
     )
