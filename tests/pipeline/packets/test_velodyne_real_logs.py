@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from pipeline.packets.assembler import ScanAssembler
+from pipeline.packets.base import Rotation
 from pipeline.packets.velodyne_settings import VelodyneSettings
 from pipeline.pointcloud import PointCloud2Codec
 from pipeline.sources import MessageRecord, open_source
@@ -66,19 +67,56 @@ def _vls128_truth_and_ours(shared: Path, settings: VelodyneSettings | None) -> t
     return read_pcd(shared / "samples" / VLS128_TRUTH), _xyz(rec)
 
 
-def test_vls128_with_its_calibration_matches_the_nebula_ground_truth(shared):
+def _driver_timing(points: np.ndarray, calibration: Path) -> np.ndarray:
+    """x, y, z of velodyne-decoder's (N, 8) VLS-128 points re-timed as the ROS drivers (nebula,
+    velodyne_pointcloud's ``unpack_vls128``) do: they step the azimuth by the block-to-block
+    difference times each firing group's fraction of the sequence, and the four blocks of a sequence
+    share one azimuth, so banks 1-3 (lasers 0-95) and the packet's last block get no turn at all.
+    velodyne-decoder turns every laser by ``rate * (group + 2 * (laser // 64)) * 2.667 us``."""
+    import yaml
+
+    lasers = yaml.safe_load(calibration.read_text())["lasers"]
+    vert = np.array([entry["vert_correction"] for entry in lasers])
+    laser = np.array([entry["laser_id"] for entry in lasers])[np.argsort(vert, kind="stable")]
+    laser = laser[points[:, 6].astype(np.int64)]  # the library's ring is the elevation rank
+    group, t = laser // 8, points[:, 4].astype(np.float64)
+    rate = 360.0 / (t.max() - t.min())  # degrees a second, one rotation a message
+    library = rate * (group + 2 * (laser // 64)) * 2.66666e-6
+    last_bank_turned = (laser >= 96) & (points[:, 5].astype(np.int64) % 3 < 2)
+    driver = np.where(last_bank_turned, rate * 53.333e-6 * 0.05 * (group + group // 8), 0.0)
+    turn = np.radians(driver - library)  # azimuth runs clockwise: x = r cos(az), y = -r sin(az)
+    x, y = points[:, 0].astype(np.float64), points[:, 1].astype(np.float64)
+    c, s = np.cos(turn), np.sin(turn)
+    return np.stack([x * c + y * s, y * c - x * s, points[:, 2]], 1)
+
+
+def test_vls128_with_its_calibration_matches_the_nebula_ground_truth(shared, monkeypatch):
+    import pipeline.packets.velodyne as velodyne
+
     samples = shared / "samples"
+    raw: list[np.ndarray] = []
+    to_rotation = velodyne.to_rotation
+
+    def keeping(stamp_s: float, points: np.ndarray) -> Rotation:
+        raw.append(points)
+        return to_rotation(stamp_s, points)
+
+    monkeypatch.setattr(velodyne, "to_rotation", keeping)
     settings = VelodyneSettings(calibration=samples / VLS128_CALIBRATION, min_range=0.3, max_range=300.0)
     truth, ours = _vls128_truth_and_ours(shared, settings)
-    assert len(truth) == 208_680 and abs(len(ours) - len(truth)) / len(truth) < 0.01
+    assert len(truth) == 208_680 and len(ours) == 209_907
     near = within(truth, ours, 0.05)
-    # measured: 81.2 % within 5 cm (55 % within 2 cm); ranges and elevations agree to 1e-5 m and
-    # 1e-7 deg. The rest are the azimuths of lasers 0-95 (banks 1-3) beyond ~20 m: velodyne-decoder
-    # turns each laser's azimuth by its firing time within the 53.3 us sequence, nebula only for the
-    # last bank (its block-to-block difference is 0 inside a sequence), up to 0.12 deg apart.
-    assert near.mean() > 0.80
+    # measured: 81.2 % within 5 cm (55.1 % within 2 cm); ranges and elevations agree to 1e-5 m and
+    # 1e-7 deg. The rest are the azimuths of lasers 0-95 beyond ~20 m, turned by their firing time
+    # here and not by the drivers (up to 0.12 deg): re-timed as the drivers do, every truth point
+    # is within 5 cm (99.7 % within 2 cm; the rest beyond 130 m, the drivers' 0.01-degree azimuth).
+    assert 0.80 < near.mean() < 0.85
     far = np.linalg.norm(truth, axis=1) > 20.0
     assert near[~far].mean() > 0.99  # within 20 m, 0.12 deg is under 5 cm
+    (points,) = [p for p in raw if len(p) == len(ours)]
+    assert np.array_equal(points[:, :3], ours.astype(np.float32))
+    retimed = _driver_timing(points, samples / VLS128_CALIBRATION)
+    assert within(truth, retimed, 0.05).mean() > 0.999 and within(truth, retimed, 0.02).mean() > 0.99
     # the file's distance_resolution (7 mm) would stretch every range by 1.75: the 4 mm unit is used
     assert np.median(np.linalg.norm(ours, axis=1)) == pytest.approx(
         np.median(np.linalg.norm(truth, axis=1)), rel=0.01
