@@ -6,10 +6,14 @@ more puts every point on a pixel border it did not share before, and half a turn
 the front), and a scale (depth and cluster features change, the pixels do not). The network is not
 equivariant to any of them, so each view makes different mistakes and their mean is better than one.
 
-The V views of a scan are concatenated and projected as a batch of V scans: one network call per
-scan (``Segmenter.probabilities``), no Python loop over views. Every view keeps the scan's point
-order, so view ``v``'s probabilities of point ``i`` sit in row ``v * N + i`` and are averaged back
-onto the original points on the device.
+The V views of a scan are concatenated and projected as batches of ``views_per_forward`` scans
+(``Segmenter.probabilities``, one network call per chunk), the chunk chosen as the plain job's
+batch would run: ``Segmenter.scans_per_forward`` when set, else one on the CPU (the pixel maps of
+one scan dominate the peak there and a larger convolution batch gains nothing) and the job's batch
+size on CUDA. So the peak memory of ``--tta N`` is that of the plain job, not N scans' worth. Every
+view keeps the scan's point order, so view ``v``'s probabilities of point ``i`` sit in row
+``v * N + i`` of its chunk; the chunks' sums accumulate on the device and are averaged back onto
+the original points there.
 """
 
 from __future__ import annotations
@@ -75,29 +79,50 @@ def view_points(points: torch.Tensor, views: Sequence[View], width: int) -> torc
     return torch.cat([xyz, inten], dim=2).reshape(-1, 4)
 
 
-class AugmentedSegmenter:
-    """A ``Segmenter`` run on several views of each scan, returning the averaged probabilities."""
+def views_per_forward(segmenter: Segmenter, batch_size: int) -> int:
+    """The views one network call takes: as many scans as the plain job's forward of ``batch_size``."""
+    fixed = getattr(segmenter, "scans_per_forward", None)  # a stand-in segmenter may not set it
+    if fixed:
+        return int(fixed)
+    return max(1, batch_size) if segmenter.device.type == "cuda" else 1
 
-    def __init__(self, segmenter: Segmenter, views: int | Sequence[View] = 4):
+
+class AugmentedSegmenter:
+    """A ``Segmenter`` run on several views of each scan, returning the averaged probabilities.
+
+    ``chunk`` views go through the network per call (default ``views_per_forward`` with the views
+    as the batch: one on the CPU, all of them on CUDA); the result does not depend on it.
+    """
+
+    def __init__(self, segmenter: Segmenter, views: int | Sequence[View] = 4, *, chunk: int | None = None):
         self.segmenter = segmenter
         width = segmenter.preset.width
         self.views = default_views(views, width) if isinstance(views, int) else tuple(views)
         if not self.views:
             raise InputError("test-time augmentation needs at least one view")
+        if chunk is not None and chunk < 1:
+            raise InputError(f"views per network call must be at least 1; got {chunk}")
+        self.chunk = chunk or views_per_forward(segmenter, len(self.views))
 
     @torch.inference_mode()
     def probabilities(self, scan: np.ndarray | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """((N, C) mean probabilities over the views, (N,) valid mask) of one scan, on the device."""
         seg = self.segmenter
         pts = _as_points(scan, 0).to(seg.device)
-        n, v = pts.shape[0], len(self.views)
+        n = pts.shape[0]
         if n == 0:
             return pts.new_zeros(0, seg.preset.num_classes), torch.zeros(0, dtype=torch.bool)
-        sizes = torch.full((v,), n, dtype=torch.long)
-        probs, valid = seg.probabilities(view_points(pts, self.views, seg.preset.width), sizes)
-        counts = valid.view(v, n).sum(dim=0)
-        mean = probs.view(v, n, -1).sum(dim=0) / counts.clamp_min(1).unsqueeze(1).float()
-        return mean, counts > 0
+        total = torch.zeros(n, seg.preset.num_classes, dtype=torch.float32, device=pts.device)
+        counts = torch.zeros(n, dtype=torch.long, device=pts.device)
+        for first in range(0, len(self.views), self.chunk):
+            chunk = self.views[first : first + self.chunk]
+            sizes = torch.full((len(chunk),), n, dtype=torch.long)
+            probs, valid = seg.probabilities(view_points(pts, chunk, seg.preset.width), sizes)
+            total += probs.view(len(chunk), n, -1).sum(dim=0)
+            counts += valid.view(len(chunk), n).sum(dim=0)
+            del probs, valid
+        total /= counts.clamp_min(1).unsqueeze(1).float()
+        return total, counts > 0
 
     def predict(
         self, scans: Sequence[np.ndarray | torch.Tensor], *, uncertainty: bool = False

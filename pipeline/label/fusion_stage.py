@@ -6,10 +6,12 @@ window; the items (scans and the records between them) wait in log order until e
 them is fused, then go to the writer unchanged, so the output runs as far behind the input as the
 window reaches ahead and memory holds the window, never the log.
 
-Poses, per topic, decided at its first scan: the TF chain from the fixed frame to the cloud's frame
-(``pipeline.tf.messages.TfPoses``) when it resolves there, else KISS-ICP registration
-(``harpnext.fusion.registration``). A scan whose TF lookup fails later passes through unfused and is
-counted (``fallbacks``).
+Poses, per topic, decided at its first scan: for a log, the TF chain from the fixed frame to the
+cloud's frame (``pipeline.tf.messages.TfPoses``) when it resolves there; for scan folders and
+Parquet, the poses the dataset stores (``pipeline.label.dataset_poses``: the scan schema's ``pose``
+column, SemanticKITTI's poses.txt + calib.txt) when the first scan has one; else KISS-ICP
+registration (``harpnext.fusion.registration``). A scan whose pose lookup fails later passes
+through unfused and is counted (``fallbacks``).
 """
 
 from __future__ import annotations
@@ -35,11 +37,13 @@ if TYPE_CHECKING:
     from harpnext.fusion import FusedScan, ScanVotes, TemporalFusion
     from harpnext.fusion.registration import ScanOdometry
     from harpnext.inference.segmenter import Prediction
-    from pipeline.pointcloud.codec import Cloud
+    from pipeline.label.dataset_poses import DatasetPoses
     from pipeline.sources import Source
 
 #: seconds between scans assumed until a topic's second scan gives its own
 DEFAULT_PERIOD_S = 0.1
+#: how the notes name a pose source
+_NAMES = {"tf": "TF", "dataset": "dataset", "registration": "registered"}
 
 
 class PoseLookup(Protocol):
@@ -59,12 +63,12 @@ class _Waiting:
 class _TopicWindow:
     """One topic's fusion state: the first scan (held until the second gives the period), the window."""
 
-    source: str  # "tf" or "registration"
+    source: str  # "tf", "dataset" or "registration"
     odometry: ScanOdometry | None = None
     window: TemporalFusion | None = None
     first: ScanVotes | None = None
     first_stamp: int = 0
-    fallbacks: int = 0  # scans whose TF lookup failed (labelled unfused)
+    fallbacks: int = 0  # scans whose TF or dataset pose was missing (labelled unfused)
     first_fallback_ns: int = 0
 
 
@@ -80,13 +84,16 @@ class OfflineStage:
     uncertainty: bool
     timings: dict[str, float]
     note: Callable[[str], None]
+    batch_size: int = 1  # the plain job's: the views per network call follow from it
+    dataset: DatasetPoses | None = None  # a scan folder's or Parquet input's stored poses, before TF
     topics: dict[str, _TopicWindow] = field(default_factory=dict)
     _queue: deque[_Waiting] = field(default_factory=deque)
 
     def __post_init__(self) -> None:
-        from harpnext.inference.tta import AugmentedSegmenter
+        from harpnext.inference.tta import AugmentedSegmenter, views_per_forward
 
-        self.augmented = AugmentedSegmenter(self.seg, self.views)
+        chunk = views_per_forward(self.seg, self.batch_size)
+        self.augmented = AugmentedSegmenter(self.seg, self.views, chunk=chunk)
 
     def add(self, item: _Item) -> None:
         """Label or queue ``item``; hand the writer every item whose scans are all fused."""
@@ -110,14 +117,15 @@ class OfflineStage:
             self._drain(state, final=True)
             if state.fallbacks:
                 self.note(
-                    f"warning: {topic}: {state.fallbacks} scan(s) had no TF pose at their stamp "
+                    f"warning: {topic}: {state.fallbacks} scan(s) had no {_NAMES[state.source]} pose at "
+                    "their stamp "
                     f"(first at {state.first_fallback_ns} ns); --temporal labelled them unfused"
                 )
         self._release()
 
     @property
     def pose_sources(self) -> dict[str, str]:
-        """Where each topic's poses came from ("tf" or "registration")."""
+        """Where each topic's poses came from ("tf", "dataset" or "registration")."""
         return {topic: state.source for topic, state in self.topics.items()}
 
     def _fused(self, waiting: _Waiting, probs: torch.Tensor, valid: torch.Tensor) -> None:
@@ -132,9 +140,9 @@ class OfflineStage:
         cloud, record = waiting.item.cloud, waiting.item.record
         assert cloud is not None and waiting.item.points is not None and isinstance(record, MessageRecord)
         name = record.channel.topic
-        state = self.topics.get(name) or self._new_topic(name, cloud.frame_id, cloud.stamp_ns)
+        state = self.topics.get(name) or self._new_topic(waiting.item)
         xyz = torch.as_tensor(waiting.item.points[:, :3]).to(probs.device)
-        votes = ScanVotes(waiting, xyz, probs, valid, self._pose(state, name, cloud, waiting.item.points))
+        votes = ScanVotes(waiting, xyz, probs, valid, self._pose(state, waiting.item))
         if state.window is None:
             if state.first is None:  # the period is known at the second scan
                 state.first, state.first_stamp = votes, cloud.stamp_ns
@@ -145,28 +153,38 @@ class OfflineStage:
             state.first = None
         self._emit(state.window.push(votes))
 
-    def _new_topic(self, topic: str, frame_id: str, stamp_ns: int) -> _TopicWindow:
-        tf_pose = self.poses(frame_id, stamp_ns, topic) if self.poses is not None else None
-        if tf_pose is not None:
-            state = _TopicWindow("tf")
+    def _new_topic(self, item: _Item) -> _TopicWindow:
+        assert item.cloud is not None and isinstance(item.record, MessageRecord)
+        topic, kind = item.record.channel.topic, "dataset" if self.dataset is not None else "tf"
+        if self._lookup(item) is not None:
+            state = _TopicWindow(kind)
         else:
             from harpnext.fusion.registration import ScanOdometry
 
             state = _TopicWindow("registration", ScanOdometry())
             self.note(
-                f"{topic}: no TF pose for frame {frame_id!r}; --temporal registers its scans (KISS-ICP)"
+                f"{topic}: no {_NAMES[kind]} pose for frame {item.cloud.frame_id!r}; "
+                "--temporal registers its scans (KISS-ICP)"
             )
         self.topics[topic] = state
         return state
 
-    def _pose(self, state: _TopicWindow, topic: str, cloud: Cloud, points: np.ndarray) -> np.ndarray | None:
+    def _lookup(self, item: _Item) -> np.ndarray | None:
+        """The scan's pose from the dataset (by topic and index) or from TF (by frame and stamp)."""
+        cloud, record = item.cloud, item.record
+        assert cloud is not None and isinstance(record, MessageRecord)
+        if self.dataset is not None:
+            return self.dataset(record.channel.topic, record.sequence)
+        return self.poses(cloud.frame_id, cloud.stamp_ns, record.channel.topic) if self.poses else None
+
+    def _pose(self, state: _TopicWindow, item: _Item) -> np.ndarray | None:
+        assert item.cloud is not None and item.points is not None
         if state.odometry is not None:
-            return state.odometry.pose(points[:, :3])
-        assert self.poses is not None
-        pose = self.poses(cloud.frame_id, cloud.stamp_ns, topic)
+            return state.odometry.pose(item.points[:, :3])
+        pose = self._lookup(item)
         if pose is None:
             state.fallbacks += 1
-            state.first_fallback_ns = state.first_fallback_ns or cloud.stamp_ns
+            state.first_fallback_ns = state.first_fallback_ns or item.cloud.stamp_ns
         return pose
 
     def _window(self, period_s: float) -> TemporalFusion:
@@ -213,8 +231,9 @@ def label_stage(
     """``Batches`` for a plain job; the ``OfflineStage`` for ``views`` > 1 (``--tta``) or
     ``neighbours`` > 0 (``--temporal``).
 
-    Both counts are checked here, before the first scan is read; with ``--temporal`` the log's TF
-    is read first (one extra pass, ``pipeline.tf.messages.tf_poses_for``).
+    Both counts are checked here, before the first scan is read; with ``--temporal`` a log's TF is
+    read first (one extra pass, ``pipeline.tf.messages.tf_poses_for``), a scan folder's or
+    Parquet input's stored poses are looked up per scan (``DatasetPoses``).
     """
     if views == 1 and neighbours == 0:
         return Batches(seg, writer, batch_size, opts.uncertainty, timings)
@@ -225,8 +244,14 @@ def label_stage(
     default_views(views, seg.preset.width)  # InputError for N out of range
     if neighbours:
         neighbour_offsets(neighbours, DEFAULT_PERIOD_S)  # InputError for K out of range
+    from pipeline.label.dataset_poses import DatasetPoses
+    from pipeline.sources.scan_meta import ScanMetaSource
+
     poses = tf_poses_for(source, opts.input, opts.salvage, note) if neighbours else None
-    return OfflineStage(seg, writer, views, neighbours, poses, opts.uncertainty, timings, note)
+    dataset = DatasetPoses(source) if neighbours and isinstance(source, ScanMetaSource) else None
+    return OfflineStage(
+        seg, writer, views, neighbours, poses, opts.uncertainty, timings, note, batch_size, dataset
+    )
 
 
 def offline_metadata(stage: Batches | OfflineStage) -> dict[str, str]:

@@ -1,5 +1,7 @@
 """Test-time augmentation: views batched through the network, probabilities averaged back."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -7,7 +9,14 @@ import torch
 from harpnext import get_preset
 from harpnext.bench.scangen import generate_scan
 from harpnext.errors import InputError
-from harpnext.inference.tta import MAX_VIEWS, AugmentedSegmenter, View, default_views, view_points
+from harpnext.inference.tta import (
+    MAX_VIEWS,
+    AugmentedSegmenter,
+    View,
+    default_views,
+    view_points,
+    views_per_forward,
+)
 from tests.helpers.segmenters import varied_segmenter
 
 
@@ -42,7 +51,7 @@ def test_views_change_the_result_in_one_network_call(seg, scan, monkeypatch):
         return forward(points, sizes)
 
     monkeypatch.setattr(seg, "_forward_valid", counted)
-    aug = AugmentedSegmenter(seg, 4)
+    aug = AugmentedSegmenter(seg, 4, chunk=4)
     probs, valid = aug.probabilities(scan)
     assert calls == [[len(scan)] * 4]  # the 4 views as one batch of 4 scans, one forward
     assert probs.shape == (len(scan), 16) and not bool(valid[5]) and int(valid.sum()) == len(scan) - 1
@@ -70,3 +79,31 @@ def test_views_are_the_transforms_they_name():
 def test_view_count_out_of_range(seg, n):
     with pytest.raises(InputError, match="--tta takes 1 to"):
         AugmentedSegmenter(seg, n)
+
+
+def test_views_in_chunks_give_the_same_mean_with_one_call_per_chunk(seg, scan, monkeypatch):
+    whole = AugmentedSegmenter(seg, 5, chunk=5).probabilities(scan)
+    calls = []
+    forward = seg._forward_valid
+
+    def counted(points, sizes):
+        calls.append(sizes.numel())
+        return forward(points, sizes)
+
+    monkeypatch.setattr(seg, "_forward_valid", counted)
+    chunked = AugmentedSegmenter(seg, 5, chunk=2).probabilities(scan)
+    assert calls == [2, 2, 1]  # batched per chunk: the peak holds two views' pixel maps, not five
+    torch.testing.assert_close(chunked[0], whole[0], atol=1e-5, rtol=0)
+    assert torch.equal(chunked[1], whole[1])
+    calls.clear()
+    AugmentedSegmenter(seg, 3).probabilities(scan)  # the CPU's default: as the plain job, one scan a call
+    assert calls == [1, 1, 1]
+
+
+def test_views_per_forward_follows_the_plain_batch(seg):
+    assert views_per_forward(seg, 8) == 1  # the CPU runs one scan per forward in a plain batch too
+    cuda = SimpleNamespace(scans_per_forward=None, device=torch.device("cuda"))
+    assert views_per_forward(cuda, 8) == 8
+    assert views_per_forward(SimpleNamespace(scans_per_forward=3, device=torch.device("cpu")), 8) == 3
+    with pytest.raises(InputError, match="at least 1"):
+        AugmentedSegmenter(seg, 2, chunk=0)
