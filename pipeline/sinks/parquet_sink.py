@@ -27,13 +27,18 @@ from harpnext.data.scan_schema import scan_schema
 from harpnext.data.scan_table import DICTIONARY_COLUMNS, STATISTICS_COLUMNS, scan_table
 from harpnext.inference.allocator import release_freed_memory
 from pipeline.records import Record
-from pipeline.sinks.atomic import AtomicFile
+from pipeline.sinks.atomic import open_output
 from pipeline.sinks.base import LabelledScan
 
 #: most scans buffered into one row group
 SCANS_PER_GROUP = 32
 #: a row group is written early once the buffered scans hold this many points (bounds the buffer)
 POINTS_PER_GROUP = 4_000_000
+
+
+#: the ``harpnext`` record's keys a Parquet footer gets at commit: the intensity rules, the source's
+#: notes and, with ``--temporal``, each topic's neighbour offsets, pose source and pose fallbacks
+FOOTER_KEYS = ("intensity", "source_notes", "temporal_offsets", "pose_source", "pose_fallbacks")
 
 
 def _optional_column(scan: LabelledScan, kind: str) -> np.ndarray | None:
@@ -74,7 +79,7 @@ class ParquetSink:
         self.schema = scan_schema(
             labelset=labelset, class_names=tuple(class_names), extra_metadata=extra_metadata
         )
-        self._file = AtomicFile(self.path, overwrite)
+        self._file = open_output(path, overwrite)  # a URL string: a multipart upload
         self._writer = pq.ParquetWriter(
             self._file.file,
             self.schema,
@@ -136,10 +141,10 @@ class ParquetSink:
         release_freed_memory()  # the row group's scans, kept, would fragment the heap (README: Memory)
 
     def commit(self, metadata: dict[str, str]) -> None:
-        """Write what is buffered, the job's intensity rules and source notes (``harpnext.intensity``,
-        ``harpnext.source_notes``: known only now) into the footer, and move the file into place."""
+        """Write what is buffered and what is known only now into the footer (``harpnext.<key>`` for
+        the keys of ``FOOTER_KEYS`` the job gave), and move the file into place."""
         self._flush()
-        known = {f"harpnext.{k}": metadata[k] for k in ("intensity", "source_notes") if metadata.get(k)}
+        known = {f"harpnext.{k}": metadata[k] for k in FOOTER_KEYS if metadata.get(k)}
         if known:
             self._writer.add_key_value_metadata(known)
         self._writer.close()
