@@ -18,6 +18,7 @@ from pipeline.info.geometry import elevation_deg
 from pipeline.info.preset_advice import best_preset, cloud_beams
 from pipeline.packets import MissingExtraError, is_packet_schema, packet_kind
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
+from pipeline.packets.messages import is_ouster_imu_packet
 from pipeline.packets.ouster import require_sdk
 from pipeline.packets.velodyne_settings import VelodyneSettings
 from pipeline.pointcloud import (
@@ -188,6 +189,8 @@ class _Inspection:
             self.lidars[ch.id].add(rec.data)
         elif is_tf_record(rec):
             add_tf_record(self.tf, rec)
+        if is_ouster_imu_packet(rec.data, ch.schema_name, ch.message_encoding):
+            return  # an IMU packet topic is not LiDAR, with or without the ouster extra
         if is_packet_schema(ch.schema_name):
             entry["lidar"] = True
         if ch.topic not in self.packet_notes:
@@ -310,7 +313,7 @@ def _first_damage(source: Source) -> str | None:
 
 
 def _packet_topics(topics: dict[int, dict[str, Any]]) -> list[str]:
-    return [e["topic"] for e in topics.values() if is_packet_schema(e["type"])]
+    return [e["topic"] for e in topics.values() if is_packet_schema(e["type"]) and e["lidar"]]
 
 
 def format_info(info: dict[str, Any]) -> str:

@@ -39,6 +39,8 @@ UNDECODED_PACKETS = {
 _VELODYNE_PACKET_DEF = "builtin_interfaces/Time stamp\nuint8[1206] data\n"
 _VELODYNE_SCAN_DEF = "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
 _OUSTER_PACKET_DEF = "uint8[] buf\n"
+#: bytes in an Ouster IMU packet (every firmware and profile)
+OUSTER_IMU_PACKET_SIZE = 48
 
 
 def packet_kind(schema_name: str) -> str | None:
@@ -64,6 +66,24 @@ def undecoded_packets(schema_name: str) -> str | None:
 
 def is_packet_schema(schema_name: str) -> bool:
     return packet_kind(schema_name) is not None
+
+
+def is_ouster_imu_packet(data: bytes | memoryview, schema_name: str, message_encoding: str) -> bool:
+    """Whether an Ouster ``PacketMsg`` message carries an IMU packet rather than lidar data.
+
+    ouster-ros records both in the same message type (``/os_node/imu_packets`` beside
+    ``/os_node/lidar_packets``); an IMU packet is 48 bytes in every firmware and profile, a lidar
+    packet kilobytes, so the size tells them apart without the SDK or the sensor metadata.
+    """
+    if packet_kind(schema_name) != "ouster" or len(data) > 4 * OUSTER_IMU_PACKET_SIZE:
+        return False
+    raw = bytes(data)
+    if message_encoding == "ros1":  # uint8[] buf: a little-endian uint32 length, then the bytes
+        head, little = raw[:4], True
+    else:  # CDR: a 4-byte encapsulation header (byte 1 odd: little-endian), then the same
+        head, little = raw[4:8], len(raw) > 1 and bool(raw[1] & 1)
+    size = int.from_bytes(head, "little" if little else "big")
+    return len(head) == 4 and size == OUSTER_IMU_PACKET_SIZE
 
 
 def is_string_schema(schema_name: str) -> bool:

@@ -1,5 +1,5 @@
 """``info`` on an Ouster packet bag without the ``ouster`` extra says the extra is missing, on the
-packet topics only, wherever the metadata topic lies."""
+lidar packet topic only (not the metadata or the IMU packet topic), wherever the metadata topic lies."""
 
 from __future__ import annotations
 
@@ -34,6 +34,23 @@ def test_ouster_bag_names_the_missing_extra(
     assert lidar["lidar"] and "cloud" not in lidar
     assert "needs the optional library ouster" in lidar["packets_note"]
     assert "harpnext[ouster]" in lidar["packets_note"]
+    imu = topics["/os_node/imu_packets"]  # the same PacketMsg type, 48-byte IMU packets
+    assert imu["count"] == 1 and not imu["lidar"] and "packets_note" not in imu
     if where != "none":
         assert not topics["/os_node/metadata"]["lidar"]
         assert "packets_note" not in topics["/os_node/metadata"]
+
+
+@pytest.mark.parametrize("encoding", ["ros1", "cdr"])
+def test_imu_packets_are_told_from_lidar_packets_by_size(encoding: str) -> None:
+    import numpy as np
+
+    from pipeline.packets.messages import deserialize, is_ouster_imu_packet, serialize, typestore
+
+    name = "ouster_ros/msg/PacketMsg" if encoding == "ros1" else "ouster_sensor_msgs/msg/PacketMsg"
+    kind = typestore(encoding == "ros1").types[name]
+    for size, imu in ((48, True), (47, False), (64, False), (8448, False)):
+        data = serialize(kind(buf=np.zeros(size, np.uint8)), name, encoding)
+        assert len(deserialize(data, name, encoding).buf) == size
+        assert is_ouster_imu_packet(data, name, encoding) is imu
+    assert not is_ouster_imu_packet(bytes(52), "velodyne_msgs/msg/VelodyneScan", encoding)
