@@ -120,9 +120,9 @@ def _report(result: FleetResult, quiet: bool) -> None:
     """The summary on stderr; with ``quiet`` only the inputs not done (why the exit status is 1)."""
     bad = result.not_done
     if not quiet:
-        labelled = len(result.records) - result.skipped - len(bad)
+        labelled = result.total - result.skipped - len(bad)
         typer.echo(
-            f"fleet: {len(result.records)} logs, {labelled} labelled, {result.skipped} already done, "
+            f"fleet: {result.total} logs, {labelled} labelled, {result.skipped} already done, "
             f"{len(bad)} not done; {result.scans} scans in total; {result.wall_s:.1f} s on "
             f"{result.workers} {result.engine} worker(s)",
             err=True,
@@ -134,7 +134,7 @@ def _report(result: FleetResult, quiet: bool) -> None:
                 err=True,
             )
     elif bad:
-        typer.echo(f"error: {len(bad)} of {len(result.records)} logs not done; see {result.report}", err=True)
+        typer.echo(f"error: {len(bad)} of {result.total} logs not done; see {result.report}", err=True)
     for r in bad:  # the reason names the log too ("PATH: truncated ..."): said once
         typer.echo(f"  {r.status}: {r.input}: {r.error.removeprefix(f'{r.input}: ')}", err=True)
     if not quiet:

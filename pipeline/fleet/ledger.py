@@ -1,7 +1,8 @@
 """This run's account of every input: each one that ends is written to the manifest at once and counted.
 
 Writing the record as soon as its input ends is what makes a fleet resumable: a run killed at any
-moment loses only the logs in flight, which the next run labels again.
+moment loses only the logs in flight, which the next run labels again. The record is not kept
+here: the counts are, and the report reads the records back from the manifest, one at a time.
 """
 
 from __future__ import annotations
@@ -34,18 +35,16 @@ def record_of(task: Task, out: Outcome, status: str, key: ResumeKey) -> Record:
 
 
 class Ledger:
-    """The records of this run's inputs (the kept ones, then each that ends) and the progress they make."""
+    """Where this run's inputs end (the manifest) and the progress they make (counts, not records)."""
 
     def __init__(
         self,
         manifest: Manifest,
         key: ResumeKey,
-        kept: dict[str, Record],
         progress: FleetProgress,
         on_progress: Callable[[FleetProgress], None] | None = None,
     ) -> None:
         self.manifest, self.key, self.progress, self.on_progress = manifest, key, progress, on_progress
-        self.records = kept
 
     def tell(self, text: str = "") -> None:
         """Show the progress, with ``text`` as its latest event."""
@@ -57,7 +56,6 @@ class Ledger:
         """``task``'s input ended with ``status``: record it in the manifest now, count it, tell."""
         rec = record_of(task, out, status, self.key)
         self.manifest.write(rec)
-        self.records[rec.rel] = rec
         self.progress.count(status, out.scans, out.seconds)
         rel = task.log.rel
         self.tell(f"done {rel}" if status == DONE else f"{status} {rel}: {out.error}")
@@ -66,7 +64,3 @@ class Ledger:
         """``log`` goes back in the queue for another try in ``delay_s`` seconds: count it, tell."""
         self.progress.retried += 1
         self.tell(f"retrying {log.rel} in {delay_s:.1f} s: {error}")
-
-    def in_order(self, logs: list[LogInput]) -> list[Record]:
-        """The records of ``logs`` that have one, in the order of ``logs``."""
-        return [self.records[log.rel] for log in logs if log.rel in self.records]

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from pipeline.fleet.manifest import DONE, FAILED, QUARANTINED, Record
+from pipeline.fleet.manifest import DONE, FAILED, QUARANTINED
 
 
 @dataclass
@@ -25,14 +25,14 @@ class FleetProgress:
     last: str = ""
 
     @classmethod
-    def after_plan(cls, total: int, kept: Iterable[Record]) -> FleetProgress:
-        """The counts before any log is labelled: the kept records count as skipped, failed or quarantined."""
-        statuses = [r.status for r in kept]
+    def after_plan(cls, total: int, kept: Mapping[str, int]) -> FleetProgress:
+        """The counts before any log is labelled: the kept records (by status) count as skipped, failed
+        or quarantined."""
         return cls(
             total=total,
-            skipped=statuses.count(DONE),
-            failed=statuses.count(FAILED),
-            quarantined=statuses.count(QUARANTINED),
+            skipped=kept.get(DONE, 0),
+            failed=kept.get(FAILED, 0),
+            quarantined=kept.get(QUARANTINED, 0),
         )
 
     def count(self, status: str, scans: int, seconds: float = 0.0) -> None:

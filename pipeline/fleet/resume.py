@@ -7,13 +7,13 @@ one is kept unless ``--retry-failed``; ``--force`` keeps none.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from pipeline.fleet.kinds import output_rel
 from pipeline.fleet.log_input import LogInput
-from pipeline.fleet.manifest import DONE, FAILED, QUARANTINED, Record
+from pipeline.fleet.manifest import DONE, FAILED, QUARANTINED, Standing
 from pipeline.fleet.storage import Store
 from pipeline.label import LabelOptions
 
@@ -62,22 +62,30 @@ class ResumeRules:
     retry_failed: bool = False
 
 
+@dataclass
+class Plan:
+    """What a run labels (the logs, in discovery order) and how many earlier records it keeps, by status."""
+
+    todo: list[LogInput]
+    kept: dict[str, int]
+
+
 def plan(
-    logs: list[LogInput], previous: Mapping[str, Record], rules: ResumeRules, store: Store
-) -> tuple[dict[str, Record], list[LogInput]]:
-    """(the records kept, by rel; the logs to label, in discovery order)."""
-    kept: dict[str, Record] = {}
+    logs: Iterable[LogInput], previous: Mapping[str, Standing], rules: ResumeRules, store: Store
+) -> Plan:
+    """The logs to label and the count of kept records by status (the kept records stay in the manifest)."""
+    kept: dict[str, int] = {}
     todo: list[LogInput] = []
     for log in logs:
         rec = previous.get(log.rel)
         if rec is not None and _keeps(rec, log, rules, store):
-            kept[log.rel] = rec
+            kept[rec.status] = kept.get(rec.status, 0) + 1
         else:
             todo.append(log)
-    return kept, todo
+    return Plan(todo, kept)
 
 
-def _keeps(rec: Record, log: LogInput, rules: ResumeRules, store: Store) -> bool:
+def _keeps(rec: Standing, log: LogInput, rules: ResumeRules, store: Store) -> bool:
     """True when ``rec`` still stands for ``log``, so this run does not label it again."""
     if rules.force or not rec.matches(log, rules.key.weights_sha256, rules.key.settings_hash):
         return False

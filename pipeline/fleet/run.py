@@ -25,12 +25,12 @@ from pipeline.fleet.interrupt import interrupted
 from pipeline.fleet.layout import MANIFEST, REPORT
 from pipeline.fleet.ledger import Ledger
 from pipeline.fleet.loop import label_all
-from pipeline.fleet.manifest import DONE, Manifest, Record, settings_hash
+from pipeline.fleet.manifest import Manifest, Record, settings_hash
 from pipeline.fleet.options import FleetOptions
 from pipeline.fleet.progress import FleetProgress
-from pipeline.fleet.report import build_report, write_report
+from pipeline.fleet.report import ReportBuilder, RowFile, write_report
 from pipeline.fleet.resume import ResumeKey, ResumeRules, output_settings, plan
-from pipeline.fleet.storage import Store, abort_stale_uploads, clean_stale_temps
+from pipeline.fleet.storage import Store, abort_stale_uploads, clean_stale_temps, sweep_run_temps
 from pipeline.label import LabelOptions, resolve_weights
 
 __all__ = ["FleetOptions", "FleetProgress", "FleetResult", "output_settings", "run_fleet"]
@@ -38,9 +38,12 @@ __all__ = ["FleetOptions", "FleetProgress", "FleetResult", "output_settings", "r
 
 @dataclass
 class FleetResult:
-    """What a fleet run ended with: every input's record, and where the manifest and report are."""
+    """What a fleet run ended with: its counts, the inputs not done, where the manifest and report are.
 
-    records: list[Record]
+    No record per input is held: the report (``report.json``) lists every input.
+    """
+
+    total: int  # inputs of the sources with a record (every one, after a run that was not interrupted)
     skipped: int  # logs already done by an earlier run
     wall_s: float
     engine: str
@@ -48,15 +51,9 @@ class FleetResult:
     manifest: str
     report: str
     labelled: int = 0  # logs labelled (done) by this run: the report's ``labelled_this_run``
+    scans: int = 0  # scans of the done inputs (this run's and the earlier ones')
+    not_done: list[Record] = dataclasses.field(default_factory=list)  # failed or quarantined, by input
     not_logs: Discovery | None = None  # the files found under the sources that are not logs
-
-    @property
-    def not_done(self) -> list[Record]:
-        return [r for r in self.records if r.status != DONE]
-
-    @property
-    def scans(self) -> int:
-        return sum(r.scans for r in self.records if r.status == DONE)
 
 
 def run_fleet(
@@ -65,54 +62,80 @@ def run_fleet(
     *,
     on_progress: Callable[[FleetProgress], None] | None = None,
 ) -> FleetResult:
-    """Label every log of ``opts.sources`` into ``opts.output``; returns the records of every input."""
+    """Label every log of ``opts.sources`` into ``opts.output``; returns the run's counts.
+
+    What is held per log: the queue of logs to label, the names of the sources' logs (the report
+    covers those) and their output keys while listing (two logs must not share one), and the status
+    of each earlier record (to skip the done ones) while planning. Records are streamed.
+    """
     t0 = time.perf_counter()
     store = Store(opts.output)
     local_out = _local_output(store, opts.output)
     found = discover_all(opts.sources, fmt=opts.fmt, skip=local_out)
-    logs = found.logs
     template, weights = _prepare(template, opts, local_out)
     abort_stale_uploads(store)  # what killed writers left open under an S3 OUT (never visible)
+    sweep_run_temps(opts.output)  # the temporary folders killed workers of an earlier run left here
     key = _resume_key(template, weights, opts.fmt)
     manifest = Manifest(store)
     rules = ResumeRules(key, opts.fmt, force=opts.force, retry_failed=opts.retry_failed)
-    kept, todo = plan(logs, manifest.load(), rules, store)
-    ledger = Ledger(manifest, key, kept, FleetProgress.after_plan(len(logs), kept.values()), on_progress)
-    workers = worker_count(opts.workers, template.device, len(todo))
+    rels = frozenset(log.rel for log in found.logs)
+    work = plan(found.logs, manifest.index(), rules, store)
+    found = dataclasses.replace(found, logs=[])  # the queue holds the logs to label, nothing else does
+    ledger = Ledger(manifest, key, FleetProgress.after_plan(len(rels), work.kept), on_progress)
+    workers = worker_count(opts.workers, template.device, len(work.todo))
     ledger.tell()
+    tried = len(work.todo)
     try:
-        engine_start_s = _label(todo, opts, template, workers, ledger, local_out)
+        engine_start_s = _label(work.todo, opts, template, workers, ledger, local_out)
     except KeyboardInterrupt:
         raise interrupted(ledger.progress, store, local_out) from None
-    records = ledger.in_order(logs)
-    manifest.compact()
-    class_names = _class_names(weights)
+    finally:
+        sweep_run_temps(opts.output)  # the workers are gone: their temporary folders and the parent
+
+    def facts() -> dict[str, Any]:
+        run = _run_facts(
+            opts, template, weights, key, workers, tried, ledger.progress,
+            engine_start_s=engine_start_s, wall_s=time.perf_counter() - t0,
+        )  # fmt: skip
+        return {**run, "not_logs": {"count": found.skipped_count, "first": [vars(s) for s in found.skipped]}}
+
+    report = _compact_and_report(manifest, store, opts.review_scans, _class_names(weights), rels, facts)
     wall = time.perf_counter() - t0
-    run = _run_facts(
-        opts,
-        template,
-        weights,
-        key,
-        workers,
-        len(todo),
-        ledger.progress,
-        engine_start_s=engine_start_s,
-        wall_s=wall,
-    )
-    run["not_logs"] = {"count": found.skipped_count, "first": [vars(s) for s in found.skipped]}
-    report = build_report(records, class_names=class_names, run=run, review_scans=opts.review_scans)
-    write_report(store, report)
     return FleetResult(
-        records,
-        ledger.progress.skipped,
-        wall,
-        opts.engine,
-        workers,
-        store.url(MANIFEST),
-        store.url(REPORT),
+        total=report.inputs,
+        skipped=ledger.progress.skipped,
+        wall_s=wall,
+        engine=opts.engine,
+        workers=workers,
+        manifest=store.url(MANIFEST),
+        report=store.url(REPORT),
         labelled=ledger.progress.done,
+        scans=report.scans,
+        not_done=report.not_done,
         not_logs=found,
     )
+
+
+def _compact_and_report(
+    manifest: Manifest,
+    store: Store,
+    review_scans: int,
+    class_names: tuple[str, ...],
+    rels: frozenset[str],
+    facts: Callable[[], dict[str, Any]],
+) -> ReportBuilder:
+    """Compact the manifest and write ``report.json`` (of the inputs ``rels``) on the same pass.
+
+    The report's per-input rows wait in a temporary file until its other sections are known.
+    """
+    rows = RowFile()
+    try:
+        report = ReportBuilder(class_names, review_scans, rows.add, rels)
+        manifest.compact(report.add)
+        write_report(store, report.sections(facts()), rows.rows())
+    finally:
+        rows.close()
+    return report
 
 
 def _local_output(store: Store, output: str) -> Path | None:

@@ -48,7 +48,7 @@ def test_ledger_writes_each_ended_input_and_counts_it(tmp_path):
     seen: list[str] = []
     manifest = Manifest(Store(tmp_path))
     progress = FleetProgress(total=2)
-    ledger = Ledger(manifest, ResumeKey("w", "s"), {}, progress, lambda p: seen.append(p.last))
+    ledger = Ledger(manifest, ResumeKey("w", "s"), progress, lambda p: seen.append(p.last))
     ledger.end(Task(_log("a.mcap", 4)), Outcome(DONE, scans=3, output="out/a.mcap"), "done")
     ledger.retrying(_log("b.bag", 2), 2.0, "OSError: gone")
     ledger.end(Task(_log("b.bag", 2), 2), Outcome(BAD_INPUT, error="truncated"), "quarantined")
@@ -57,10 +57,7 @@ def test_ledger_writes_each_ended_input_and_counts_it(tmp_path):
     loaded = Manifest(Store(tmp_path)).load()
     assert loaded["a.mcap"].output == "out/a.mcap" and loaded["a.mcap"].weights_sha256 == "w"
     assert loaded["b.bag"].attempts == 2 and loaded["b.bag"].error == "truncated"
-    assert [r.rel for r in ledger.in_order([_log("b.bag", 2), _log("c", 1), _log("a.mcap", 4)])] == [
-        "b.bag",
-        "a.mcap",
-    ]
+    assert not hasattr(ledger, "records")  # the records are in the manifest only: none held per input
 
 
 def _rec(rel: str, status: str, **kw) -> Record:

@@ -71,3 +71,33 @@ def test_resume_key_names_the_decoder_and_offline_settings_only_when_set():
         assert settings_hash(key) != base, changed
     plain = output_settings(LabelOptions(input=None, output=None), "mcap")
     assert not {"tta", "temporal", "sensor_model", "calibration"} & set(plain)  # older fleets resume
+
+
+def test_manifest_streams_in_rel_order_and_compaction_feeds_the_report(tmp_path):
+    from pipeline.fleet.manifest import BATCH, Standing
+    from pipeline.fleet.report import ReportBuilder
+    from pipeline.fleet.resume import ResumeKey, ResumeRules, plan
+
+    store = Store(tmp_path)
+    m = Manifest(store)
+    n = BATCH + 5  # more than one Parquet batch
+    for i in range(n):
+        m.write(_rec(f"r{i:05d}.mcap", "done", 1.0, scans=2, class_counts=[1] * 256))
+    m.compact()
+    m.write(_rec("r00003.mcap", "failed", 2.0, error="OSError: gone"))  # a later run's, not yet compacted
+    m.write(_rec("new.bag", "done", 2.0, scans=1))
+    index = Manifest(store).index()
+    assert len(index) == n + 1 and isinstance(index["r00003.mcap"], Standing)
+    assert index["r00003.mcap"].status == "failed" and index["r00004.mcap"].status == "done"
+
+    rows: list[dict] = []
+    report = ReportBuilder(("a",), 0, rows.append, rels={"r00003.mcap", "r00004.mcap", "new.bag"})
+    Manifest(store).compact(report.add)
+    assert [r["input"] for r in rows] == ["/logs/new.bag", "/logs/r00003.mcap", "/logs/r00004.mcap"]
+    assert (report.inputs, report.scans, [r.rel for r in report.not_done]) == (3, 3, ["r00003.mcap"])
+    assert store.list(RECORDS) == [] and pq.read_metadata(tmp_path / MANIFEST).num_rows == n + 1
+
+    logs = [LogInput(f"/logs/r{i:05d}.mcap", f"r{i:05d}.mcap", 10, "mtime_ns=1") for i in (3, 4, 5)]
+    (tmp_path / "r00004.mcap").touch()  # r00005's output is missing: labelled again
+    work = plan(logs, Manifest(store).index(), ResumeRules(ResumeKey("w", "s"), "mcap"), store)
+    assert work.kept == {"failed": 1, "done": 1} and [x.rel for x in work.todo] == ["r00005.mcap"]
