@@ -1,9 +1,12 @@
 """Labelling one input of a fleet inside a worker, and what a failure means for the driver.
 
 A worker loads the Segmenter once (:class:`Worker`) and then runs the ordinary streaming label job
-(``pipeline.label.run_label``) on whole logs with it. A remote input is streamed to a local
-temporary folder first; a remote output is written locally, then uploaded. The worker never
-raises: it returns an :class:`Outcome` whose ``kind`` tells the driver what to do:
+(``pipeline.label.run_label``) on whole logs with it. An MCAP on an object store is read in place
+in ranged reads, and an output on one is streamed out in a multipart upload that appears only
+when the job commits it (``pipeline.object_store``); the other remote inputs (bags, pcaps, scan
+files: read by libraries that want a path) are streamed to a temporary folder of the worker's
+under the run's parent (``storage.worker_temp_dir``) first. The worker never raises: it returns
+an :class:`Outcome` whose ``kind`` tells the driver what to do:
 
 - ``done``;
 - ``bad-input``: a ``HarpnextError`` (corrupt, unsupported, no clouds): quarantined after one try;
@@ -20,7 +23,6 @@ from __future__ import annotations
 import os
 import shutil
 import socket
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,8 +31,9 @@ from harpnext.errors import HarpnextError
 from pipeline.fleet.kinds import output_rel
 from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.result import LogResult
-from pipeline.fleet.storage import Store, download, is_remote
+from pipeline.fleet.storage import Store, download, is_remote, sweep_run_temps, worker_temp_dir
 from pipeline.label import LabelOptions, resolve_weights, run_label
+from pipeline.sources.remote_source import streams
 
 DONE, BAD_INPUT, TRANSIENT, INTERNAL = "done", "bad-input", "transient", "internal"
 WORKER_LOST = "worker-lost"  # the engine lost the worker running the task (killed, crashed, node gone)
@@ -86,24 +89,16 @@ class Worker:
         self.name = name or f"{socket.gethostname()}:{os.getpid()}"
         self.device = str(self.segmenter.device)
         self.node = ""  # the Ray node id, set by the Ray actor
+        sweep_run_temps(self.store.root)  # what killed workers of this run left on this machine
 
     def label(self, task: Task) -> Outcome:
         """Label ``task.log``; never raises (see the module docstring for the outcome kinds)."""
         t0 = time.perf_counter()
-        tmp = Path(tempfile.mkdtemp(prefix="harpnext-fleet-"))
+        temps: list[Path] = []  # the temporary folder, once one is needed
         out_key = output_rel(task.log.rel, self.fmt)
         try:
-            local_in = self._fetch(task.log, tmp)
-            if self.store.remote:
-                local_out = tmp / "out" / Path(out_key).name
-                local_out.parent.mkdir()
-            else:
-                local_out = Path(self.store.url(out_key))
-                local_out.parent.mkdir(parents=True, exist_ok=True)
-            opts = replace(self.template, input=local_in, output=local_out)
+            opts = replace(self.template, input=self._input(task.log, temps), output=self._output(out_key))
             summary = run_label(opts, segmenter=self.segmenter)
-            if self.store.remote:
-                self.store.upload(local_out, out_key)
             return Outcome(
                 DONE,
                 output=self.store.url(out_key),
@@ -126,13 +121,29 @@ class Worker:
                 error=one_line(exc),
             )
         finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            for tmp in temps:
+                shutil.rmtree(tmp, ignore_errors=True)
+
+    def _output(self, out_key: str) -> Path | str:
+        """Where the job writes: a local path (its folder made), or the object's URL (streamed out)."""
+        if self.store.remote:
+            return self.store.url(out_key)
+        local_out = Path(self.store.url(out_key))
+        local_out.parent.mkdir(parents=True, exist_ok=True)
+        return local_out
+
+    def _input(self, log: LogInput, temps: list[Path]) -> Path | str:
+        """What the job reads: a local log, a remote MCAP's URL (read in place), or a local copy."""
+        if not is_remote(log.uri):
+            return Path(log.uri)
+        if not log.files and not log.sidecars and streams(log.uri, self.template.salvage):
+            return log.uri
+        temps.append(worker_temp_dir(self.store.root))
+        return self._fetch(log, temps[-1])
 
     @staticmethod
     def _fetch(log: LogInput, tmp: Path) -> Path:
-        """A local path for the log: itself, or a streamed copy of a remote object / bag folder."""
-        if not is_remote(log.uri):
-            return Path(log.uri)
+        """A streamed local copy of a remote object (with its sidecars) or bag / scan-file folder."""
         name = log.uri.rstrip("/").rsplit("/", 1)[-1]
         if not log.files:
             dest = tmp / "in" / name

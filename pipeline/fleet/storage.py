@@ -1,45 +1,35 @@
 """Local folders and object stores (``s3://``, any fsspec URL) behind one small interface.
 
-Inputs on an object store are streamed to a local temporary file in chunks (never held whole in
-memory); outputs are written locally, then uploaded. An upload goes through one fsspec file object:
-a small file is one PUT, a large one a multipart upload that becomes visible only when it
-completes; on any failure the upload is discarded (multipart aborted), so nothing partial is ever
-visible at the output key. Records are written whole (one PUT, or an atomic rename locally).
+An MCAP input on an object store is read in place in ranged reads, and every output (MCAP,
+Parquet) is streamed out in a multipart upload visible only once complete
+(``pipeline.object_store``). The inputs read by libraries that want a local path (ROS bags, pcaps,
+scan files) are streamed to a local temporary folder in chunks (never held whole in memory): one
+folder per worker process under one parent per run (:func:`run_temp_root`), which the driver and
+each worker sweep of what killed workers left. Records are written whole (one PUT, or an atomic
+rename locally).
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import os
 import shutil
+import socket
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 from harpnext.atomic import write_text_atomic
-from harpnext.errors import InputError
+from pipeline.object_store import filesystem
 
-CHUNK = 8 * 1024 * 1024  # streaming copy size, and the multipart part size of uploads
-
-S3_HINT = 'install the object-store extra: pip install "harpnext[s3]" (fsspec, s3fs)'
+CHUNK = 8 * 1024 * 1024  # streaming copy size of the inputs copied to a local temporary folder
 
 
 def is_remote(uri: str | Path) -> bool:
     """True for a URL with a scheme other than ``file://`` (``s3://bucket/key``, ``gs://``, ...)."""
     text = str(uri)
     return "://" in text and not text.startswith("file://")
-
-
-def filesystem(uri: str) -> tuple[Any, str]:
-    """(fsspec filesystem, path inside it) for a remote URL; a one-line error when fsspec is missing."""
-    try:
-        import fsspec
-    except ImportError:
-        raise InputError(f"{uri}: object stores need fsspec", hint=S3_HINT) from None
-    try:
-        fs, path = fsspec.core.url_to_fs(uri)
-    except ImportError as exc:
-        raise InputError(f"{uri}: {exc}", hint=S3_HINT) from None
-    return fs, path
 
 
 def join(root: str, rel: str) -> str:
@@ -99,28 +89,6 @@ class Store:
         else:
             Path(self._path(key)).unlink(missing_ok=True)
 
-    def upload(self, local: Path, key: str) -> None:
-        """Copy a finished local file to ``key``; nothing appears there unless the whole copy succeeds."""
-        if not self.remote:
-            raise ValueError("upload() is for remote stores; local outputs are written in place")
-        upload_file(self.fs, local, self._path(key))
-
-
-def upload_file(fs: Any, local: Path, path: str) -> None:
-    """Stream ``local`` into ``path`` on ``fs``; on failure discard the upload and re-raise."""
-    with open(local, "rb") as src:
-        dst = fs.open(path, "wb", block_size=max(CHUNK, 5 * 1024 * 1024))
-        try:
-            for chunk in iter(lambda: src.read(CHUNK), b""):
-                dst.write(chunk)
-            dst.close()  # the object appears here, whole (one PUT, or the multipart completion)
-        except BaseException:
-            discard = getattr(dst, "discard", None)
-            if discard is not None:
-                discard()  # s3fs: abort the multipart upload; nothing becomes visible
-            dst.closed = True  # the upload is given up: closing it later must not try again
-            raise
-
 
 def download(uri: str, dest: Path) -> None:
     """Stream a remote file to ``dest`` in chunks (never whole in memory)."""
@@ -178,4 +146,55 @@ def clean_stale_temps(root: Path) -> list[Path]:
                 p = Path(dirpath) / name
                 p.unlink(missing_ok=True)
                 removed.append(p)
+    return removed
+
+
+#: the prefix of every fleet's temporary folders (one parent per run: :func:`run_temp_root`)
+TEMP_PREFIX = "harpnext-fleet-"
+
+
+def run_temp_root(out_root: str) -> Path:
+    """The parent of the temporary folders of the fleet writing to ``out_root``, on this machine.
+
+    Named after the output root, so that the next run of the same fleet finds what a killed worker
+    of the last one left there.
+    """
+    digest = hashlib.sha256(str(out_root).rstrip("/").encode()).hexdigest()[:12]
+    return Path(tempfile.gettempdir()) / f"{TEMP_PREFIX}{digest}"
+
+
+def worker_temp_dir(out_root: str) -> Path:
+    """A new temporary folder of this process (``HOST-PID-xxxx``) under the run's parent."""
+    root = run_temp_root(out_root)
+    root.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f"{socket.gethostname()}-{os.getpid()}-", dir=root))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+def sweep_run_temps(out_root: str) -> int:
+    """Remove the temporary folders of this run's dead processes on this machine; how many.
+
+    The parent goes too once it is empty. A folder of a live process (another worker on this
+    machine, mid-log) and one of another machine sharing the folder are left alone.
+    """
+    root = run_temp_root(out_root)
+    if not root.is_dir():
+        return 0
+    host, removed = socket.gethostname(), 0
+    for child in root.iterdir():
+        owner, _, rest = child.name.rpartition("-")[0].rpartition("-")
+        if owner == host and rest.isdigit() and not _alive(int(rest)):
+            shutil.rmtree(child, ignore_errors=True)
+            removed += 1
+    with contextlib.suppress(OSError):  # not empty: live workers' folders
+        root.rmdir()
     return removed

@@ -22,8 +22,8 @@ LISTED_BAD_MESSAGES = 20
 class LabelOptions:
     """Everything ``harpnext label`` accepts (see ``pipeline/commands/label.py``)."""
 
-    input: Path
-    output: Path
+    input: Path | str  # a URL string: an MCAP on an object store, read in place (the fleet)
+    output: Path | str  # a URL string: an object-store key, written in a multipart upload
     weights: Path | None = None
     preset: str | None = None
     device: str = "auto"

@@ -63,7 +63,7 @@ def run_label(opts: LabelOptions, *, segmenter: Segmenter | None = None) -> Labe
     fmt = _checked_output_format(opts)
     # opened before the weights load, so that a useless input is refused first
     source = open_source(
-        Path(opts.input),
+        opts.input,  # a URL string stays one (an object-store MCAP read in place)
         salvage=opts.salvage,
         sensor_metadata=opts.sensor_metadata,
         fields=opts.fields,
@@ -120,7 +120,7 @@ def _checked_output_format(opts: LabelOptions) -> str:
     if fmt in FOLDER_FORMATS:
         check_output_folder(out, opts.overwrite)
     else:
-        check_output(out, opts.overwrite)
+        check_output(opts.output, opts.overwrite)  # a URL string: an object-store key
     return fmt
 
 

@@ -35,7 +35,7 @@ from pipeline.records import (
     Record,
     SchemaInfo,
 )
-from pipeline.sinks.atomic import AtomicFile
+from pipeline.sinks.atomic import open_output
 from pipeline.sinks.base import LabelledScan
 from pipeline.sinks.mcap_writer import ChunkedWriter, check_compression
 
@@ -111,7 +111,7 @@ class McapSink:
     ):
         check_compression(compression, compression_level)  # before the file: a bad level leaves nothing
         self.path = Path(path)
-        self._file = AtomicFile(self.path, overwrite)
+        self._file = open_output(path, overwrite)  # a URL string: a multipart upload
         self._writer = ChunkedWriter(
             self._file.file,
             compression=compression,

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from pipeline.object_store import is_url
 from pipeline.sources.base import Source
 from pipeline.sources.containers import detect_container
 
@@ -35,7 +36,14 @@ def open_source(
     Scan files, dataset folders and scan-schema Parquet files are sources too (``scan_files``,
     ``dataset_source``); ``fields`` ("x,y,z,intensity,...") gives the column layout of headerless
     scan files.
+
+    An MCAP on an object store (a URL string, ``s3://bucket/log.mcap``) is read in place, in ranged
+    reads (``remote_source``).
     """
+    if is_url(path):
+        from pipeline.sources.remote_source import open_remote_source
+
+        return open_remote_source(str(path), salvage)
     path = Path(path)
     kind = detect_container(path)
     if fields is not None and kind != "scan-files":

@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from io import BytesIO
 from pathlib import Path
-from typing import TypeVar
+from typing import BinaryIO, TypeVar
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -108,20 +108,35 @@ def _zstd_chunk(payload: memoryview, declared: int) -> bytes:
     return _zstd_bounded(payload, declared)
 
 
+def _size(f: BinaryIO) -> int:
+    """The size of an open file: from the file system, else by seeking to its end (streams)."""
+    try:
+        return os.fstat(f.fileno()).st_size
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both
+        size = f.seek(0, os.SEEK_END)
+        f.seek(0)
+        return size
+
+
 class McapSource(ClosingSource):
     """One MCAP file, opened read-only and read front to back exactly once."""
 
     container = "mcap"
 
-    def __init__(self, path: str | Path, *, salvage: bool = False):
+    def __init__(self, path: str | Path, *, salvage: bool = False, file: BinaryIO | None = None):
+        """``file``: an open seekable binary file to read instead of opening ``path`` (which then only
+        names it), e.g. an object-store input read in ranged GETs (``pipeline.object_store``); it
+        is closed with the source. Salvaging needs a local file (it maps the file to scan it)."""
         self.path = Path(path)
         self.salvage = salvage
         self.damage: list[Damage] = []
+        if file is not None and salvage:
+            raise ValueError("salvaging reads a local file, not a stream")
         try:
-            self._f = open(self.path, "rb")  # noqa: SIM115 - held open until close(); read-only, never modified
+            self._f = file or open(self.path, "rb")  # noqa: SIM115 - held open until close(); read-only
         except OSError as exc:
             raise LogError(f"{self.path}: cannot open: {exc.strerror or exc}") from exc
-        self._size = os.fstat(self._f.fileno()).st_size
+        self._size = _size(self._f)
         self._messages = 0
         self._schemas: dict[int, SchemaInfo] = {}
         self._channels: dict[int, ChannelInfo] = {}

@@ -58,15 +58,29 @@ def _upload_tree(fs, local, prefix):
             fs.put_file(str(p), f"{prefix}/{p.relative_to(local).as_posix()}")
 
 
-def test_fleet_from_and_to_s3(tmp_path, s3):
-    from pipeline.cli import main
+def test_fleet_from_and_to_s3(tmp_path, s3, monkeypatch):
+    import socket
+    import subprocess
+    import sys
+    import tempfile
 
+    from pipeline.cli import main
+    from pipeline.fleet.storage import run_temp_root
+
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))  # the workers' temporary folders, bags only
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = run_temp_root("s3://labels/run1") / f"{socket.gethostname()}-{dead.pid}-killed01"
+    (stale / "in").mkdir(parents=True)  # what a worker of this fleet killed mid-log left
     weights = make_weights(tmp_path / "random.safetensors")
     logs = write_fleet(tmp_path / "in")
     _upload_tree(s3, tmp_path / "in", "drives/fleet")
     args = ["fleet", "s3://drives/fleet/", "-o", "s3://labels/run1", "-w", str(weights)]
     args += ["--device", "cpu", "--workers", "1", "--cpus-per-worker", "1", "-q"]
     assert main(args) == 0
+    assert list((tmp_path / "tmp").iterdir()) == []  # the run's parent swept and removed
 
     keys = sorted(k[len("labels/run1/") :] for k in s3.find("labels/run1"))
     assert keys == sorted(
@@ -89,33 +103,88 @@ def test_fleet_from_and_to_s3(tmp_path, s3):
     assert report["run"]["labelled_this_run"] == 0 and report["totals"]["done"] == 3
 
 
-def test_failed_upload_leaves_nothing_behind(tmp_path, s3, monkeypatch):
-    from pipeline.fleet.storage import upload_file
+def _pending_uploads(s3, bucket="labels"):
+    return s3.call_s3("list_multipart_uploads", Bucket=bucket).get("Uploads", [])
 
-    big = tmp_path / "big.mcap"
-    big.write_bytes(os.urandom(20 * 1024 * 1024))  # > one part: a multipart upload is started
-    calls = {"n": 0}
-    real = s3fs.core.S3File._upload_chunk
 
-    def flaky(self, final=False):
-        calls["n"] += 1
-        if calls["n"] >= 2:
-            raise OSError("connection reset by peer")
-        return real(self, final)
+def test_an_aborted_upload_leaves_no_object_and_no_parts(s3, monkeypatch):
+    from pipeline import object_store
+    from pipeline.object_store import ObjectWriter
 
-    monkeypatch.setattr(s3fs.core.S3File, "_upload_chunk", flaky)
-    with pytest.raises(OSError, match="connection reset"):
-        upload_file(s3, big, "labels/out/big.mcap")
-    gc.collect()
-    assert calls["n"] >= 2  # the first part did go up
+    monkeypatch.setattr(object_store, "PART_SIZE", 5 * 1024 * 1024)  # S3's smallest part
+    data = os.urandom(12 * 1024 * 1024)
+    out = ObjectWriter("s3://labels/out/big.mcap")
+    for at in range(0, len(data), 1 << 20):  # as a sink writes: a part goes up each time 5 MiB wait
+        out.file.write(data[at : at + (1 << 20)])
+    assert len(out.file.parts) == 2 and _pending_uploads(s3)  # type: ignore[attr-defined]
     s3.invalidate_cache()
-    assert not s3.exists("labels/out/big.mcap")
-    assert s3.call_s3("list_multipart_uploads", Bucket="labels").get("Uploads", []) == []
+    assert not s3.exists("labels/out/big.mcap")  # nothing visible while it is written
+    out.abort()
+    gc.collect()  # a dropped file object must not upload on collection
+    s3.invalidate_cache()
+    assert not s3.exists("labels/out/big.mcap") and _pending_uploads(s3) == []
 
-    # and the whole file goes up once the network is back
-    monkeypatch.setattr(s3fs.core.S3File, "_upload_chunk", real)
-    upload_file(s3, big, "labels/out/big.mcap")
-    assert s3.cat_file("labels/out/big.mcap") == big.read_bytes()
+    again = ObjectWriter("s3://labels/out/big.mcap")
+    again.file.write(data)
+    again.commit()
+    assert s3.cat_file("labels/out/big.mcap") == data and _pending_uploads(s3) == []
+
+
+def _remote_mcap_worker(tmp_path, s3, scans=3):
+    """A worker writing to s3://labels/run3 and one remote MCAP log of small chunks."""
+    from pipeline.fleet.discover import discover
+    from pipeline.fleet.job import Worker
+    from pipeline.label import LabelOptions
+    from tests.helpers.fleet import POINTS
+    from tests.helpers.logs import make_cloud, write_ros2_mcap
+
+    weights = make_weights(tmp_path / "random.safetensors")
+    (tmp_path / "in").mkdir()
+    clouds = {"/points": [make_cloud("plain", POINTS, seed=i) for i in range(scans)]}
+    write_ros2_mcap(tmp_path / "in" / "drive.mcap", clouds, chatter=6, chunk_size=4096)
+    s3.put_file(str(tmp_path / "in" / "drive.mcap"), "drives/one/drive.mcap")
+    (log,) = discover(["s3://drives/one/"], fmt="mcap")
+    template = LabelOptions(input=tmp_path, output=tmp_path, weights=weights, device="cpu")
+    return Worker(template, "s3://labels/run3", "mcap"), log
+
+
+def test_a_remote_mcap_is_read_in_ranged_reads_and_streamed_out(tmp_path, s3, monkeypatch):
+    import harpnext.atomic
+    import pipeline.fleet.job as job
+    from pipeline import object_store
+    from pipeline.fleet.job import DONE, Task
+
+    worker, log = _remote_mcap_worker(tmp_path, s3)
+    monkeypatch.setattr(object_store, "READ_BLOCK", 4096)
+    ranges: list[tuple[int, int]] = []
+    real_fetch = s3fs.core.S3File._fetch_range
+    monkeypatch.setattr(
+        s3fs.core.S3File, "_fetch_range", lambda self, a, b: ranges.append((a, b)) or real_fetch(self, a, b)
+    )
+
+    def no_local_copy(*args, **kwargs):
+        raise AssertionError("a local copy was made")
+
+    monkeypatch.setattr(job, "worker_temp_dir", no_local_copy)
+    monkeypatch.setattr(job, "download", no_local_copy)
+    monkeypatch.setattr(harpnext.atomic.AtomicFile, "__init__", no_local_copy)  # no local output file
+    real_commit = object_store.ObjectWriter.commit
+    seen_before_commit = []
+
+    def commit(self):
+        s3.invalidate_cache()
+        seen_before_commit.append(s3.exists("labels/run3/drive.mcap"))
+        real_commit(self)
+
+    monkeypatch.setattr(object_store.ObjectWriter, "commit", commit)
+    out = worker.label(Task(log))
+    assert out.kind == DONE, out.error
+    assert seen_before_commit == [False]  # the output appeared only when the job committed it
+    assert len(ranges) > 3 and max(b - a for a, b in ranges) < log.size / 2  # never the whole object
+    local = tmp_path / "check.mcap"
+    s3.get_file("labels/run3/drive.mcap", str(local))
+    check_output(local, 3)
+    assert _pending_uploads(s3) == []
 
 
 def test_a_worker_whose_upload_fails_reports_a_transient_failure(tmp_path, s3, monkeypatch):
@@ -136,7 +205,7 @@ def test_a_worker_whose_upload_fails_reports_a_transient_failure(tmp_path, s3, m
     out = worker.label(Task(log))
     assert out.kind == TRANSIENT and "timed out" in out.error
     s3.invalidate_cache()
-    assert not s3.exists("labels/run2/old0.mcap")
+    assert not s3.exists("labels/run2/old0.mcap") and _pending_uploads(s3) == []
 
 
 def test_listing_a_prefix_finds_every_input_kind(tmp_path, s3):

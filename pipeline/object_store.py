@@ -1,0 +1,88 @@
+"""Object-store URLs (``s3://bucket/key``, any fsspec URL) as streams: ranged reads in, multipart out.
+
+A log on an object store is read through a seekable fsspec file (:func:`open_read`): each read
+beyond what is buffered fetches one ranged GET of the read plus ``READ_BLOCK`` bytes ahead, so a
+log is never held whole in memory nor copied to a local file. An output goes out through
+:class:`ObjectWriter`: a multipart upload of ``PART_SIZE`` parts, completed by ``commit`` only,
+so nothing is visible at its key until it is whole; ``abort`` aborts the upload (no object, no
+pending parts). Credentials and endpoints come from the usual AWS configuration (profile,
+environment, ``AWS_ENDPOINT_URL``) or fsspec's (``FSSPEC_S3_*``), never from here.
+"""
+
+from __future__ import annotations
+
+from typing import Any, BinaryIO, cast
+
+from harpnext.errors import InputError
+
+#: bytes fetched ahead of each read of an object-store input (one ranged GET per block)
+READ_BLOCK = 8 * 1024 * 1024
+#: the part size of streamed uploads (S3 allows 10,000 parts: outputs up to 160 GiB)
+PART_SIZE = 16 * 1024 * 1024
+
+S3_HINT = 'install the object-store extra: pip install "harpnext[s3]" (fsspec, s3fs)'
+
+
+def is_url(uri: object) -> bool:
+    """True for a URL string with a scheme other than ``file://`` (``s3://bucket/key``, ``gs://``, ...)."""
+    return isinstance(uri, str) and "://" in uri and not uri.startswith("file://")
+
+
+def filesystem(uri: str) -> tuple[Any, str]:
+    """(fsspec filesystem, path inside it) for a URL; a one-line error when fsspec is missing."""
+    try:
+        import fsspec
+    except ImportError:
+        raise InputError(f"{uri}: object stores need fsspec", hint=S3_HINT) from None
+    try:
+        fs, path = fsspec.core.url_to_fs(uri)
+    except ImportError as exc:
+        raise InputError(f"{uri}: {exc}", hint=S3_HINT) from None
+    return fs, path
+
+
+def open_read(uri: str) -> BinaryIO:
+    """A seekable binary file over the object at ``uri``, read in ranged GETs (read-ahead cache)."""
+    fs, path = filesystem(uri)
+    return cast(BinaryIO, fs.open(path, "rb", block_size=READ_BLOCK, cache_type="readahead"))
+
+
+def exists(uri: str) -> bool:
+    """Whether an object exists at ``uri`` (asked of the store, not of a listing cache)."""
+    fs, path = filesystem(uri)
+    fs.invalidate_cache(path)
+    return bool(fs.exists(path))
+
+
+class ObjectWriter:
+    """A binary stream into the object at ``uri`` that appears only after :meth:`commit`.
+
+    The same interface as ``harpnext.atomic.AtomicFile`` (``file``, ``commit``, ``abort``), so a
+    sink writes to either. The upload is multipart: at most one part is buffered in memory.
+    """
+
+    def __init__(self, uri: str) -> None:
+        fs, path = filesystem(uri)
+        self.path = uri
+        self.file: BinaryIO = fs.open(path, "wb", block_size=PART_SIZE, autocommit=False)
+        self.done = False
+
+    def commit(self) -> None:
+        """Upload the last part and complete the upload: the object appears whole, at once."""
+        self.file.close()
+        self.file.commit()  # type: ignore[attr-defined]  # fsspec's buffered files have it
+        self.done = True
+
+    def abort(self) -> None:
+        """Abort the upload (s3fs: ``abort_multipart_upload``): no object, no parts kept; never raises."""
+        if self.done:
+            return
+        self.done = True
+        discard = getattr(self.file, "discard", None)
+        try:
+            if discard is not None:
+                discard()
+        except Exception:  # noqa: BLE001 - the store unreachable: the fleet aborts leftovers at its start
+            pass
+        finally:
+            self.file.closed = True  # type: ignore[misc]  # given up: closing it later must not upload
