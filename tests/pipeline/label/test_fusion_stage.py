@@ -54,13 +54,15 @@ def log(n: int) -> list[_Item]:
     return items
 
 
-def run(neighbours: int, poses, n: int = 12, note=lambda s: None):
+def run(neighbours: int, poses, n: int = 12, note=lambda s: None, dataset=None):
     seg = SimpleNamespace(
         preset=SimpleNamespace(labelset="nuscenes16", width=480), device=torch.device("cpu")
     )
     scans_in: list[int] = []
     writer = Writer(scans_in)
-    stage = OfflineStage(seg, writer, 1, neighbours, poses, False, {"predict": 0.0}, note=note)
+    stage = OfflineStage(
+        seg, writer, 1, neighbours, poses, False, {"predict": 0.0}, note=note, dataset=dataset
+    )
     stage.augmented = Views()
     lag = []
     items = log(n)
@@ -127,3 +129,23 @@ def test_label_stage_is_batches_for_a_plain_job_and_checks_the_counts():
     meta = offline_metadata(stage)
     assert meta["tta_views"] == "1" and meta["temporal_neighbours"] == "1"
     assert meta["pose_source"] == '{"/lidar": "tf"}' and meta["temporal_offsets"] == '{"/lidar": [5]}'
+
+
+def test_dataset_poses_come_before_tf_and_a_missing_one_falls_back_per_scan():
+    """A scan folder's or Parquet's stored poses, looked up by topic and index (the record's sequence)."""
+    asked = []
+
+    def dataset(topic, index):
+        asked.append((topic, index))
+        return None if index == 3 else np.eye(4)
+
+    notes = []
+    stage, _, fused, _ = run(1, lambda frame, stamp, topic: None, note=notes.append, dataset=dataset)
+    assert stage.pose_sources == {"/lidar": "dataset"} and stage.topics["/lidar"].fallbacks == 1
+    assert ("/lidar", 11) in asked
+    assert notes == [
+        "warning: /lidar: 1 scan(s) had no dataset pose at their stamp (first at 1300000000 ns); "
+        "--temporal labelled them unfused"
+    ]
+    labels = {int(i.points[0, 3]): p.labels for i, p in fused if i.points is not None}
+    assert (labels[5] == MANMADE).all()  # fused by the dataset's poses (TF has none here)
