@@ -165,7 +165,8 @@ TtaOpt = Annotated[
     typer.Option(
         "--tta",
         help="Test-time augmentation: N views of each scan (identity, mirror, half turn, 0.95 scale, ...) "
-        "in one network call, their probabilities averaged (score and entropy from them); 1 to 8.",
+        "batched as the plain job's scans, their probabilities averaged (score and entropy from them); "
+        "1 to 8.",
     ),
 ]
 TemporalOpt = Annotated[
@@ -173,7 +174,8 @@ TemporalOpt = Annotated[
     typer.Option(
         "--temporal",
         help="Fuse each scan with K scans each way spread over 0.2-2 s (K=4), brought into its frame by "
-        "the log's /tf poses, else by KISS-ICP registration; movable classes are not smeared; 0 to 8.",
+        "the log's /tf poses (a scan folder's or Parquet's own poses), else by KISS-ICP registration; "
+        "movable classes are not smeared; 0 to 8.",
     ),
 ]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar, no summary.")]
