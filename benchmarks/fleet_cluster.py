@@ -1,7 +1,7 @@
 """Benchmark of ``harpnext fleet`` on a real multi-node Ray cluster on one machine, with a node lost.
 
     python benchmarks/fleet_cluster.py [--logs 10] [--scans 2] [--points 3000] [--kill-after 2]
-                                       [--no-kill] [--json OUT]
+                                       [--no-kill | --kill-driver] [--json OUT]
 
 Starts a head with no CPUs and two worker nodes of one CPU each (``ray start``, one after another,
 each its own raylet), labels ``--logs`` synthetic MCAP logs with ``--engine ray --address auto
@@ -9,6 +9,10 @@ each its own raylet), labels ``--logs`` synthetic MCAP logs with ``--engine ray 
 process under it). Prints a table: the logs each node labelled, the logs labelled of those given,
 duplicates (outputs written twice), leftovers (temporary files), wall time and the per-log
 overhead (fleet wall time minus the sum of the label times, per log). Always stops the cluster.
+
+With ``--kill-driver`` the driver is killed instead (SIGKILL, once ``--kill-after`` logs are done)
+and the same command run again: the table then also says whether the logs done before the kill
+were left untouched (their outputs' mtimes) and how many the rerun labelled.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -61,6 +66,45 @@ def _fleet(src: Path, out: Path, weights: Path, cluster: LocalCluster, kill_afte
     return time.perf_counter() - t0
 
 
+def _stamps(out: Path) -> dict[str, int]:
+    """The mtime of the output of every log with a done record (the record files of an unfinished run)."""
+    stamps = {}
+    for p in (out / "_harpnext" / "records").glob("*.json"):
+        try:
+            rec = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        if rec["status"] == "done":
+            stamps[rec["output"]] = Path(rec["output"]).stat().st_mtime_ns
+    return stamps
+
+
+def _driver_killed(src: Path, out: Path, weights: Path, cluster: LocalCluster, kill_after: int) -> dict:
+    """Kill the driver (SIGKILL) once ``kill_after`` logs are done, then rerun it: what the rerun redid."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_ADDRESS": cluster.address}
+    cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
+    cmd += ["--device", "cpu", "-q", "--engine", "ray", "--address", "auto", "--workers", "2"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.DEVNULL)
+    try:
+        while proc.poll() is None and _done(out) < kill_after:
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    before = _stamps(out)
+    wall = _fleet(src, out, weights, cluster, None)
+    after = {o: Path(o).stat().st_mtime_ns for o in before}
+    report = json.loads((out / "_harpnext" / "report.json").read_text())
+    return {
+        "done_at_kill": len(before),
+        "kept_untouched": sum(after[o] == t for o, t in before.items()),
+        "rerun_labelled": report["run"]["labelled_this_run"],
+        "rerun_wall_s": wall,
+    }
+
+
 def _table(out: Path, logs: int, wall: float) -> dict:
     report = json.loads((out / "_harpnext" / "report.json").read_text())
     by_node: dict[str, int] = {}
@@ -88,6 +132,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--points", type=int, default=3000)
     ap.add_argument("--kill-after", type=int, default=2)
     ap.add_argument("--no-kill", action="store_true")
+    ap.add_argument("--kill-driver", action="store_true", help="kill the driver, not a node, then rerun")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="harpnext-fleet-cluster-"))
@@ -104,10 +149,16 @@ def main(argv: list[str] | None = None) -> dict:
     cluster = LocalCluster()
     try:
         cluster.start(workers=2, cpus=1)
-        wall = _fleet(src, work / "out", weights, cluster, None if a.no_kill else a.kill_after)
+        if a.kill_driver:
+            rerun = _driver_killed(src, work / "out", weights, cluster, a.kill_after)
+            wall = rerun["rerun_wall_s"]
+        else:
+            wall = _fleet(src, work / "out", weights, cluster, None if a.no_kill else a.kill_after)
     finally:
         cluster.stop()
     row = _table(work / "out", a.logs, wall)
+    if a.kill_driver:
+        row |= rerun
     print(f"{a.logs} logs x {a.scans} scans x {a.points} points; head 0 CPUs + 2 nodes x 1 CPU")
     print("| node | logs labelled |\n|---|---|")
     for node, n in sorted(row["by_node"].items()):
@@ -119,6 +170,9 @@ def main(argv: list[str] | None = None) -> dict:
         f"| {row['labelled']}/{row['logs']} | {row['duplicates']} | {row['leftovers']} | {row['retried']} "
         f"| {row['wall_s']:.1f} | {row['overhead_per_log_s']:.3f} |"
     )
+    if a.kill_driver:
+        print("| driver killed after | left untouched by the rerun | labelled by the rerun |\n|---|---|---|")
+        print(f"| {row['done_at_kill']} logs | {row['kept_untouched']} | {row['rerun_labelled']} |")
     if a.json:
         a.json.write_text(json.dumps(row, indent=2))
     return row

@@ -46,7 +46,7 @@ __all__ = [  # the layout's names are imported from here too
 ]
 
 DONE, FAILED, QUARANTINED = "done", "failed", "quarantined"
-BATCH = 1024  # records per Parquet batch read or written: what compaction holds at a time
+BATCH = 256  # records per Parquet batch read or written: what compaction holds at a time
 
 
 @dataclass

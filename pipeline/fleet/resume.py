@@ -76,19 +76,39 @@ def plan(
     """The logs to label and the count of kept records by status (the kept records stay in the manifest)."""
     kept: dict[str, int] = {}
     todo: list[LogInput] = []
+    outputs = OutputKeys(store)
     for log in logs:
         rec = previous.get(log.rel)
-        if rec is not None and _keeps(rec, log, rules, store):
+        if rec is not None and _keeps(rec, log, rules, outputs):
             kept[rec.status] = kept.get(rec.status, 0) + 1
         else:
             todo.append(log)
     return Plan(todo, kept)
 
 
-def _keeps(rec: Standing, log: LogInput, rules: ResumeRules, store: Store) -> bool:
+class OutputKeys:
+    """Which outputs exist under OUT: a stat each locally, one listing of OUT on an object store.
+
+    A listing, not a request per log: 10,000 done logs are one paged listing, not 10,000 HEADs.
+    The keys listed are held while planning (a set of short strings: a few MB for 10,000 logs).
+    """
+
+    def __init__(self, store: Store) -> None:
+        self.store = store
+        self.keys: set[str] | None = None
+
+    def __contains__(self, key: object) -> bool:
+        if not self.store.remote:
+            return isinstance(key, str) and self.store.exists(key)
+        if self.keys is None:
+            self.keys = set(self.store.list(""))
+        return key in self.keys
+
+
+def _keeps(rec: Standing, log: LogInput, rules: ResumeRules, outputs: OutputKeys) -> bool:
     """True when ``rec`` still stands for ``log``, so this run does not label it again."""
     if rules.force or not rec.matches(log, rules.key.weights_sha256, rules.key.settings_hash):
         return False
-    if rec.status == DONE and store.exists(output_rel(log.rel, rules.fmt)):
+    if rec.status == DONE and output_rel(log.rel, rules.fmt) in outputs:
         return True
     return rec.status in (FAILED, QUARANTINED) and not rules.retry_failed
