@@ -10,6 +10,7 @@ import typer
 from harpnext.errors import InputError
 from harpnext.presets import PRESETS
 from pipeline.commands.options import LabelFlags
+from pipeline.packets.velodyne_settings import TIMINGS
 
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
@@ -34,6 +35,7 @@ def check_label_choices(flags: LabelFlags) -> None:
     except InputError as exc:
         raise typer.BadParameter(str(exc), param_hint="--compression-level") from None
     choice(flags.bad_messages, ("fail", "skip"), "--bad-messages")
+    choice(flags.velodyne_timing, TIMINGS, "--velodyne-timing")
     choice(flags.preset, tuple(PRESETS), "--preset")
     if not flags.labelled_suffix:
         raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")

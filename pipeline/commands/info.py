@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from pipeline.commands.options import CalibrationOpt, SensorModelOpt
+from pipeline.commands.options import CalibrationOpt, SensorModelOpt, VelodyneTimingOpt
 
 
 def info(
@@ -27,12 +27,15 @@ def info(
     ),
     calibration: CalibrationOpt = None,
     sensor_model: SensorModelOpt = None,
+    velodyne_timing: VelodyneTimingOpt = "firing",
 ) -> None:
     """Show what LOG holds: topics with type, encoding and count; LiDAR points, fields, beams, FOV, preset."""
+    from pipeline.commands.checks import choice
     from pipeline.info import format_info, inspect_log
-    from pipeline.packets.velodyne_settings import VelodyneSettings
+    from pipeline.packets.velodyne_settings import TIMINGS, VelodyneSettings
 
-    velodyne = VelodyneSettings(model=sensor_model, calibration=calibration)
+    choice(velodyne_timing, TIMINGS, "--velodyne-timing")
+    velodyne = VelodyneSettings(model=sensor_model, calibration=calibration, timing=velodyne_timing)
     result = inspect_log(log, salvage=salvage, sensor_metadata=sensor_metadata, velodyne=velodyne)
     typer.echo(json.dumps(result, indent=2) if as_json else format_info(result))
 

@@ -54,7 +54,8 @@ OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Replace an exis
 ORDER = (
     *("log", "output", "output_format_name", "fields", "weights", "preset", "device", "precision"),
     *("batch_size", "topics", "labelled_suffix", "compression", "compression_level", "intensity_scale"),
-    *("salvage", "bad_messages", "sensor_metadata", "calibration", "sensor_model", "overwrite", "quiet"),
+    *("salvage", "bad_messages", "sensor_metadata", "calibration", "sensor_model", "velodyne_timing"),
+    *("overwrite", "quiet"),
     *("color", "uncertainty"),
     *("compile", "low_score_threshold", "tta", "temporal"),
 )

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from harpnext.presets import PRESETS
+from pipeline.packets.velodyne_settings import TIMINGS
 
 if TYPE_CHECKING:
     from pipeline.label import LabelOptions
@@ -128,6 +129,16 @@ SensorModelOpt = Annotated[
         "pattern).",
     ),
 ]
+VelodyneTimingOpt = Annotated[
+    str,
+    typer.Option(
+        "--velodyne-timing",
+        help=f"VLS-128 azimuths, {' or '.join(TIMINGS)}: firing turns each laser by its firing time "
+        "in the sequence (the physical timing, velodyne-decoder's); ros-driver as nebula and "
+        "velodyne_pointcloud do, which leave lasers 0-95 unturned (up to 0.12 deg), to compare with a "
+        "ROS stack's clouds.",
+    ),
+]
 ColorOpt = Annotated[
     bool,
     typer.Option(
@@ -200,6 +211,7 @@ class LabelFlags:
     sensor_metadata: SensorMetadataOpt = None
     calibration: CalibrationOpt = None
     sensor_model: SensorModelOpt = None
+    velodyne_timing: VelodyneTimingOpt = "firing"
     color: ColorOpt = True
     uncertainty: UncertaintyOpt = False
     low_score_threshold: LowScoreOpt = 0.5

@@ -44,6 +44,7 @@ def output_settings(template: LabelOptions, fmt: str) -> dict[str, Any]:
         # only when set, so fleets labelled before the options existed still resume
         **({"calibration": str(template.calibration)} if template.calibration else {}),
         **({"sensor_model": template.sensor_model} if template.sensor_model else {}),
+        **({"velodyne_timing": timing} if (timing := template.velodyne_timing) != "firing" else {}),
         **({"tta": template.tta} if template.tta != 1 else {}),
         **({"temporal": template.temporal} if template.temporal else {}),
         "color": template.color,

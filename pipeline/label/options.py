@@ -47,6 +47,7 @@ class LabelOptions:
     sensor_metadata: Path | None = None  # Ouster metadata JSON for packet logs and pcaps
     calibration: Path | None = None  # Velodyne calibration YAML (the ROS driver's layout)
     sensor_model: str | None = None  # Velodyne model; None: read from the packets
+    velodyne_timing: str = "firing"  # VLS-128 azimuths: "firing" or "ros-driver" (packets/velodyne_timing)
     format: str | None = None  # output format; None: by suffix (see pipeline.sinks.base.FORMATS)
     fields: str | None = None  # column layout of headerless scan files ("x,y,z,intensity,...")
     compile: bool = False  # the network through torch.compile (harpnext.inference.compiled)
@@ -56,9 +57,11 @@ class LabelOptions:
 
     def velodyne(self) -> VelodyneSettings | None:
         """The Velodyne decoder settings these options name; None: the decoder's defaults."""
-        if self.calibration is None and self.sensor_model is None:
+        if self.calibration is None and self.sensor_model is None and self.velodyne_timing == "firing":
             return None
-        return VelodyneSettings(model=self.sensor_model, calibration=self.calibration)
+        return VelodyneSettings(
+            model=self.sensor_model, calibration=self.calibration, timing=self.velodyne_timing
+        )
 
 
 @dataclass

@@ -30,6 +30,7 @@ from pipeline.packets.velodyne_settings import (
     read_calibration,
     with_factory_byte,
 )
+from pipeline.packets.velodyne_timing import RETIMED_MODELS, ring_to_laser, ros_driver_timing
 
 BEAMS = {
     "HDL64E_S1": 64,
@@ -187,6 +188,25 @@ class _Described:
         self.model: Any = None  # the library's Model, once the packets (or the user) have named it
         self.columns = 0
         self.spans: list[float] = []
+        self._lasers: np.ndarray | None = None  # laser id by ring, when re-timed as the ROS drivers
+
+    def _timed(self, points: np.ndarray) -> np.ndarray:
+        """The library's points, re-timed as the ROS drivers do where asked (VLS-128 only)."""
+        return points if self._lasers is None else ros_driver_timing(points, self._lasers)
+
+    def _set_timing(self, config: Any) -> list[str]:
+        """The laser ids by ring for ``--velodyne-timing ros-driver`` (the calibration decoded
+        with); the note that says what was done."""
+        if self.settings.timing != "ros-driver":
+            return []
+        name = self.model.name
+        if name not in RETIMED_MODELS:
+            return [f"--velodyne-timing ros-driver applies to the VLS-128 only: {name} decoded as is"]
+        calibration = config.calibration
+        if calibration is None:
+            calibration = _vd().Calibration.default_calibs[self.model]
+        self._lasers = ring_to_laser(calibration)
+        return [f"{name} azimuths timed as the ROS drivers do (--velodyne-timing ros-driver)"]
 
     def _note(self, points: np.ndarray) -> None:
         if points.shape[0]:
@@ -205,7 +225,7 @@ class _Described:
             self.model, config = found
         else:
             self.model, config, notes = _probed_config(head, self.settings)
-        for text in notes:
+        for text in notes + self._set_timing(config):
             self.notes.append(text)
             self._say(text)
         return config
@@ -245,6 +265,7 @@ class VelodyneScanDecoder(_Described):
             stamp, points = self._decoder.decode(pv)
         except Exception as exc:  # the library raises RuntimeError/ValueError on bad packets
             raise LogError(f"velodyne-decoder cannot decode the scan: {exc}") from exc
+        points = self._timed(points)
         self._note(points)
         return to_rotation(stamp.host, points)
 
@@ -296,6 +317,7 @@ class VelodyneStreamDecoder(_Described):
         self._emitted += 1
         if first and not self._full(points):
             return []
+        points = self._timed(points)
         self._note(points)
         return [to_rotation(stamp.host, points)]
 

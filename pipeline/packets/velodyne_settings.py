@@ -35,6 +35,8 @@ FACTORY_BYTE = {
 }
 #: distance unit (metres) fixed by the packet format, whatever a calibration file says
 _FIXED_DISTANCE_RESOLUTION = {"VLS128": 0.004, "AlphaPrime": 0.004}
+#: ``--velodyne-timing``: the library's per-laser firing time, or the ROS drivers' VLS-128 azimuths
+TIMINGS = ("firing", "ros-driver")
 MODEL_CHOICES = (
     "VLP16",
     "PuckHiRes",
@@ -52,12 +54,19 @@ MODEL_CHOICES = (
 class VelodyneSettings:
     """The decoder's options: ``model`` a velodyne-decoder model name (None: from the packets),
     ``calibration`` a ROS-driver YAML file (None: the bundled one for the model), the range window in
-    metres (300 m: past the farthest rated return of any model; the library's own default is 200)."""
+    metres (300 m: past the farthest rated return of any model; the library's own default is 200),
+    ``timing`` the VLS-128 azimuths: ``firing`` (the library's) or ``ros-driver``
+    (:mod:`pipeline.packets.velodyne_timing`)."""
 
     model: str | None = None
     calibration: Path | None = None
     min_range: float = 0.1
     max_range: float = 300.0
+    timing: str = "firing"
+
+    def __post_init__(self) -> None:
+        if self.timing not in TIMINGS:
+            raise InputError(f"--velodyne-timing {self.timing!r}: one of {', '.join(TIMINGS)}")
 
 
 def _key(name: str) -> str:

@@ -10,17 +10,18 @@ environment (rosbags 0.11), its ``ouster``-marked twin in the ouster environment
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from harpnext.errors import InputError
 from pipeline.packets.assembler import ScanAssembler
-from pipeline.packets.base import Rotation
 from pipeline.packets.velodyne_settings import VelodyneSettings
 from pipeline.pointcloud import PointCloud2Codec
 from pipeline.sources import MessageRecord, open_source
-from tests.helpers.packets import read_pcd, within
+from tests.helpers.packets import read_pcd
 
 pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
 
@@ -61,72 +62,138 @@ def test_vls128_bag_with_empty_serialization_formats_gives_its_four_scans(shared
     assert all(len(_xyz(c)) > 100_000 for c in clouds[1:])  # the first scan starts mid-rotation
 
 
-def _vls128_truth_and_ours(shared: Path, settings: VelodyneSettings | None) -> tuple[np.ndarray, np.ndarray]:
-    clouds, _ = _clouds(shared / "samples" / VLS128_BAG, settings)
-    rec = next(c for c in clouds if c.log_time == VLS128_TRUTH_LOG_TIME)
-    return read_pcd(shared / "samples" / VLS128_TRUTH), _xyz(rec)
+def _near(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
+    """Whether each row of ``a`` has a row of ``b`` within ``radius`` metres (both (N, 3)).
+
+    Cells twice the radius wide: a ball of the radius meets at most two cells along each axis (the
+    point's own and the neighbour on the side it lies nearer), so eight cell look-ups a point, each
+    a ``searchsorted`` into ``b``'s sorted cells, the candidates of all points compared at once.
+    """
+    size = 2 * radius
+    cells_a = np.floor(a / size).astype(np.int64)
+    side = np.where(a / size - cells_a < 0.5, -1, 1)
+    cells_b = np.floor(b / size).astype(np.int64)
+    lo = np.minimum(cells_a.min(0), cells_b.min(0)) - 1
+    span = np.maximum(cells_a.max(0), cells_b.max(0)) - lo + 2
+
+    def key(c: np.ndarray) -> np.ndarray:
+        c = c - lo
+        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    order = np.argsort(key(cells_b), kind="stable")
+    pts = b[order]
+    cells, first, per_cell = np.unique(key(cells_b)[order], return_index=True, return_counts=True)
+    found = np.zeros(len(a), bool)
+    for use in np.stack(np.meshgrid(*[[0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3):
+        todo = np.flatnonzero(~found)
+        k = key(cells_a[todo] + side[todo] * use)
+        at = np.minimum(np.searchsorted(cells, k), len(cells) - 1)
+        count = np.where(cells[at] == k, per_cell[at], 0)
+        owner = np.repeat(np.arange(len(todo)), count)
+        cand = (
+            np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + np.repeat(first[at], count)
+        )
+        hit = np.linalg.norm(pts[cand] - a[todo[owner]], axis=1) <= radius
+        found[todo[owner[hit]]] = True
+    return found
 
 
-def _driver_timing(points: np.ndarray, calibration: Path) -> np.ndarray:
-    """x, y, z of velodyne-decoder's (N, 8) VLS-128 points re-timed as the ROS drivers (nebula,
-    velodyne_pointcloud's ``unpack_vls128``) do: they step the azimuth by the block-to-block
-    difference times each firing group's fraction of the sequence, and the four blocks of a sequence
-    share one azimuth, so banks 1-3 (lasers 0-95) and the packet's last block get no turn at all.
-    velodyne-decoder turns every laser by ``rate * (group + 2 * (laser // 64)) * 2.667 us``."""
-    import yaml
-
-    lasers = yaml.safe_load(calibration.read_text())["lasers"]
-    vert = np.array([entry["vert_correction"] for entry in lasers])
-    laser = np.array([entry["laser_id"] for entry in lasers])[np.argsort(vert, kind="stable")]
-    laser = laser[points[:, 6].astype(np.int64)]  # the library's ring is the elevation rank
-    group, t = laser // 8, points[:, 4].astype(np.float64)
-    rate = 360.0 / (t.max() - t.min())  # degrees a second, one rotation a message
-    library = rate * (group + 2 * (laser // 64)) * 2.66666e-6
-    last_bank_turned = (laser >= 96) & (points[:, 5].astype(np.int64) % 3 < 2)
-    driver = np.where(last_bank_turned, rate * 53.333e-6 * 0.05 * (group + group // 8), 0.0)
-    turn = np.radians(driver - library)  # azimuth runs clockwise: x = r cos(az), y = -r sin(az)
-    x, y = points[:, 0].astype(np.float64), points[:, 1].astype(np.float64)
-    c, s = np.cos(turn), np.sin(turn)
-    return np.stack([x * c + y * s, y * c - x * s, points[:, 2]], 1)
+def test_near_agrees_with_all_pairs():
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(-1, 1, (300, 3)), rng.uniform(-1, 1, (400, 3))
+    for radius in (0.05, 0.1, 0.3):
+        pairs = np.linalg.norm(a[:, None] - b[None], axis=2).min(1) <= radius
+        assert np.array_equal(_near(a, b, radius), pairs) and 0 < pairs.mean() < 1
 
 
-def test_vls128_with_its_calibration_matches_the_nebula_ground_truth(shared, monkeypatch):
-    import pipeline.packets.velodyne as velodyne
-
+@pytest.fixture(scope="module")
+def vls128(shared) -> dict:
+    """The truth scan, and ours decoded with the sample's calibration and 0.3-300 m in each timing
+    (the bag decoded once per timing for the module); ``notes``: the firing decode's."""
     samples = shared / "samples"
-    raw: list[np.ndarray] = []
-    to_rotation = velodyne.to_rotation
+    out: dict = {"truth": read_pcd(samples / VLS128_TRUTH)}
+    for timing in ("firing", "ros-driver"):
+        settings = VelodyneSettings(
+            calibration=samples / VLS128_CALIBRATION, min_range=0.3, max_range=300.0, timing=timing
+        )
+        clouds, notes = _clouds(samples / VLS128_BAG, settings)
+        out[timing] = _xyz(next(c for c in clouds if c.log_time == VLS128_TRUTH_LOG_TIME))
+        out[f"{timing} notes"] = notes
+    return out
 
-    def keeping(stamp_s: float, points: np.ndarray) -> Rotation:
-        raw.append(points)
-        return to_rotation(stamp_s, points)
 
-    monkeypatch.setattr(velodyne, "to_rotation", keeping)
-    settings = VelodyneSettings(calibration=samples / VLS128_CALIBRATION, min_range=0.3, max_range=300.0)
-    truth, ours = _vls128_truth_and_ours(shared, settings)
+def test_vls128_with_its_calibration_matches_the_nebula_ground_truth(vls128):
+    truth, ours = vls128["truth"], vls128["firing"]
     assert len(truth) == 208_680 and len(ours) == 209_907
-    near = within(truth, ours, 0.05)
-    # measured: 81.2 % within 5 cm (55.1 % within 2 cm); ranges and elevations agree to 1e-5 m and
+    near = _near(truth, ours, 0.05)
+    # measured: 81.1 % within 5 cm (55.1 % within 2 cm); ranges and elevations agree to 1e-5 m and
     # 1e-7 deg. The rest are the azimuths of lasers 0-95 beyond ~20 m, turned by their firing time
-    # here and not by the drivers (up to 0.12 deg): re-timed as the drivers do, every truth point
-    # is within 5 cm (99.7 % within 2 cm; the rest beyond 130 m, the drivers' 0.01-degree azimuth).
-    assert 0.80 < near.mean() < 0.85
+    # here and not by the ROS drivers (up to 0.12 deg): --velodyne-timing ros-driver (next test).
+    assert 0.80 < near.mean() < 0.85 and 0.53 < _near(truth, ours, 0.02).mean() < 0.58
     far = np.linalg.norm(truth, axis=1) > 20.0
     assert near[~far].mean() > 0.99  # within 20 m, 0.12 deg is under 5 cm
-    (points,) = [p for p in raw if len(p) == len(ours)]
-    assert np.array_equal(points[:, :3], ours.astype(np.float32))
-    retimed = _driver_timing(points, samples / VLS128_CALIBRATION)
-    assert within(truth, retimed, 0.05).mean() > 0.999 and within(truth, retimed, 0.02).mean() > 0.99
     # the file's distance_resolution (7 mm) would stretch every range by 1.75: the 4 mm unit is used
     assert np.median(np.linalg.norm(ours, axis=1)) == pytest.approx(
         np.median(np.linalg.norm(truth, axis=1)), rel=0.01
     )
 
 
-def test_vls128_calibration_note_names_the_ignored_distance_resolution(shared):
-    settings = VelodyneSettings(calibration=shared / "samples" / VLS128_CALIBRATION)
-    _, notes = _clouds(shared / "samples" / VLS128_BAG, settings)
-    assert any("distance_resolution 0.007 ignored" in n and "4 mm" in n for n in notes)
+def test_vls128_timed_as_the_ros_drivers_matches_the_nebula_ground_truth(vls128):
+    truth, ours = vls128["truth"], vls128["ros-driver"]
+    assert len(ours) == 209_907
+    # measured: 100.0 % within 5 cm, 99.68 % within 2 cm (the rest beyond 130 m, where the drivers'
+    # 0.01-degree azimuth steps are over 2 cm)
+    assert _near(truth, ours, 0.05).mean() >= 0.999 and _near(truth, ours, 0.02).mean() >= 0.99
+    assert np.allclose(np.linalg.norm(ours, axis=1), np.linalg.norm(vls128["firing"], axis=1), atol=1e-5)
+    assert np.array_equal(ours[:, 2], vls128["firing"][:, 2])  # only the azimuths turn
+    assert any("VLS128 azimuths timed as the ROS drivers do" in n for n in vls128["ros-driver notes"])
+    assert not any("ROS drivers" in n for n in vls128["firing notes"])
+
+
+def test_vls128_calibration_note_names_the_ignored_distance_resolution(vls128):
+    assert any("distance_resolution 0.007 ignored" in n and "4 mm" in n for n in vls128["firing notes"])
+
+
+def test_ros_driver_timing_with_the_built_in_vls128_calibration_ranks_the_lasers_alike(shared):
+    import velodyne_decoder as vd
+
+    from pipeline.packets.velodyne_timing import ring_to_laser
+
+    sample = vd.Calibration.read(str(shared / "samples" / VLS128_CALIBRATION))
+    built_in = ring_to_laser(vd.Calibration.default_calibs[vd.Model.VLS128])
+    assert np.array_equal(built_in, ring_to_laser(sample)) and sorted(built_in) == list(range(128))
+
+
+def test_ros_driver_timing_leaves_other_models_as_decoded_with_a_note(shared):
+    bag = shared / "samples" / "velodyne-vlp16/1673400471837873222"
+    plain, _ = _clouds(bag)
+    timed, notes = _clouds(bag, VelodyneSettings(timing="ros-driver"))
+    assert all(np.array_equal(_xyz(a), _xyz(b)) for a, b in zip(plain, timed, strict=True))
+    assert any("applies to the VLS-128 only: VLP16 decoded as is" in n for n in notes)
+
+
+def test_velodyne_timing_flows_from_the_command_line_and_keys_a_fleet(shared, capsys):
+    from pipeline.cli import main
+    from pipeline.commands.options import LabelFlags
+    from pipeline.fleet.resume import output_settings
+    from pipeline.label import LabelOptions
+
+    opts = LabelFlags(velodyne_timing="ros-driver").label_options(input=None, output=None)
+    assert opts.velodyne() == VelodyneSettings(timing="ros-driver")
+    assert LabelOptions(input=None, output=None).velodyne() is None
+    plain = output_settings(LabelOptions(input=None, output=None), "mcap")
+    assert "velodyne_timing" not in plain  # fleets labelled before the option existed still resume
+    assert output_settings(opts, "mcap")["velodyne_timing"] == "ros-driver"
+    with pytest.raises(InputError, match="--velodyne-timing 'ros'"):
+        VelodyneSettings(timing="ros")
+
+    capsys.readouterr()
+    assert (
+        main(["info", str(shared / "samples" / VLS128_BAG), "--velodyne-timing", "ros-driver", "--json"]) == 0
+    )
+    (topic,) = [t for t in json.loads(capsys.readouterr().out)["topics"] if "sensor" in t]
+    assert any("VLS128 azimuths timed as the ROS drivers do" in n for n in topic["sensor"]["notes"])
+    assert main(["info", str(shared / "samples" / VLS128_BAG), "--velodyne-timing", "ros"]) == 2
 
 
 def _pcap_clouds(
