@@ -323,14 +323,18 @@ def vls128_scan(packets: int = 600, start_s: float = 1_700_000_000.0) -> list[tu
 
 
 def within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
-    """Whether every row of ``a`` has a row of ``b`` within ``radius`` metres (both (N, 3)).
+    """Whether each row of ``a`` has a row of ``b`` within ``radius`` metres (both (N, 3)).
 
-    A grid of ``radius``-sized cells: each point of ``a`` is compared with the points of ``b`` in its
-    own and the 26 neighbouring cells, so large clouds (a VLS-128 scan, 200,000 points) take
-    seconds where all pairs would take hours.
+    Cells twice the radius wide: a ball of the radius meets at most two cells along each axis (the
+    point's own and the neighbour on the side it lies nearer), so eight cell look-ups a point, each
+    a ``searchsorted`` into ``b``'s sorted cells, the candidates of all points compared at once.
     """
-    cells_b = np.floor(b / radius).astype(np.int64)
-    cells_a = np.floor(a / radius).astype(np.int64)
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(len(a), bool)
+    size = 2 * radius
+    cells_a = np.floor(a / size).astype(np.int64)
+    side = np.where(a / size - cells_a < 0.5, -1, 1)
+    cells_b = np.floor(b / size).astype(np.int64)
     lo = np.minimum(cells_a.min(0), cells_b.min(0)) - 1
     span = np.maximum(cells_a.max(0), cells_b.max(0)) - lo + 2
 
@@ -339,18 +343,20 @@ def within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
         return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
 
     order = np.argsort(key(cells_b), kind="stable")
-    keys, pts = key(cells_b)[order], b[order]
+    pts = b[order]
+    cells, first, per_cell = np.unique(key(cells_b)[order], return_index=True, return_counts=True)
     found = np.zeros(len(a), bool)
-    for off in np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3):
-        k = key(cells_a + off)
-        start, stop = np.searchsorted(keys, k, "left"), np.searchsorted(keys, k, "right")
-        for j in range(int((stop - start).max(initial=0))):
-            idx = start + j
-            ok = (idx < stop) & ~found
-            if not ok.any():
-                break
-            d = np.linalg.norm(pts[np.minimum(idx, len(pts) - 1)] - a, axis=1)
-            found |= ok & (d <= radius)
+    for use in np.stack(np.meshgrid(*[[0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3):
+        todo = np.flatnonzero(~found)
+        k = key(cells_a[todo] + side[todo] * use)
+        at = np.minimum(np.searchsorted(cells, k), len(cells) - 1)
+        count = np.where(cells[at] == k, per_cell[at], 0)
+        owner = np.repeat(np.arange(len(todo)), count)
+        cand = (
+            np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + np.repeat(first[at], count)
+        )
+        hit = np.linalg.norm(pts[cand] - a[todo[owner]], axis=1) <= radius
+        found[todo[owner[hit]]] = True
     return found
 
 

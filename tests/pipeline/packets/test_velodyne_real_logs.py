@@ -21,7 +21,7 @@ from pipeline.packets.assembler import ScanAssembler
 from pipeline.packets.velodyne_settings import VelodyneSettings
 from pipeline.pointcloud import PointCloud2Codec
 from pipeline.sources import MessageRecord, open_source
-from tests.helpers.packets import read_pcd
+from tests.helpers.packets import read_pcd, within
 
 pytest.importorskip("velodyne_decoder", reason="the velodyne extra is not installed")
 
@@ -36,7 +36,11 @@ both_rosbags = pytest.mark.parametrize(
 )
 
 
-def _clouds(path: Path, settings: VelodyneSettings | None = None) -> tuple[list[MessageRecord], list[str]]:
+def _clouds(
+    path: Path, settings: VelodyneSettings | None = None, until: int | None = None
+) -> tuple[list[MessageRecord], list[str]]:
+    """The clouds the packets of ``path`` give and the notes said; ``until``: stop after the packet
+    message of this log time (the rest of the log is not decoded)."""
     notes: list[str] = []
     asm = ScanAssembler(velodyne=settings, note=notes.append)
     out: list[MessageRecord] = []
@@ -44,6 +48,8 @@ def _clouds(path: Path, settings: VelodyneSettings | None = None) -> tuple[list[
         notes += getattr(src, "notes", [])
         for rec in src.records():
             out += asm.expand(rec)
+            if until is not None and rec.log_time >= until:
+                return out, notes
     return out + asm.finish(), notes
 
 
@@ -62,48 +68,12 @@ def test_vls128_bag_with_empty_serialization_formats_gives_its_four_scans(shared
     assert all(len(_xyz(c)) > 100_000 for c in clouds[1:])  # the first scan starts mid-rotation
 
 
-def _near(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
-    """Whether each row of ``a`` has a row of ``b`` within ``radius`` metres (both (N, 3)).
-
-    Cells twice the radius wide: a ball of the radius meets at most two cells along each axis (the
-    point's own and the neighbour on the side it lies nearer), so eight cell look-ups a point, each
-    a ``searchsorted`` into ``b``'s sorted cells, the candidates of all points compared at once.
-    """
-    size = 2 * radius
-    cells_a = np.floor(a / size).astype(np.int64)
-    side = np.where(a / size - cells_a < 0.5, -1, 1)
-    cells_b = np.floor(b / size).astype(np.int64)
-    lo = np.minimum(cells_a.min(0), cells_b.min(0)) - 1
-    span = np.maximum(cells_a.max(0), cells_b.max(0)) - lo + 2
-
-    def key(c: np.ndarray) -> np.ndarray:
-        c = c - lo
-        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
-
-    order = np.argsort(key(cells_b), kind="stable")
-    pts = b[order]
-    cells, first, per_cell = np.unique(key(cells_b)[order], return_index=True, return_counts=True)
-    found = np.zeros(len(a), bool)
-    for use in np.stack(np.meshgrid(*[[0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3):
-        todo = np.flatnonzero(~found)
-        k = key(cells_a[todo] + side[todo] * use)
-        at = np.minimum(np.searchsorted(cells, k), len(cells) - 1)
-        count = np.where(cells[at] == k, per_cell[at], 0)
-        owner = np.repeat(np.arange(len(todo)), count)
-        cand = (
-            np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + np.repeat(first[at], count)
-        )
-        hit = np.linalg.norm(pts[cand] - a[todo[owner]], axis=1) <= radius
-        found[todo[owner[hit]]] = True
-    return found
-
-
-def test_near_agrees_with_all_pairs():
+def test_within_agrees_with_all_pairs():
     rng = np.random.default_rng(0)
     a, b = rng.uniform(-1, 1, (300, 3)), rng.uniform(-1, 1, (400, 3))
     for radius in (0.05, 0.1, 0.3):
         pairs = np.linalg.norm(a[:, None] - b[None], axis=2).min(1) <= radius
-        assert np.array_equal(_near(a, b, radius), pairs) and 0 < pairs.mean() < 1
+        assert np.array_equal(within(a, b, radius), pairs) and 0 < pairs.mean() < 1
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +86,7 @@ def vls128(shared) -> dict:
         settings = VelodyneSettings(
             calibration=samples / VLS128_CALIBRATION, min_range=0.3, max_range=300.0, timing=timing
         )
-        clouds, notes = _clouds(samples / VLS128_BAG, settings)
+        clouds, notes = _clouds(samples / VLS128_BAG, settings, until=VLS128_TRUTH_LOG_TIME)
         out[timing] = _xyz(next(c for c in clouds if c.log_time == VLS128_TRUTH_LOG_TIME))
         out[f"{timing} notes"] = notes
     return out
@@ -125,11 +95,11 @@ def vls128(shared) -> dict:
 def test_vls128_with_its_calibration_matches_the_nebula_ground_truth(vls128):
     truth, ours = vls128["truth"], vls128["firing"]
     assert len(truth) == 208_680 and len(ours) == 209_907
-    near = _near(truth, ours, 0.05)
+    near = within(truth, ours, 0.05)
     # measured: 81.1 % within 5 cm (55.1 % within 2 cm); ranges and elevations agree to 1e-5 m and
     # 1e-7 deg. The rest are the azimuths of lasers 0-95 beyond ~20 m, turned by their firing time
     # here and not by the ROS drivers (up to 0.12 deg): --velodyne-timing ros-driver (next test).
-    assert 0.80 < near.mean() < 0.85 and 0.53 < _near(truth, ours, 0.02).mean() < 0.58
+    assert 0.80 < near.mean() < 0.85 and 0.53 < within(truth, ours, 0.02).mean() < 0.58
     far = np.linalg.norm(truth, axis=1) > 20.0
     assert near[~far].mean() > 0.99  # within 20 m, 0.12 deg is under 5 cm
     # the file's distance_resolution (7 mm) would stretch every range by 1.75: the 4 mm unit is used
@@ -143,7 +113,7 @@ def test_vls128_timed_as_the_ros_drivers_matches_the_nebula_ground_truth(vls128)
     assert len(ours) == 209_907
     # measured: 100.0 % within 5 cm, 99.68 % within 2 cm (the rest beyond 130 m, where the drivers'
     # 0.01-degree azimuth steps are over 2 cm)
-    assert _near(truth, ours, 0.05).mean() >= 0.999 and _near(truth, ours, 0.02).mean() >= 0.99
+    assert within(truth, ours, 0.05).mean() >= 0.999 and within(truth, ours, 0.02).mean() >= 0.99
     assert np.allclose(np.linalg.norm(ours, axis=1), np.linalg.norm(vls128["firing"], axis=1), atol=1e-5)
     assert np.array_equal(ours[:, 2], vls128["firing"][:, 2])  # only the azimuths turn
     assert any("VLS128 azimuths timed as the ROS drivers do" in n for n in vls128["ros-driver notes"])
@@ -188,12 +158,11 @@ def test_velodyne_timing_flows_from_the_command_line_and_keys_a_fleet(shared, ca
         VelodyneSettings(timing="ros")
 
     capsys.readouterr()
-    assert (
-        main(["info", str(shared / "samples" / VLS128_BAG), "--velodyne-timing", "ros-driver", "--json"]) == 0
-    )
+    vlp16 = str(shared / "samples" / "velodyne-vlp16/1673400471837873222")
+    assert main(["info", vlp16, "--velodyne-timing", "ros-driver", "--json"]) == 0
     (topic,) = [t for t in json.loads(capsys.readouterr().out)["topics"] if "sensor" in t]
-    assert any("VLS128 azimuths timed as the ROS drivers do" in n for n in topic["sensor"]["notes"])
-    assert main(["info", str(shared / "samples" / VLS128_BAG), "--velodyne-timing", "ros"]) == 2
+    assert any("applies to the VLS-128 only" in n for n in topic["sensor"]["notes"])
+    assert main(["info", vlp16, "--velodyne-timing", "ros"]) == 2
 
 
 def _pcap_clouds(
