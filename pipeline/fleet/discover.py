@@ -39,7 +39,8 @@ class _Expansion:
     def __init__(self, skip: Path | None) -> None:
         self.skip = skip
         self.logs: list[LogInput] = []
-        self.skipped: list[Skipped] = []
+        self.skipped: list[Skipped] = []  # the first SHOWN_SKIPPED
+        self.skipped_count = 0
 
     def add(self, source: str, depth: int = 0) -> None:
         if source.startswith("@"):
@@ -57,7 +58,8 @@ class _Expansion:
 
     def _take(self, walk: LocalWalk | RemoteWalk) -> None:
         self.logs += walk.logs
-        self.skipped += walk.skipped
+        self.skipped += walk.skipped[: SHOWN_SKIPPED - len(self.skipped)]
+        self.skipped_count += walk.skipped_count
 
     def _listing(self, source: str, depth: int) -> None:
         if depth > 4:
@@ -105,7 +107,7 @@ def discover_all(sources: list[str], *, fmt: str, skip: Path | None = None) -> D
             + " (looked for *.mcap, *.bag, *.pcap, ROS 2 bag folders, scan files and datasets)"
         )
     logs = sorted(seen.values(), key=lambda log: (-log.size, log.rel))
-    return Discovery(logs, found.skipped[:SHOWN_SKIPPED], len(found.skipped))
+    return Discovery(logs, found.skipped, found.skipped_count)
 
 
 def discover(sources: list[str], *, fmt: str, skip: Path | None = None) -> list[LogInput]:
@@ -114,14 +116,16 @@ def discover(sources: list[str], *, fmt: str, skip: Path | None = None) -> list[
 
 
 def _refuse_shared_outputs(logs: Iterable[LogInput], fmt: str) -> None:
-    """An ``InputError`` naming two logs that the naming rule would write to one output."""
-    by_output: dict[str, LogInput] = {}
+    """An ``InputError`` naming two logs that the naming rule would write to one output.
+
+    Holds every output key while it looks (short strings: a few MB for 10,000 logs).
+    """
+    by_output: dict[str, str] = {}
     for log in logs:
         out = output_rel(log.rel, fmt)
-        other = by_output.get(out)
-        if other is not None:
+        other = by_output.setdefault(out, log.uri)
+        if other != log.uri:
             raise InputError(
-                f"{other.uri} and {log.uri} would both be written to {out}; "
+                f"{other} and {log.uri} would both be written to {out}; "
                 "label them in separate runs or give their folders as sources"
             )
-        by_output[out] = log

@@ -15,6 +15,7 @@ from pathlib import Path
 from pipeline.fleet.kinds import (
     BAG_MARKER,
     DATASET_MARKER,
+    SHOWN_SKIPPED,
     Skipped,
     is_log_file,
     is_pcap_sidecar,
@@ -56,7 +57,8 @@ class LocalWalk:
     def __init__(self, root: Path, skip: Path | None) -> None:
         self.root, self.skip = root, skip
         self.logs: list[LogInput] = []
-        self.skipped: list[Skipped] = []
+        self.skipped: list[Skipped] = []  # the first SHOWN_SKIPPED (the rest counted)
+        self.skipped_count = 0
         self.scan_roots: set[Path] = set()
 
     def rel(self, path: Path) -> str:
@@ -100,4 +102,6 @@ class LocalWalk:
             elif name.startswith(".") or is_pcap_sidecar(name, names) or (in_scans and is_scan_file(name)):
                 continue
             else:
-                self.skipped.append(Skipped(str(path), skip_reason(name)))
+                self.skipped_count += 1
+                if len(self.skipped) < SHOWN_SKIPPED:
+                    self.skipped.append(Skipped(str(path), skip_reason(name)))

@@ -104,3 +104,25 @@ def test_one_naming_rule():
     assert output_rel("d/s.pcd.bin", "parquet") == "d/s.parquet"
     assert output_rel("day2/b", "mcap") == "day2/b.mcap"
     assert output_rel("run.v2", "mcap") == "run.v2.mcap"  # a folder keeps its dots
+
+
+def test_skipped_files_past_the_shown_ones_are_counted_not_kept(tmp_path):
+    from pipeline.fleet.discover import discover_all
+    from pipeline.fleet.kinds import SHOWN_SKIPPED
+
+    (tmp_path / "in" / "a").mkdir(parents=True)
+    (tmp_path / "in" / "a" / "drive.mcap").write_bytes(b"x")
+    for i in range(SHOWN_SKIPPED + 5):
+        (tmp_path / "in" / ("a" if i % 2 else "") / f"note{i}.txt").write_text("")
+    found = discover_all([str(tmp_path / "in"), str(tmp_path / "in" / "a" / "drive.mcap")], fmt="mcap")
+    assert [x.rel for x in found.logs] == ["a/drive.mcap"]  # named twice, listed once
+    assert len(found.skipped) == SHOWN_SKIPPED and found.skipped_count == SHOWN_SKIPPED + 5
+
+
+def test_remote_folders_are_grouped_by_their_parents():
+    from pipeline.fleet.remote_tree import _folder_of, _outermost
+
+    assert _outermost({".", "a", "a/b"}) == ["."]
+    assert _outermost({"a", "a/b", "c", "cc/d"}) == ["a", "c", "cc/d"]
+    assert _folder_of("a/b/x.db3", {"a", "c"}) == "a" and _folder_of("cc/x", {"c"}) is None
+    assert _folder_of("x.bin", {"."}) == "."
