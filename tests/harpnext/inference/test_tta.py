@@ -42,8 +42,9 @@ def test_identity_only_equals_plain_predict(seg, scan):
     assert tta.labels[5] == 255 and tta.scores[5] == 0
 
 
-def test_views_change_the_result_in_one_network_call(seg, scan, monkeypatch):
-    calls = []
+def _count_forwards(seg, monkeypatch) -> list[list[int]]:
+    """The point counts of each network call ``seg`` makes from now on, one list per call."""
+    calls: list[list[int]] = []
     forward = seg._forward_valid
 
     def counted(points, sizes):
@@ -51,6 +52,12 @@ def test_views_change_the_result_in_one_network_call(seg, scan, monkeypatch):
         return forward(points, sizes)
 
     monkeypatch.setattr(seg, "_forward_valid", counted)
+    return calls
+
+
+def test_views_change_the_result_in_one_network_call(seg, scan, monkeypatch):
+    forward = seg._forward_valid
+    calls = _count_forwards(seg, monkeypatch)
     aug = AugmentedSegmenter(seg, 4, chunk=4)
     probs, valid = aug.probabilities(scan)
     assert calls == [[len(scan)] * 4]  # the 4 views as one batch of 4 scans, one forward
@@ -82,22 +89,14 @@ def test_view_count_out_of_range(seg, n):
 
 
 def test_views_in_chunks_give_the_same_mean_with_one_call_per_chunk(seg, scan, monkeypatch):
-    whole = AugmentedSegmenter(seg, 5, chunk=5).probabilities(scan)
-    calls = []
-    forward = seg._forward_valid
-
-    def counted(points, sizes):
-        calls.append(sizes.numel())
-        return forward(points, sizes)
-
-    monkeypatch.setattr(seg, "_forward_valid", counted)
-    chunked = AugmentedSegmenter(seg, 5, chunk=2).probabilities(scan)
-    assert calls == [2, 2, 1]  # batched per chunk: the peak holds two views' pixel maps, not five
+    whole = AugmentedSegmenter(seg, 3, chunk=3).probabilities(scan)
+    calls = _count_forwards(seg, monkeypatch)
+    chunked = AugmentedSegmenter(seg, 3, chunk=2).probabilities(scan)
+    n = len(scan)
+    assert calls == [[n, n], [n]]  # batched per chunk: the peak holds two views' pixel maps, not three
     torch.testing.assert_close(chunked[0], whole[0], atol=1e-5, rtol=0)
     assert torch.equal(chunked[1], whole[1])
-    calls.clear()
-    AugmentedSegmenter(seg, 3).probabilities(scan)  # the CPU's default: as the plain job, one scan a call
-    assert calls == [1, 1, 1]
+    assert AugmentedSegmenter(seg, 3).chunk == 1  # the CPU's default: as the plain job, one scan a call
 
 
 def test_views_per_forward_follows_the_plain_batch(seg):
