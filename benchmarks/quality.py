@@ -182,9 +182,14 @@ def format_table(results: dict[str, ModeResult], movable: np.ndarray) -> str:
 
 
 def _spawn(args: argparse.Namespace, modes: list[str]) -> dict[str, ModeResult]:
+    """Run ``modes`` in a fresh process (its own peak RSS); a failed worker's stderr ends the run."""
     cmd = [sys.executable, __file__, "--worker", ",".join(modes), *_passthrough(args)]
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-    raw = json.loads(out.strip().splitlines()[-1])
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"worker {','.join(modes)} failed:\n{done.stderr.strip()[-2000:]}")
+    print(f"{','.join(modes)}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    raw = json.loads(done.stdout.strip().splitlines()[-1])
     return {
         m: ModeResult(np.array(v["matrix"]), np.array(v["far"]), v["seconds"], v["rss_mb"])
         for m, v in raw.items()
@@ -217,6 +222,9 @@ def main() -> None:
     p.add_argument("--temporal", type=int, default=4)
     p.add_argument("--precision", default="bf16")
     p.add_argument("--shared", action="store_true", help="fused rows reuse their unfused row's pass")
+    p.add_argument(
+        "--rows", nargs="+", choices=list(MODES), default=list(MODES), help="modes to run (plain always runs)"
+    )
     p.add_argument("--worker", help=argparse.SUPPRESS)
     args = p.parse_args()
     torch.manual_seed(0)
@@ -228,7 +236,14 @@ def main() -> None:
             )
         )
         return
-    groups = [["plain", "temporal", "registration"], ["tta", "both"]] if args.shared else [[m] for m in MODES]
+    rows = ["plain", *[m for m in args.rows if m != "plain"]]
+    if args.shared:
+        groups = [
+            [m for m in g if m in rows] for g in (("plain", "temporal", "registration"), ("tta", "both"))
+        ]
+    else:
+        groups = [[m] for m in rows]
+    groups = [g for g in groups if g]
     results: dict[str, ModeResult] = {}
     for g in groups:
         results.update(_spawn(args, g))

@@ -24,8 +24,8 @@ from harpnext.fusion.vote import Neighbour, fuse_votes
 from harpnext.fusion.voxels import VoxelVotes
 
 #: seconds to the neighbours each way, the first K taken (then sorted): ``--temporal 4`` fuses the
-#: scans 0.2, 0.5, 1 and 2 s before and after
-NEIGHBOUR_SECONDS = (0.5, 2.0, 0.2, 1.0, 3.0, 0.1, 1.5, 4.0)
+#: scans 0.5, 1, 2 and 3 s before and after
+NEIGHBOUR_SECONDS = (0.5, 2.0, 1.0, 3.0, 0.2, 4.0, 1.5, 0.1)
 MAX_NEIGHBOURS = len(NEIGHBOUR_SECONDS)
 
 
@@ -69,14 +69,22 @@ class TemporalFusion:
         *,
         radius: float = 0.3,
         self_weight: float = 1.0,
-        max_gain: float = 2.0,
+        max_gain: float = 4.0,
+        range_power: float = 2.0,
+        far_m: float = 30.0,
     ):
         if not offsets or min(offsets) < 1:
             raise InputError(f"neighbour offsets must be positive scan counts; got {list(offsets)}")
         self.offsets = tuple(sorted(set(offsets)))
         self.reach = self.offsets[-1]
         self.movable = movable
-        self.radius, self.self_weight, self.max_gain = radius, self_weight, max_gain
+        self.radius = radius
+        self.vote = {
+            "self_weight": self_weight,
+            "max_gain": max_gain,
+            "range_power": range_power,
+            "far_m": far_m,
+        }
         self._count = 0
         self._votes: dict[int, tuple[VoxelVotes, np.ndarray]] = {}
         self._waiting: deque[tuple[int, ScanVotes]] = deque()
@@ -130,9 +138,7 @@ class TemporalFusion:
             for side in (-1, 1)
             if index + side * d in self._votes
         ]
-        probs = fuse_votes(
-            scan.probs, neighbours, self.movable, self_weight=self.self_weight, max_gain=self.max_gain
-        )
+        probs = fuse_votes(scan.probs, neighbours, self.movable, own_range, **self.vote)
         return FusedScan(scan.key, probs, scan.valid, len(neighbours))
 
     def _neighbour(

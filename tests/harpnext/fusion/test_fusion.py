@@ -5,7 +5,15 @@ import pytest
 import torch
 
 from harpnext.errors import InputError
-from harpnext.fusion import ScanVotes, TemporalFusion, VoxelVotes, movable_mask, neighbour_offsets
+from harpnext.fusion import (
+    Neighbour,
+    ScanVotes,
+    TemporalFusion,
+    VoxelVotes,
+    fuse_votes,
+    movable_mask,
+    neighbour_offsets,
+)
 
 C = 16
 CAR, ROAD, MANMADE, VEG = 3, 10, 14, 15
@@ -76,15 +84,38 @@ def test_a_moving_car_keeps_its_label():
     assert (ungated.argmax(1).numpy() == ROAD).all()
 
 
-def test_a_parked_car_seen_both_sides_wins_a_trail_does_not():
+def test_a_parked_car_seen_by_the_neighbours_wins():
     pts = wall()
     centre = (pts, one_hot(np.full(len(pts), ROAD), 0.5))
     parked = [(pts, one_hot(np.full(len(pts), CAR), 0.9)) for _ in range(5)]
     parked[2] = centre
     assert (fuse_centre(parked).argmax(1).numpy() == CAR).all()
-    trail = [(pts, one_hot(np.full(len(pts), CAR if i < 2 else ROAD), 0.9)) for i in range(5)]
-    trail[2] = centre
-    assert (fuse_centre(trail).argmax(1).numpy() == ROAD).all()
+
+
+def votes_of(label: int, p: float, ratio: float, side: int, n: int = 50) -> Neighbour:
+    """A neighbour voting ``label`` at every point, having seen it ``1 / ratio`` times as far away."""
+    return Neighbour(
+        one_hot(np.full(n, label), p), torch.ones(n, dtype=torch.bool), torch.full((n,), ratio), side
+    )
+
+
+def test_the_neighbour_that_saw_the_place_from_farther_counts_more():
+    own = one_hot(np.full(50, VEG), 0.5)
+    farther, closer = votes_of(MANMADE, 0.8, 0.5, -1), votes_of(ROAD, 0.9, 2.0, 1)
+    fused = fuse_votes(own, [farther, closer], MOVABLE, torch.full((50,), 10.0))
+    assert (fused.argmax(1) == MANMADE).all()
+    # with equal weights the closer, surer view would win
+    even = fuse_votes(own, [farther, closer], MOVABLE, torch.full((50,), 10.0), range_power=0.0)
+    assert (even.argmax(1) == ROAD).all()
+
+
+def test_a_far_point_takes_no_movable_votes():
+    own = one_hot(np.full(50, MANMADE), 0.5)
+    cars = [votes_of(CAR, 0.9, 1.0, -1), votes_of(CAR, 0.9, 1.0, 1)]
+    ranges = torch.where(torch.arange(50) < 25, 10.0, 40.0)
+    fused = fuse_votes(own, cars, MOVABLE, ranges).argmax(1)
+    assert (fused[:25] == CAR).all() and (fused[25:] == MANMADE).all()
+    assert (fuse_votes(own, cars, MOVABLE, ranges, far_m=100.0).argmax(1) == CAR).all()
 
 
 def test_the_window_holds_only_what_it_needs_and_keeps_order():
@@ -140,7 +171,7 @@ def test_voxel_search_matches_brute_force():
 
 
 def test_offsets_spread_over_seconds_and_ranges_are_checked():
-    assert neighbour_offsets(4, 0.1) == (2, 5, 10, 20)
+    assert neighbour_offsets(4, 0.1) == (5, 10, 20, 30)
     assert neighbour_offsets(1, 0.05) == (10,)
     with pytest.raises(InputError, match="--temporal takes 1 to 8"):
         neighbour_offsets(9, 0.1)
