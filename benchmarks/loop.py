@@ -31,6 +31,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -166,14 +167,21 @@ def main() -> None:
     rankings = a.rank.split(",") if a.rank else [DEFAULT_RANKING]
     folders = exports(labelled, work, a.k, a.seed, rankings)
     truth = truth_of(labelled)
-    rows = {"before": {"miou": score("demo", heldout, a.precision)}}
+    rows: dict[str, dict[str, Any]] = {"before": {"miou": score("demo", heldout, a.precision)}}
+    done: dict[frozenset[str], str] = {}
     for name, folder in folders.items():
+        picked = frozenset(p.name for p in folder.glob("*.pcd"))
+        if picked in done:  # the same scans as an earlier row: the same fine-tune (seeded), not rerun
+            rows[name] = rows[done[picked]] | {"same_as": done[picked]}
+            continue
+        done[picked] = name
         annotate(folder, truth)
         weights, minutes, rss = finetune(work, name, folder, a.epochs)
         rows[name] = {
             "miou": score(str(weights), heldout, a.precision),
             "minutes": minutes,
             "peak_rss_gib": rss,
+            "scans": sorted(picked),
         }
     print_table(rows, a)
     print(f"whole benchmark: {(time.monotonic() - started) / 60:.1f} min; files in {work}")
@@ -183,7 +191,7 @@ def main() -> None:
         )
 
 
-def print_table(rows: dict[str, dict[str, float]], a: argparse.Namespace) -> None:
+def print_table(rows: dict[str, dict[str, Any]], a: argparse.Namespace) -> None:
     """The table: mIoU on the held-out drive before and after each fine-tune, its minutes and memory."""
     print(
         f"VLP-16 (simulated): {a.k} corrected scans of a {a.pool}-scan drive, held-out drive of {a.heldout}"
@@ -194,7 +202,8 @@ def print_table(rows: dict[str, dict[str, float]], a: argparse.Namespace) -> Non
         label = "demo (before)" if name == "before" else f"after ({name})"
         minutes = f"{r['minutes']:.1f}" if "minutes" in r else "-"
         rss = f"{r['peak_rss_gib']:.2f}" if "peak_rss_gib" in r else "-"
-        print(f"{label:<18} {r['miou']:>7.1f} {r['miou'] - base:>+6.1f} {minutes:>8} {rss:>13}")
+        same = f"  (the scans of {r['same_as']})" if "same_as" in r else ""
+        print(f"{label:<18} {r['miou']:>7.1f} {r['miou'] - base:>+6.1f} {minutes:>8} {rss:>13}{same}")
 
 
 if __name__ == "__main__":
