@@ -6,11 +6,15 @@ log is never held whole in memory nor copied to a local file. An output goes out
 :class:`ObjectWriter`: a multipart upload of ``PART_SIZE`` parts, completed by ``commit`` only,
 so nothing is visible at its key until it is whole; ``abort`` aborts the upload (no object, no
 pending parts). Credentials and endpoints come from the usual AWS configuration (profile,
-environment, ``AWS_ENDPOINT_URL``) or fsspec's (``FSSPEC_S3_*``), never from here.
+environment, ``AWS_ENDPOINT_URL``), fsspec's (``FSSPEC_S3_*``), or the storage options a command
+was given (``--storage-options``: :func:`storage_options`), which every filesystem opened here
+receives; their values are never shown, an error names their keys only.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator, Mapping
 from typing import Any, BinaryIO, cast
 
 from harpnext.errors import InputError
@@ -21,6 +25,27 @@ READ_BLOCK = 8 * 1024 * 1024
 PART_SIZE = 16 * 1024 * 1024
 
 S3_HINT = 'install the object-store extra: pip install "harpnext[s3]" (fsspec, s3fs)'
+
+#: the storage options of what this process runs now (see :func:`storage_options`)
+_OPTIONS: dict[str, Any] = {}
+
+
+@contextlib.contextmanager
+def storage_options(options: Mapping[str, Any] | None) -> Iterator[None]:
+    """Within the block, every filesystem opened here gets ``options`` (fsspec keyword arguments:
+    ``key``, ``secret``, ``client_kwargs``, ...); None leaves the current ones.
+
+    Process-wide rather than an argument of each call, so that the sinks, sources and fleet stores
+    opened deep inside a job get them; a fleet worker enters it with its template's options.
+    """
+    global _OPTIONS
+    before = _OPTIONS
+    if options is not None:
+        _OPTIONS = dict(options)
+    try:
+        yield
+    finally:
+        _OPTIONS = before
 
 
 def is_url(uri: object) -> bool:
@@ -35,9 +60,14 @@ def filesystem(uri: str) -> tuple[Any, str]:
     except ImportError:
         raise InputError(f"{uri}: object stores need fsspec", hint=S3_HINT) from None
     try:
-        fs, path = fsspec.core.url_to_fs(uri)
+        fs, path = fsspec.core.url_to_fs(uri, **_OPTIONS)
     except ImportError as exc:
         raise InputError(f"{uri}: {exc}", hint=S3_HINT) from None
+    except (TypeError, ValueError) as exc:  # the message may quote a value: name the keys only
+        keys = ", ".join(sorted(_OPTIONS)) or "none"
+        raise InputError(
+            f"{uri}: the filesystem refused its storage options (keys: {keys}): {type(exc).__name__}"
+        ) from None
     return fs, path
 
 

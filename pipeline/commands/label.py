@@ -55,7 +55,7 @@ ORDER = (
     *("log", "output", "output_format_name", "fields", "weights", "preset", "device", "precision"),
     *("batch_size", "topics", "labelled_suffix", "compression", "compression_level", "intensity_scale"),
     *("salvage", "bad_messages", "sensor_metadata", "calibration", "sensor_model", "velodyne_timing"),
-    *("overwrite", "quiet"),
+    *("overwrite", "quiet", "storage_options"),
     *("color", "uncertainty"),
     *("compile", "low_score_threshold", "tta", "temporal"),
 )
@@ -72,13 +72,24 @@ def label(
 ) -> None:
     """Label every point of the LiDAR topics of LOG with HARP-NeXt."""
     from pipeline.label import run_label
+    from pipeline.object_store import storage_options
 
     check_label_choices(job)
     check_output_format(output, output_format_name)
     options = job.label_options(
-        input=log, output=output, overwrite=overwrite, format=output_format_name, fields=fields
+        input=_url(log), output=_url(output), overwrite=overwrite, format=output_format_name, fields=fields
     )
-    run_label(options)
+    with storage_options(options.storage_options):
+        run_label(options)
+
+
+def _url(path: Path) -> Path | str:
+    """An object-store URL (``s3://bucket/key``, which ``Path`` folds to ``s3:/bucket/key``) as the
+    URL string the job reads in place or streams out to; any other path as it is."""
+    scheme, sep, rest = str(path).partition(":/")
+    if sep and scheme.isalnum() and len(scheme) > 1 and scheme != "file" and not rest.startswith("/"):
+        return f"{scheme}://{rest}"
+    return path
 
 
 def register(app: typer.Typer) -> None:

@@ -190,6 +190,16 @@ TemporalOpt = Annotated[
     ),
 ]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar, no summary.")]
+StorageOptionsOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--storage-options",
+        help="Object-store (s3://) filesystem option KEY=VALUE, repeatable, passed to fsspec/s3fs for "
+        "every input, output and fleet worker of the run, e.g. key=ID, secret=SECRET, "
+        "client_kwargs.endpoint_url=http://127.0.0.1:5000 (a dotted KEY nests; a VALUE is JSON when it "
+        "parses, else a string). Over the AWS configuration (environment, profile); never printed.",
+    ),
+]
 
 
 @dataclass(frozen=True)
@@ -219,13 +229,16 @@ class LabelFlags:
     tta: TtaOpt = 1
     temporal: TemporalOpt = 0
     quiet: QuietOpt = False
+    storage_options: StorageOptionsOpt = None
 
     def label_options(self, **fixed: Any) -> LabelOptions:
         """The job's ``LabelOptions``: these flags (every one a ``LabelOptions`` field: a renamed
         field fails here, not silently), then ``fixed`` (input, output, ...) over them."""
         from pipeline.label import LabelOptions
+        from pipeline.storage_options import parse_storage_options
 
         values = {**vars(self), "topics": tuple(self.topics or ())}
+        values["storage_options"] = parse_storage_options(self.storage_options)
         return LabelOptions(**(values | fixed))
 
 

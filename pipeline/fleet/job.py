@@ -33,6 +33,7 @@ from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.result import LogResult
 from pipeline.fleet.storage import Store, download, is_remote, sweep_run_temps, worker_temp_dir
 from pipeline.label import LabelOptions, resolve_weights, run_label
+from pipeline.object_store import storage_options
 from pipeline.sources.remote_source import streams
 
 DONE, BAD_INPUT, TRANSIENT, INTERNAL = "done", "bad-input", "transient", "internal"
@@ -84,7 +85,8 @@ class Worker:
             compile_network=template.compile,
         )
         self.template = replace(template, weights=weights, quiet=True, progress=False, overwrite=True)
-        self.store = Store(out_root)
+        with storage_options(template.storage_options):  # the run's --storage-options, in this worker
+            self.store = Store(out_root)
         self.fmt = fmt
         self.name = name or f"{socket.gethostname()}:{os.getpid()}"
         self.device = str(self.segmenter.device)
@@ -97,8 +99,10 @@ class Worker:
         temps: list[Path] = []  # the temporary folder, once one is needed
         out_key = output_rel(task.log.rel, self.fmt)
         try:
-            opts = replace(self.template, input=self._input(task.log, temps), output=self._output(out_key))
-            summary = run_label(opts, segmenter=self.segmenter)
+            with storage_options(self.template.storage_options):
+                source, output = self._input(task.log, temps), self._output(out_key)
+                opts = replace(self.template, input=source, output=output)
+                summary = run_label(opts, segmenter=self.segmenter)
             return Outcome(
                 DONE,
                 output=self.store.url(out_key),

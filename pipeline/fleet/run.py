@@ -32,6 +32,7 @@ from pipeline.fleet.report import ReportBuilder, RowFile, write_report
 from pipeline.fleet.resume import ResumeKey, ResumeRules, output_settings, plan
 from pipeline.fleet.storage import Store, abort_stale_uploads, clean_stale_temps, sweep_run_temps
 from pipeline.label import LabelOptions, resolve_weights
+from pipeline.object_store import storage_options
 
 __all__ = ["FleetOptions", "FleetProgress", "FleetResult", "output_settings", "run_fleet"]
 
@@ -67,7 +68,16 @@ def run_fleet(
     What is held per log: the queue of logs to label, the names of the sources' logs (the report
     covers those) and their output keys while listing (two logs must not share one), and the status
     of each earlier record (to skip the done ones) while planning. Records are streamed.
+    ``template.storage_options`` reach every object store the driver and the workers open.
     """
+    with storage_options(template.storage_options):
+        return _run_fleet(opts, template, on_progress)
+
+
+def _run_fleet(
+    opts: FleetOptions, template: LabelOptions, on_progress: Callable[[FleetProgress], None] | None
+) -> FleetResult:
+    """:func:`run_fleet` within the run's storage options."""
     t0 = time.perf_counter()
     store = Store(opts.output)
     local_out = _local_output(store, opts.output)

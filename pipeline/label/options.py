@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -54,6 +54,9 @@ class LabelOptions:
     tta: int = 1  # views of each scan, probabilities averaged (harpnext.inference.tta); 1: one pass
     temporal: int = 0  # neighbour scans each way fused with each scan (harpnext.fusion); 0: none
     overlap: bool | None = None  # decode and write on threads of their own; None: off the CPU (io_on_threads)
+    # fsspec keyword arguments of every object-store URL (pipeline.object_store.storage_options);
+    # may hold secrets: out of the repr, the fleet's resume key and report
+    storage_options: dict[str, Any] | None = field(default=None, repr=False)
 
     def velodyne(self) -> VelodyneSettings | None:
         """The Velodyne decoder settings these options name; None: the decoder's defaults."""
