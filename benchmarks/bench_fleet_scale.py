@@ -154,18 +154,24 @@ def overhead_rows(a: argparse.Namespace, work: Path, weights: Path) -> list[dict
     for i in range(a.logs):
         shutil.copyfile(work / "one.mcap", src / f"d{i:05d}.mcap")
     engines = ["local"] if a.no_ray else ["local", "ray"]
-    return [overhead_row(e, a.logs, src, work, weights) for e in engines]
+    print_overhead(None)
+    rows = []
+    for engine in engines:
+        rows.append(overhead_row(engine, a.logs, src, work, weights))
+        print_overhead(rows[-1])
+    return rows
 
 
-def _table(head: list[str], rows: list[list[str]]) -> None:
-    """A Markdown table, each column as wide as its header."""
-    print("| " + " | ".join(head) + " |")
-    print("|" + "|".join("-" * (len(h) + 2) for h in head) + "|")
+def _table(head: list[str], rows: list[list[str]], *, header: bool = True) -> None:
+    """A Markdown table (or, without ``header``, more of its rows), each column as wide as its header."""
+    if header:
+        print("| " + " | ".join(head) + " |")
+        print("|" + "|".join("-" * (len(h) + 2) for h in head) + "|")
     for row in rows:
-        print("| " + " | ".join(c.rjust(len(h)) for c, h in zip(row, head, strict=True)) + " |")
+        print("| " + " | ".join(c.rjust(len(h)) for c, h in zip(row, head, strict=True)) + " |", flush=True)
 
 
-def print_table(mem: list[dict], over: list[dict]) -> None:
+def print_memory(mem: list[dict]) -> None:
     cpus = os.cpu_count()
     print(f"(a) driver peak RSS: an all-done fleet listed, planned, compacted and reported ({cpus} CPUs)")
     base = max(mem[0]["records"]["peak_mb"], mem[0]["parquet"]["peak_mb"]) if mem else 0.0
@@ -181,18 +187,23 @@ def print_table(mem: list[dict], over: list[dict]) -> None:
             for r in mem
         ],
     )
-    if not over:
+
+
+OVERHEAD_HEAD = ["engine", "logs", "wall s", "label s", "start s", "overhead ms/log", "without start"]
+
+
+def print_overhead(row: dict | None) -> None:
+    """The overhead table's header (``row`` None), or one of its rows (printed as each fleet ends)."""
+    if row is None:
+        print(
+            "(b) per-log overhead: the fleet's wall time minus the sum of its label times, per log (1 worker)"
+        )
+        _table(OVERHEAD_HEAD, [])
         return
-    print("(b) per-log overhead: the fleet's wall time minus the sum of its label times, per log (1 worker)")
-    _table(
-        ["engine", "logs", "wall s", "label s", "start s", "overhead ms/log", "without start"],
-        [
-            [r["engine"], f"{r['logs']:,}"]
-            + [f"{r[k]:.2f}" for k in ("wall_s", "label_s", "engine_start_s")]
-            + [f"{r[k]:.1f}" for k in ("overhead_ms", "overhead_after_start_ms")]
-            for r in over
-        ],
-    )
+    cells = [row["engine"], f"{row['logs']:,}"]
+    cells += [f"{row[k]:.2f}" for k in ("wall_s", "label_s", "engine_start_s")]
+    cells += [f"{row[k]:.1f}" for k in ("overhead_ms", "overhead_after_start_ms")]
+    _table(OVERHEAD_HEAD, [cells], header=False)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -208,10 +219,10 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         weights = _weights(work)
         mem = memory_rows([int(s) for s in a.listing.split(",") if s], work, weights)
+        print_memory(mem)
         over = overhead_rows(a, work, weights) if a.logs else []
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    print_table(mem, over)
     result = {"memory": mem, "overhead": over}
     if a.json:
         a.json.write_text(json.dumps(result, indent=2))
