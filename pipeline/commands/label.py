@@ -16,7 +16,7 @@ LogArg = Annotated[
     typer.Argument(
         help="MCAP file, ROS 1 .bag, ROS 2 bag folder, LiDAR pcap, scan file(s) (.bin, .pcd.bin, .pcd, .ply, "
         ".las/.laz, .npy/.npz: a file, folder or quoted glob), a dataset folder or a scan-schema .parquet "
-        "(read-only).",
+        "(read-only); an MCAP may be an s3:// URL (read in place; an s3:// --output is streamed out).",
     ),
 ]
 OutputOpt = Annotated[
