@@ -2,6 +2,7 @@
 
     PYTHONPATH=. python benchmarks/quality.py [--seeds 1 2] [--sensors hdl32 vlp16] [--scans 36]
                                               [--tta 4] [--temporal 4] [--precision bf16] [--shared]
+                                              [--rows plain tta temporal both registration]
 
 Rows: plain (one pass per scan, what ``harpnext label`` does), ``--tta N``, ``--temporal K`` (true
 poses of the simulator), both, and ``--temporal K`` with poses from KISS-ICP registration (as for a

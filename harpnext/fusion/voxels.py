@@ -3,9 +3,10 @@
 Building: the points' voxel coordinates are packed into one int64 key (21 bits per axis, so any
 coordinate within +-300 km at 0.3 m voxels), ``torch.unique`` sorts the keys, and each voxel keeps
 the mean probabilities, centroid and mean sensor range of its points. Looking up: every query
-point's own voxel and its 26 neighbours are found with one ``searchsorted`` over a (27, N) key
-array; the nearest centroid within ``radius`` answers. No Python loop over points; it all runs on
-the tensors' device.
+point's own voxel and its 26 neighbours are found with one ``searchsorted`` over a (9, N) key
+array (the lowest cell of each column of 3 along z; the other two follow it in the sorted keys);
+the nearest centroid within ``radius`` answers. No Python loop over points; it all runs on the
+tensors' device.
 """
 
 from __future__ import annotations
@@ -17,6 +18,10 @@ import torch
 _BITS = 21
 _BIAS = 1 << (_BITS - 1)
 _OFFSETS = torch.tensor([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
+#: the key of a cell plus these is the key of the cell at each of ``_OFFSETS`` (the packing is linear
+#: away from the +-300 km edge)
+_KEY_STEPS = (_OFFSETS[:, 0] << (2 * _BITS)) + (_OFFSETS[:, 1] << _BITS) + _OFFSETS[:, 2]
+_COLUMN_STEPS = _KEY_STEPS[::3]  # the lowest cell (z - 1) of each of the 9 columns around a cell
 
 
 def voxel_keys(coords: torch.Tensor) -> torch.Tensor:
@@ -60,12 +65,21 @@ class VoxelVotes:
             return torch.full((n,), -1, dtype=torch.long, device=queries.device), queries.new_full(
                 (n,), float("inf")
             )
-        cell = torch.floor(queries.float() / self.voxel).long()
-        want = voxel_keys(cell.unsqueeze(0) + _OFFSETS.to(queries.device).unsqueeze(1))  # (27, N)
-        pos = torch.searchsorted(self.keys, want).clamp_(max=self.keys.numel() - 1)
-        hit = self.keys[pos] == want
-        dist = (self.centroid[pos] - queries.float().unsqueeze(0)).norm(dim=2)
-        dist = torch.where(hit & (dist <= radius), dist, torch.full_like(dist, float("inf")))
-        best, which = dist.min(dim=0)
+        q = queries.float()
+        base = voxel_keys(torch.floor(q / self.voxel).long())
+        # the 3 cells of a column along z have consecutive keys: one search per column finds the
+        # first, and the 2 keys after it in the sorted keys are the other two if they exist
+        low = base.unsqueeze(0) + _COLUMN_STEPS.to(queries.device).unsqueeze(1)  # (9, N)
+        first = torch.searchsorted(self.keys, low)
+        pos = (first.unsqueeze(1) + torch.arange(3, device=queries.device).view(1, 3, 1)).view(27, n)
+        pos.clamp_(max=self.keys.numel() - 1)
+        found = self.keys[pos] - low.repeat_interleave(3, dim=0)
+        hit = (found >= 0) & (found <= 2)
+        dist2 = torch.full(pos.shape, float("inf"), device=queries.device)
+        cand, point = hit.nonzero(as_tuple=True)
+        d2 = (self.centroid[pos[cand, point]] - q[point]).square().sum(dim=1)
+        dist2[cand, point] = torch.where(d2 <= radius * radius, d2, torch.full_like(d2, float("inf")))
+        best2, which = dist2.min(dim=0)
+        best = best2.sqrt()
         index = pos.gather(0, which.unsqueeze(0)).squeeze(0)
         return torch.where(torch.isfinite(best), index, torch.full_like(index, -1)), best
