@@ -5,19 +5,9 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from mcap.reader import make_reader
-
 from pipeline.cli import main
 from pipeline.synth import LIDAR_TOPIC, Drive, write_drive_mcap
-from tests.helpers.logs import make_weights
-
-
-def _read(path):
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        messages = [(c.topic, m.log_time, bytes(m.data)) for _, c, m in reader.iter_messages()]
-        meta = {r.name: r.metadata for r in reader.iter_metadata()}
-    return messages, meta
+from tests.helpers.logs import make_weights, read_mcap
 
 
 def _thinned(scan, points):
@@ -33,17 +23,18 @@ def test_fleet_with_tta_and_temporal_keeps_every_message_and_records_the_setting
     src.mkdir()
     drive = Drive(0, 3, "vlp16")
     thin = [_thinned(scan, 2000) for scan in drive.scans()]  # few points: the network's work stays small
-    for seed in (0, 1):
-        write_drive_mcap(src / f"drive{seed}.mcap", drive, thin[seed:] if seed else thin)
+    for i in (0, 1):  # the second log starts a scan later
+        write_drive_mcap(src / f"drive{i}.mcap", drive, thin[i:])
     weights = make_weights(tmp_path / "random.safetensors")
     args = ["fleet", str(src), "-o", str(out), "-w", str(weights), "--device", "cpu", "--precision", "fp32"]
     code = main([*args, "--workers", "1", "--cpus-per-worker", "1", "-q", "--tta", "2", "--temporal", "1"])
     assert code == 0
-    for seed in (0, 1):
-        original, _ = _read(src / f"drive{seed}.mcap")
-        labelled, meta = _read(out / f"drive{seed}.mcap")
+    for i in (0, 1):
+        original = read_mcap(src / f"drive{i}.mcap")["messages"]
+        result = read_mcap(out / f"drive{i}.mcap")
+        labelled, meta = result["messages"], result["metadata"]
         assert set(original) <= set(labelled)  # every input message, byte for byte
-        assert len([m for m in labelled if m[0] == f"{LIDAR_TOPIC}/labelled"]) == 3 - seed
+        assert len([m for m in labelled if m[0] == f"{LIDAR_TOPIC}/labelled"]) == 3 - i
         record = meta["harpnext"]
         assert record["tta_views"] == "2" and record["temporal_neighbours"] == "1"
         assert json.loads(record["pose_source"]) == {LIDAR_TOPIC: "tf"}
