@@ -14,6 +14,7 @@ import typer
 from typer.core import TyperGroup, TyperOption
 
 from harpnext.errors import HarpnextError
+from pipeline.object_store import setup_error
 
 app = typer.Typer(
     name="harpnext",
@@ -117,6 +118,20 @@ def _interrupted_line(exc: BaseException) -> str:
     return "interrupted; nothing written"
 
 
+def _report_unexpected(exc: Exception) -> int:
+    """One line for an exception that is not ours: an object store left unconfigured is bad input
+    (exit 1); anything else is a bug (exit 3)."""
+    setup = setup_error(exc)
+    if setup is not None:
+        print(f"error: {_one_line(setup)}", file=sys.stderr)
+        return EXIT_INPUT
+    print(
+        f"internal error: {exc.__class__.__name__}: {_one_line(exc)} (rerun with --debug for a traceback)",
+        file=sys.stderr,
+    )
+    return EXIT_INTERNAL
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns (and exits with) the exit code."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -144,12 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - a bug: say so in one line (exit 3), never a traceback
         if debug:
             traceback.print_exc()
-        print(
-            f"internal error: {exc.__class__.__name__}: {_one_line(exc)} "
-            "(rerun with --debug for a traceback)",
-            file=sys.stderr,
-        )
-        code = EXIT_INTERNAL
+        code = _report_unexpected(exc)
     if argv is None:
         sys.exit(code)
     return code

@@ -71,6 +71,33 @@ def filesystem(uri: str) -> tuple[Any, str]:
     return fs, path
 
 
+#: botocore's errors that mean the store is not reachable as configured (the user's to fix)
+_SETUP_ERRORS = {
+    "NoCredentialsError": "no credentials found",
+    "PartialCredentialsError": "incomplete credentials",
+    "NoRegionError": "no region configured",
+    "EndpointConnectionError": "the endpoint cannot be reached",
+}
+
+
+def setup_error(exc: BaseException) -> InputError | None:
+    """An object store's own 'not configured' error as a one-line :class:`InputError`, else None.
+
+    botocore raises these from the first request, deep inside a job; they are a missing profile,
+    region or endpoint, not a bug, so the CLI reports them as bad input (exit 1).
+    """
+    seen: BaseException | None = exc
+    while seen is not None:
+        what = _SETUP_ERRORS.get(type(seen).__name__)
+        if what is not None and type(seen).__module__.startswith("botocore"):
+            return InputError(
+                f"object store: {what}",
+                hint="set AWS_* variables or a profile, or pass --storage-options (docs/fleet.md)",
+            )
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
 def open_read(uri: str) -> BinaryIO:
     """A seekable binary file over the object at ``uri``, read in ranged GETs (read-ahead cache)."""
     fs, path = filesystem(uri)

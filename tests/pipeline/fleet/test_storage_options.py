@@ -106,9 +106,10 @@ def test_a_fleet_reaches_the_store_through_its_storage_options_only(tmp_path, ba
     assert endpoint.encode() not in fs.cat_file("labels/run/_harpnext/report.json")
 
     # without the options the store has no credentials: the run fails, saying so in one line
-    assert main([*args[: args.index("--storage-options")], "--force", "-q"]) != 0
+    assert main([*args[: args.index("--storage-options")], "--force", "-q"]) == 1  # bad input, not a bug
     out, err = capfd.readouterr()
-    assert err.count("\n") == 1 and "credentials" in err and SECRET not in out + err
+    assert err.count("\n") == 1 and err.startswith("error: object store: no credentials")
+    assert SECRET not in out + err
 
 
 def test_a_bad_storage_option_is_a_one_line_error(tmp_path, capfd):
