@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import torch
 
-from harpnext import Segmenter
+from harpnext import Preset, Segmenter
 from harpnext.bench.scangen import generate_scan
 from harpnext.model.preprocess import preprocess
 
 
-def varied_segmenter(*, scans: int, points: int, seed: int = 0) -> Segmenter:
-    """A fresh nuScenes Segmenter on the CPU whose BatchNorm has seen ``scans`` synthetic scans, so
-    that predictions vary across points (fresh statistics give nearly one class everywhere)."""
+def varied_segmenter(
+    *, scans: int, points: int, seed: int = 0, preset: Preset | str = "nuscenes"
+) -> Segmenter:
+    """A fresh Segmenter on the CPU (default the full nuScenes network; a test of the code around the
+    network passes ``tests.helpers.training.TINY_PRESET``) whose BatchNorm has seen ``scans``
+    synthetic scans, so that predictions vary across points (fresh statistics give nearly one class
+    everywhere)."""
     torch.manual_seed(seed)
-    seg = Segmenter("nuscenes", device="cpu")
+    seg = Segmenter(preset, device="cpu")
     seg.model.train()
     with torch.no_grad():
         for i in range(scans):
