@@ -8,11 +8,14 @@ from harpnext import Segmenter, get_preset
 from harpnext.bench.scangen import generate_scan
 from harpnext.errors import InputError
 from tests.helpers.segmenters import varied_segmenter
+from tests.helpers.training import TINY_PRESET
 
 
 @pytest.fixture(scope="module")
 def seg():
-    return varied_segmenter(scans=3, points=6000)
+    """The nuScenes network on a 16 x 96 range image: these tests are about the code around the
+    network (order, batching, bad points), which is the same at every image size."""
+    return varied_segmenter(scans=3, points=6000, preset=TINY_PRESET)
 
 
 def scans():
@@ -87,15 +90,23 @@ def test_wrong_shape_is_input_error(seg):
         seg.predict([scans()[0], np.zeros((10, 3), np.float32)])
 
 
+@pytest.fixture(scope="module")
+def demo_fp32():
+    """One 16k-point scan and the bundled weights' fp32 predictions on it (shared by both precisions:
+    on a CPU without native bf16 every low-precision range image costs many fp32 ones)."""
+    from harpnext.inference.weights_file import DEMO_WEIGHTS
+
+    batch = [generate_scan(get_preset("nuscenes"), 16000, seed=1)]
+    return batch, Segmenter.from_weights(DEMO_WEIGHTS, device="cpu").predict(batch)
+
+
 @pytest.mark.parametrize(("precision", "floor"), [("bf16", 0.98), ("fp16", 0.995)])
-def test_low_precision_agrees_with_fp32_on_trained_weights(precision, floor):
+def test_low_precision_agrees_with_fp32_on_trained_weights(precision, floor, demo_fp32):
     # A trained network (the bundled weights) has confident margins, so low precision flips few
     # labels: the README quotes ~98-99.9 % agreement. Measured here: bf16 99.5 %, fp16 99.9 %.
     from harpnext.inference.weights_file import DEMO_WEIGHTS
 
-    p = get_preset("nuscenes")
-    batch = [generate_scan(p, 8000, seed=1), generate_scan(p, 8000, seed=2)]
-    ref = Segmenter.from_weights(DEMO_WEIGHTS, device="cpu").predict(batch)
+    batch, ref = demo_fp32
     low = Segmenter.from_weights(DEMO_WEIGHTS, device="cpu", precision=precision).predict(batch)
     for a, b in zip(low, ref, strict=True):
         assert a.labels.shape == b.labels.shape
