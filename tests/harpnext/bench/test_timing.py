@@ -15,6 +15,8 @@ from pipeline.cli import main
 
 
 def test_bench_json_keys_and_consistency(capsys, tmp_path):
+    # one timed bf16 scan and no warm-up: bf16 is emulated (many times fp32) on CPUs without it, and
+    # every figure checked here is a property of one measurement
     scan = generate_scan(get_preset("nuscenes"), 4000, seed=0)
     path = tmp_path / "scan.npy"
     np.save(path, scan)
@@ -25,9 +27,9 @@ def test_bench_json_keys_and_consistency(capsys, tmp_path):
                 "--preset",
                 "nuscenes",
                 "--scans",
-                "2",
-                "--warmup",
                 "1",
+                "--warmup",
+                "0",
                 "--input",
                 str(path),
                 "--precision",
