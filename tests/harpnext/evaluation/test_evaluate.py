@@ -128,18 +128,23 @@ def test_evaluate_scores_at_labels_default_precision_and_says_which(drive, capsy
     from harpnext.inference.precision import resolve_precision
 
     log, _, weights = drive
-    report = _json(capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q", "--device", "cpu"])
+    one = ["--max-scans", "1"]  # the precision is the report's, whatever the number of scans
+    report = _json(
+        capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q", "--device", "cpu", *one]
+    )
     assert report["precision"] == resolve_precision("auto", torch.device("cpu"))
-    assert main(["evaluate", str(log), "-w", str(weights), "-q", "--device", "cpu"]) == 0
+    assert main(["evaluate", str(log), "-w", str(weights), "-q", "--device", "cpu", *one]) == 0
     assert f"in {report['precision']}" in capsys.readouterr().out.splitlines()[0]
 
 
 def test_evaluate_says_which_points_it_scored(drive, capsys):
     log, _, weights = drive
-    r = _json(capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q"])
+    one = ["--max-scans", "1"]  # one scan of the drive: the accounting is per point, not per scan
+    r = _json(capsys, ["evaluate", str(log), "-w", str(weights), "--json", "-q", *one])
+    assert r["scans"] == 1
     assert r["total_points"] == r["points"] + r["no_truth_points"] + r["unscored_points"]
     assert r["no_truth_points"] > 0  # the simulated drive has ignored points
-    assert main(["evaluate", str(log), "-w", str(weights), "-q"]) == 0
+    assert main(["evaluate", str(log), "-w", str(weights), "-q", *one]) == 0
     head = capsys.readouterr().out.splitlines()[0]
     assert f"{r['points']:,} of {r['total_points']:,} points scored (those with a truth class)" in head
     assert f"{r['no_truth_points']:,} without one (ignored)" in head
