@@ -15,6 +15,9 @@ from harpnext.fusion import (
     neighbour_offsets,
 )
 
+# small tensors throughout: a second intra-op thread only adds waiting (20-40x on a busy 2-core machine)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 C = 16
 CAR, ROAD, MANMADE, VEG = 3, 10, 14, 15
 MOVABLE = movable_mask("nuscenes16")
