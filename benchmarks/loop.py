@@ -1,7 +1,7 @@
 """The annotation loop end to end, on a sensor the bundled weights never saw (the simulator's VLP-16).
 
     python benchmarks/loop.py [--pool 30] [--heldout 20] [--k 6] [--seed 0] [--epochs N]
-                              [--rank score,entropy,balanced] [--precision bf16] [--work DIR] [--json OUT]
+                              [--rank score,entropy,balanced] [--precision auto] [--work DIR] [--json OUT]
 
 1. simulates a VLP-16 drive of ``--pool`` scans (the team's log) and another of ``--heldout`` scans
    (the held-out drive, with its ground truth as a dataset);
@@ -15,7 +15,13 @@
    its own);
 6. scores the demo weights and both fine-tuned ones on the held-out drive.
 
-Prints a table: before, after (each ranking), after (random), minutes and peak RSS of each fine-tune.
+``--precision`` (default ``auto``) is the precision of every step: labelling, fine-tuning and
+scoring; ``auto`` resolves per step and CPU (``harpnext.inference.precision``: bf16 only on a CPU
+with bf16 matrix units, where it is native; fp32 elsewhere, where bf16 is emulated and many times
+slower; the trainer's ``auto`` is fp32 on every CPU).
+
+Prints a table: before, after (each ranking), after (random), minutes and peak RSS of each fine-tune,
+headed by the precisions ``--precision`` resolved to.
 ``--epochs`` shortens the fine-tunes (the recipe's schedule otherwise), for a quick run on a busy
 machine; a run with it is not the recipe's figure.
 """
@@ -57,7 +63,7 @@ def measured(*args: str) -> tuple[float, float]:
     return (time.monotonic() - started) / 60, usage.ru_maxrss / 2**20
 
 
-def simulate(work: Path, pool: int, heldout: int, seed: int) -> tuple[Path, Path]:
+def simulate(work: Path, pool: int, heldout: int, seed: int, precision: str) -> tuple[Path, Path]:
     """The pool drive's labelled log and the held-out drive's dataset."""
     pool_log = str(work / "pool.mcap")
     sh("synth", "-n", str(pool), "--sensor", SENSOR, "--seed", str(seed), "-o", pool_log, "-q", "--overwrite")
@@ -66,7 +72,7 @@ def simulate(work: Path, pool: int, heldout: int, seed: int) -> tuple[Path, Path
     sh("synth", "-n", str(heldout), "--sensor", SENSOR, "--seed", str(seed + 1000), "-o", held_log, "-q",
        "--dataset", str(held), "--split", "val", "--overwrite")  # fmt: skip
     sh("label", str(work / "pool.mcap"), "-o", str(work / "pool_labelled.mcap"), "--uncertainty",
-       "--overwrite", "-q")  # fmt: skip
+       "--precision", precision, "--overwrite", "-q")  # fmt: skip
     return work / "pool_labelled.mcap", held
 
 
@@ -128,7 +134,9 @@ def score(weights: str, heldout: Path, precision: str) -> float:
     return 100 * float(miou or 0.0)
 
 
-def finetune(work: Path, name: str, folder: Path, epochs: int | None) -> tuple[Path, float, float]:
+def finetune(
+    work: Path, name: str, folder: Path, epochs: int | None, precision: str
+) -> tuple[Path, float, float]:
     """Convert one folder of annotations and fine-tune on it: (best weights, minutes, peak RSS GiB)."""
     from pipeline.convert.annotations import convert_annotations
 
@@ -140,8 +148,22 @@ def finetune(work: Path, name: str, folder: Path, epochs: int | None) -> tuple[P
 
     extra = ["--epochs", str(epochs)] if epochs else []
     init = str(demo_weights())
-    minutes, rss = measured("train", str(ds), "--init", init, "--finetune", "-o", str(run), "-q", *extra)
+    args = ["--init", init, "--finetune", "--precision", precision, "-o", str(run), "-q", *extra]
+    minutes, rss = measured("train", str(ds), *args)
     return run / "best.safetensors", minutes, rss
+
+
+def resolved_precisions(precision: str) -> str:
+    """What ``precision`` resolves to on this CPU for labelling and scoring, and for fine-tuning."""
+    import torch
+
+    from harpnext.inference.precision import resolve_precision
+    from harpnext.train.loop import autocast_dtype
+
+    inference = resolve_precision(precision, torch.device("cpu"))
+    dtype = autocast_dtype(precision, torch.device("cpu"))
+    training = {None: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[dtype]
+    return f"labelling and scoring {inference}, fine-tuning {training}"
 
 
 def main() -> None:
@@ -151,7 +173,9 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=6)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--epochs", type=int, default=None, help="shorter fine-tunes than the recipe's")
-    ap.add_argument("--precision", default="bf16", help="precision of the scoring runs")
+    ap.add_argument(
+        "--precision", default="auto", help="precision of labelling, fine-tuning and scoring (auto: per CPU)"
+    )
     ap.add_argument(
         "--rank", default=None, help="rankings to compare, comma-separated (default: the export's)"
     )
@@ -161,7 +185,7 @@ def main() -> None:
     work = a.work or Path(f"/tmp/harpnext-loop-{a.seed}")
     work.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    labelled, heldout = simulate(work, a.pool, a.heldout, a.seed)
+    labelled, heldout = simulate(work, a.pool, a.heldout, a.seed, a.precision)
     from pipeline.review.ranking import DEFAULT_RANKING
 
     rankings = a.rank.split(",") if a.rank else [DEFAULT_RANKING]
@@ -176,7 +200,7 @@ def main() -> None:
             continue
         done[picked] = name
         annotate(folder, truth)
-        weights, minutes, rss = finetune(work, name, folder, a.epochs)
+        weights, minutes, rss = finetune(work, name, folder, a.epochs, a.precision)
         rows[name] = {
             "miou": score(str(weights), heldout, a.precision),
             "minutes": minutes,
@@ -196,6 +220,7 @@ def print_table(rows: dict[str, dict[str, Any]], a: argparse.Namespace) -> None:
     print(
         f"VLP-16 (simulated): {a.k} corrected scans of a {a.pool}-scan drive, held-out drive of {a.heldout}"
     )
+    print(f"precision (--precision {a.precision}): {resolved_precisions(a.precision)}")
     print(f"{'weights':<18} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'peak RSS GiB':>13}")
     base = rows["before"]["miou"]
     for name, r in rows.items():

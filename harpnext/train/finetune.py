@@ -14,9 +14,10 @@
 - best weights by validation mIoU when the dataset has the validation split, else the last
   epoch's (a few scans' training mIoU says nothing about the held-out sensor).
 
-:func:`finetune_config` applies the recipe to a config, keeping every setting the caller changed
-from ``TrainConfig``'s default; :func:`finetune` runs it and makes ``best.safetensors`` the last
-weights when there was no validation.
+:func:`finetune_config` applies the recipe to a config, keeping every setting the caller named in
+``given`` (the CLI's options given on the command line, whatever their value: ``--lr 1e-3`` stays
+1e-3 though it is ``TrainConfig``'s default); :func:`finetune` trains such a config and makes
+``best.safetensors`` the last weights when there was no validation.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from __future__ import annotations
 import math
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 from harpnext.atomic import atomic_target
@@ -66,8 +67,6 @@ class FinetuneRecipe:
 
 FINETUNE = FinetuneRecipe()
 
-_DEFAULTS = {f.name: f.default for f in fields(TrainConfig)}
-
 
 def describe(config: TrainConfig, scans: int) -> str:
     """One line: what a (fine-tuning) run of ``config`` does with its ``scans`` training scans."""
@@ -88,18 +87,22 @@ def training_scans(config: TrainConfig) -> int:
 
 
 def finetune_config(
-    config: TrainConfig, recipe: FinetuneRecipe = FINETUNE, scans: int | None = None
+    config: TrainConfig,
+    given: frozenset[str],
+    recipe: FinetuneRecipe = FINETUNE,
+    scans: int | None = None,
 ) -> TrainConfig:
-    """``config`` with the recipe's settings where ``config`` keeps ``TrainConfig``'s defaults.
+    """``config`` with the recipe's settings, except the ``TrainConfig`` fields named in ``given``.
 
-    Needs start weights (``init_weights``); ``scans`` (the training split's size) is read from the
-    dataset when not given."""
+    ``given``: the settings the caller chose (the CLI: the options on the command line), kept as they
+    are even where equal to ``TrainConfig``'s default. Needs start weights (``init_weights``);
+    ``scans`` (the training split's size) is read from the dataset when not given."""
     if not config.init_weights:
         raise InputError("fine-tuning starts from weights: give --init WEIGHTS")
     n = training_scans(config) if scans is None else scans
     if config.scans_per_epoch:
         n = config.scans_per_epoch
-    chosen = {k: v for k, v in recipe.settings(n).items() if getattr(config, k) == _DEFAULTS[k]}
+    chosen = {k: v for k, v in recipe.settings(n).items() if k not in given}
     return replace(config, **chosen)
 
 
@@ -109,14 +112,14 @@ def _validated(result: TrainResult) -> bool:
 
 def finetune(
     config: TrainConfig,
-    recipe: FinetuneRecipe = FINETUNE,
     *,
     resume: bool = False,
     reporter: TrainReporter | None = None,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
 ) -> TrainResult:
-    """Train with the recipe; without validation, ``best.safetensors`` is the last epoch's weights."""
-    result = train(finetune_config(config, recipe), resume=resume, on_epoch=on_epoch, reporter=reporter)
+    """Train ``config`` (the recipe applied by :func:`finetune_config`); without validation,
+    ``best.safetensors`` is the last epoch's weights."""
+    result = train(config, resume=resume, on_epoch=on_epoch, reporter=reporter)
     if not _validated(result) and result.last_weights is not None:
         best = result.run / BEST
         with atomic_target(best) as tmp:

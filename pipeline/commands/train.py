@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -105,8 +105,8 @@ class TrainFlags:
         typer.Option(
             "--finetune",
             help="Fine-tune --init WEIGHTS on a few to a few hundred scans: a short schedule, lr 3e-4, "
-            "BatchNorm momentum 0.1, augmentation on, batch 2 (options left at their defaults take the "
-            "recipe's values; see docs/training.md).",
+            "BatchNorm momentum 0.1, augmentation on, batch 2 (options not given take the recipe's "
+            "values; see docs/training.md).",
         ),
     ] = False
     bn_momentum: Annotated[
@@ -180,8 +180,19 @@ def _train_config(dataset: Path, output: Path, flags: TrainFlags) -> TrainConfig
     )
 
 
+#: where an option's value came from when the user gave it (click's ParameterSource names; typer
+#: ships its own copy of click, so the enum is matched by name, not by class)
+GIVEN_SOURCES = frozenset({"COMMANDLINE", "ENVIRONMENT", "PROMPT"})
+
+
+def given_options(ctx: typer.Context, flags: TrainFlags) -> frozenset[str]:
+    """The options of ``flags`` the user gave (command line or environment), whatever their value."""
+    sources = {f.name: ctx.get_parameter_source(f.name) for f in fields(flags)}
+    return frozenset(n for n, src in sources.items() if getattr(src, "name", None) in GIVEN_SOURCES)
+
+
 @takes_options()
-def train_command(dataset: DatasetArg, output: RunOpt, flags: TrainFlags) -> None:
+def train_command(ctx: typer.Context, dataset: DatasetArg, output: RunOpt, flags: TrainFlags) -> None:
     """Train HARP-NeXt: the paper's loss, AdamW with warm-up + cosine, every augmentation with its
     probability; a checkpoint every epoch, best weights by validation mIoU as OUTPUT/best.safetensors."""
     import torch
@@ -196,7 +207,7 @@ def train_command(dataset: DatasetArg, output: RunOpt, flags: TrainFlags) -> Non
         raise InputError(f"--export {flags.export} is a folder; give a file name ending in .safetensors")
     run = train
     if flags.finetune:
-        config, run = _finetune(config, flags.quiet)
+        config, run = _finetune(config, given_options(ctx, flags), flags.quiet)
     display = TrainDisplay(flags.quiet, flags.log_every)
     try:
         result = run(config, resume=flags.resume, reporter=display)
@@ -208,12 +219,15 @@ def train_command(dataset: DatasetArg, output: RunOpt, flags: TrainFlags) -> Non
     _finish(result, output, flags)
 
 
-def _finetune(config: TrainConfig, quiet: bool) -> tuple[TrainConfig, Callable[..., TrainResult]]:
-    """The config under the fine-tuning recipe (said in one line), and the recipe's runner."""
+def _finetune(
+    config: TrainConfig, given: frozenset[str], quiet: bool
+) -> tuple[TrainConfig, Callable[..., TrainResult]]:
+    """The config under the fine-tuning recipe, options in ``given`` kept (said in one line), and the
+    recipe's runner."""
     from harpnext.train.finetune import describe, finetune, finetune_config, training_scans
 
     scans = training_scans(config)
-    tuned = finetune_config(config, scans=scans)
+    tuned = finetune_config(config, given, scans=scans)
     if not quiet:
         typer.echo(describe(tuned, config.scans_per_epoch or scans), err=True)
     return tuned, finetune
