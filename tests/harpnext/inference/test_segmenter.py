@@ -103,7 +103,7 @@ def demo_fp32():
 @pytest.mark.parametrize(("precision", "floor"), [("bf16", 0.98), ("fp16", 0.995)])
 def test_low_precision_agrees_with_fp32_on_trained_weights(precision, floor, demo_fp32):
     # A trained network (the bundled weights) has confident margins, so low precision flips few
-    # labels: the README quotes ~98-99.9 % agreement. Measured here: bf16 99.5 %, fp16 99.9 %.
+    # labels: the README quotes ~98-99.9 % agreement. Measured here: bf16 99.7 %, fp16 99.96 %.
     from harpnext.inference.weights_file import DEMO_WEIGHTS
 
     batch, ref = demo_fp32
