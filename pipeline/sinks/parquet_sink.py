@@ -1,10 +1,13 @@
 """Parquet sink: one row per labelled scan in the scan schema, several scans per row group.
 
-Scans are buffered and written together, up to ``scans_per_group`` scans per row group (fewer when
-the buffered points reach ``points_per_group``, so the buffer stays small). Arrow's ``ParquetWriter``
-keeps every row group's footer metadata (about 15 KB with our columns) in memory until the file is
-closed: one row group per scan grew an hour-long drive's label job by about half a gigabyte, grouping
-divides that by the group size. One row is still one scan; readers index (row group, row in group).
+Scans are buffered and written together, up to ``scans_per_group`` scans per row group, fewer when
+the buffered points reach ``points_per_group`` (250,000 points, about 8 MB of rows: seven or eight
+nuScenes-sized scans), so what waits for a row group stays small beside the network's peak. After
+each row group the sink hands the freed pages back: Arrow's memory pool (mimalloc or jemalloc, which
+otherwise keep them) and glibc's heap. Arrow's ``ParquetWriter`` keeps every row group's footer
+metadata (about 15 KB with our columns) in memory until the file is closed: one row group per scan
+grew an hour-long drive's label job by about half a gigabyte, grouping divides that by the group
+size. One row is still one scan; readers index (row group, row in group).
 
 The schema comes from ``harpnext.data.scan_schema.scan_schema`` (the one definition the dataset
 converters use too); its metadata and the ``label`` field's metadata carry the class names.
@@ -32,8 +35,9 @@ from pipeline.sinks.base import LabelledScan
 
 #: most scans buffered into one row group
 SCANS_PER_GROUP = 32
-#: a row group is written early once the buffered scans hold this many points (bounds the buffer)
-POINTS_PER_GROUP = 4_000_000
+#: a row group is written early once the buffered scans hold this many points (bounds the buffer:
+#: about 31 bytes of row a point; 32 waiting nuScenes-sized scans raised a label job's peak ~60 MiB)
+POINTS_PER_GROUP = 250_000
 
 
 #: the ``harpnext`` record's keys a Parquet footer gets at commit: the intensity rules, the source's
@@ -138,6 +142,7 @@ class ParquetSink:
         self._pending_points = 0
         self._writer.write_table(table, row_group_size=table.num_rows)
         del table
+        pa.default_memory_pool().release_unused()  # mimalloc/jemalloc keep freed pages otherwise
         release_freed_memory()  # the row group's scans, kept, would fragment the heap (README: Memory)
 
     def commit(self, metadata: dict[str, str]) -> None:

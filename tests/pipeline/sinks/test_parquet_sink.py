@@ -37,7 +37,27 @@ def _groups(path):
 
 
 def test_grouping_defaults():
-    assert (SCANS_PER_GROUP, POINTS_PER_GROUP) == (32, 4_000_000)
+    assert (SCANS_PER_GROUP, POINTS_PER_GROUP) == (32, 250_000)
+
+
+def test_row_groups_of_large_scans_stay_within_a_few_megabytes(tmp_path):
+    """nuScenes-sized scans: a row group closes at about 8 MB of rows, not at 32 scans (~35 MB), so
+    what waits for it stays small beside the network's peak; the rows read back unchanged."""
+    n = 34_000
+    scans = [
+        labelled_scan(np.arange(n) % 16, sequence=i, frame_index=i, scores=np.full(n, i, np.float32))
+        for i in range(10)
+    ]
+    path = tmp_path / "big.parquet"
+    _write(path, scans)
+    meta = pq.read_metadata(path)
+    assert _groups(path) == [8, 2]  # 8 x 34,000 points pass 250,000
+    assert max(meta.row_group(g).total_byte_size for g in range(meta.num_row_groups)) < 10 * 2**20
+    table = pq.read_table(path, columns=["frame_index", "label", "score"])
+    assert table.column("frame_index").to_pylist() == list(range(10))
+    for i, scan in enumerate(scans):
+        np.testing.assert_array_equal(table.column("label")[i].values.to_numpy(), scan.labels)
+        np.testing.assert_array_equal(table.column("score")[i].values.to_numpy(), scan.scores)
 
 
 @pytest.mark.parametrize("kw", [{"scans_per_group": 0}, {"points_per_group": 0}, {"scans_per_group": -1}])
