@@ -36,7 +36,8 @@ from pipeline.sinks.base import LabelledScan
 #: most scans buffered into one row group
 SCANS_PER_GROUP = 32
 #: a row group is written early once the buffered scans hold this many points (bounds the buffer:
-#: about 31 bytes of row a point; 32 waiting nuScenes-sized scans raised a label job's peak ~60 MiB)
+#: about 31 bytes of row a point; the sink alone fed 100 nuScenes-sized scans peaked at 141 MiB RSS
+#: with 32 of them a group, 107 MiB with this bound)
 POINTS_PER_GROUP = 250_000
 
 
