@@ -21,6 +21,7 @@ from tests.helpers.fleet import (
     writing,
 )
 from tests.helpers.logs import make_weights
+from tests.helpers.signals import default_sigint
 
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="signals a process group (Linux)")
@@ -29,7 +30,7 @@ def test_ctrl_c_keeps_the_done_logs_and_cleans_up(tmp_path):
     src, out = tmp_path / "in", tmp_path / "out"
     logs = write_fleet(src, scans=2)
     (src / "notes.txt").write_text("not a log")
-    proc = start_fleet(fleet_command(src, out, weights), start_new_session=True)
+    proc = start_fleet(fleet_command(src, out, weights), start_new_session=True, preexec_fn=default_sigint)
     try:
         wait_for(proc, "one log done and another being written", lambda: done_records(out) and writing(out))
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole process group
