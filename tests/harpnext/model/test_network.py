@@ -8,6 +8,7 @@ import torch
 from harpnext import HARPNeXt, count_parameters, get_preset
 from harpnext.bench.scangen import generate_scan
 from harpnext.model.preprocess import preprocess
+from tests.helpers.training import TINY_PRESET
 
 
 @pytest.mark.parametrize("name, expected", [("nuscenes", 5_381_392), ("semantickitti", 5_404_639)])
@@ -33,7 +34,9 @@ def test_output_shapes(name):
 
 @pytest.mark.parametrize("autocast", [False, True])  # fp32; mixed precision (train --precision bf16)
 def test_one_training_step_reaches_every_parameter(autocast):
-    preset = get_preset("nuscenes")
+    # every layer of the nuScenes network on a 16 x 96 range image: bf16 is emulated on CPUs without
+    # AMX or AVX-512 BF16, where the full image takes minutes
+    preset = TINY_PRESET
     torch.manual_seed(0)
     model = HARPNeXt(preset).train()
     scans = [generate_scan(preset, 4000, seed=3), generate_scan(preset, 3000, seed=4)]
