@@ -69,6 +69,15 @@ def fit_warning(
     return f"the sensor does not fit preset {preset.name}: {', '.join(problems)}{hint}"
 
 
+def ring_count(ring: np.ndarray) -> int:
+    """Beams from a driver's ring field: the span of ring numbers, so that a laser with no return in
+    this scan (blocked, or out of range all round) still counts; the distinct values where the span
+    is implausible (a field of other ids, under half of it used)."""
+    values = np.unique(ring)
+    span = int(values[-1]) - int(values[0]) + 1
+    return span if values.size * 2 >= span else int(values.size)
+
+
 def measure(
     xyz: np.ndarray, ring: np.ndarray | None = None, height: int = 1
 ) -> tuple[int | None, str | None, float | None, float | None]:
@@ -77,7 +86,7 @@ def measure(
     up = float(np.percentile(elev, 99.9)) if elev.size else None
     down = float(np.percentile(elev, 0.1)) if elev.size else None
     if ring is not None and ring.size:
-        return int(np.unique(ring).size), "ring field", up, down
+        return ring_count(ring), "ring field", up, down
     if 1 < height <= 256:
         return height, "organised height", up, down
     beams = beams_from_scan_order(xyz)

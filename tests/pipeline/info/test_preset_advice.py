@@ -55,6 +55,14 @@ def test_hdl32_firing_order_gets_nuscenes():
     assert fit_warning(get_preset("nuscenes"), beams, up, down) is None
 
 
+def test_a_ring_without_returns_still_counts():
+    xyz = _rotating(HDL32, 1000, ring_major=False)
+    ring = np.tile(np.arange(32), 1000)
+    keep = ring != 7  # one laser blocked all round: no point of ring 7
+    assert measure(xyz[keep], ring[keep])[:2] == (32, "ring field")
+    assert measure(xyz[keep], ring[keep] + 1)[:2] == (32, "ring field")  # rings counted from 1
+
+
 def test_real_samples(shared, tmp_path):
     sweep = next((shared / "samples" / "nuscenes").rglob("*.pcd.bin"))
     cloud = inspect_log(sweep)["topics"][0]["cloud"]
