@@ -6,9 +6,13 @@ A preset is a plain frozen dataclass; there is no config indirection.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
 
-from harpnext.errors import UnknownNameError
+from harpnext.errors import UnknownNameError, WeightsError
+
+# fields that may be 0 (every other int, and every entry of a tuple, is a size: at least 1)
+_MAY_BE_ZERO = ("dw_padding", "expected_params", "ignore_index")
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,29 @@ class Preset:
         d.pop("extra")
         return d
 
+    @classmethod
+    def from_dict(cls, data: Any) -> Preset:
+        """The preset of :meth:`to_dict` (JSON lists read as tuples), checked field by field.
+
+        ``data["name"]`` names the built-in preset it derives from; a field it lacks (a file written
+        before that field existed) keeps that preset's value. An unknown field, a value of another
+        type, a non-positive size or a tuple of another length raises a one-line ``WeightsError``.
+        """
+        if not isinstance(data, dict) or data.get("name") not in PRESETS:
+            name = data.get("name") if isinstance(data, dict) else None
+            raise WeightsError(
+                f"preset config names no known preset ({name!r}); expected one of {', '.join(PRESETS)}"
+            )
+        base = PRESETS[data["name"]]
+        known = {f.name for f in fields(cls)} - {"extra"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise WeightsError(f"preset config has unknown field(s): {', '.join(unknown)}")
+        values = {key: _checked_value(key, value, getattr(base, key)) for key, value in data.items()}
+        preset = replace(base, **values)
+        _check_labelset(preset)
+        return preset
+
 
 NUSCENES = Preset(
     name="nuscenes",
@@ -96,6 +123,44 @@ SEMANTICKITTI = Preset(
 )
 
 PRESETS: dict[str, Preset] = {p.name: p for p in (NUSCENES, SEMANTICKITTI)}
+
+
+def _checked_value(key: str, value: Any, default: Any) -> Any:
+    """``value`` for field ``key`` as the type of the built-in ``default``; ``WeightsError`` if it is not."""
+    least = 0 if key in _MAY_BE_ZERO else 1
+
+    def is_int(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and v >= least
+
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        ok = is_int(value)
+    elif isinstance(default, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        value = float(value) if ok else value
+    elif isinstance(default, tuple):
+        ok = isinstance(value, (list, tuple)) and len(value) == len(default) and all(map(is_int, value))
+        value = tuple(value) if ok else value
+    else:
+        ok = isinstance(value, type(default)) and bool(value)
+    if not ok:
+        raise WeightsError(f"preset config field {key!r} is {value!r}, not a valid {type(default).__name__}")
+    return value
+
+
+def _check_labelset(preset: Preset) -> None:
+    """The preset's label set exists and has ``num_classes`` classes."""
+    from harpnext.data.labelsets import get_labelset
+
+    try:
+        names = get_labelset(preset.labelset).class_names
+    except UnknownNameError:
+        raise WeightsError(f"preset config names an unknown label set {preset.labelset!r}") from None
+    if len(names) != preset.num_classes:
+        raise WeightsError(
+            f"preset config has {preset.num_classes} classes, label set {preset.labelset!r} {len(names)}"
+        )
 
 
 def get_preset(name: str | Preset) -> Preset:

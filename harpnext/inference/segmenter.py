@@ -31,7 +31,7 @@ from harpnext.data.labelsets import IGNORE_INDEX, get_labelset
 from harpnext.errors import InputError
 from harpnext.inference.compiled import CompiledNetwork
 from harpnext.inference.precision import resolve_precision
-from harpnext.inference.weights_file import check_state_fits, file_sha256, load_weights
+from harpnext.inference.weights_file import file_sha256, network_from_weights
 from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt
 from harpnext.model.preprocess import ladder_size, preprocess
@@ -140,7 +140,9 @@ class Segmenter:
         shape_ladder: bool = True,
         compile_network: bool = False,
     ) -> Segmenter:
-        """Load our safetensors weights file (see ``harpnext.inference.weights_file``).
+        """Load our safetensors weights file (see ``harpnext.inference.weights_file``), on the preset
+        the file records (its ``preset_config``: image size, channels); ``preset``, when given, must
+        be the one the file names.
 
         ``path="demo"`` loads the bundled demo weights (``harpnext.inference.weights_file.DEMO_WEIGHTS``).
         """
@@ -148,12 +150,9 @@ class Segmenter:
             from harpnext.inference.weights_file import demo_weights
 
             path = demo_weights()
-        state, meta = load_weights(path, preset)
-        model = HARPNeXt(meta["preset"])
-        check_state_fits(state, model, str(path))
-        model.load_state_dict(state)
+        model, _ = network_from_weights(path, preset)
         return cls(
-            meta["preset"],
+            model.preset,
             device,
             precision,
             model=model,

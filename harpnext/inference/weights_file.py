@@ -1,5 +1,9 @@
 """Our weights file: safetensors tensors plus metadata naming the preset, classes and format version.
 
+The metadata also holds the whole preset the network was built with (``preset_config``, every field
+of ``Preset.to_dict``), so a network trained on a preset of its own (another range image size,
+other channel widths) is rebuilt as it was trained (``file_preset``, ``network_from_weights``).
+
 Loading never unpickles anything. A file of another preset, of other shapes, or not ours at all is
 refused with a message that says what is wrong.
 """
@@ -9,9 +13,13 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
+
+if TYPE_CHECKING:
+    from harpnext.model.network import HARPNeXt
 
 from harpnext.atomic import atomic_target
 from harpnext.data.labelsets import get_labelset
@@ -129,6 +137,39 @@ def load_weights(
         raise WeightsError(f"{path}: corrupt weights file: {' '.join(str(exc).split())[:160]}") from None
     state = {k: (v.float() if v.is_floating_point() else v) for k, v in state.items()}
     return state, meta
+
+
+def file_preset(meta: dict[str, str], source: str | Path = "weights") -> Preset:
+    """The preset a weights file's network was built with: its ``preset_config`` when it has one,
+    else the built-in preset it names; ``WeightsError`` for a config that is not a valid preset."""
+    config = meta.get("preset_config")
+    if config is None:
+        return get_preset(meta["preset"])
+    try:
+        data = json.loads(config)
+    except ValueError:
+        raise WeightsError(f"{source}: preset_config metadata is not JSON") from None
+    try:
+        preset = Preset.from_dict(data)
+    except WeightsError as exc:
+        raise WeightsError(f"{source}: {exc}") from None
+    if preset.name != meta["preset"]:
+        raise WeightsError(f"{source}: preset_config is for {preset.name!r}, the file for {meta['preset']!r}")
+    return preset
+
+
+def network_from_weights(
+    path: str | Path, preset: Preset | str | None = None
+) -> tuple[HARPNeXt, dict[str, str]]:
+    """The network of our weights file, built with the file's own preset (``file_preset``) and
+    loaded -> (network, metadata); ``preset``, when given, must be the one the file names."""
+    from harpnext.model.network import HARPNeXt
+
+    state, meta = load_weights(path, preset)
+    model = HARPNeXt(file_preset(meta, path))
+    check_state_fits(state, model, str(path))
+    model.load_state_dict(state)
+    return model, meta
 
 
 def check_state_fits(state: dict[str, torch.Tensor], model: nn.Module, source: str = "weights") -> None:

@@ -57,9 +57,10 @@ def export_run_weights(
     metadata: dict[str, Any] | None = None,
     which: str = BEST,
 ) -> Path:
-    """Copy a run's best (or last) weights to ``path``, in fp16 if asked, adding training facts
-    (epochs, steps, scans, best validation mIoU, the run's config) to the file's metadata."""
-    from harpnext.inference.weights_file import load_weights, save_weights
+    """Copy a run's best (or last) weights to ``path``, in fp16 if asked, with the run's preset (its
+    ``preset_config``) and training facts (epochs, steps, scans, best validation mIoU, the run's
+    config) in the file's metadata."""
+    from harpnext.inference.weights_file import file_preset, load_weights, save_weights
 
     run = Path(run)
     source = run / which
@@ -81,7 +82,7 @@ def export_run_weights(
     return save_weights(
         state,
         path,
-        meta["preset"],
+        file_preset(meta, source),
         extra_metadata=extra,
         dtype=torch.float16 if fp16 else torch.float32,
     )

@@ -98,14 +98,10 @@ def export_onnx_cmd(
     intensity of one scan, N dynamic; output ``logits`` (N, classes). Pre-processing (projection,
     pixel means, features) is inside the graph; drop non-finite and all-zero points beforehand."""
     from harpnext.inference.onnx_export import export_onnx
-    from harpnext.inference.weights_file import check_state_fits, load_weights
-    from harpnext.model.network import HARPNeXt
+    from harpnext.inference.weights_file import network_from_weights
 
     check_overwrite(output, overwrite)
-    state, meta = load_weights(weights)
-    model = HARPNeXt(meta["preset"])
-    check_state_fits(state, model, str(weights))
-    model.load_state_dict(state)
+    model, meta = network_from_weights(weights)
     export_onnx(model, output)
     typer.echo(f"wrote {output} (preset {meta['preset']}, input points (N, 4), output logits (N, classes))")
 

@@ -81,20 +81,12 @@ def info(
     path: Path = typer.Argument(..., help="Our safetensors weights file."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
-    """Print a weights file's preset, classes, format version, size and sha256, after checking it loads."""
-    from harpnext.inference.weights_file import (
-        check_state_fits,
-        file_sha256,
-        load_weights,
-        read_metadata,
-    )
-    from harpnext.model.network import HARPNeXt, count_parameters
+    """Print a weights file's preset, classes, format version, parameters, range image size, size and
+    sha256, after checking it loads on the preset it records."""
+    from harpnext.inference.weights_file import file_sha256, network_from_weights
+    from harpnext.model.network import count_parameters
 
-    meta = read_metadata(path)
-    state, _ = load_weights(path)
-    model = HARPNeXt(meta["preset"])
-
-    check_state_fits(state, model, str(path))
+    model, meta = network_from_weights(path)
     summary = {
         "path": str(path),
         "preset": meta["preset"],
@@ -104,6 +96,7 @@ def info(
         "harpnext_version": meta.get("harpnext_version"),
         "dtype": meta.get("dtype"),
         "params": count_parameters(model),
+        "range_image": f"{model.preset.height} x {model.preset.width}",
         "size_bytes": path.stat().st_size,
         "sha256": file_sha256(path),
         "metadata": {k: v for k, v in meta.items() if k not in ("class_names", "preset_config")},
@@ -119,6 +112,7 @@ def info(
         "harpnext_version",
         "dtype",
         "params",
+        "range_image",
         "size_bytes",
         "sha256",
     ):

@@ -27,17 +27,19 @@ from harpnext.inference.weights_file import (
 )
 from harpnext.version import __version__
 from pipeline.cli import main
+from tests.helpers.training import TINY_PRESET
 
 
 @pytest.fixture(scope="module")
 def weights_file(tmp_path_factory):
+    """Every tensor of the nuScenes network, on the 16 x 96 TINY preset (a fast forward pass)."""
     torch.manual_seed(1)
-    model = HARPNeXt("nuscenes")
+    model = HARPNeXt(TINY_PRESET)
     with torch.no_grad():
         for p in model.parameters():
             p.add_(torch.randn_like(p) * 0.01)
     path = tmp_path_factory.mktemp("w") / "w.safetensors"
-    save_weights(model, path, "nuscenes", {"note": "test"})
+    save_weights(model, path, TINY_PRESET, {"note": "test"})
     return path, model
 
 
@@ -50,8 +52,8 @@ def test_round_trip_is_exact(weights_file):
         assert torch.equal(state[key], value), key
     fresh = HARPNeXt("nuscenes")
     load_into(fresh, path)
-    scan = generate_scan(fresh.preset, 2000, seed=5)
-    a = Segmenter("nuscenes", "cpu", model=model).predict([scan])[0]
+    scan = generate_scan(TINY_PRESET, 2000, seed=5)
+    a = Segmenter(TINY_PRESET, "cpu", model=model).predict([scan])[0]
     b = Segmenter.from_weights(path, device="cpu").predict([scan])[0]
     np.testing.assert_array_equal(a.labels, b.labels)
     assert Segmenter.from_weights(path, device="cpu").weights_sha256 is not None
