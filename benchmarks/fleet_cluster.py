@@ -32,7 +32,7 @@ sys.path[:0] = [str(ROOT / "benchmarks"), str(ROOT)]
 
 from bench_label import write_log  # noqa: E402 - the sibling benchmark's log writer
 
-from tests.helpers.ray_cluster import LocalCluster  # noqa: E402 - the cluster the test starts too
+from pipeline.fleet.local_cluster import LocalCluster  # noqa: E402 - the cluster the test starts too
 
 
 def _done(out: Path) -> int:

@@ -8,22 +8,25 @@ metadata JSON beside it is fetched with it. Other objects are skipped, with thei
 
 from __future__ import annotations
 
+import heapq
+import itertools
+from collections import deque
 from pathlib import PurePosixPath
 from typing import Any
 
 from pipeline.fleet.kinds import (
     BAG_MARKER,
     DATASET_MARKER,
+    PCAP_SIDECAR,
     SHOWN_SKIPPED,
     Skipped,
     is_log_file,
-    is_pcap_sidecar,
     is_scan_file,
     skip_reason,
 )
 from pipeline.fleet.layout import PREFIX
 from pipeline.fleet.log_input import LogInput
-from pipeline.fleet.storage import remote_identity, walk_remote
+from pipeline.fleet.storage import Store, remote_identity, walk_remote
 
 Entry = tuple[str, int, str]  # an object of the listing: (URL, size, identity)
 REMOTE_PARQUET = "a Parquet object: name it as a source to label it (scan-schema Parquet)"
@@ -45,6 +48,10 @@ def _folder_of(rel: str, folders: set[str]) -> str | None:
     return None
 
 
+def _under(rel: str, folder: str) -> bool:
+    return folder == "." or rel.startswith(folder + "/")
+
+
 def _outermost(folders: set[str]) -> list[str]:
     """The folders not inside another of them, sorted (each checked by its parents: a listing may hold
     thousands of bag folders)."""
@@ -52,55 +59,113 @@ def _outermost(folders: set[str]) -> list[str]:
 
 
 class RemoteWalk:
-    """One listing of a remote prefix: the logs found and the objects skipped.
+    """One streamed listing of a remote prefix: the logs found and the objects skipped.
 
-    Each object is kept as its URL, size and identity only (not the store's whole listing entry).
+    The listing comes in key order, and each object is decided once every folder above it can no
+    longer turn out to be a bag or dataset folder: once the listing has passed where that folder's
+    ``metadata.yaml`` would sort (the prefix's own markers are asked for up front). Until then it
+    waits as its URL, size and identity only. A bag or dataset folder's objects are one log, sent
+    on as the listing leaves the folder; scan files wait for the end (each is a file of a log), and
+    so does nothing else: log files go on as they are decided, other objects are counted.
     """
 
     def __init__(self, uri: str) -> None:
         self.uri = uri
+        self.root = uri.rstrip("/")
         self.logs: list[LogInput] = []
         self.skipped: list[Skipped] = []  # the first SHOWN_SKIPPED (the rest counted)
         self.skipped_count = 0
+        self._marked: set[str] = set()  # bag and dataset folders seen so far
+        self._waiting: deque[tuple[str, str, Entry]] = deque()  # (threshold, rel, entry), in key order
+        self._bag: tuple[str, list[tuple[str, Entry]]] | None = None  # the bag folder being listed
+        self._scans: dict[str, Entry] = {}
+        self._jsons: list[tuple[str, str, Entry]] = []  # heap of (its pcap's rel, rel, entry)
 
     def run(self) -> RemoteWalk:
-        objects = [(url, _size(info), remote_identity(info)) for url, info in walk_remote(self.uri)]
-        if len(objects) == 1 and objects[0][0] == self.uri:  # one object named exactly
-            url, size, identity = objects[0]
-            self.logs.append(LogInput(url, url.rsplit("/", 1)[-1], size, identity))
+        objects = walk_remote(self.uri)
+        first = next(objects, None)
+        if first is not None and first[0] == self.uri:  # one object named exactly
+            url, info = first
+            self.logs.append(LogInput(url, url.rsplit("/", 1)[-1], _size(info), remote_identity(info)))
             return self
-        self.root = self.uri.rstrip("/")
-        entries = {obj[0][len(self.root) + 1 :]: obj for obj in objects}
-        del objects
-        entries = {r: e for r, e in entries.items() if PREFIX not in PurePosixPath(r).parts}
-        taken = self._folder_logs(entries)
-        self._file_logs({r: e for r, e in entries.items() if r not in taken})
+        store = Store(self.root)
+        self._marked = {"." for m in (BAG_MARKER, DATASET_MARKER) if first is not None and store.exists(m)}
+        for url, info in itertools.chain([first] if first else [], objects):
+            self._arrive(url[len(self.root) + 1 :], (url, _size(info), remote_identity(info)))
+        while self._waiting:
+            self._decide(*self._waiting.popleft()[1:])
+        self._end()
         return self
 
-    def _folder_logs(self, entries: dict[str, Entry]) -> set[str]:
-        """Bag, dataset and scan-file folders as logs; returns the keys they hold."""
-        marked = _outermost(
-            {_parent(r) for r in entries if PurePosixPath(r).name in (BAG_MARKER, DATASET_MARKER)}
-        )
-        taken = self._group(marked, entries, list(entries))
-        left = [r for r in entries if r not in taken and is_scan_file(PurePosixPath(r).name)]
-        return taken | self._group(_outermost({_parent(r) for r in left}), entries, left)
+    def _arrive(self, rel: str, entry: Entry) -> None:
+        """One object of the listing: decide every waiting object (and this one) it lets through."""
+        path = PurePosixPath(rel)
+        if PREFIX in path.parts:
+            return
+        if path.name in (BAG_MARKER, DATASET_MARKER):
+            self._marked.add(_parent(rel))
+        folders = [str(p) for p in path.parents if str(p) != "."]
+        self._waiting.append((max((f"{f}/{BAG_MARKER}" for f in folders), default=""), rel, entry))
+        while self._waiting and self._waiting[0][0] <= rel:
+            self._decide(*self._waiting.popleft()[1:])
 
-    def _group(self, folders: list[str], entries: dict[str, Entry], rels: list[str]) -> set[str]:
-        """Each of ``folders`` as a log of the ``rels`` under it (one pass); returns the keys taken."""
-        members: dict[str, list[str]] = {f: [] for f in folders}
+    def _decide(self, rel: str, entry: Entry) -> None:
+        """Where a decided object goes: its bag or dataset folder, the scan files, a log, or skipped."""
+        while self._jsons and self._jsons[0][0] < rel:  # passed its pcap's key: no pcap beside it
+            self._skip(*heapq.heappop(self._jsons)[1:])
+        if self._bag is not None and not _under(rel, self._bag[0]):
+            self._add_folder(*self._bag)
+            self._bag = None
+        marked = next((str(p) for p in reversed(PurePosixPath(rel).parents) if str(p) in self._marked), None)
+        name = PurePosixPath(rel).name
+        if marked is not None:
+            self._bag = self._bag or (marked, [])
+            self._bag[1].append((rel, entry))
+        elif is_scan_file(name):
+            self._scans[rel] = entry
+        elif is_log_file(name):
+            self._file_log(rel, entry)
+        elif name.startswith("."):
+            return
+        elif name.endswith(PCAP_SIDECAR):  # a pcap's metadata if NAME.pcap follows (it sorts after)
+            heapq.heappush(self._jsons, (rel[: -len(PCAP_SIDECAR)] + ".pcap", rel, entry))
+        else:
+            self._skip(rel, entry)
+
+    def _file_log(self, rel: str, entry: Entry) -> None:
+        """A log file, with the metadata JSON listed just before it when it is a pcap."""
+        side: tuple[str, ...] = ()
+        if rel.endswith(".pcap") and self._jsons and self._jsons[0][0] == rel:
+            side = (heapq.heappop(self._jsons)[2][0],)
+        url, size, identity = entry
+        self.logs.append(LogInput(url, rel, size, identity, sidecars=side))
+
+    def _skip(self, rel: str, entry: Entry) -> None:
+        self.skipped_count += 1
+        if len(self.skipped) < SHOWN_SKIPPED:
+            name = PurePosixPath(rel).name
+            reason = REMOTE_PARQUET if name.endswith(".parquet") else skip_reason(name)
+            self.skipped.append(Skipped(entry[0], reason))
+
+    def _end(self) -> None:
+        """The last bag folder, the scan-file folders (the outermost holding scan files) and the
+        JSON files no pcap came beside; the logs in key order."""
+        if self._bag is not None:
+            self._add_folder(*self._bag)
+        folders = _outermost({_parent(r) for r in self._scans})
+        members: dict[str, list[tuple[str, Entry]]] = {f: [] for f in folders}
         holders = set(folders)
-        for rel in rels:
-            folder = _folder_of(rel, holders)
-            if folder is not None:
-                members[folder].append(rel)
+        for rel, entry in self._scans.items():
+            members[str(_folder_of(rel, holders))].append((rel, entry))
         for folder in folders:
-            self._add_folder(folder, members[folder], entries)
-        return {r for held in members.values() for r in held}
+            self._add_folder(folder, members[folder])
+        for _, rel, entry in sorted(self._jsons):
+            self._skip(rel, entry)
+        self.logs.sort(key=lambda log: log.rel)
 
-    def _add_folder(self, folder: str, members: list[str], entries: dict[str, Entry]) -> None:
+    def _add_folder(self, folder: str, members: list[tuple[str, Entry]]) -> None:
         rel = folder if folder != "." else self.root.rsplit("/", 1)[-1]
-        objs = [entries[r] for r in sorted(members)]
+        objs = [e for _, e in sorted(members)]
         self.logs.append(
             LogInput(
                 f"{self.root}/{folder}" if folder != "." else self.root,
@@ -110,23 +175,3 @@ class RemoteWalk:
                 tuple(o[0] for o in objs),
             )
         )
-
-    def _file_logs(self, entries: dict[str, Entry]) -> None:
-        """The log files among ``entries`` (a pcap with its sidecar); the rest skipped."""
-        by_folder: dict[str, set[str]] = {}
-        for rel in entries:
-            by_folder.setdefault(_parent(rel), set()).add(PurePosixPath(rel).name)
-        for rel, (url, size, identity) in sorted(entries.items()):
-            name = PurePosixPath(rel).name
-            siblings = by_folder[_parent(rel)]
-            if is_log_file(name):
-                json_rel = rel[: -len(".pcap")] + ".json" if name.endswith(".pcap") else ""
-                side = (entries[json_rel][0],) if json_rel in entries else ()
-                self.logs.append(LogInput(url, rel, size, identity, sidecars=side))
-            elif name.startswith(".") or is_pcap_sidecar(name, siblings):
-                continue
-            else:
-                self.skipped_count += 1
-                if len(self.skipped) < SHOWN_SKIPPED:
-                    reason = REMOTE_PARQUET if name.endswith(".parquet") else skip_reason(name)
-                    self.skipped.append(Skipped(url, reason))

@@ -19,6 +19,7 @@ import socket
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from harpnext.atomic import write_text_atomic
 from pipeline.object_store import filesystem
@@ -98,16 +99,43 @@ def download(uri: str, dest: Path) -> None:
         shutil.copyfileobj(src, out, CHUNK)
 
 
+#: keys per page of an S3 listing (ListObjectsV2's largest): one page is all a listing holds at a time
+LIST_PAGE = 1000
+
+
 def walk_remote(uri: str) -> Iterator[tuple[str, dict]]:
-    """(full URL, info) of every file under a remote prefix (or the one file it names)."""
+    """(full URL, info) of every file under a remote prefix (or the one file it names), in key order.
+
+    On S3 the listing is streamed page by page (ListObjectsV2 returns keys in order), so a prefix
+    of millions of objects is never held whole; other stores are listed by ``fs.find``.
+    """
     fs, path = filesystem(uri)
     protocol = uri.split("://", 1)[0]
     if fs.isfile(path):
         yield uri, fs.info(path)
         return
+    call = getattr(fs, "call_s3", None)
+    if call is not None:
+        for key, info in _s3_pages(call, path.rstrip("/")):
+            yield f"{protocol}://{key}", info
+        return
     for p, info in sorted(fs.find(path.rstrip("/"), detail=True).items()):
         if info.get("type", "file") == "file":
             yield f"{protocol}://{p}", info
+
+
+def _s3_pages(call: Any, path: str) -> Iterator[tuple[str, dict]]:
+    """``bucket/key`` and {size, ETag} of each object under ``path``, one ListObjectsV2 page at a time."""
+    bucket, _, prefix = path.partition("/")
+    kwargs = {"Bucket": bucket, "Prefix": prefix + "/" if prefix else "", "MaxKeys": LIST_PAGE}
+    while True:
+        page = call("list_objects_v2", **kwargs)
+        for obj in page.get("Contents", []):
+            if not obj["Key"].endswith("/"):  # a zero-byte "folder" object is no file
+                yield f"{bucket}/{obj['Key']}", {"size": obj.get("Size", 0), "ETag": obj.get("ETag", "")}
+        if not page.get("IsTruncated"):
+            return
+        kwargs["ContinuationToken"] = page["NextContinuationToken"]
 
 
 def remote_identity(info: dict) -> str:

@@ -208,9 +208,12 @@ def test_a_worker_whose_upload_fails_reports_a_transient_failure(tmp_path, s3, m
     assert not s3.exists("labels/run2/old0.mcap") and _pending_uploads(s3) == []
 
 
-def test_listing_a_prefix_finds_every_input_kind(tmp_path, s3):
+def test_listing_a_prefix_finds_every_input_kind(tmp_path, s3, monkeypatch):
+    from pipeline.fleet import storage
     from pipeline.fleet.discover import discover_all, output_rel
     from tests.pipeline.fleet.test_discover import _every_kind
+
+    monkeypatch.setattr(storage, "LIST_PAGE", 2)  # bags, pcaps and scan folders split over pages
 
     logs, outputs, skipped = _every_kind(tmp_path / "in")
     _upload_tree(s3, tmp_path / "in", "drives/tree")
@@ -232,3 +235,73 @@ def test_uploads_a_killed_writer_left_open_are_aborted(s3):
     assert abort_stale_uploads(Store("s3://labels/v1/")) == 2  # only those under the output prefix
     left = s3.call_s3("list_multipart_uploads", Bucket="labels").get("Uploads", [])
     assert [u["Key"] for u in left] == ["other/c.mcap"]
+
+
+class _CountedPages:
+    """An s3fs filesystem that counts the ListObjectsV2 pages asked of it."""
+
+    def __init__(self, fs):
+        self.fs, self.pages = fs, 0
+
+    def __getattr__(self, name):
+        return getattr(self.fs, name)
+
+    def call_s3(self, method, **kwargs):
+        self.pages += method == "list_objects_v2"
+        return self.fs.call_s3(method, **kwargs)
+
+
+def _counted(monkeypatch, page):
+    from pipeline.fleet import storage
+
+    monkeypatch.setattr(storage, "LIST_PAGE", page)
+    spy: list[_CountedPages] = []
+    real = storage.filesystem
+
+    def counted(uri):
+        fs, path = real(uri)
+        spy.append(_CountedPages(fs))
+        return spy[-1], path
+
+    monkeypatch.setattr(storage, "filesystem", counted)
+    return spy
+
+
+def test_an_s3_listing_is_streamed_page_by_page_in_key_order(s3, monkeypatch):
+    from pipeline.fleet.storage import walk_remote
+
+    keys = [
+        f"many/{name}" for name in ("z.mcap", "a/b.mcap", "a.mcap", *(f"d{i:02d}.bin" for i in range(22)))
+    ]
+    for key in [*keys, "manyx/outside.mcap"]:  # a key beside the prefix, not under it
+        s3.pipe_file(f"drives/{key}", b"x")
+    spy = _counted(monkeypatch, page=7)
+    listing = walk_remote("s3://drives/many/")
+    first = next(listing)
+    assert spy[0].pages == 1  # the first object came before the second page was asked for
+    urls = [first[0], *(url for url, _ in listing)]
+    assert urls == [f"s3://drives/{k}" for k in sorted(keys)] and spy[0].pages == 4  # 25 keys, 7 a page
+    assert first[1]["size"] == 1 and first[1]["ETag"]
+
+
+def test_a_remote_walk_decides_logs_while_the_listing_streams(s3, monkeypatch):
+    from pipeline.fleet import remote_tree
+
+    for i in range(30):
+        s3.pipe_file(f"drives/flat/d{i:02d}.mcap", b"x")
+        s3.pipe_file(f"drives/flat/d{i:02d}.txt", b"x")  # skipped: counted, not kept
+    walk = remote_tree.RemoteWalk("s3://drives/flat/")
+    held: list[tuple[int, int]] = []  # (logs found, objects waiting) as each object arrives
+    real = remote_tree.walk_remote
+
+    def watched(uri):
+        for item in real(uri):
+            held.append((len(walk.logs), len(walk._waiting)))
+            yield item
+
+    monkeypatch.setattr(remote_tree, "walk_remote", watched)
+    spy = _counted(monkeypatch, page=10)
+    walk.run()
+    assert len(walk.logs) == 30 and walk.skipped_count == 30 and spy[0].pages == 6
+    assert held[-1] == (30, 0)  # every log was found before the last object (d29.txt) arrived
+    assert max(waiting for _, waiting in held) == 0  # at the prefix's level none waits for a later one

@@ -16,9 +16,9 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from pipeline.fleet.local_cluster import LocalCluster, free_port
 from tests.helpers.fleet import check_fleet, start_fleet, wait_for, write_fleet, writing
 from tests.helpers.logs import make_weights
-from tests.helpers.ray_cluster import LocalCluster
 
 pytest.importorskip("ray", reason="the ray extra is not installed")
 
@@ -100,6 +100,4 @@ def test_no_address_is_a_fresh_local_ray_and_a_gone_cluster_one_line(tmp_path, m
 
 
 def _closed_port() -> int:
-    from tests.helpers.ray_cluster import free_port
-
     return free_port()  # bound and released: nothing listens there
