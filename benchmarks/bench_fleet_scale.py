@@ -14,7 +14,8 @@ matters (torch and pyarrow are imported either way).
 (b) Per-log overhead: ``--logs`` copies of one ``--scans``-scan log of ``--points`` points, labelled by
 ``harpnext fleet`` with one worker on the local engine and on Ray (a fresh local Ray). The overhead is
 the fleet's wall time (its ``report.json``) minus the sum of its label times, per log; Ray's is shown
-with and without its start-up (``ray.init``, the actor and its model).
+with and without its start-up (``ray.init``, the actor and its model). The CPU seconds are those of
+the fleet and the processes it waited for (user + system), which a loaded machine does not inflate.
 """
 
 from __future__ import annotations
@@ -128,7 +129,9 @@ def overhead_row(engine: str, logs: int, src: Path, work: Path, weights: Path) -
     out = work / f"out-{engine}"
     cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
     cmd += ["--device", "cpu", "--workers", "1", "--cpus-per-worker", "1", "-q", "--engine", engine]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run(cmd, env=_env(), capture_output=True, text=True, cwd=ROOT)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"harpnext fleet --engine {engine} failed: {proc.stderr.strip()}")
     run = json.loads((out / "_harpnext" / "report.json").read_text())["run"]
@@ -142,6 +145,9 @@ def overhead_row(engine: str, logs: int, src: Path, work: Path, weights: Path) -
         "engine_start_s": run["engine_start_s"],
         "overhead_ms": 1000 * over / logs,
         "overhead_after_start_ms": 1000 * (over - run["engine_start_s"]) / logs,
+        # user + system CPU of the fleet and the processes it waited for (its workers; Ray's raylet
+        # and the actors under it as far as they were reaped)
+        "cpu_s": after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime,
     }
 
 
@@ -189,7 +195,16 @@ def print_memory(mem: list[dict]) -> None:
     )
 
 
-OVERHEAD_HEAD = ["engine", "logs", "wall s", "label s", "start s", "overhead ms/log", "without start"]
+OVERHEAD_HEAD = [
+    "engine",
+    "logs",
+    "wall s",
+    "label s",
+    "start s",
+    "overhead ms/log",
+    "without start",
+    "CPU s",
+]
 
 
 def print_overhead(row: dict | None) -> None:
@@ -202,7 +217,7 @@ def print_overhead(row: dict | None) -> None:
         return
     cells = [row["engine"], f"{row['logs']:,}"]
     cells += [f"{row[k]:.2f}" for k in ("wall_s", "label_s", "engine_start_s")]
-    cells += [f"{row[k]:.1f}" for k in ("overhead_ms", "overhead_after_start_ms")]
+    cells += [f"{row[k]:.1f}" for k in ("overhead_ms", "overhead_after_start_ms", "cpu_s")]
     _table(OVERHEAD_HEAD, [cells], header=False)
 
 

@@ -7,8 +7,10 @@ Starts a head with no CPUs and two worker nodes of one CPU each (``ray start``, 
 each its own raylet), labels ``--logs`` synthetic MCAP logs with ``--engine ray --address auto
 --workers 2``, and once ``--kill-after`` logs are done kills one worker node (its raylet and every
 process under it). Prints a table: the logs each node labelled, the logs labelled of those given,
-duplicates (outputs written twice), leftovers (temporary files), wall time and the per-log
-overhead (fleet wall time minus the sum of the label times, per log). Always stops the cluster.
+duplicates (outputs written twice), leftovers (temporary files), the run's wall time (its
+``report.json``), the sum of its label times over both actors, and the actor time not spent labelling
+per log labelled this run (2 x wall - label sum, over the logs: start-up, the lost node's unfinished
+log, scheduling). Always stops the cluster.
 
 With ``--kill-driver`` the driver is killed instead (SIGKILL, once ``--kill-after`` logs are done)
 and the same command run again: the table then also says whether the logs done before the kill
@@ -34,6 +36,8 @@ from bench_label import write_log  # noqa: E402 - the sibling benchmark's log wr
 
 from pipeline.fleet.local_cluster import LocalCluster  # noqa: E402 - the cluster the test starts too
 
+WORKERS = 2  # one actor per worker node
+
 
 def _done(out: Path) -> int:
     n = 0
@@ -49,7 +53,7 @@ def _fleet(src: Path, out: Path, weights: Path, cluster: LocalCluster, kill_afte
     """Run the fleet on ``cluster``; kill worker node 1 once ``kill_after`` logs are done."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_ADDRESS": cluster.address}
     cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
-    cmd += ["--device", "cpu", "-q", "--engine", "ray", "--address", "auto", "--workers", "2"]
+    cmd += ["--device", "cpu", "-q", "--engine", "ray", "--address", "auto", "--workers", str(WORKERS)]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE)
     try:
@@ -83,7 +87,7 @@ def _driver_killed(src: Path, out: Path, weights: Path, cluster: LocalCluster, k
     """Kill the driver (SIGKILL) once ``kill_after`` logs are done, then rerun it: what the rerun redid."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_ADDRESS": cluster.address}
     cmd = [sys.executable, "-m", "pipeline", "fleet", str(src), "-o", str(out), "-w", str(weights)]
-    cmd += ["--device", "cpu", "-q", "--engine", "ray", "--address", "auto", "--workers", "2"]
+    cmd += ["--device", "cpu", "-q", "--engine", "ray", "--address", "auto", "--workers", str(WORKERS)]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.DEVNULL)
     try:
         while proc.poll() is None and _done(out) < kill_after:
@@ -105,14 +109,14 @@ def _driver_killed(src: Path, out: Path, weights: Path, cluster: LocalCluster, k
     }
 
 
-def _table(out: Path, logs: int, wall: float) -> dict:
+def _table(out: Path, logs: int) -> dict:
     report = json.loads((out / "_harpnext" / "report.json").read_text())
     by_node: dict[str, int] = {}
     for row in report["inputs"]:
         by_node[row["node"][:12]] = by_node.get(row["node"][:12], 0) + (row["status"] == "done")
     outputs = [p for p in out.rglob("*.mcap") if "_harpnext" not in p.parts]
     leftovers = [p for p in out.rglob("*") if ".tmp-" in p.name]
-    label_s = report["totals"]["label_seconds"]
+    run = report["run"]
     return {
         "by_node": by_node,
         "labelled": report["totals"].get("done", 0),
@@ -120,8 +124,10 @@ def _table(out: Path, logs: int, wall: float) -> dict:
         "duplicates": len(outputs) - len({p.name for p in outputs}),
         "leftovers": len(leftovers),
         "retried": report["run"].get("retried", 0),
-        "wall_s": wall,
-        "overhead_per_log_s": (wall - label_s) / logs,
+        "wall_s": run["wall_s"],
+        "label_s": run["label_s"],
+        "engine_start_s": run["engine_start_s"],
+        "idle_actor_s_per_log": (WORKERS * run["wall_s"] - run["label_s"]) / max(run["labelled_this_run"], 1),
     }
 
 
@@ -151,12 +157,11 @@ def main(argv: list[str] | None = None) -> dict:
         cluster.start(workers=2, cpus=1)
         if a.kill_driver:
             rerun = _driver_killed(src, work / "out", weights, cluster, a.kill_after)
-            wall = rerun["rerun_wall_s"]
         else:
-            wall = _fleet(src, work / "out", weights, cluster, None if a.no_kill else a.kill_after)
+            _fleet(src, work / "out", weights, cluster, None if a.no_kill else a.kill_after)
     finally:
         cluster.stop()
-    row = _table(work / "out", a.logs, wall)
+    row = _table(work / "out", a.logs)
     if a.kill_driver:
         row |= rerun
     print(f"{a.logs} logs x {a.scans} scans x {a.points} points; head 0 CPUs + 2 nodes x 1 CPU")
@@ -164,11 +169,14 @@ def main(argv: list[str] | None = None) -> dict:
     for node, n in sorted(row["by_node"].items()):
         print(f"| {node} | {n} |")
     print(
-        "| labelled | duplicates | leftovers | retried | wall s | overhead/log s |\n|---|---|---|---|---|---|"
+        "| labelled | duplicates | leftovers | retried | wall s | label s (2 actors) | start s "
+        "| idle actor-s/log |"
+        "\n|---|---|---|---|---|---|---|---|"
     )
     print(
         f"| {row['labelled']}/{row['logs']} | {row['duplicates']} | {row['leftovers']} | {row['retried']} "
-        f"| {row['wall_s']:.1f} | {row['overhead_per_log_s']:.3f} |"
+        f"| {row['wall_s']:.1f} | {row['label_s']:.1f} | {row['engine_start_s']:.1f} "
+        f"| {row['idle_actor_s_per_log']:.2f} |"
     )
     if a.kill_driver:
         print("| driver killed after | left untouched by the rerun | labelled by the rerun |\n|---|---|---|")
