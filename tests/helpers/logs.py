@@ -10,8 +10,12 @@ import base64
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from harpnext.presets import Preset
 
 ROS_CODES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
 FOXGLOVE_CODES = {"u1": 1, "i1": 2, "u2": 3, "i2": 4, "u4": 5, "i4": 6, "f4": 7, "f8": 8}
@@ -631,15 +635,22 @@ def read_mcap(path: Path, *, log_time_order: bool = False) -> dict:
     }
 
 
-def make_weights(path: Path, preset: str = "nuscenes", seed: int = 0) -> Path:
-    """A valid weights file of a fresh random network (tests check structure, never quality)."""
+def make_weights(path: Path, preset: str | Preset | None = None, seed: int = 0) -> Path:
+    """A valid weights file of a fresh random network (tests check structure, never quality).
+
+    By default on the 16 x 96 TINY nuScenes preset (``tests.helpers.training``: every layer and
+    tensor of the nuScenes network, a fraction of its cost; the file records the preset and loads
+    on it); ``MICRO_PRESET`` (8 x 32, narrow: milliseconds a scan) for tests of the code around the
+    network; a name ("nuscenes", "semantickitti") for the full built-in preset.
+    """
     import torch
 
     from harpnext import Segmenter
     from harpnext.inference.weights_file import save_weights
+    from tests.helpers.training import TINY_PRESET
 
     torch.manual_seed(seed)
-    seg = Segmenter(preset=preset, device="cpu")
+    seg = Segmenter(preset=TINY_PRESET if preset is None else preset, device="cpu")
     save_weights(seg.model, path, seg.preset)
     return path
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from harpnext.data.labelsets import get_labelset
-from harpnext.presets import NUSCENES
+from harpnext.presets import NUSCENES, SEMANTICKITTI
 
 NAMES = get_labelset("nuscenes16").class_names
 CAR, DRIVEABLE, SIDEWALK, MANMADE, VEGETATION = (
@@ -33,6 +33,8 @@ MICRO_SIZES = {
     "se_reduction": 2,
 }
 MICRO_PRESET = replace(TINY_PRESET, **MICRO_SIZES)
+#: the SemanticKITTI network shrunk the same way (still named "semantickitti", 19 classes)
+MICRO_KITTI_PRESET = replace(SEMANTICKITTI, **MICRO_SIZES)
 
 
 def ring_scan(

@@ -23,6 +23,7 @@ from pipeline.cli import main
 from tests.helpers.datasets import make_semantickitti
 from tests.helpers.logs import Layout, make_cloud, make_weights, read_mcap, write_ros2_mcap
 from tests.helpers.signals import default_sigint
+from tests.helpers.training import MICRO_KITTI_PRESET, MICRO_PRESET, TINY_PRESET
 
 INT8 = Layout([("x", "f4", 0, 1), ("y", "f4", 4, 1), ("z", "f4", 8, 1), ("intensity", "i1", 12, 1)], 16)
 
@@ -32,7 +33,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors", MICRO_PRESET)
 
 
 def _label(inp, out, weights, *extra) -> int:
@@ -82,7 +83,8 @@ def test_intensity_rule_is_decided_on_the_first_scan(tmp_path, weights):
 @pytest.mark.parametrize(("preset", "factor"), [("nuscenes", 1.0), ("semantickitti", 1 / 255)])
 def test_int8_intensity_is_taken_as_0_to_255(tmp_path, preset, factor):
     # values 0 and 1 only: a float field with these values would be taken as 0..1 instead
-    weights = make_weights(tmp_path / f"{preset}.safetensors", preset=preset)
+    micro = {"nuscenes": MICRO_PRESET, "semantickitti": MICRO_KITTI_PRESET}[preset]  # the preset's own rule
+    weights = make_weights(tmp_path / f"{preset}.safetensors", preset=micro)
     cloud = make_cloud(INT8, 200, seed=3, nan_every=0)
     buf = np.frombuffer(bytearray(cloud.data), dtype=np.uint8).reshape(-1, 16).copy()
     buf[:, 12] = np.arange(len(buf)) % 2
@@ -167,7 +169,8 @@ def test_converter_skips_a_scan_with_nan_points(tmp_path, capsys):
     assert "1 skipped" in captured.out
 
 
-def test_ctrl_c_during_label_exits_130_and_leaves_nothing(tmp_path, weights):
+def test_ctrl_c_during_label_exits_130_and_leaves_nothing(tmp_path):
+    weights = make_weights(tmp_path / "w.safetensors", TINY_PRESET)  # slow enough to be caught mid-log
     inp = tmp_path / "in.mcap"
     write_ros2_mcap(inp, {"/points": [make_cloud("plain", 20_000, seed=i) for i in range(40)]}, chatter=0)
     before = inp.read_bytes()

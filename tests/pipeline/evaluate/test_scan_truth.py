@@ -12,6 +12,7 @@ from harpnext.errors import InputError
 from pipeline.cli import main
 from pipeline.evaluate.scans import scan_file_pairs
 from tests.helpers.logs import make_weights
+from tests.helpers.training import MICRO_PRESET
 
 N = 400
 DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("label", "u1")])
@@ -28,7 +29,7 @@ def _scan(seed: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    return make_weights(tmp_path_factory.mktemp("w") / "nus.safetensors", "nuscenes")
+    return make_weights(tmp_path_factory.mktemp("w") / "nus.safetensors", MICRO_PRESET)
 
 
 def test_a_structured_npy_label_field_is_the_ground_truth(tmp_path, weights, capsys):

@@ -22,11 +22,12 @@ from tests.helpers.fleet import (
 )
 from tests.helpers.logs import make_weights
 from tests.helpers.signals import default_sigint
+from tests.helpers.training import TINY_PRESET
 
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="signals a process group (Linux)")
 def test_ctrl_c_keeps_the_done_logs_and_cleans_up(tmp_path):
-    weights = make_weights(tmp_path / "random.safetensors")
+    weights = make_weights(tmp_path / "random.safetensors", TINY_PRESET)  # a log long enough to catch
     src, out = tmp_path / "in", tmp_path / "out"
     logs = write_fleet(src, scans=2)
     (src / "notes.txt").write_text("not a log")

@@ -19,11 +19,13 @@ from tests.helpers.fleet import done_records as _done
 from tests.helpers.fleet import wait_for as _wait_for
 from tests.helpers.fleet import writing as _writing
 from tests.helpers.logs import make_weights
+from tests.helpers.training import TINY_PRESET
 
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+    # the TINY network (16 x 96): a log takes long enough to be caught being written
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors", TINY_PRESET)
 
 
 def _start(src, out, weights):

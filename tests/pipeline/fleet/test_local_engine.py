@@ -12,11 +12,12 @@ from pipeline.cli import main
 from pipeline.sources.containers import MCAP_MAGIC
 from tests.helpers.fleet import check_fleet, output_name, write_fleet
 from tests.helpers.logs import make_cloud, make_weights, write_ros2_mcap
+from tests.helpers.training import MICRO_PRESET
 
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors", MICRO_PRESET)
 
 
 def _fleet(weights, *args):

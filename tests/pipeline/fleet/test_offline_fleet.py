@@ -8,6 +8,7 @@ import json
 from pipeline.cli import main
 from pipeline.synth import LIDAR_TOPIC, Drive, write_drive_mcap
 from tests.helpers.logs import make_weights, read_mcap
+from tests.helpers.training import MICRO_PRESET
 
 
 def _thinned(scan, points):
@@ -25,7 +26,7 @@ def test_fleet_with_tta_and_temporal_keeps_every_message_and_records_the_setting
     thin = [_thinned(scan, 2000) for scan in drive.scans()]  # few points: the network's work stays small
     for i in (0, 1):  # the second log starts a scan later
         write_drive_mcap(src / f"drive{i}.mcap", drive, thin[i:])
-    weights = make_weights(tmp_path / "random.safetensors")
+    weights = make_weights(tmp_path / "random.safetensors", MICRO_PRESET)
     args = ["fleet", str(src), "-o", str(out), "-w", str(weights), "--device", "cpu", "--precision", "fp32"]
     code = main([*args, "--workers", "1", "--cpus-per-worker", "1", "-q", "--tta", "2", "--temporal", "1"])
     assert code == 0

@@ -18,6 +18,7 @@ import pytest
 from pipeline.cli import main
 from tests.helpers.fleet import check_fleet, write_fleet
 from tests.helpers.logs import make_weights
+from tests.helpers.training import MICRO_PRESET, TINY_PRESET
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
@@ -31,7 +32,7 @@ def local_ray():
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="finds the actors through /proc (Linux)")
 def test_ray_labels_a_fleet_with_two_actors(tmp_path, local_ray):
-    weights = make_weights(tmp_path / "random.safetensors")
+    weights = make_weights(tmp_path / "random.safetensors", TINY_PRESET)  # TINY: a log takes a while
     src, out = tmp_path / "in", tmp_path / "out"
     logs = write_fleet(src, scans=2)  # two scans: a window to catch an actor mid-write
     args = ["fleet", str(src), "-o", str(out), "-w", str(weights), "--device", "cpu", "-q"]
@@ -93,7 +94,8 @@ def test_actors_start_with_the_malloc_settings(tmp_path, local_ray):
 
     want = malloc_environment()
     assert want  # nothing in this environment overrides glibc's malloc
-    template = LabelOptions(input=tmp_path, output=tmp_path, weights=make_weights(tmp_path / "w.safetensors"))
+    weights = make_weights(tmp_path / "w.safetensors", MICRO_PRESET)
+    template = LabelOptions(input=tmp_path, output=tmp_path, weights=weights)
     engine = RayEngine(template, str(tmp_path / "out"), "mcap", workers=1, cpus_per_worker=1.0)
     try:
         envs = [_environ(pid) for pid in _actor_pids(b"ray::_LabelActor")]

@@ -16,6 +16,7 @@ from harpnext.errors import InputError
 from pipeline.storage_options import parse_storage_options
 from tests.helpers.fleet import output_name, write_fleet
 from tests.helpers.logs import make_weights
+from tests.helpers.training import MICRO_PRESET
 
 moto_server = pytest.importorskip("moto.moto_server.threaded_moto_server", reason="moto[server] is absent")
 s3fs = pytest.importorskip("s3fs", reason="the s3 extra is not installed")
@@ -82,7 +83,7 @@ def test_a_fleet_reaches_the_store_through_its_storage_options_only(tmp_path, ba
     from pipeline.cli import main
 
     endpoint, fs = bare_s3
-    weights = make_weights(tmp_path / "random.safetensors")
+    weights = make_weights(tmp_path / "random.safetensors", MICRO_PRESET)
     logs = write_fleet(tmp_path / "in")
     mcaps = {rel: n for rel, n in logs.items() if rel.endswith(".mcap")}
     for rel in mcaps:  # MCAPs (read in place) and one bag (copied to a local folder first)
@@ -115,7 +116,7 @@ def test_a_fleet_reaches_the_store_through_its_storage_options_only(tmp_path, ba
 def test_a_bad_storage_option_is_a_one_line_error(tmp_path, capfd):
     from pipeline.cli import main  # PROBE
 
-    weights = make_weights(tmp_path / "random.safetensors")
+    weights = make_weights(tmp_path / "random.safetensors", MICRO_PRESET)
     (tmp_path / "in").mkdir()
     for bad in (SECRET, f"secret=[{SECRET}"):
         args = ["fleet", str(tmp_path / "in"), "-o", str(tmp_path / "out"), "-w", str(weights)]
@@ -142,7 +143,7 @@ def test_label_reads_and_writes_s3_through_its_storage_options_only(tmp_path, ba
     from tests.helpers.logs import make_cloud, write_ros2_mcap
 
     endpoint, fs = bare_s3
-    weights = make_weights(tmp_path / "random.safetensors")
+    weights = make_weights(tmp_path / "random.safetensors", MICRO_PRESET)
     write_ros2_mcap(tmp_path / "drive0.mcap", {"/points": [make_cloud("plain", POINTS, seed=0)]})
     fs.put_file(str(tmp_path / "drive0.mcap"), "drives/drive0.mcap")
     args = ["label", "s3://drives/drive0.mcap", "-o", "s3://labels/drive0.mcap", "-w", str(weights)]

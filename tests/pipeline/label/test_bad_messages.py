@@ -7,6 +7,7 @@ import json
 
 from pipeline.cli import main
 from tests.helpers.logs import make_cloud, make_weights, read_mcap, write_ros2_mcap
+from tests.helpers.training import MICRO_PRESET
 
 
 def test_an_undecodable_scan_fails_by_default_and_is_copied_through_with_skip(tmp_path, capsys):
@@ -18,7 +19,7 @@ def test_an_undecodable_scan_fails_by_default_and_is_copied_through_with_skip(tm
     inp = tmp_path / "drive.mcap"
     summary = write_ros2_mcap(inp, {"/points": clouds}, chatter=1)
     bad_time = summary["lidar"][1][1]
-    weights = make_weights(tmp_path / "w.safetensors")
+    weights = make_weights(tmp_path / "w.safetensors", MICRO_PRESET)
     out = tmp_path / "out.mcap"
     args = ["label", str(inp), "-o", str(out), "--weights", str(weights), "--device", "cpu"]
     capsys.readouterr()

@@ -11,6 +11,7 @@ from pipeline.pointcloud import codec_for, xyz_intensity
 from pipeline.records import MessageRecord
 from pipeline.sources.factory import open_source
 from tests.helpers.logs import Layout, SampleCloud, make_weights, read_mcap, write_ros2_mcap
+from tests.helpers.training import MICRO_PRESET
 
 
 def _int_cloud(kind: str, n: int = 200, seed: int = 0) -> tuple[SampleCloud, np.ndarray]:
@@ -44,7 +45,7 @@ def test_int32_xyz_without_intensity_labels_into_mcap_and_parquet(tmp_path, caps
     cloud, xyz = _int_cloud("i4")
     inp = tmp_path / "int.mcap"
     write_ros2_mcap(inp, {"/points": [cloud]}, chatter=0)
-    weights = make_weights(tmp_path / "w.safetensors")
+    weights = make_weights(tmp_path / "w.safetensors", MICRO_PRESET)
     for out in (tmp_path / "out.mcap", tmp_path / "out.parquet"):
         code = main(["label", str(inp), "-o", str(out), "--weights", str(weights), "--device", "cpu", "-q"])
         assert code == 0, capsys.readouterr().err

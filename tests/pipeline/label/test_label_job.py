@@ -33,6 +33,7 @@ from tests.helpers.logs import (
     write_ros2_mcap,
 )
 from tests.helpers.shared import NUSCENES_SWEEP, VLP16_BAG, shared_path
+from tests.helpers.training import MICRO_PRESET
 
 TS1, TS2 = get_typestore(Stores.ROS1_NOETIC), get_typestore(Stores.ROS2_HUMBLE)
 PC2 = "sensor_msgs/msg/PointCloud2"
@@ -44,7 +45,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors", MICRO_PRESET)
 
 
 def _sha(path):

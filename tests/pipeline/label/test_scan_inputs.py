@@ -22,6 +22,7 @@ from pipeline.label import LabelOptions, run_label
 from pipeline.sources import detect_container, open_source
 from tests.helpers.datasets import make_nuscenes
 from tests.helpers.logs import make_weights
+from tests.helpers.training import MICRO_KITTI_PRESET, MICRO_PRESET
 
 RNG = np.random.default_rng(3)
 N = 500
@@ -36,13 +37,13 @@ def _scan(n: int = N) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def kitti_seg(tmp_path_factory):
-    path = make_weights(tmp_path_factory.mktemp("w") / "kitti.safetensors", "semantickitti")
+    path = make_weights(tmp_path_factory.mktemp("w") / "kitti.safetensors", MICRO_KITTI_PRESET)
     return Segmenter.from_weights(path, device="cpu")
 
 
 @pytest.fixture(scope="module")
 def nus_seg(tmp_path_factory):
-    path = make_weights(tmp_path_factory.mktemp("w") / "nus.safetensors", "nuscenes")
+    path = make_weights(tmp_path_factory.mktemp("w") / "nus.safetensors", MICRO_PRESET)
     return Segmenter.from_weights(path, device="cpu")
 
 

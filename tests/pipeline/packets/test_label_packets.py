@@ -23,13 +23,14 @@ from tests.helpers.packets import (
     write_ouster_bag,
     write_velodyne_mcap,
 )
+from tests.helpers.training import MICRO_PRESET
 
 FIELDS = ("x", "y", "z", "intensity", "ring", "time", "label", "score", "rgb")  # rgb: class colours
 
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors", MICRO_PRESET)
 
 
 def _label(inp, out, weights, *extra) -> int:

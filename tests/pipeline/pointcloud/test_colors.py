@@ -19,6 +19,7 @@ from tests.helpers.logs import (
     write_ros2_mcap,
 )
 from tests.helpers.scene import CAR, ROAD, label_scene, write_scene_log
+from tests.helpers.training import MICRO_PRESET
 
 NUSC = get_labelset("nuscenes16")
 
@@ -88,7 +89,7 @@ def test_ignored_points_get_the_neutral_colour_and_point_bytes_travel(tmp_path):
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
-    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors")
+    return make_weights(tmp_path_factory.mktemp("weights") / "random.safetensors", MICRO_PRESET)
 
 
 def test_foxglove_json_gets_rgba_fields_and_uncertainty_gets_entropy(tmp_path, weights):

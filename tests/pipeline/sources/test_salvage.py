@@ -24,6 +24,7 @@ from tests.helpers.logs import (
     write_ros2_bag,
     write_ros2_mcap,
 )
+from tests.helpers.training import MICRO_PRESET
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -158,7 +159,7 @@ def test_label_salvage_reports_what_was_lost(tmp_path, capsys):
     offset, length, in_chunk = _mcap_first_chunk(data)
     inp, out = tmp_path / "damaged.mcap", tmp_path / "out.mcap"
     inp.write_bytes(_set_u64(data, offset + 1, length + 100))
-    weights = make_weights(tmp_path / "w.safetensors")
+    weights = make_weights(tmp_path / "w.safetensors", MICRO_PRESET)
     args = ["label", str(inp), "-o", str(out), "--weights", str(weights), "--device", "cpu"]
     assert main(args) == 1 and not out.exists()
     capsys.readouterr()

@@ -88,8 +88,9 @@ def test_pose_column_matches_the_simulators_truth(drive, tmp_path, capsys):
     from harpnext import Segmenter
     from pipeline.label import LabelOptions, run_label
     from tests.helpers.logs import make_weights
+    from tests.helpers.training import MICRO_PRESET
 
-    seg = Segmenter.from_weights(make_weights(tmp_path / "w.safetensors"), device="cpu")
+    seg = Segmenter.from_weights(make_weights(tmp_path / "w.safetensors", MICRO_PRESET), device="cpu")
     out = tmp_path / "o.parquet"
     run_label(
         LabelOptions(input=drive / "d.mcap", output=out, topics=("/lidar/points",), quiet=True),
