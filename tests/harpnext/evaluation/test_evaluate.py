@@ -9,6 +9,7 @@ import torch
 from harpnext.inference.weights_file import save_weights
 from harpnext.model.network import HARPNeXt
 from pipeline.cli import main
+from tests.helpers.training import MICRO_PRESET
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +37,8 @@ def drive(tmp_path_factory):
         == 0
     )
     torch.manual_seed(0)
-    weights = save_weights(HARPNeXt("nuscenes").eval(), root / "w.safetensors", "nuscenes")
+    # scoring is the same code for any network: the MICRO one (8 x 32 image, narrow) runs in milliseconds
+    weights = save_weights(HARPNeXt(MICRO_PRESET).eval(), root / "w.safetensors", MICRO_PRESET)
     return log, ds, weights
 
 

@@ -2,10 +2,19 @@
 
 import json
 
+import pytest
 from mcap.reader import make_reader
 
 from pipeline.label import LabelOptions, run_label
 from pipeline.synth import Drive, write_drive_mcap
+from tests.helpers.logs import make_weights
+from tests.helpers.training import MICRO_PRESET
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    """A random MICRO network (8 x 32 image): the fusion's plumbing, not the demo network's quality."""
+    return make_weights(tmp_path_factory.mktemp("w") / "micro.safetensors", MICRO_PRESET)
 
 
 def _read(path):
@@ -16,12 +25,13 @@ def _read(path):
     return messages, meta
 
 
-def test_tta_and_temporal_keep_every_message_and_record_their_settings(tmp_path):
+def test_tta_and_temporal_keep_every_message_and_record_their_settings(tmp_path, weights):
     log = tmp_path / "drive.mcap"
     write_drive_mcap(log, Drive(0, 6, "vlp16"))
     fused_out, plain_out = tmp_path / "fused.mcap", tmp_path / "plain.mcap"
-    run_label(LabelOptions(log, fused_out, precision="fp32", quiet=True, tta=2, temporal=1))
-    run_label(LabelOptions(log, plain_out, precision="fp32", quiet=True))
+    fp32 = {"precision": "fp32", "quiet": True, "weights": weights}
+    run_label(LabelOptions(log, fused_out, tta=2, temporal=1, **fp32))
+    run_label(LabelOptions(log, plain_out, **fp32))
     original, _ = _read(log)
     fused, meta = _read(fused_out)
     plain, plain_meta = _read(plain_out)
@@ -53,11 +63,12 @@ def test_counts_out_of_range_are_one_line_errors(tmp_path, capsys):
         assert not (tmp_path / "out.mcap").exists()
 
 
-def test_parquet_output_records_the_settings(tmp_path):
+def test_parquet_output_records_the_settings(tmp_path, weights):
     import pyarrow.parquet as pq
 
     log = tmp_path / "drive.mcap"
     write_drive_mcap(log, Drive(0, 2, "vlp16"))
-    run_label(LabelOptions(log, tmp_path / "out.parquet", precision="fp32", quiet=True, tta=2, temporal=1))
-    meta = pq.read_metadata(tmp_path / "out.parquet").metadata
+    out = tmp_path / "out.parquet"
+    run_label(LabelOptions(log, out, precision="fp32", quiet=True, tta=2, temporal=1, weights=weights))
+    meta = pq.read_metadata(out).metadata
     assert meta[b"harpnext.tta_views"] == b"2" and meta[b"harpnext.temporal_neighbours"] == b"1"
