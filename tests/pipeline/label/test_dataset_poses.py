@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 from mcap.reader import make_reader
 
 from harpnext.data import DatasetWriter
@@ -11,6 +12,8 @@ from pipeline.label import LabelOptions, run_label
 from pipeline.label.dataset_poses import DatasetPoses
 from pipeline.sources.scan_files import ScanFilesSource
 from pipeline.synth import Drive
+from tests.helpers.logs import make_weights
+from tests.helpers.training import MICRO_PRESET
 
 #: velodyne -> camera of a KITTI calib.txt: the camera's axes (z ahead, x right, y down) plus an offset
 TR = np.array([[0.0, -1.0, 0.0, 0.1], [0.0, 0.0, -1.0, -0.2], [1.0, 0.0, 0.0, -0.3], [0.0, 0.0, 0.0, 1.0]])
@@ -38,6 +41,12 @@ def _kitti_sequence(root, scans):
     return seq
 
 
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    """A random MICRO network (8 x 32 image): the poses are under test, not the network."""
+    return make_weights(tmp_path_factory.mktemp("w") / "micro.safetensors", MICRO_PRESET)
+
+
 def test_kitti_poses_are_the_lidar_poses_of_poses_txt_and_calib(tmp_path):
     scans = _scans(3, 200)
     seq = _kitti_sequence(tmp_path, scans)
@@ -52,17 +61,17 @@ def test_kitti_poses_are_the_lidar_poses_of_poses_txt_and_calib(tmp_path):
     assert DatasetPoses(bare)(rec.channel.topic, rec.sequence) is None
 
 
-def test_temporal_on_a_kitti_folder_uses_its_poses(tmp_path):
+def test_temporal_on_a_kitti_folder_uses_its_poses(tmp_path, weights):
     seq = _kitti_sequence(tmp_path, _scans(3))
     out = tmp_path / "out.mcap"
-    run_label(LabelOptions(seq, out, device="cpu", precision="fp32", quiet=True, temporal=1))
+    run_label(LabelOptions(seq, out, weights=weights, device="cpu", precision="fp32", quiet=True, temporal=1))
     with open(out, "rb") as f:
         meta = {r.name: r.metadata for r in make_reader(f).iter_metadata()}["harpnext"]
     assert json.loads(meta["pose_source"]) == {"/sequences/00": "dataset"}
     assert json.loads(meta["pose_fallbacks"]) == {}
 
 
-def test_temporal_on_scan_parquet_uses_its_pose_column_and_records_it(tmp_path):
+def test_temporal_on_scan_parquet_uses_its_pose_column_and_records_it(tmp_path, weights):
     writer = DatasetWriter(tmp_path / "ds", labelset="nuscenes16", dataset="synth")
     with writer.sequence(split="train", sequence="drive") as seq:
         for scan, pts in _scans(3):
@@ -76,7 +85,8 @@ def test_temporal_on_scan_parquet_uses_its_pose_column_and_records_it(tmp_path):
     writer.finish()
     parquet = tmp_path / "ds" / "train" / "drive.parquet"
     out = tmp_path / "out.parquet"
-    run_label(LabelOptions(parquet, out, device="cpu", precision="fp32", quiet=True, tta=2, temporal=1))
+    opts = {"weights": weights, "device": "cpu", "precision": "fp32", "quiet": True}
+    run_label(LabelOptions(parquet, out, tta=2, temporal=1, **opts))
     meta = pq.read_metadata(out).metadata
     assert json.loads(meta[b"harpnext.pose_source"]) == {"/train/drive": "dataset"}
     assert json.loads(meta[b"harpnext.temporal_offsets"]) == {"/train/drive": [5]}
