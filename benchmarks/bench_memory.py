@@ -9,7 +9,10 @@ Writes one synthetic ROS 2 MCAP per log length (PointCloud2 scans whose point co
 from ``points * (1 +- vary)``, so nearly every scan has a point count of its own), then labels
 each log in each precision and output format in a fresh subprocess, so each peak is its own, and
 prints a table: peak RSS (``ru_maxrss``) and, on CUDA, ``torch.cuda.max_memory_allocated``.
-Flat memory means the longest log's peak is within 10 % of the second longest's.
+Flat memory means the longest log's peak is within 10 % of the second longest's. Two jobs'
+peaks also differ by the run (thread timing decides where in glibc's heap the network's blocks
+land: tens of MiB), so each job also reports its peak so far after each shorter log's number of
+scans (``VmHWM``), which compares lengths within one process.
 ``--no-ladder`` runs the same jobs with the Segmenter's shape ladder off (for comparison).
 ``--quick``: 10 and 40 scans of 6,000 points, fp32 and bf16, MCAP only (explicit options win).
 Without ``--weights`` a fresh random network is used (memory does not depend on the weights).
@@ -35,8 +38,18 @@ import torch
 from harpnext import Segmenter
 from harpnext.inference.allocator import retain_freed_memory
 from pipeline.label import LabelOptions, run_label
+import pipeline.label.writing as writing
 retain_freed_memory()  # as the harpnext command line does
-log, out, weights, device, precision, batch, ladder = sys.argv[1:8]
+log, out, weights, device, precision, batch, ladder, marks = sys.argv[1:9]
+marks, peak_at = {int(m) for m in marks.split(",")}, {}
+def hwm_mib():
+    return next(int(l.split()[1]) / 1024 for l in open("/proc/self/status") if l.startswith("VmHWM"))
+write_scan = writing._Writer._write_scan
+def counted(self, it, pred):  # the peak so far after each mark's number of scans
+    write_scan(self, it, pred)
+    if self.summary.scans in marks and sys.platform.startswith("linux"):
+        peak_at[self.summary.scans] = hwm_mib()
+writing._Writer._write_scan = counted
 seg = Segmenter.from_weights(Path(weights), device=device, precision=precision, shape_ladder=ladder == "1")
 o = LabelOptions(input=Path(log), output=Path(out), weights=Path(weights), device=device, precision=precision,
                  batch_size=int(batch), overwrite=True, quiet=True)
@@ -44,15 +57,24 @@ s = run_label(o, segmenter=seg)
 cuda = torch.cuda.max_memory_allocated() / 2**20 if seg.device.type == "cuda" else None
 print(json.dumps({"scans": s.scans, "points": s.points, "wall_s": s.wall_s, "device": str(seg.device),
                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                  "cuda_max_allocated_mib": cuda}))
+                  "cuda_max_allocated_mib": cuda, "peak_at": peak_at}))
 """
 
 
 def run_job(
-    log: Path, out: Path, weights: Path, device: str, precision: str, batch: int, ladder: bool
+    log: Path,
+    out: Path,
+    weights: Path,
+    device: str,
+    precision: str,
+    batch: int,
+    ladder: bool,
+    marks: tuple[int, ...] = (),
 ) -> dict:
-    """One labelling job in a fresh Python process; its peak RSS and CUDA peak."""
+    """One labelling job in a fresh Python process; its peak RSS and CUDA peak, and in ``peak_at``
+    its peak RSS so far after each of ``marks`` scans (Linux: ``VmHWM``)."""
     args = [str(log), str(out), str(weights), device, precision, str(batch), "1" if ladder else "0"]
+    args.append(",".join(str(m) for m in marks) or "0")
     res = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True, text=True, check=False)
     if res.returncode != 0:
         raise SystemExit(f"job failed ({log.name}, {precision}): {res.stderr.strip()[-2000:]}")
@@ -102,8 +124,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for fmt in args.formats.split(","):
             for n in lengths:
                 out = work / f"out{n}-{precision}.{fmt}"
+                marks = tuple(m for m in lengths if m <= n)
                 job = run_job(
-                    logs[n], out, args.weights, args.device, precision, args.batch_size, not args.no_ladder
+                    logs[n],
+                    out,
+                    args.weights,
+                    args.device,
+                    precision,
+                    args.batch_size,
+                    not args.no_ladder,
+                    marks,
                 )
                 out.unlink(missing_ok=True)
                 row = {"precision": precision, "format": fmt, "ladder": not args.no_ladder, **job}
@@ -118,6 +148,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
             if len(lengths) >= 2:
                 last, prev = rows[-1]["peak_rss_mib"], rows[-2]["peak_rss_mib"]
                 print(f"  {precision} {fmt}: peak {lengths[-1]} / {lengths[-2]} scans = {last / prev:.3f}")
+                at = {int(k): v for k, v in rows[-1]["peak_at"].items()}
+                if at:  # within the longest job: no second process, no second log
+                    marks_text = ", ".join(f"{at[m]:.0f} MiB after {m}" for m in sorted(at))
+                    print(f"  {precision} {fmt}: the {lengths[-1]}-scan job's peak so far: {marks_text}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return rows
