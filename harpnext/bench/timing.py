@@ -283,7 +283,10 @@ def run_benchmark(
     if scans is None:
         scans = [generate_scan(preset, seed=i) for i in range(num_scans)]
     sequence = _batches(scans, batch_size, warmup + num_scans)
-    macs = count_macs(folded, torch.from_numpy(sequence[0][0]).to(dev), preset)
+    # the network's MACs, the same in any precision: counted on an fp32 fold (plain bf16/fp16 ops are
+    # emulated, many times slower, on CPUs without them)
+    counted = folded if precision == "fp32" else fold_batchnorm(unfolded, torch.float32)
+    macs = count_macs(counted, torch.from_numpy(sequence[0][0]).to(dev), preset)
     rate = matmul_gflops(dev)
     pre, inf, labels, peak_mb = _time_ours_with_memory(folded, sequence, preset, dev, warmup)
     classical = _time_classical(sequence, preset, dev, warmup)
