@@ -20,8 +20,9 @@ scoring; ``auto`` resolves per step and CPU (``harpnext.inference.precision``: b
 with bf16 matrix units, where it is native; fp32 elsewhere, where bf16 is emulated and many times
 slower; the trainer's ``auto`` is fp32 on every CPU).
 
-Prints a table: before, after (each ranking), after (random), minutes and peak RSS of each fine-tune,
-headed by the precisions ``--precision`` resolved to.
+Prints a table: before, after (each ranking), after (random), minutes (wall), CPU seconds (user +
+system) and peak RSS of each fine-tune, headed by the precisions ``--precision`` resolved to. On a
+shared machine the wall time grows with the other load; CPU s / 2 is the time on two idle cores.
 ``--epochs`` shortens the fine-tunes (the recipe's schedule otherwise), for a quick run on a busy
 machine; a run with it is not the recipe's figure.
 """
@@ -52,15 +53,18 @@ def sh(*args: str) -> None:
         raise SystemExit(f"harpnext {' '.join(args)} failed:\n{res.stderr.strip()[-3000:]}")
 
 
-def measured(*args: str) -> tuple[float, float]:
-    """Run a harpnext command in its own process: (minutes, peak RSS GiB of that process)."""
+def measured(*args: str) -> tuple[float, float, float]:
+    """Run a harpnext command in its own process: (minutes, CPU seconds, peak RSS GiB of that process).
+
+    CPU seconds (user + system) are the process's own: on a shared machine they stay near what the
+    run costs alone, where the wall time grows with the other load."""
     started = time.monotonic()
     proc = subprocess.Popen([*HARPNEXT, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
     err = proc.stderr.read().decode() if proc.stderr else ""
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"harpnext {' '.join(args)} failed:\n{err.strip()[-3000:]}")
-    return (time.monotonic() - started) / 60, usage.ru_maxrss / 2**20
+    return (time.monotonic() - started) / 60, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 2**20
 
 
 def simulate(work: Path, pool: int, heldout: int, seed: int, precision: str) -> tuple[Path, Path]:
@@ -136,8 +140,9 @@ def score(weights: str, heldout: Path, precision: str) -> float:
 
 def finetune(
     work: Path, name: str, folder: Path, epochs: int | None, precision: str
-) -> tuple[Path, float, float]:
-    """Convert one folder of annotations and fine-tune on it: (best weights, minutes, peak RSS GiB)."""
+) -> tuple[Path, float, float, float]:
+    """Convert one folder of annotations and fine-tune on it: (best weights, minutes, CPU seconds,
+    peak RSS GiB)."""
     from pipeline.convert.annotations import convert_annotations
 
     ds, run = work / f"ds_{name}", work / f"run_{name}"
@@ -149,8 +154,8 @@ def finetune(
     extra = ["--epochs", str(epochs)] if epochs else []
     init = str(demo_weights())
     args = ["--init", init, "--finetune", "--precision", precision, "-o", str(run), "-q", *extra]
-    minutes, rss = measured("train", str(ds), *args)
-    return run / "best.safetensors", minutes, rss
+    minutes, cpu, rss = measured("train", str(ds), *args)
+    return run / "best.safetensors", minutes, cpu, rss
 
 
 def resolved_precisions(precision: str) -> str:
@@ -200,10 +205,11 @@ def main() -> None:
             continue
         done[picked] = name
         annotate(folder, truth)
-        weights, minutes, rss = finetune(work, name, folder, a.epochs, a.precision)
+        weights, minutes, cpu, rss = finetune(work, name, folder, a.epochs, a.precision)
         rows[name] = {
             "miou": score(str(weights), heldout, a.precision),
             "minutes": minutes,
+            "cpu_s": cpu,
             "peak_rss_gib": rss,
             "scans": sorted(picked),
         }
@@ -216,19 +222,22 @@ def main() -> None:
 
 
 def print_table(rows: dict[str, dict[str, Any]], a: argparse.Namespace) -> None:
-    """The table: mIoU on the held-out drive before and after each fine-tune, its minutes and memory."""
+    """The table: mIoU on the held-out drive before and after each fine-tune, its minutes (wall), CPU
+    seconds and memory; CPU s / 2 is the wall time on two otherwise idle cores."""
     print(
         f"VLP-16 (simulated): {a.k} corrected scans of a {a.pool}-scan drive, held-out drive of {a.heldout}"
     )
     print(f"precision (--precision {a.precision}): {resolved_precisions(a.precision)}")
-    print(f"{'weights':<18} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'peak RSS GiB':>13}")
+    print(f"{'weights':<18} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'CPU s':>7} {'peak RSS GiB':>13}")
     base = rows["before"]["miou"]
     for name, r in rows.items():
         label = "demo (before)" if name == "before" else f"after ({name})"
         minutes = f"{r['minutes']:.1f}" if "minutes" in r else "-"
         rss = f"{r['peak_rss_gib']:.2f}" if "peak_rss_gib" in r else "-"
+        cpu = f"{r['cpu_s']:.0f}" if "cpu_s" in r else "-"
         same = f"  (the scans of {r['same_as']})" if "same_as" in r else ""
-        print(f"{label:<18} {r['miou']:>7.1f} {r['miou'] - base:>+6.1f} {minutes:>8} {rss:>13}{same}")
+        gain = r["miou"] - base
+        print(f"{label:<18} {r['miou']:>7.1f} {gain:>+6.1f} {minutes:>8} {cpu:>7} {rss:>13}{same}")
 
 
 if __name__ == "__main__":

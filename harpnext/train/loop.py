@@ -45,6 +45,7 @@ from harpnext.evaluation.metrics import ConfusionMeter
 from harpnext.presets import Preset, get_preset
 from harpnext.train.augment import AugmentConfig
 from harpnext.train.checkpoint import CHECKPOINT, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from harpnext.train.crop import crop_batch
 from harpnext.train.distributed import (
     Dist,
     init_distributed,
@@ -108,12 +109,15 @@ class TrainConfig:
     max_val_scans: int | None = None
     scans_per_epoch: int | None = None  # an epoch = this many scans, a new seeded draw each epoch
     max_points: int | None = None  # random subset of points per training scan (speed on CPU)
+    crop: int | None = None  # train on a random window of this many range-image columns (speed on CPU)
+    freeze: list[str] = field(default_factory=list)  # modules (dotted names) kept as they are: no backward
     augment: dict[str, Any] = field(default_factory=dict)  # AugmentConfig fields overriding the preset's
     no_augment: bool = False
     loss: dict[str, float] = field(default_factory=dict)  # LossWeights fields
     grad_clip: float | None = None
     init_weights: str | None = None  # start from these weights (fine-tuning) instead of a fresh network
     bn_momentum: float | None = None  # override the network's BatchNorm momentum (0.01) for short runs
+    bn_frozen: bool = False  # BatchNorm normalises with the start weights' statistics and keeps them
     deterministic: bool = True  # deterministic kernels (CPU index_put backward is not, by default)
     log_every: int = 0  # a progress line every N iterations (0: none); read by the default reporter
     quiet: bool = False  # no progress reports from the default reporter (errors are still raised)
@@ -281,6 +285,7 @@ _RESUME_KEYS = (
     "scans_per_epoch",
     "train_split",
     "dataset",
+    "freeze",
 )
 
 
@@ -359,6 +364,7 @@ def build_loaders(
         config.seed,
         _subset(len(train_scans), config.max_scans, config.seed),
         config.max_points,
+        config.crop,
     )
     sampler = EpochSampler(
         len(train_set),
@@ -392,6 +398,18 @@ def build_loaders(
     return Loaders(loader, sampler, val_loader)
 
 
+def freeze_modules(model: torch.nn.Module, names: list[str]) -> None:
+    """Parameters of the modules ``names`` (dotted, e.g. ``encoder`` or ``backbone.pixel_stem``)
+    no longer train: autograd stops there, so their backward is never computed. Their BatchNorm
+    statistics still follow the training scans (the modules stay in training mode)."""
+    found = dict(model.named_modules())
+    missing = [n for n in names if n not in found]
+    if missing:
+        raise InputError(f"cannot freeze {', '.join(missing)}: no such module in the network")
+    for name in names:
+        found[name].requires_grad_(False)
+
+
 def build_model(config: TrainConfig, preset: Preset, device: torch.device, resume: bool) -> torch.nn.Module:
     """Step 4: a fresh network (or the fine-tuning start weights) on ``device``, BN momentum set."""
     from harpnext.model.network import HARPNeXt
@@ -402,6 +420,7 @@ def build_model(config: TrainConfig, preset: Preset, device: torch.device, resum
 
         load_into(model, config.init_weights)
     model = model.to(device)
+    freeze_modules(model, config.freeze)
     if config.bn_momentum is not None:
         for module in model.modules():
             if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
@@ -476,6 +495,8 @@ def train_step(r: _Run, i: int, batch: dict[str, Any], epoch: int) -> tuple[dict
     )
     with sync:
         pb = preprocess(pts, batch["sizes"], r.preset)
+        if config.crop is not None:
+            pb = crop_batch(pb, config.crop)
         with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
             out = r.model(pb, with_aux=True)
         loss, parts = harpnext_loss(
@@ -500,6 +521,10 @@ def train_epoch(r: _Run, epoch: int) -> dict[str, Any]:
     (losses, lr, train mIoU, scans seen) without validation."""
     r.loaders.sampler.set_epoch(epoch)
     r.model.train()
+    if r.config.bn_frozen:
+        for module in r.model.modules():
+            if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
+                module.eval()
     meter = ConfusionMeter(r.preset.num_classes, r.preset.ignore_index)
     sums: dict[str, float] = {}
     if r.d.main:
@@ -671,7 +696,8 @@ def build_run(
     train_scans, val_scans = open_splits(config, preset, reporter)
     loaders = build_loaders(config, preset, train_scans, val_scans, d, device)
     model = build_model(config, preset, device, resume)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    trainable = [q for q in model.parameters() if q.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=config.lr, weight_decay=config.weight_decay)
     steps_per_epoch = math.ceil(len(loaders.train) / config.accum)
     return _Run(
         config=config,

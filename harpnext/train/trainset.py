@@ -19,6 +19,7 @@ from torch.utils.data import Dataset, Sampler
 
 from harpnext.presets import Preset, get_preset
 from harpnext.train.augment import AugmentConfig, augment_scan
+from harpnext.train.crop import check_columns, crop_scan
 
 if TYPE_CHECKING:
     from harpnext.data import ScanDataset
@@ -37,7 +38,8 @@ class TrainScans(Dataset):
 
     Keys: ``points`` (N, 4) float32, ``labels`` (N,) int64, ``original`` (N,) bool (False for points
     added by range interpolation), ``index``. With an ``augment`` config, the second scan of the
-    mixes is drawn from the same split with the sample's own generator.
+    mixes is drawn from the same split with the sample's own generator. With ``crop``, a sample is a
+    random window of that many range-image columns (``harpnext.train.crop``), cut last.
     """
 
     def __init__(
@@ -48,6 +50,7 @@ class TrainScans(Dataset):
         seed: int = 0,
         indices: np.ndarray | None = None,
         max_points: int | None = None,
+        crop: int | None = None,
     ):
         self.scans = scans
         self.preset = get_preset(preset)
@@ -55,6 +58,9 @@ class TrainScans(Dataset):
         self.seed = int(seed)
         self.indices = np.arange(len(scans)) if indices is None else np.asarray(indices, dtype=np.int64)
         self.max_points = max_points
+        if crop is not None:
+            check_columns(crop, self.preset)
+        self.crop = crop
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -74,6 +80,8 @@ class TrainScans(Dataset):
         if self.max_points is not None and len(points) > self.max_points:
             keep = np.sort(rng.choice(len(points), self.max_points, replace=False))
             points, labels, original = points[keep], labels[keep], original[keep]
+        if self.crop is not None:
+            points, labels, original = crop_scan(points, labels, original, rng, self.crop, self.preset)
         return {
             "points": torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32)),
             "labels": torch.from_numpy(labels.astype(np.int64)),
