@@ -73,13 +73,32 @@ def test_views_change_the_result_in_one_network_call(seg, scan, monkeypatch):
 
 def test_views_are_the_transforms_they_name():
     pts = torch.tensor([[10.0, 2.0, -1.0, 7.0]])
-    mirror, turn, shrink = default_views(4, 480)[1:4]
-    assert turn.yaw_columns == 240.5
-    out = view_points(pts, (View(), mirror, View(yaw_columns=240.0), shrink), 480)
+    mirror, mirror_off_grid, mirror_x_off_grid = default_views(4, 480)[1:4]
+    assert mirror_off_grid.yaw_columns == 0.5 and mirror_x_off_grid.yaw_columns == 0.5
+    half = View(mirror_x=True, mirror_y=True)  # a half turn
+    out = view_points(pts, (View(), mirror, half, View(mirror_x=True), View(scale=0.95)), 480)
     torch.testing.assert_close(out[0], pts[0])
     torch.testing.assert_close(out[1], torch.tensor([10.0, -2.0, -1.0, 7.0]))
-    torch.testing.assert_close(out[2], torch.tensor([-10.0, -2.0, -1.0, 7.0]), atol=1e-5, rtol=0)
-    torch.testing.assert_close(out[3], torch.tensor([9.5, 1.9, -0.95, 7.0]))
+    torch.testing.assert_close(out[2], torch.tensor([-10.0, -2.0, -1.0, 7.0]))
+    torch.testing.assert_close(out[3], torch.tensor([-10.0, 2.0, -1.0, 7.0]))
+    torch.testing.assert_close(out[4], torch.tensor([9.5, 1.9, -0.95, 7.0]))
+    # half a column of a 480-column image turns by pi / 480 after the mirror
+    a = np.pi / 480
+    turned = view_points(pts, (mirror_off_grid,), 480)[0]
+    want = torch.tensor([10 * np.cos(a) + 2 * np.sin(a), 10 * np.sin(a) - 2 * np.cos(a), -1.0, 7.0])
+    torch.testing.assert_close(turned, want.float(), atol=1e-5, rtol=0)
+
+
+def test_views_fuse_as_a_normalised_geometric_mean(seg, scan):
+    views = default_views(2, 480)
+    fused, valid = AugmentedSegmenter(seg, views, chunk=2).probabilities(scan)
+    each = [AugmentedSegmenter(seg, (v,)).probabilities(scan)[0] for v in views]
+    logp = [torch.log(p[valid].clamp_min(1e-38)) for p in each]
+    want = torch.softmax((logp[0] + logp[1]) / 2, dim=1)
+    torch.testing.assert_close(fused[valid], want, atol=1e-5, rtol=0)
+    arithmetic = (each[0][valid] + each[1][valid]) / 2
+    assert (fused[valid] - arithmetic).abs().max() > 1e-3  # not the plain mean of probabilities
+    assert torch.equal(fused[~valid], torch.zeros_like(fused[~valid]))
 
 
 @pytest.mark.parametrize("n", [0, MAX_VIEWS + 1])
