@@ -175,9 +175,9 @@ TtaOpt = Annotated[
     int,
     typer.Option(
         "--tta",
-        help="Test-time augmentation: N views of each scan (identity, mirror, half turn, 0.95 scale, ...) "
-        "batched as the plain job's scans, their probabilities averaged (score and entropy from them); "
-        "1 to 8.",
+        help="Test-time augmentation: N views of each scan (identity, mirror, mirrors half a column off "
+        "the pixel grid, ...) batched as the plain job's scans, their probabilities fused (geometric "
+        "mean; score and entropy from them); 1 to 8.",
     ),
 ]
 TemporalOpt = Annotated[
