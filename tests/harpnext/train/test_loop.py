@@ -201,7 +201,8 @@ def test_cli_train_and_evaluate(tiny, tmp_path, capsys):
     assert out["iou"]["bus"] is None or out["iou"]["bus"] == 0.0
     ds = ScanDataset(tiny, "val")
     assert out["points"] == sum(len(ds[i][0]) for i in range(len(ds)))  # the whole split, every point
-    assert main(["evaluate", str(tiny), "-w", str(run / "best.safetensors"), "-q"]) == 0
+    # the text report's wording does not depend on the number of scans: one is enough
+    assert main(["evaluate", str(tiny), "-w", str(run / "best.safetensors"), "-q", "--max-scans", "1"]) == 0
     text = capsys.readouterr().out
     assert "mIoU" in text and "driv. surf." in text and "traffic cone" in text and "HARP-NeXt" in text
 
