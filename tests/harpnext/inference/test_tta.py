@@ -1,4 +1,4 @@
-"""Test-time augmentation: views batched through the network, probabilities averaged back."""
+"""Test-time augmentation: views batched through the network, probabilities fused back."""
 
 from types import SimpleNamespace
 
