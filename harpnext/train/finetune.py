@@ -8,6 +8,10 @@
   one warm-up epoch, cosine to 1e-5;
 - BatchNorm momentum 0.1 (the network's 0.01 would leave the running statistics mostly those of
   the old sensor after a few dozen steps; the new sensor's must take over);
+- whole scans (``crop`` None) and BatchNorm statistics that move (``bn_frozen`` False): windows of
+  a third of the width (``harpnext.train.crop``, a third of the step's cost) with frozen statistics,
+  lr 1e-3 and 24 steps took a simulated VLP-16 drive from 50.4 % to 24.5 % mIoU, and statistics
+  re-estimated on 6 scans alone to 19.9 %; both stay settings for callers who measure otherwise;
 - augmentation on (the preset's, as in full training);
 - batch 2 and no DataLoader workers: on a CPU the batch's activations and each worker's copy of
   torch and the data are what cost memory, and two scans a step is as fast per scan;
@@ -30,6 +34,7 @@ from typing import Any
 
 from harpnext.atomic import atomic_target
 from harpnext.errors import InputError
+from harpnext.presets import Preset, get_preset
 from harpnext.train.loop import BEST, LAST, TrainConfig, TrainReporter, TrainResult, train
 
 
@@ -44,23 +49,36 @@ class FinetuneRecipe:
     min_lr: float = 1e-5
     warmup_epochs: float = 1.0
     bn_momentum: float = 0.1
+    bn_frozen: bool = False
     batch_size: int = 2
     workers: int = 0
+    crop: float | None = None  # share of the preset's range-image width; None: whole scans
 
     def epochs_for(self, scans: int) -> int:
         """Epochs for a training split of ``scans`` scans: ``scans_seen`` scans in all, within bounds."""
         return max(self.min_epochs, min(self.max_epochs, math.ceil(self.scans_seen / max(scans, 1))))
 
-    def settings(self, scans: int) -> dict[str, Any]:
-        """The ``TrainConfig`` fields the recipe sets for a split of ``scans`` scans."""
+    def columns_for(self, preset: str | Preset) -> int | None:
+        """The window's width in columns for ``preset``: ``crop`` of its width, rounded to a
+        multiple of the network's total stride (at least one stride); None without a crop."""
+        if self.crop is None:
+            return None
+        p = get_preset(preset)
+        stride = math.prod(p.strides)
+        return min(p.width, max(stride, round(p.width * self.crop / stride) * stride))
+
+    def settings(self, scans: int, preset: str | Preset = "nuscenes") -> dict[str, Any]:
+        """The ``TrainConfig`` fields the recipe sets for a split of ``scans`` scans of ``preset``."""
         return {
             "epochs": self.epochs_for(scans),
             "lr": self.lr,
             "min_lr": self.min_lr,
             "warmup_epochs": self.warmup_epochs,
             "bn_momentum": self.bn_momentum,
+            "bn_frozen": self.bn_frozen,
             "batch_size": self.batch_size,
             "workers": self.workers,
+            "crop": self.columns_for(preset),
             "no_augment": False,
         }
 
@@ -70,12 +88,19 @@ FINETUNE = FinetuneRecipe()
 
 def describe(config: TrainConfig, scans: int) -> str:
     """One line: what a (fine-tuning) run of ``config`` does with its ``scans`` training scans."""
+    width = get_preset(config.preset).width
+    samples = f" (windows of {config.crop} of {width} columns)" if config.crop else ""
     return (
-        f"fine-tuning {scans} scans: {config.epochs} epochs, lr {config.lr:g} (warm-up "
-        f"{config.warmup_epochs:g} epochs, cosine to {config.min_lr:g}), BatchNorm momentum "
-        f"{config.bn_momentum if config.bn_momentum is not None else 'of the network'}, batch "
+        f"fine-tuning {scans} scans{samples}: {config.epochs} epochs, lr {config.lr:g} (warm-up "
+        f"{config.warmup_epochs:g} epochs, cosine to {config.min_lr:g}), BatchNorm {_bn(config)}, batch "
         f"{config.batch_size}, augmentation {'off' if config.no_augment else 'on'}"
     )
+
+
+def _bn(config: TrainConfig) -> str:
+    if config.bn_frozen:
+        return "frozen (the start weights' statistics)"
+    return f"momentum {config.bn_momentum if config.bn_momentum is not None else 'of the network'}"
 
 
 def training_scans(config: TrainConfig) -> int:
@@ -102,7 +127,8 @@ def finetune_config(
     n = training_scans(config) if scans is None else scans
     if config.scans_per_epoch:
         n = config.scans_per_epoch
-    chosen = {k: v for k, v in recipe.settings(n).items() if k not in given}
+    kept = given | ({"bn_frozen"} if "bn_momentum" in given else set())  # a momentum given: stats move
+    chosen = {k: v for k, v in recipe.settings(n, config.preset).items() if k not in kept}
     return replace(config, **chosen)
 
 

@@ -1,6 +1,6 @@
 """Training on range-image windows and with frozen modules: the window holds exactly the points the
 network's projection puts there, labels stay with their points, and a run trains only what is not
-frozen."""
+frozen (modules, BatchNorm statistics)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from harpnext.model.network import HARPNeXt
 from harpnext.model.preprocess import preprocess
 from harpnext.train.crop import check_columns, crop_batch, crop_scan
 from harpnext.train.export import export_weights
+from harpnext.train.finetune import FINETUNE, describe, finetune_config
 from harpnext.train.loop import TrainConfig, train
 from tests.helpers.training import MICRO_PRESET, TINY_PRESET, aligned, ring_scan, write_street_dataset
 
@@ -66,6 +67,7 @@ def test_a_cropped_run_trains_only_what_is_not_frozen(tmp_path: Path) -> None:
         workers=0,
         crop=16,
         freeze=["encoder"],
+        bn_frozen=True,
         quiet=True,
     )
     result = train(config)
@@ -75,5 +77,24 @@ def test_a_cropped_run_trains_only_what_is_not_frozen(tmp_path: Path) -> None:
     trained = [k for k in before if k.startswith("backbone.") and k.endswith("weight")]
     assert frozen and all(torch.equal(before[k], after[k]) for k in frozen)
     assert sum(not torch.equal(before[k], after[k]) for k in trained) > 0.9 * len(trained)
+    # BatchNorm frozen: every running statistic is still the start weights'
+    stats = [k for k in before if k.endswith(("running_mean", "running_var"))]
+    assert stats and all(torch.equal(before[k], after[k]) for k in stats)
     with pytest.raises(InputError, match="no such module"):
         train(replace(config, output=str(tmp_path / "r2"), freeze=["stem"]))
+
+
+def test_a_recipe_with_windows_takes_a_share_of_each_presets_width(tmp_path: Path) -> None:
+    recipe = replace(FINETUNE, crop=1 / 3, bn_frozen=True)
+    assert recipe.settings(6)["crop"] == 160 and FINETUNE.settings(6)["crop"] is None
+    # a multiple of the network's stride of 8, at least one stride
+    assert recipe.columns_for("semantickitti") == 168 and recipe.columns_for(MICRO_PRESET) == 8
+    base = TrainConfig(dataset="ds", output=str(tmp_path), init_weights="w.safetensors")
+    cfg = finetune_config(base, frozenset(), recipe, scans=6)
+    assert (cfg.crop, cfg.bn_frozen) == (160, True)
+    assert "6 scans (windows of 160 of 480 columns)" in describe(cfg, 6) and "BatchNorm frozen" in describe(
+        cfg, 6
+    )
+    # a BatchNorm momentum given: the statistics move at that momentum
+    cfg = finetune_config(replace(base, bn_momentum=0.05), frozenset({"bn_momentum"}), recipe, scans=6)
+    assert (cfg.bn_frozen, cfg.bn_momentum) == (False, 0.05)
