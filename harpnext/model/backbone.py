@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from harpnext.model.blocks import ConvSENeXt
-from harpnext.model.layers import ConvBNAct, LinearBNReLU
+from harpnext.model.layers import ConvBNAct, LinearBNReLU, LinearSum
 from harpnext.model.mapping import PixelGather, points_to_pixels_at_stride
 from harpnext.model.preprocess import PointBatch
 from harpnext.presets import Preset
@@ -69,27 +69,37 @@ class FusionBackbone(nn.Module):
         self, batch: PointBatch, pixels: torch.Tensor, point_feats: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """Returns the fused full-resolution pixel map, the fused point features, and the stage maps
-        upsampled to full resolution (for the auxiliary heads)."""
-        h, w = batch.height, batch.width
+        upsampled to full resolution (for the auxiliary heads).
+
+        The point fusion's first layer takes each scale's point features as that scale makes them
+        (``LinearSum``), so no scale's points are kept to the end; the pixel fusion convolves the
+        scales' maps without a concatenated copy where it can (``ConvBNAct.forward_parts``).
+        """
+        size = (batch.height, batch.width)
         x = self.pixel_stem(pixels)
         points = self.point_stem.forward_parts([PixelGather(x, batch.pixel), point_feats])
         previous = points_to_pixels_at_stride(points, batch, 1, nonnegative=True)
         x = self.fusion_stem(torch.cat([previous, x], dim=1))
-        maps, point_list = [x], [points]
-        scale = 1
+        first = cast(LinearBNReLU, self.point_fuse[0])
+        point_sum = LinearSum(first.linear)
+        point_sum.add(points)
+        maps, scale = [x], 1
         for i, stage in enumerate(self.stages):
             scale *= self.strides[i]
-            pixel = batch.pixel_at_stride(scale)
-            x, points = stage(x, points, previous, pixel)
+            x, points = stage(x, points, previous, batch.pixel_at_stride(scale))
             if i + 1 < len(self.stages):
                 previous = points_to_pixels_at_stride(points, batch, scale, nonnegative=True)
             maps.append(x)
-            point_list.append(points)
-        full = [maps[0]] + [
-            m if m.shape[2:] == (h, w) else F.interpolate(m, size=(h, w), mode="bilinear", align_corners=True)
-            for m in maps[1:]
-        ]
-        fused_pixels = self.pixel_fuse(torch.cat(full, dim=1))
-        first, second = cast(LinearBNReLU, self.point_fuse[0]), self.point_fuse[1]
-        fused_points = second(first.forward_parts(point_list))
-        return fused_pixels, fused_points, full
+            point_sum.add(points)
+        del x, points, previous
+        fused_points = self.point_fuse[1](first.finish(point_sum.total()))
+        del point_sum
+        full = [maps[0]] + [m if m.shape[2:] == size else _upsample(m, size) for m in maps[1:]]
+        del maps
+        fused_pixels = cast(ConvBNAct, self.pixel_fuse[0]).forward_parts(full)
+        return self.pixel_fuse[1](fused_pixels), fused_points, full
+
+
+def _upsample(m: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``m`` bilinearly upsampled to ``size`` (corners aligned), for the final fusion."""
+    return F.interpolate(m, size=size, mode="bilinear", align_corners=True)

@@ -55,7 +55,11 @@ class LinearBNReLU(nn.Module):
 
     def forward_parts(self, parts: Sequence[torch.Tensor | PixelGather]) -> torch.Tensor:
         """``forward`` of the column-wise concatenation of ``parts``, without building it."""
-        return relu_(self.norm(linear_of_parts(self.linear, parts)))
+        return self.finish(linear_of_parts(self.linear, parts))
+
+    def finish(self, products: torch.Tensor) -> torch.Tensor:
+        """BatchNorm and ReLU of ``products``, the output of ``self.linear`` (e.g. a ``LinearSum``'s)."""
+        return relu_(self.norm(products))
 
 
 @functools.cache
@@ -144,14 +148,50 @@ def linear_of_parts(layer: nn.Linear, parts: Sequence[torch.Tensor | PixelGather
             else:
                 term = linear(rows.index_select(0, part.pixel), w, first_bias)
             out = term if out is None else out.add_(term)
-        elif out is None:
-            out = linear(part, w, bias)
-        elif torch.is_autocast_enabled(part.device.type):  # in-place ops are not autocast
-            out = torch.addmm(out, part, w.t())
         else:
-            out = out.addmm_(part, w.t())
+            out = add_product(out, part, w, bias)
     assert out is not None  # the parts cover in_features > 0 columns
     return out
+
+
+def add_product(
+    out: torch.Tensor | None, x: torch.Tensor, w: torch.Tensor, bias: torch.Tensor | None
+) -> torch.Tensor:
+    """``out + x @ w.T``, added into ``out`` where autocast allows; ``x @ w.T + bias`` when ``out``
+    is None (the first term carries the bias)."""
+    if out is None:
+        return linear(x, w, bias)
+    if torch.is_autocast_enabled(x.device.type):  # in-place ops are not autocast
+        return torch.addmm(out, x, w.t())
+    return out.addmm_(x, w.t())
+
+
+class LinearSum:
+    """``layer(torch.cat(parts, dim=1))`` of dense parts handed over one at a time, in column order.
+
+    Each part is multiplied as it comes (the sum of ``linear_of_parts``, in the same order), so a
+    caller that makes the parts one after another need not keep them all until the last exists.
+    """
+
+    def __init__(self, layer: nn.Linear):
+        self.layer = layer
+        self.columns = 0  # columns of the weight used so far
+        self.out: torch.Tensor | None = None
+
+    def add(self, part: torch.Tensor) -> None:
+        """Add ``part``'s product with the next ``part.shape[1]`` columns of the weight."""
+        start, self.columns = self.columns, self.columns + part.shape[1]
+        if self.columns > self.layer.in_features:
+            raise ValueError(f"parts have over {self.layer.in_features} columns, the layer's inputs")
+        self.out = add_product(self.out, part, self.layer.weight[:, start : self.columns], self.layer.bias)
+
+    def total(self) -> torch.Tensor:
+        """The layer's output: every column of the weight must have had its part."""
+        if self.out is None or self.columns != self.layer.in_features:
+            raise ValueError(
+                f"parts have {self.columns} columns in all, the layer takes {self.layer.in_features}"
+            )
+        return self.out
 
 
 class ConvBNAct(nn.Module):
@@ -177,3 +217,10 @@ class ConvBNAct(nn.Module):
         if self.winograd is not None and use_winograd(self.conv, x):
             return self.act(winograd_conv3x3(x, self.winograd, self.conv.bias))
         return self.act(self.norm(self.conv(x)))
+
+    def forward_parts(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
+        """``forward`` of the channel concatenation of ``parts`` (maps of one size); the Winograd
+        path concatenates them a band of rows at a time, so the whole concatenated map never exists."""
+        if self.winograd is not None and use_winograd(self.conv, parts[0]):
+            return self.act(winograd_conv3x3(parts, self.winograd, self.conv.bias))
+        return self.forward(torch.cat(list(parts), dim=1))
