@@ -9,7 +9,8 @@ poses of the simulator), both, and ``--temporal K`` with poses from KISS-ICP reg
 log without /tf; needs the ``registration`` extra). Each row runs in its own process over the same
 drives, streaming scan by scan as the label job does, so its peak RSS is its own; the table gives
 mIoU, mIoU of the points beyond 30 m, mIoU of the movable classes and the worst movable class's
-change against plain, wall time of the labelling (simulation left out) against plain, peak RSS.
+change against plain, wall time of the labelling (simulation left out) against plain, peak RSS;
+a second table gives each movable class's IoU under plain and its change in each mode.
 
 ``--shared`` runs plain and the temporal rows in one process and tta and both in another (the fused rows
 then reuse the network pass of their unfused row: their wall time is that pass plus the fusion,
@@ -182,6 +183,19 @@ def format_table(results: dict[str, ModeResult], movable: np.ndarray) -> str:
     return "\n".join(lines)
 
 
+def format_classes(results: dict[str, ModeResult], names: list[str], movable: np.ndarray) -> str:
+    """IoU of each movable class under plain and its change in every other mode (which class a row loses)."""
+    _, b_iou = _miou(results["plain"].matrix)
+    cols = [i for i in np.flatnonzero(movable) if np.isfinite(b_iou[i])]
+    lines = [f"{'movable class IoU':<22}" + "".join(f"{names[i][:12]:>13}" for i in cols)]
+    for name, r in results.items():
+        _, iou = _miou(r.matrix)
+        cells = [b_iou[i] if name == "plain" else iou[i] - b_iou[i] for i in cols]
+        fmt = "{:>13.2f}" if name == "plain" else "{:>+13.2f}"
+        lines.append(f"{name:<22}" + "".join(fmt.format(v) for v in cells))
+    return "\n".join(lines)
+
+
 def _spawn(args: argparse.Namespace, modes: list[str]) -> dict[str, ModeResult]:
     """Run ``modes`` in a fresh process (its own peak RSS); a failed worker's stderr ends the run."""
     cmd = [sys.executable, __file__, "--worker", ",".join(modes), *_passthrough(args)]
@@ -248,6 +262,7 @@ def main() -> None:
     results: dict[str, ModeResult] = {}
     for g in groups:
         results.update(_spawn(args, g))
+    from harpnext.data.labelsets import get_labelset
     from harpnext.fusion import movable_mask
 
     names = {
@@ -262,7 +277,9 @@ def main() -> None:
         f"drives: seeds {args.seeds} x sensors {args.sensors}, {args.scans} scans each, "
         f"demo weights, {args.precision} on the CPU{', shared passes' if args.shared else ''}"
     )
-    print(format_table(named, movable_mask("nuscenes16").numpy()))
+    movable = movable_mask("nuscenes16").numpy()
+    print(format_table(named, movable))
+    print(format_classes(named, list(get_labelset("nuscenes16").class_names), movable))
 
 
 if __name__ == "__main__":
