@@ -1,7 +1,8 @@
 """Benchmark of ``harpnext fleet`` at scale: the driver's memory against the fleet's size, per-log overhead.
 
     python benchmarks/bench_fleet_scale.py [--listing 100,1000,10000] [--logs 1000] [--scans 2]
-                                           [--points 300] [--no-ray] [--json OUT]
+                                           [--points 300] [--engines local,ray]
+                                           [--network full|tiny] [--json OUT]
 
 (a) Driver peak RSS, each size in a fresh process: ``--listing`` logs (empty ``.mcap`` files, 1,000
 to a folder), each with an output and a done record as an earlier run left them (record files, the
@@ -44,11 +45,18 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 
-def _weights(work: Path) -> Path:
+def _weights(work: Path, network: str) -> Path:
+    """Random weights: the nuScenes network, or (``tiny``) the same layers on a 16 x 96 range image,
+    about a tenth of its cost a scan. The overhead is the fleet's work around each log, the same for
+    either; the tiny network shortens the run."""
+    from dataclasses import replace
+
     from harpnext import Segmenter
     from harpnext.inference.weights_file import save_weights
+    from harpnext.presets import NUSCENES
 
-    seg = Segmenter(preset="nuscenes", device="cpu")
+    preset = NUSCENES if network == "full" else replace(NUSCENES, height=16, width=96, interp_width=192)
+    seg = Segmenter(preset=preset, device="cpu")
     path = work / "random.safetensors"
     save_weights(seg.model, path, seg.preset)
     return path
@@ -159,7 +167,7 @@ def overhead_rows(a: argparse.Namespace, work: Path, weights: Path) -> list[dict
     write_log(work / "one.mcap", a.scans, a.points)
     for i in range(a.logs):
         shutil.copyfile(work / "one.mcap", src / f"d{i:05d}.mcap")
-    engines = ["local"] if a.no_ray else ["local", "ray"]
+    engines = [e for e in a.engines.split(",") if e]
     print_overhead(None)
     rows = []
     for engine in engines:
@@ -227,12 +235,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--logs", type=int, default=1000, help="logs of the overhead rows (0: none)")
     ap.add_argument("--scans", type=int, default=2)
     ap.add_argument("--points", type=int, default=300)
-    ap.add_argument("--no-ray", action="store_true", help="the local engine's overhead row only")
+    ap.add_argument("--engines", default="local,ray", help="overhead rows: local, ray, or both")
+    ap.add_argument("--network", choices=("full", "tiny"), default="full", help="the weights' network size")
     ap.add_argument("--json", type=Path, help="also write the figures here")
     a = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="harpnext-bench-fleet-scale-"))
     try:
-        weights = _weights(work)
+        weights = _weights(work, a.network)
         mem = memory_rows([int(s) for s in a.listing.split(",") if s], work, weights)
         print_memory(mem)
         over = overhead_rows(a, work, weights) if a.logs else []
