@@ -1,7 +1,8 @@
 """The annotation loop end to end, on a sensor the bundled weights never saw (the simulator's VLP-16).
 
     python benchmarks/loop.py [--pool 30] [--heldout 20] [--k 6] [--seed 0] [--epochs N]
-                              [--rank score,entropy,balanced] [--precision auto] [--work DIR] [--json OUT]
+                              [--rank score,entropy,balanced] [--precision auto] [--train-args '...']
+                              [--work DIR] [--json OUT]
 
 1. simulates a VLP-16 drive of ``--pool`` scans (the team's log) and another of ``--heldout`` scans
    (the held-out drive, with its ground truth as a dataset);
@@ -33,6 +34,7 @@ import argparse
 import json
 import os
 import random
+import shlex
 import shutil
 import subprocess
 import sys
@@ -139,10 +141,10 @@ def score(weights: str, heldout: Path, precision: str) -> float:
 
 
 def finetune(
-    work: Path, name: str, folder: Path, epochs: int | None, precision: str
+    work: Path, name: str, folder: Path, epochs: int | None, precision: str, train_args: list[str]
 ) -> tuple[Path, float, float, float]:
     """Convert one folder of annotations and fine-tune on it: (best weights, minutes, CPU seconds,
-    peak RSS GiB)."""
+    peak RSS GiB). ``train_args``: more ``harpnext train`` options (they replace the recipe's)."""
     from pipeline.convert.annotations import convert_annotations
 
     ds, run = work / f"ds_{name}", work / f"run_{name}"
@@ -153,7 +155,7 @@ def finetune(
 
     extra = ["--epochs", str(epochs)] if epochs else []
     init = str(demo_weights())
-    args = ["--init", init, "--finetune", "--precision", precision, "-o", str(run), "-q", *extra]
+    args = ["--init", init, "--finetune", "--precision", precision, "-o", str(run), "-q", *extra, *train_args]
     minutes, cpu, rss = measured("train", str(ds), *args)
     return run / "best.safetensors", minutes, cpu, rss
 
@@ -184,6 +186,11 @@ def main() -> None:
     ap.add_argument(
         "--rank", default=None, help="rankings to compare, comma-separated (default: the export's)"
     )
+    ap.add_argument(
+        "--train-args",
+        default="",
+        help="more `harpnext train` options for every fine-tune, e.g. '--crop 160'",
+    )
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
@@ -205,7 +212,9 @@ def main() -> None:
             continue
         done[picked] = name
         annotate(folder, truth)
-        weights, minutes, cpu, rss = finetune(work, name, folder, a.epochs, a.precision)
+        weights, minutes, cpu, rss = finetune(
+            work, name, folder, a.epochs, a.precision, shlex.split(a.train_args)
+        )
         rows[name] = {
             "miou": score(str(weights), heldout, a.precision),
             "minutes": minutes,
@@ -228,6 +237,8 @@ def print_table(rows: dict[str, dict[str, Any]], a: argparse.Namespace) -> None:
         f"VLP-16 (simulated): {a.k} corrected scans of a {a.pool}-scan drive, held-out drive of {a.heldout}"
     )
     print(f"precision (--precision {a.precision}): {resolved_precisions(a.precision)}")
+    extra = f" --epochs {a.epochs}" if a.epochs else ""
+    print(f"fine-tunes: harpnext train --init demo --finetune{extra} {a.train_args}".rstrip())
     print(f"{'weights':<18} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'CPU s':>7} {'peak RSS GiB':>13}")
     base = rows["before"]["miou"]
     for name, r in rows.items():

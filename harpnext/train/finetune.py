@@ -4,15 +4,17 @@
 
 - a short schedule: about ``scans_seen`` training scans in all (240: 40 epochs of 6 scans), at
   least ``min_epochs`` and at most ``max_epochs`` epochs;
+- random windows of a third of the range image's width (``crop``, ``harpnext.train.crop``): a step
+  costs about a third of a whole scan's, so the schedule fits in minutes on a CPU;
 - a peak learning rate of 3e-4 (a third of the paper's 1e-3: the start weights are already good),
   one warm-up epoch, cosine to 1e-5;
-- BatchNorm momentum 0.1 (the network's 0.01 would leave the running statistics mostly those of
-  the old sensor after a few dozen steps; the new sensor's must take over);
-- whole scans (``crop`` None) and BatchNorm statistics that move (``bn_frozen`` False): windows of
-  a third of the width (``harpnext.train.crop``, a third of the step's cost) with frozen statistics,
-  lr 1e-3 and 24 steps took a simulated VLP-16 drive from 50.4 % to 24.5 % mIoU, and statistics
-  re-estimated on 6 scans alone to 19.9 %; both stay settings for callers who measure otherwise;
-- augmentation on (the preset's, as in full training);
+- BatchNorm statistics that move, at momentum 0.1: a new sensor's features have other statistics,
+  and the weights adapt to them only when they are used. They cost accuracy first: on a simulated
+  VLP-16 drive the demo weights score 50.4 % mIoU with their own statistics, 30.5 % with each
+  batch's and 19.9 % with statistics re-estimated on 6 of its scans, and a run is below its start
+  for its first few dozen steps. Frozen statistics (``bn_frozen``) avoid that dip but gain less:
+  at lr 3e-5 about +5 points within 6 steps, then less (higher rates lose within a few steps);
+- augmentation on (the preset's, as in full training; ``augment`` overrides settings);
 - batch 2 and no DataLoader workers: on a CPU the batch's activations and each worker's copy of
   torch and the data are what cost memory, and two scans a step is as fast per scan;
 - best weights by validation mIoU when the dataset has the validation split, else the last
@@ -52,7 +54,9 @@ class FinetuneRecipe:
     bn_frozen: bool = False
     batch_size: int = 2
     workers: int = 0
-    crop: float | None = None  # share of the preset's range-image width; None: whole scans
+    crop: float | None = 1 / 3  # share of the preset's range-image width; None: whole scans
+    #: augmentation settings over the preset's (none: the preset's augmentations as they are)
+    augment: tuple[tuple[str, float], ...] = ()
 
     def epochs_for(self, scans: int) -> int:
         """Epochs for a training split of ``scans`` scans: ``scans_seen`` scans in all, within bounds."""
@@ -79,6 +83,7 @@ class FinetuneRecipe:
             "batch_size": self.batch_size,
             "workers": self.workers,
             "crop": self.columns_for(preset),
+            "augment": dict(self.augment),
             "no_augment": False,
         }
 
@@ -93,8 +98,17 @@ def describe(config: TrainConfig, scans: int) -> str:
     return (
         f"fine-tuning {scans} scans{samples}: {config.epochs} epochs, lr {config.lr:g} (warm-up "
         f"{config.warmup_epochs:g} epochs, cosine to {config.min_lr:g}), BatchNorm {_bn(config)}, batch "
-        f"{config.batch_size}, augmentation {'off' if config.no_augment else 'on'}"
+        f"{config.batch_size}, augmentation {_augmentation(config)}"
     )
+
+
+def _augmentation(config: TrainConfig) -> str:
+    if config.no_augment:
+        return "off"
+    changed = ", ".join(
+        f"{k} {v:g}" if isinstance(v, float | int) else f"{k} {v}" for k, v in config.augment.items()
+    )
+    return f"on ({changed})" if changed else "on"
 
 
 def _bn(config: TrainConfig) -> str:
@@ -129,6 +143,8 @@ def finetune_config(
         n = config.scans_per_epoch
     kept = given | ({"bn_frozen"} if "bn_momentum" in given else set())  # a momentum given: stats move
     chosen = {k: v for k, v in recipe.settings(n, config.preset).items() if k not in kept}
+    if "augment" in given:  # the caller's augmentation settings over the recipe's
+        chosen["augment"] = dict(recipe.augment) | config.augment
     return replace(config, **chosen)
 
 

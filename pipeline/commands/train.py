@@ -104,15 +104,31 @@ class TrainFlags:
         bool,
         typer.Option(
             "--finetune",
-            help="Fine-tune --init WEIGHTS on a few to a few hundred scans: a short schedule, lr 3e-4, "
-            "BatchNorm momentum 0.1, augmentation on, batch 2 (options not given take the recipe's "
-            "values; see docs/training.md).",
+            help="Fine-tune --init WEIGHTS on a few to a few hundred scans: a short schedule on windows "
+            "of a third of the range image, lr 3e-4, BatchNorm momentum 0.1, augmentation on, batch 2 "
+            "(options not given take the recipe's values; see docs/training.md).",
         ),
     ] = False
     bn_momentum: Annotated[
         float | None,
         typer.Option(
             "--bn-momentum", help="BatchNorm momentum (network default 0.01; larger suits short runs)."
+        ),
+    ] = None
+    bn_frozen: Annotated[
+        bool,
+        typer.Option(
+            "--bn-frozen",
+            help="BatchNorm normalises with the start weights' statistics and keeps them (--init); "
+            "the scale and shift still train.",
+        ),
+    ] = False
+    crop: Annotated[
+        int | None,
+        typer.Option(
+            "--crop",
+            help="Train on random windows of this many range-image columns (a multiple of the "
+            "network's stride of 8): a step costs about that share of a whole scan's.",
         ),
     ] = None
     grad_clip: Annotated[float | None, typer.Option("--grad-clip", help="Clip the gradient norm.")] = None

@@ -25,6 +25,7 @@ from tests.helpers.training import MICRO_PRESET, write_street_dataset
 def test_the_recipe_for_six_scans_is_the_measured_one() -> None:
     s = FINETUNE.settings(6)
     assert (s["epochs"], s["lr"], s["warmup_epochs"], s["bn_momentum"]) == (40, 3e-4, 1.0, 0.1)
+    assert not s["bn_frozen"] and s["crop"] == 160 and s["augment"] == {}
     assert not s["no_augment"] and s["batch_size"] == 2 and s["workers"] == 0
     assert FINETUNE.epochs_for(300) == 3 and FINETUNE.epochs_for(1) == 40
 
@@ -33,12 +34,19 @@ def test_settings_the_caller_gave_stay(tmp_path: Path) -> None:
     base = TrainConfig(dataset="ds", output=str(tmp_path), init_weights="w.safetensors")
     cfg = finetune_config(replace(base, lr=1e-4, epochs=12), frozenset({"lr", "epochs"}), scans=6)
     assert (cfg.lr, cfg.epochs, cfg.bn_momentum, cfg.batch_size) == (1e-4, 12, 0.1, 2)
-    assert "12 epochs, lr 0.0001" in describe(cfg, 6) and "augmentation on" in describe(cfg, 6)
+    line = describe(cfg, 6)
+    assert "12 epochs, lr 0.0001" in line and "BatchNorm momentum 0.1" in line, line
+    assert "augmentation on," not in line and line.endswith("augmentation on"), line
     # given at TrainConfig's default value (lr 1e-3, batch 4): still the caller's
     cfg = finetune_config(base, frozenset({"lr", "batch_size"}), scans=6)
     assert (cfg.lr, cfg.batch_size, cfg.epochs, cfg.bn_momentum) == (1e-3, 4, 40, 0.1)
     # not given: the recipe's, even where the config holds another value
     assert finetune_config(replace(base, lr=1e-4), frozenset(), scans=6).lr == 3e-4
+    # augmentation settings given: over the recipe's, not instead of them
+    recipe = replace(FINETUNE, augment=(("frustum_mix", 0.0),))
+    cfg = finetune_config(replace(base, augment={"rotate": 0.5}), frozenset({"augment"}), recipe, scans=6)
+    assert cfg.augment == {"frustum_mix": 0.0, "rotate": 0.5}
+    assert "augmentation on (frustum_mix 0, rotate 0.5)" in describe(cfg, 6)
     with pytest.raises(InputError, match="--init"):
         finetune_config(replace(base, init_weights=None), frozenset(), scans=6)
 
@@ -75,7 +83,10 @@ def _loss(weights: Path, root: Path) -> float:
 
 def test_finetune_changes_the_weights_and_lowers_the_loss(tiny: Path, tmp_path: Path) -> None:
     start = _start_weights(tmp_path / "start.safetensors")
-    recipe = replace(FINETUNE, scans_seen=32)  # 8 epochs of 4 scans: the test's budget
+    # 8 epochs of 4 scans: the test's budget. The start network is random: no statistics worth
+    # freezing and far from an optimum, so the statistics move, on whole images, at a learning rate
+    # that moves it within that budget (frozen statistics: test_finetune_crop)
+    recipe = replace(FINETUNE, scans_seen=32, lr=1e-3, min_lr=1e-4, bn_frozen=False, crop=None)
     config = TrainConfig(
         dataset=str(tiny),
         output=str(tmp_path / "run"),
@@ -126,4 +137,5 @@ def test_cli_finetune_keeps_options_given_at_their_default(
     assert (cfg.lr, cfg.batch_size) == (1e-3, 4)
     assert (cfg.epochs, cfg.bn_momentum, cfg.warmup_epochs, cfg.workers) == (40, 0.1, 1.0, 0)
     line = capsys.readouterr().err
-    assert "fine-tuning 4 scans: 40 epochs, lr 0.001 " in line and "batch 4" in line, line
+    assert "fine-tuning 4 scans (windows of 160 of 480 columns): 40 epochs, lr 0.001 " in line, line
+    assert "batch 4" in line, line
