@@ -4,8 +4,9 @@
 
 - a short schedule: about ``scans_seen`` training scans in all (240: 40 epochs of 6 scans), at
   least ``min_epochs`` and at most ``max_epochs`` epochs;
-- random windows of a third of the range image's width (``crop``, ``harpnext.train.crop``): a step
-  costs about a third of a whole scan's, so the schedule fits in minutes on a CPU;
+- whole scans (``crop`` None): windows of a third of the width (``harpnext.train.crop``) cost a
+  third of a step, but the recipe's 120 steps on them took the simulated VLP-16 drive from 50.4 %
+  to 27.0 % mIoU;
 - a peak learning rate of 3e-4 (a third of the paper's 1e-3: the start weights are already good),
   one warm-up epoch, cosine to 1e-5;
 - BatchNorm statistics that move, at momentum 0.1: a new sensor's features have other statistics,
@@ -54,7 +55,7 @@ class FinetuneRecipe:
     bn_frozen: bool = False
     batch_size: int = 2
     workers: int = 0
-    crop: float | None = 1 / 3  # share of the preset's range-image width; None: whole scans
+    crop: float | None = None  # share of the preset's range-image width; None: whole scans
     #: augmentation settings over the preset's (none: the preset's augmentations as they are)
     augment: tuple[tuple[str, float], ...] = ()
 

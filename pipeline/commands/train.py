@@ -104,9 +104,9 @@ class TrainFlags:
         bool,
         typer.Option(
             "--finetune",
-            help="Fine-tune --init WEIGHTS on a few to a few hundred scans: a short schedule on windows "
-            "of a third of the range image, lr 3e-4, BatchNorm momentum 0.1, augmentation on, batch 2 "
-            "(options not given take the recipe's values; see docs/training.md).",
+            help="Fine-tune --init WEIGHTS on a few to a few hundred scans: a short schedule, lr 3e-4, "
+            "BatchNorm momentum 0.1, augmentation on, batch 2 (options not given take the recipe's "
+            "values; see docs/training.md).",
         ),
     ] = False
     bn_momentum: Annotated[

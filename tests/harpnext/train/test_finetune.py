@@ -25,7 +25,7 @@ from tests.helpers.training import MICRO_PRESET, write_street_dataset
 def test_the_recipe_for_six_scans_is_the_measured_one() -> None:
     s = FINETUNE.settings(6)
     assert (s["epochs"], s["lr"], s["warmup_epochs"], s["bn_momentum"]) == (40, 3e-4, 1.0, 0.1)
-    assert not s["bn_frozen"] and s["crop"] == 160 and s["augment"] == {}
+    assert not s["bn_frozen"] and s["crop"] is None and s["augment"] == {}
     assert not s["no_augment"] and s["batch_size"] == 2 and s["workers"] == 0
     assert FINETUNE.epochs_for(300) == 3 and FINETUNE.epochs_for(1) == 40
 
@@ -83,10 +83,9 @@ def _loss(weights: Path, root: Path) -> float:
 
 def test_finetune_changes_the_weights_and_lowers_the_loss(tiny: Path, tmp_path: Path) -> None:
     start = _start_weights(tmp_path / "start.safetensors")
-    # 8 epochs of 4 scans: the test's budget. The start network is random: no statistics worth
-    # freezing and far from an optimum, so the statistics move, on whole images, at a learning rate
-    # that moves it within that budget (frozen statistics: test_finetune_crop)
-    recipe = replace(FINETUNE, scans_seen=32, lr=1e-3, min_lr=1e-4, bn_frozen=False, crop=None)
+    # 8 epochs of 4 scans: the test's budget; the start network is random, far from an optimum: a
+    # learning rate that moves it within that budget
+    recipe = replace(FINETUNE, scans_seen=32, lr=1e-3, min_lr=1e-4)
     config = TrainConfig(
         dataset=str(tiny),
         output=str(tmp_path / "run"),
@@ -137,5 +136,5 @@ def test_cli_finetune_keeps_options_given_at_their_default(
     assert (cfg.lr, cfg.batch_size) == (1e-3, 4)
     assert (cfg.epochs, cfg.bn_momentum, cfg.warmup_epochs, cfg.workers) == (40, 0.1, 1.0, 0)
     line = capsys.readouterr().err
-    assert "fine-tuning 4 scans (windows of 160 of 480 columns): 40 epochs, lr 0.001 " in line, line
+    assert "fine-tuning 4 scans: 40 epochs, lr 0.001 " in line, line
     assert "batch 4" in line, line

@@ -85,8 +85,8 @@ def test_a_cropped_run_trains_only_what_is_not_frozen(tmp_path: Path) -> None:
 
 
 def test_a_recipe_with_windows_takes_a_share_of_each_presets_width(tmp_path: Path) -> None:
-    recipe = replace(FINETUNE, bn_frozen=True)
-    assert recipe.settings(6)["crop"] == 160 and replace(FINETUNE, crop=None).settings(6)["crop"] is None
+    recipe = replace(FINETUNE, crop=1 / 3, bn_frozen=True)
+    assert recipe.settings(6)["crop"] == 160 and FINETUNE.settings(6)["crop"] is None
     # a multiple of the network's stride of 8, at least one stride
     assert recipe.columns_for("semantickitti") == 168 and recipe.columns_for(MICRO_PRESET) == 8
     base = TrainConfig(dataset="ds", output=str(tmp_path), init_weights="w.safetensors")
