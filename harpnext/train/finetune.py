@@ -13,8 +13,9 @@
   and the weights adapt to them only when they are used. They cost accuracy first: on a simulated
   VLP-16 drive the demo weights score 50.4 % mIoU with their own statistics, 30.5 % with each
   batch's and 19.9 % with statistics re-estimated on 6 of its scans, and a run is below its start
-  for its first few dozen steps. Frozen statistics (``bn_frozen``) avoid that dip but gain less:
-  at lr 3e-5 about +5 points within 6 steps, then less (higher rates lose within a few steps);
+  for its first few dozen steps. Frozen statistics (``bn_frozen``) leave each weight's change
+  unrenormalised: at lr 3e-4 they lost within 3 steps too, at 3e-5 they gained about 5 points
+  within 6 steps and fell back by 12;
 - augmentation on (the preset's, as in full training; ``augment`` overrides settings);
 - batch 2 and no DataLoader workers: on a CPU the batch's activations and each worker's copy of
   torch and the data are what cost memory, and two scans a step is as fast per scan;
