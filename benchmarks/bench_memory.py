@@ -6,9 +6,12 @@
                                       [--json OUT]
 
 Writes one synthetic ROS 2 MCAP per log length (PointCloud2 scans whose point counts are drawn
-from ``points * (1 +- vary)``, so nearly every scan has a point count of its own), then labels
+from ``points * (1 +- vary)``, so nearly every scan has a point count of its own; every log is
+drawn from the same ``--seed``, so a shorter log is the first scans of a longer one), then labels
 each log in each precision and output format in a fresh subprocess, so each peak is its own, and
-prints a table: peak RSS (``ru_maxrss``) and, on CUDA, ``torch.cuda.max_memory_allocated``.
+prints a table: peak RSS (``ru_maxrss``), on CUDA ``torch.cuda.max_memory_allocated``, and the
+largest scan's size on the shape ladder (the network's buffers follow it, so a longer log whose
+extra scans include a larger one may peak higher for that reason alone).
 Flat memory means the longest log's peak is within 10 % of the second longest's. Two jobs'
 peaks also differ by the run (thread timing decides where in glibc's heap the network's blocks
 land: tens of MiB), so each job also reports its peak so far after each shorter log's number of
@@ -37,16 +40,18 @@ from pathlib import Path
 import torch
 from harpnext import Segmenter
 from harpnext.inference.allocator import retain_freed_memory
+from harpnext.model.preprocess import ladder_size
 from pipeline.label import LabelOptions, run_label
 import pipeline.label.writing as writing
 retain_freed_memory()  # as the harpnext command line does
 log, out, weights, device, precision, batch, ladder, marks = sys.argv[1:9]
-marks, peak_at = {int(m) for m in marks.split(",")}, {}
+marks, peak_at, largest = {int(m) for m in marks.split(",")}, {}, [0]
 def hwm_mib():
     return next(int(l.split()[1]) / 1024 for l in open("/proc/self/status") if l.startswith("VmHWM"))
 write_scan = writing._Writer._write_scan
 def counted(self, it, pred):  # the peak so far after each mark's number of scans
     write_scan(self, it, pred)
+    largest[0] = max(largest[0], int(pred.labels.shape[0]))
     if self.summary.scans in marks and sys.platform.startswith("linux"):
         peak_at[self.summary.scans] = hwm_mib()
 writing._Writer._write_scan = counted
@@ -57,7 +62,8 @@ s = run_label(o, segmenter=seg)
 cuda = torch.cuda.max_memory_allocated() / 2**20 if seg.device.type == "cuda" else None
 print(json.dumps({"scans": s.scans, "points": s.points, "wall_s": s.wall_s, "device": str(seg.device),
                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                  "cuda_max_allocated_mib": cuda, "peak_at": peak_at}))
+                  "cuda_max_allocated_mib": cuda, "peak_at": peak_at,
+                  "largest_scan_rows": ladder_size(largest[0]) if ladder == "1" else largest[0]}))
 """
 
 
@@ -86,6 +92,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--scans", help="comma-separated log lengths (10,100,1000)")
     ap.add_argument("--points", type=int, help="mean points per scan (34,000: nuScenes-sized)")
     ap.add_argument("--vary", type=float, default=0.1, help="point counts drawn from points * (1 +- vary)")
+    ap.add_argument("--seed", type=int, default=0, help="the scans' seed, the same for every log length")
     ap.add_argument("--precisions", help="fp32,bf16,fp16")
     ap.add_argument("--formats", help="mcap,parquet")
     ap.add_argument("--batch-size", type=int, default=4)
@@ -116,10 +123,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     logs = {}
     for n in lengths:
         logs[n] = work / f"log{n}.mcap"
-        write_log(logs[n], n, args.points, seed=n, vary=args.vary)
+        write_log(logs[n], n, args.points, seed=args.seed, vary=args.vary)
     rows = []
     head = f"{'precision':<10}{'format':<9}{'scans':>7}{'points':>12}{'wall s':>9}"
-    print(f"{head}{'peak RSS MiB':>14}{'CUDA MiB':>10}")
+    print(f"{head}{'peak RSS MiB':>14}{'CUDA MiB':>10}{'largest scan':>14}")
     for precision in args.precisions.split(","):
         for fmt in args.formats.split(","):
             for n in lengths:
@@ -142,7 +149,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 cuda = "-" if peak is None else f"{peak:.0f}"
                 print(
                     f"{precision:<10}{fmt:<9}{job['scans']:>7}{job['points']:>12,}{job['wall_s']:>9.1f}"
-                    f"{job['peak_rss_mib']:>14.0f}{cuda:>10}",
+                    f"{job['peak_rss_mib']:>14.0f}{cuda:>10}{job['largest_scan_rows']:>14,}",
                     flush=True,
                 )
             if len(lengths) >= 2:
