@@ -19,8 +19,10 @@ from typing import Any, BinaryIO, cast
 
 from harpnext.errors import InputError
 
-#: bytes fetched ahead of each read of an object-store input (one ranged GET per block)
-READ_BLOCK = 8 * 1024 * 1024
+#: bytes fetched ahead of each read of an object-store input (one ranged GET per block). Each GET
+#: costs a round trip, and some servers (moto) copy the whole object for each; 32 MiB keeps a 1 GB
+#: log to 32 GETs and one block in memory (s3fs's own default is 50 MiB)
+READ_BLOCK = 32 * 1024 * 1024
 #: the part size of streamed uploads (S3 allows 10,000 parts: outputs up to 160 GiB)
 PART_SIZE = 16 * 1024 * 1024
 

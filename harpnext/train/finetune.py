@@ -12,10 +12,11 @@
 - BatchNorm statistics that move, at momentum 0.1: a new sensor's features have other statistics,
   and the weights adapt to them only when they are used. They cost accuracy first: on a simulated
   VLP-16 drive the demo weights score 50.4 % mIoU with their own statistics, 30.5 % with each
-  batch's and 19.9 % with statistics re-estimated on 6 of its scans, and a run is below its start
-  for its first few dozen steps. Frozen statistics (``bn_frozen``) leave each weight's change
-  unrenormalised: at lr 3e-4 they lost within 3 steps too, at 3e-5 they gained about 5 points
-  within 6 steps and fell back by 12;
+  batch's and 19.9 % with statistics re-estimated on 6 of its scans. Frozen statistics
+  (``bn_frozen``) leave each weight's change unrenormalised: at lr 3e-4 they lost within 3 steps
+  too, at 3e-5 they gained about 5 points within 6 steps and fell back by 12. Neither setting
+  gains on that drive yet: the whole recipe (120 steps) ended at 31.4 % on the 6 most uncertain
+  scans and 47.9 % on 6 random ones, from 50.4 % (``benchmarks/loop.py``; docs/training.md says why);
 - augmentation on (the preset's, as in full training; ``augment`` overrides settings);
 - batch 2 and no DataLoader workers: on a CPU the batch's activations and each worker's copy of
   torch and the data are what cost memory, and two scans a step is as fast per scan;

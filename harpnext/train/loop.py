@@ -55,7 +55,7 @@ from harpnext.train.distributed import (
     wrap_model,
 )
 from harpnext.train.export import BEST, LAST, METRICS, export_run_weights, export_weights
-from harpnext.train.losses import LossWeights, harpnext_loss
+from harpnext.train.losses import LossWeights, distillation_loss, harpnext_loss
 from harpnext.train.schedule import WarmupCosine
 from harpnext.train.trainset import EpochSampler, TrainScans, collate
 
@@ -449,6 +449,7 @@ class _Run:
     schedule: WarmupCosine
     weights: LossWeights
     meta: dict[str, Any]
+    teacher: torch.nn.Module | None = None  # the start weights, frozen, when the loss distills
     start_epoch: int = 0
     step: int = 0
     best: float | None = None
@@ -502,6 +503,13 @@ def train_step(r: _Run, i: int, batch: dict[str, Any], epoch: int) -> tuple[dict
         loss, parts = harpnext_loss(
             out["logits"], out["aux"], labels, pb.pixel, r.weights, r.preset.ignore_index
         )
+        if r.teacher is not None:
+            with torch.no_grad(), torch.autocast(device.type, dtype=amp, enabled=amp is not None):
+                taught = r.teacher(pb, with_aux=False)["logits"]
+            kd = distillation_loss(out["logits"], taught)
+            loss = loss + r.weights.distill * kd
+            parts["distill"] = float(kd.detach())
+            parts["total"] = float(loss.detach())
         if not math.isfinite(parts["total"]):
             raise FloatingPointError(f"loss is {parts['total']} at epoch {epoch + 1} iteration {i + 1}")
         r.scaler.scale(loss / config.accum).backward()
@@ -718,7 +726,23 @@ def build_run(
         ),
         weights=LossWeights(**config.loss),
         meta={"preset": preset.name, "dataset": config.dataset, "seed": config.seed},
+        teacher=build_teacher(config, preset, device),
     )
+
+
+def build_teacher(config: TrainConfig, preset: Preset, device: torch.device) -> torch.nn.Module | None:
+    """Step 4b: the start weights as a frozen network in eval mode, when the loss distills
+    (``loss["distill"]`` > 0; needs ``init_weights``); None otherwise."""
+    if not config.loss.get("distill"):
+        return None
+    if not config.init_weights:
+        raise InputError("distillation needs start weights (init_weights) to learn from")
+    from harpnext.inference.weights_file import load_into
+    from harpnext.model.network import HARPNeXt
+
+    teacher = HARPNeXt(preset)
+    load_into(teacher, config.init_weights)
+    return teacher.to(device).eval().requires_grad_(False)
 
 
 def start_run(r: _Run, resume: bool) -> None:

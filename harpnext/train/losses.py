@@ -113,6 +113,28 @@ class LossWeights:
     aux: float = 1.0
     lovasz: float = 1.5
     boundary: float = 1.0
+    #: fine-tuning only: weight of :func:`distillation_loss` to the start weights' point predictions
+    distill: float = 0.0
+
+
+#: softening of both distributions in :func:`distillation_loss` (Hinton et al. 2015; LwF uses 2)
+DISTILL_TEMPERATURE = 2.0
+
+
+def distillation_loss(logits: torch.Tensor, teacher: torch.Tensor) -> torch.Tensor:
+    """Mean per-point KL divergence of the (N, C) ``logits`` from the ``teacher``'s, both softened by
+    ``DISTILL_TEMPERATURE`` and scaled by its square (so its gradient keeps the size of a CE's).
+
+    Fine-tuning on a few corrected scans keeps what the start weights know of the classes those
+    scans lack or hold little of (Li and Hoiem, "Learning without Forgetting", 2016): the teacher is
+    the start network itself, frozen, run on the same batch.
+    """
+    t = DISTILL_TEMPERATURE
+    if logits.shape[0] == 0:
+        return logits.sum() * 0.0
+    log_p = F.log_softmax(logits.float() / t, dim=1)
+    log_q = F.log_softmax(teacher.float() / t, dim=1)
+    return F.kl_div(log_p, log_q, log_target=True, reduction="batchmean") * t * t
 
 
 def harpnext_loss(
