@@ -28,11 +28,12 @@ def test_distillation_loss_is_zero_only_on_the_teachers_logits() -> None:
     assert float(distillation_loss(teacher.clone(), teacher)) == pytest.approx(0.0, abs=1e-6)
     student = torch.randn(50, 6, requires_grad=True)
     loss = distillation_loss(student, teacher)
-    assert float(loss) > 0.05
+    before = float(loss.detach())
+    assert before > 0.05
     loss.backward()  # a step down the gradient brings the student nearer the teacher
     assert student.grad is not None
     stepped = (student - 2.0 * student.grad).detach()
-    assert float(distillation_loss(stepped, teacher)) < float(loss)
+    assert float(distillation_loss(stepped, teacher)) < before
     assert float(distillation_loss(torch.zeros(0, 6), torch.zeros(0, 6))) == 0.0
 
 
