@@ -1,6 +1,6 @@
 """Memory benchmark of ``harpnext label``: peak memory against log length, per precision and format.
 
-    python benchmarks/bench_memory.py [--scans 10,100,1000] [--points 34000] [--vary 0.1]
+    python benchmarks/bench_memory.py [--scans 10,100,1000] [--points 34000] [--vary 0.1] [--seed 0]
                                       [--precisions fp32,bf16,fp16] [--formats mcap,parquet]
                                       [--batch-size 4] [--device auto] [--no-ladder] [--quick]
                                       [--json OUT]
