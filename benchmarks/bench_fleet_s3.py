@@ -7,11 +7,13 @@ For each size, writes one ROS 2 MCAP of that size: ``--scans`` LiDAR scans sprea
 camera-like messages (``--camera-mb`` of random bytes each, zstd chunks as a recorder writes them).
 Then, in fresh processes, one worker each: ``harpnext fleet`` of the folder into a local folder,
 and of the same log uploaded to the S3 server into an ``s3://`` prefix (the MCAP read in place in
-ranged reads, the output streamed out in a multipart upload). Samples the resident memory of the
+one streamed GET, the output streamed out in a multipart upload). Samples the resident memory of the
 fleet's process tree (driver and workers, not the S3 server) every 50 ms.
 
-Prints a table: wall time on disk and through S3 (their ratio), and the fleet's peak RSS on each;
-then the peak RSS growth from the smallest to the largest log (flat = the log is never held
+Prints a table: wall time on disk and through S3 (their ratio), the time the S3 server alone takes
+to serve the log and take the output (the same bytes copied in one stream and one multipart upload,
+no labelling: the floor of the S3 fleet's extra time), and the fleet's peak RSS on each; then the
+peak RSS growth from the smallest to the largest log (flat = the log is never held
 whole). The S3 server is moto's, in a process of its own; without ``--weights`` a random network
 is used (speed does not depend on the weights).
 """
@@ -33,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 CAMERA_MSGDEF = (
     "std_msgs/Header header\nstring format\nuint8[] data\n" + "=" * 80 + "\nMSG: std_msgs/Header\n"
     "builtin_interfaces/Time stamp\nstring frame_id\n" + "=" * 80 + "\nMSG: builtin_interfaces/Time\n"
@@ -174,6 +177,20 @@ def s3_env(endpoint: str) -> dict[str, str]:
     }
 
 
+def store_alone(src: str, dst: str) -> float:
+    """Seconds to copy the object ``src`` to ``dst`` as the fleet moves it (streamed in, multipart out)."""
+    import shutil
+
+    from pipeline.object_store import ObjectWriter, open_read
+
+    t = time.perf_counter()
+    with open_read(src) as f:
+        out = ObjectWriter(dst)
+        shutil.copyfileobj(f, out.file, 4 * 1024 * 1024)
+        out.commit()
+    return time.perf_counter() - t
+
+
 def _weights(work: Path, given: Path | None) -> Path:
     if given is not None:
         return given
@@ -210,9 +227,11 @@ def measure(a: argparse.Namespace, work: Path, endpoint: str) -> list[dict]:
         s3_s, s3_rss = run_fleet([f"s3://drives/s{mb}/", "-o", f"s3://labels/s{mb}", *common], env)
         out = fs.info(f"labels/s{mb}/drive.mcap")["size"]
         assert out >= size, "the S3 output is smaller than its input"
+        store_s = store_alone(f"s3://labels/s{mb}/drive.mcap", f"s3://labels/s{mb}/copy.mcap")
         (src / "drive.mcap").unlink()
         rows.append(
-            {"log_mb": size / 1e6, "disk_s": disk_s, "s3_s": s3_s, "disk_rss": disk_rss, "s3_rss": s3_rss}
+            {"log_mb": size / 1e6, "disk_s": disk_s, "s3_s": s3_s, "store_s": store_s}
+            | {"disk_rss": disk_rss, "s3_rss": s3_rss}
         )
         fs.rm(f"drives/s{mb}", recursive=True)
         fs.rm(f"labels/s{mb}", recursive=True)
@@ -222,13 +241,13 @@ def measure(a: argparse.Namespace, work: Path, endpoint: str) -> list[dict]:
 def report(rows: list[dict], a: argparse.Namespace) -> None:
     print(f"{a.scans} scans x {a.points} points among {a.camera_mb} MB camera messages, device {a.device}, "
           f"1 worker, {os.cpu_count()} CPUs; S3: moto on 127.0.0.1")  # fmt: skip
-    print(f"| {'log MB':>7} | {'disk s':>7} | {'S3 s':>7} | {'S3 / disk':>9} | {'disk peak RSS MB':>16} | "
-          f"{'S3 peak RSS MB':>14} |")  # fmt: skip
-    print(f"|{'-' * 9}|{'-' * 9}|{'-' * 9}|{'-' * 11}|{'-' * 18}|{'-' * 16}|")
+    print(f"| {'log MB':>7} | {'disk s':>7} | {'S3 s':>7} | {'S3 / disk':>9} | {'S3 server alone s':>17} | "
+          f"{'disk peak RSS MB':>16} | {'S3 peak RSS MB':>14} |")  # fmt: skip
+    print(f"|{'-' * 9}|{'-' * 9}|{'-' * 9}|{'-' * 11}|{'-' * 19}|{'-' * 18}|{'-' * 16}|")
     for r in rows:
         ratio, disk, s3 = r["s3_s"] / r["disk_s"], r["disk_rss"] / 1e6, r["s3_rss"] / 1e6
         print(f"| {r['log_mb']:7.0f} | {r['disk_s']:7.2f} | {r['s3_s']:7.2f} | {ratio:9.2f} | "
-              f"{disk:16.0f} | {s3:14.0f} |")  # fmt: skip
+              f"{r['store_s']:17.2f} | {disk:16.0f} | {s3:14.0f} |")  # fmt: skip
     lo, hi = rows[0], rows[-1]
     disk, s3 = hi["disk_rss"] / lo["disk_rss"] - 1, hi["s3_rss"] / lo["s3_rss"] - 1
     print(f"peak RSS from {lo['log_mb']:.0f} MB to {hi['log_mb']:.0f} MB: disk {disk:+.1%}, S3 {s3:+.1%}")

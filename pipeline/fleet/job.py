@@ -2,7 +2,7 @@
 
 A worker loads the Segmenter once (:class:`Worker`) and then runs the ordinary streaming label job
 (``pipeline.label.run_label``) on whole logs with it. An MCAP on an object store is read in place
-in ranged reads, and an output on one is streamed out in a multipart upload that appears only
+from one streamed GET, and an output on one is streamed out in a multipart upload that appears only
 when the job commits it (``pipeline.object_store``); the other remote inputs (bags, pcaps, scan
 files: read by libraries that want a path) are streamed to a temporary folder of the worker's
 under the run's parent (``storage.worker_temp_dir``) first. The worker never raises: it returns

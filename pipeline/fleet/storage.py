@@ -1,6 +1,6 @@
 """Local folders and object stores (``s3://``, any fsspec URL) behind one small interface.
 
-An MCAP input on an object store is read in place in ranged reads, and every output (MCAP,
+An MCAP input on an object store is read in place from one streamed GET, and every output (MCAP,
 Parquet) is streamed out in a multipart upload visible only once complete
 (``pipeline.object_store``). The inputs read by libraries that want a local path (ROS bags, pcaps,
 scan files) are streamed to a local temporary folder in chunks (never held whole in memory): one

@@ -37,8 +37,8 @@ def open_source(
     ``dataset_source``); ``fields`` ("x,y,z,intensity,...") gives the column layout of headerless
     scan files.
 
-    An MCAP on an object store (a URL string, ``s3://bucket/log.mcap``) is read in place, in ranged
-    reads (``remote_source``).
+    An MCAP on an object store (a URL string, ``s3://bucket/log.mcap``) is read in place, from one
+    streamed GET (``remote_source``).
     """
     if is_url(path):
         from pipeline.sources.remote_source import open_remote_source

@@ -125,7 +125,7 @@ class McapSource(ClosingSource):
 
     def __init__(self, path: str | Path, *, salvage: bool = False, file: BinaryIO | None = None):
         """``file``: an open seekable binary file to read instead of opening ``path`` (which then only
-        names it), e.g. an object-store input read in ranged GETs (``pipeline.object_store``); it
+        names it), e.g. an object-store input read from one streamed GET (``pipeline.object_store``); it
         is closed with the source. Salvaging needs a local file (it maps the file to scan it)."""
         self.path = Path(path)
         self.salvage = salvage

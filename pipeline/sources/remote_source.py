@@ -1,4 +1,4 @@
-"""An MCAP log on an object store, read in place: ranged GETs through a seekable fsspec file.
+"""An MCAP log on an object store, read in place: one streamed GET (``pipeline.object_store.open_read``).
 
 The other containers are read by libraries that want a local path (rosbags, the pcap and scan
 file readers): a fleet copies those to a local temporary folder first (``pipeline.fleet.job``).

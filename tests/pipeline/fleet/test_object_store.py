@@ -148,19 +148,43 @@ def _remote_mcap_worker(tmp_path, s3, scans=3):
     return Worker(template, "s3://labels/run3", "mcap"), log
 
 
-def test_a_remote_mcap_is_read_in_ranged_reads_and_streamed_out(tmp_path, s3, monkeypatch):
+def _count_reads(monkeypatch, *, break_after: int | None = None):
+    """Record each streamed read's size and each ranged fetch; optionally break the stream after N reads."""
+    streamed: list[int] = []
+    ranges: list[tuple[int, int]] = []
+    real_read, real_fetch = s3fs.core.S3AsyncStreamedFile.read, s3fs.core.S3File._fetch_range
+
+    async def read(self, length=-1):
+        if break_after is not None and len(streamed) >= break_after:
+            raise ConnectionResetError("connection reset by peer")
+        out = await real_read(self, length)
+        streamed.append(len(out))
+        return out
+
+    monkeypatch.setattr(s3fs.core.S3AsyncStreamedFile, "read", read)
+    monkeypatch.setattr(
+        s3fs.core.S3File, "_fetch_range", lambda self, a, b: ranges.append((a, b)) or real_fetch(self, a, b)
+    )
+    return streamed, ranges
+
+
+def test_a_remote_mcap_is_read_in_one_streamed_get_and_streamed_out(tmp_path, s3, monkeypatch):
     import harpnext.atomic
     import pipeline.fleet.job as job
     from pipeline import object_store
     from pipeline.fleet.job import DONE, Task
 
     worker, log = _remote_mcap_worker(tmp_path, s3)
-    monkeypatch.setattr(object_store, "READ_BLOCK", 4096)
-    ranges: list[tuple[int, int]] = []
-    real_fetch = s3fs.core.S3File._fetch_range
-    monkeypatch.setattr(
-        s3fs.core.S3File, "_fetch_range", lambda self, a, b: ranges.append((a, b)) or real_fetch(self, a, b)
-    )
+    monkeypatch.setattr(object_store, "STREAM_BUFFER", 4096)
+    streamed, ranges = _count_reads(monkeypatch)
+    gets = []
+    real_open = s3fs.S3FileSystem.open_async
+
+    async def open_async(self, path, mode="rb", **kwargs):
+        gets.append(path)
+        return await real_open(self, path, mode, **kwargs)
+
+    monkeypatch.setattr(s3fs.S3FileSystem, "open_async", open_async)
 
     def no_local_copy(*args, **kwargs):
         raise AssertionError("a local copy was made")
@@ -180,11 +204,46 @@ def test_a_remote_mcap_is_read_in_ranged_reads_and_streamed_out(tmp_path, s3, mo
     out = worker.label(Task(log))
     assert out.kind == DONE, out.error
     assert seen_before_commit == [False]  # the output appeared only when the job committed it
-    assert len(ranges) > 3 and max(b - a for a, b in ranges) < log.size / 2  # never the whole object
+    assert gets == ["drives/one/drive.mcap"]  # one GET streams the log
+    assert len(ranges) == 2 and all(end == log.size for _, end in ranges)  # the footer and summary only
+    assert sum(streamed) == log.size and len(streamed) > 3 and max(streamed) <= 4096  # never whole
     local = tmp_path / "check.mcap"
     s3.get_file("labels/run3/drive.mcap", str(local))
     check_output(local, 3)
     assert _pending_uploads(s3) == []
+
+
+def test_a_stream_broken_mid_log_goes_on_in_ranged_reads(tmp_path, s3, monkeypatch):
+    from pipeline import object_store
+    from pipeline.fleet.job import DONE, Task
+
+    worker, log = _remote_mcap_worker(tmp_path, s3)
+    monkeypatch.setattr(object_store, "STREAM_BUFFER", 4096)
+    monkeypatch.setattr(object_store, "READ_BLOCK", 4096)
+    streamed, ranges = _count_reads(monkeypatch, break_after=3)
+    out = worker.label(Task(log))
+    assert out.kind == DONE, out.error
+    assert len(streamed) == 3 and sum(streamed) in {a for a, _ in ranges}  # resumed where it broke
+    local = tmp_path / "check.mcap"
+    s3.get_file("labels/run3/drive.mcap", str(local))
+    check_output(local, 3)
+
+
+def test_a_streamed_object_seeks_anywhere(s3, monkeypatch):
+    from pipeline import object_store
+
+    data = os.urandom(50_000)
+    s3.pipe_file("drives/blob.bin", data)
+    monkeypatch.setattr(object_store, "STREAM_BUFFER", 4096)
+    streamed, ranges = _count_reads(monkeypatch)
+    with object_store.open_read("s3://drives/blob.bin") as f:
+        assert f.seek(0, io.SEEK_END) == len(data) and f.seek(0) == 0 and streamed == []  # no fetch
+        assert f.read(10_000) == data[:10_000] and ranges == []
+        assert f.seek(-20_000, io.SEEK_END) == 30_000 and f.read(100) == data[30_000:30_100]
+        assert len(ranges) == 1  # read beside the stream, which stays where it was
+        assert f.seek(10_000) == 10_000 and f.read() == data[10_000:]  # its last delivery, then on
+        assert sum(streamed) == len(data) and len(ranges) == 1 and not f.raw.stream_lost
+        assert f.seek(5) == 5 and f.read(10) == data[5:15] and len(ranges) == 2
 
 
 def test_a_worker_whose_upload_fails_reports_a_transient_failure(tmp_path, s3, monkeypatch):
