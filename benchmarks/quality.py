@@ -2,15 +2,17 @@
 
     PYTHONPATH=. python benchmarks/quality.py [--seeds 1 2] [--sensors hdl32 vlp16] [--scans 36]
                                               [--tta 4] [--temporal 4] [--precision bf16] [--shared]
-                                              [--rows plain tta temporal both registration]
+                                              [--rows plain tta temporal both registration two-sided]
 
 Rows: plain (one pass per scan, what ``harpnext label`` does), ``--tta N``, ``--temporal K`` (true
 poses of the simulator), both, and ``--temporal K`` with poses from KISS-ICP registration (as for a
-log without /tf; needs the ``registration`` extra). Each row runs in its own process over the same
-drives, streaming scan by scan as the label job does, so its peak RSS is its own; the table gives
-mIoU, mIoU of the points beyond 30 m, mIoU of the movable classes and the worst movable class's
-change against plain, wall time of the labelling (simulation left out) against plain, peak RSS;
-a second table gives each movable class's IoU under plain and its change in each mode.
+log without /tf; needs the ``registration`` extra), and ``--temporal K`` with movable votes counted
+only where the scan as far the other way agrees (``two-sided``: ``movable_agreed`` of
+``harpnext.fusion.fuse_votes``). Each row runs in its own process over the same drives, streaming
+scan by scan as the label job does, so its peak RSS is its own; the table gives mIoU, mIoU of the
+points beyond 30 m, mIoU of the movable classes and the worst movable class's change against plain,
+wall time of the labelling (simulation left out) against plain, peak RSS; a second table gives
+each movable class's IoU under plain and its change in each mode.
 
 ``--shared`` runs plain and the temporal rows in one process and tta and both in another (the fused rows
 then reuse the network pass of their unfused row: their wall time is that pass plus the fusion,
@@ -80,17 +82,22 @@ MODES = {
     "temporal": (False, "true"),
     "both": (True, "true"),
     "registration": (False, "registration"),
+    "two-sided": (False, "true"),
 }
+#: modes whose movable votes count only where the scan as far the other way agrees (``movable_agreed``)
+TWO_SIDED = {"two-sided"}
 
 
 class _Fused:
     """One fused mode over one drive: its window, its pose source and the truth of waiting scans."""
 
-    def __init__(self, offsets: tuple[int, ...], labelset: str, poses: str, max_range: float):
+    def __init__(
+        self, offsets: tuple[int, ...], labelset: str, poses: str, max_range: float, agreed: bool = True
+    ):
         from harpnext.fusion import TemporalFusion, movable_mask
         from harpnext.fusion.registration import ScanOdometry
 
-        self.window = TemporalFusion(offsets, movable_mask(labelset))
+        self.window = TemporalFusion(offsets, movable_mask(labelset), movable_agreed=agreed)
         self.odometry = ScanOdometry(max_range=max_range) if poses == "registration" else None
         self.truth: dict[Hashable, tuple[np.ndarray, np.ndarray]] = {}
         self.seconds = 0.0
@@ -126,7 +133,7 @@ def run_worker(args: argparse.Namespace, modes: list[str]) -> dict[str, ModeResu
             drive = Drive(seed, args.scans, sensor)
             offsets = neighbour_offsets(args.temporal, drive.sensor.period)
             fused = {
-                m: _Fused(offsets, seg.preset.labelset, poses, drive.sensor.max_range)
+                m: _Fused(offsets, seg.preset.labelset, poses, drive.sensor.max_range, m in TWO_SIDED)
                 for m in modes
                 if (poses := MODES[m][1]) is not None
             }
@@ -254,7 +261,8 @@ def main() -> None:
     rows = ["plain", *[m for m in args.rows if m != "plain"]]
     if args.shared:
         groups = [
-            [m for m in g if m in rows] for g in (("plain", "temporal", "registration"), ("tta", "both"))
+            [m for m in g if m in rows]
+            for g in (("plain", "temporal", "registration", "two-sided"), ("tta", "both"))
         ]
     else:
         groups = [[m] for m in rows]
@@ -271,6 +279,7 @@ def main() -> None:
         "temporal": f"--temporal {args.temporal}",
         "both": f"--tta {args.tta} --temporal {args.temporal}",
         "registration": f"--temporal {args.temporal}, no /tf",
+        "two-sided": f"--temporal {args.temporal}, movable votes agreed",
     }
     named = {names[m]: results[m] for m in MODES if m in results}
     print(

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -72,6 +73,7 @@ class TemporalFusion:
         max_gain: float = 4.0,
         range_power: float = 2.0,
         far_m: float = 30.0,
+        movable_agreed: bool = False,
     ):
         if not offsets or min(offsets) < 1:
             raise InputError(f"neighbour offsets must be positive scan counts; got {list(offsets)}")
@@ -79,11 +81,12 @@ class TemporalFusion:
         self.reach = self.offsets[-1]
         self.movable = movable
         self.radius = radius
-        self.vote = {
+        self.vote: dict[str, Any] = {
             "self_weight": self_weight,
             "max_gain": max_gain,
             "range_power": range_power,
             "far_m": far_m,
+            "movable_agreed": movable_agreed,
         }
         self._count = 0
         self._votes: dict[int, tuple[VoxelVotes, np.ndarray]] = {}
@@ -133,7 +136,7 @@ class TemporalFusion:
         pose = np.asarray(scan.pose, dtype=np.float64)
         own_range = scan.xyz.float().norm(dim=1)
         neighbours = [
-            self._neighbour(scan.xyz, own_range, pose, index + side * d, side)
+            self._neighbour(scan.xyz, own_range, pose, index + side * d, side * d)
             for d in self.offsets
             for side in (-1, 1)
             if index + side * d in self._votes
@@ -142,9 +145,10 @@ class TemporalFusion:
         return FusedScan(scan.key, probs, scan.valid, len(neighbours))
 
     def _neighbour(
-        self, xyz: torch.Tensor, own_range: torch.Tensor, pose: np.ndarray, j: int, side: int
+        self, xyz: torch.Tensor, own_range: torch.Tensor, pose: np.ndarray, j: int, step: int
     ) -> Neighbour:
-        """Scan ``j``'s votes at the points ``xyz`` (brought into scan ``j``'s frame)."""
+        """Scan ``j``'s votes at the points ``xyz`` (brought into scan ``j``'s frame); ``step``: j - i."""
+        side, offset = (1 if step > 0 else -1), abs(step)
         votes, pose_j = self._votes[j]
         rel = torch.as_tensor(np.linalg.inv(pose_j) @ pose, dtype=torch.float32, device=xyz.device)
         index, _ = votes.nearest(xyz.float() @ rel[:3, :3].T + rel[:3, 3], self.radius)
@@ -152,6 +156,7 @@ class TemporalFusion:
         at = index.clamp_min(0)
         if votes.keys.numel() == 0:
             return Neighbour(
-                votes.probs.new_zeros(xyz.shape[0], votes.probs.shape[1]), found, own_range, side
+                votes.probs.new_zeros(xyz.shape[0], votes.probs.shape[1]), found, own_range, side, offset
             )
-        return Neighbour(votes.probs[at], found, own_range / votes.range[at].clamp_min(1e-3), side)
+        ratio = own_range / votes.range[at].clamp_min(1e-3)
+        return Neighbour(votes.probs[at], found, ratio, side, offset)

@@ -19,7 +19,7 @@ from harpnext.fusion import (
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 C = 16
-CAR, ROAD, MANMADE, VEG = 3, 10, 14, 15
+CAR, TRAILER, TRUCK, ROAD, MANMADE, VEG = 3, 8, 9, 10, 14, 15
 MOVABLE = movable_mask("nuscenes16")
 
 
@@ -95,11 +95,30 @@ def test_a_parked_car_seen_by_the_neighbours_wins():
     assert (fuse_centre(parked).argmax(1).numpy() == CAR).all()
 
 
-def votes_of(label: int, p: float, ratio: float, side: int, n: int = 50) -> Neighbour:
+def votes_of(
+    label: int, p: float, ratio: float, side: int, n: int = 50, offset: int = 0, found: bool = True
+) -> Neighbour:
     """A neighbour voting ``label`` at every point, having seen it ``1 / ratio`` times as far away."""
-    return Neighbour(
-        one_hot(np.full(n, label), p), torch.ones(n, dtype=torch.bool), torch.full((n,), ratio), side
-    )
+    seen = torch.full((n,), found, dtype=torch.bool)
+    return Neighbour(one_hot(np.full(n, label), p), seen, torch.full((n,), ratio), side, offset)
+
+
+def test_a_moving_trucks_cab_does_not_relabel_its_trailer():
+    # the trailer's front, where the earlier scans saw the cab (it drove on) and the later ones nothing
+    own = one_hot(np.full(50, TRAILER), 0.45)
+    past = [votes_of(TRUCK, 0.9, 1.0, -1, offset=d) for d in (1, 2)]
+    future = [votes_of(ROAD, 0.9, 1.0, 1, offset=d, found=False) for d in (1, 2)]
+    ranges = torch.full((50,), 10.0)
+    agreed = fuse_votes(own, past + future, MOVABLE, ranges, movable_agreed=True)
+    assert (agreed.argmax(1) == TRAILER).all()
+    assert (fuse_votes(own, past + future, MOVABLE, ranges).argmax(1) == TRUCK).all()  # one-sided
+
+
+def test_a_parked_truck_seen_alike_before_and_after_corrects_the_scan():
+    own = one_hot(np.full(50, CAR), 0.4)
+    both = [votes_of(TRUCK, 0.9, 1.0, side, offset=d) for d in (1, 2) for side in (-1, 1)]
+    fused = fuse_votes(own, both, MOVABLE, torch.full((50,), 10.0), movable_agreed=True)
+    assert (fused.argmax(1) == TRUCK).all()
 
 
 def test_the_neighbour_that_saw_the_place_from_farther_counts_more():
