@@ -94,10 +94,12 @@ class _Fused:
     def __init__(
         self, offsets: tuple[int, ...], labelset: str, poses: str, max_range: float, agreed: bool = True
     ):
-        from harpnext.fusion import TemporalFusion, movable_mask
+        from harpnext.fusion import TemporalFusion, flat_mask, movable_mask
         from harpnext.fusion.registration import ScanOdometry
 
-        self.window = TemporalFusion(offsets, movable_mask(labelset), movable_agreed=agreed)
+        self.window = TemporalFusion(
+            offsets, movable_mask(labelset), movable_agreed=agreed, flat=flat_mask(labelset)
+        )
         self.odometry = ScanOdometry(max_range=max_range) if poses == "registration" else None
         self.truth: dict[Hashable, tuple[np.ndarray, np.ndarray]] = {}
         self.seconds = 0.0

@@ -6,7 +6,7 @@ the device; ``vote`` weighs and gates the neighbours' votes so that moving thing
 (optional, KISS-ICP) gives poses to logs that carry none.
 """
 
-from harpnext.fusion.classes import movable_mask
+from harpnext.fusion.classes import flat_mask, movable_mask
 from harpnext.fusion.vote import Neighbour, fuse_votes
 from harpnext.fusion.voxels import VoxelVotes
 from harpnext.fusion.window import FusedScan, ScanVotes, TemporalFusion, neighbour_offsets
@@ -17,6 +17,7 @@ __all__ = [
     "ScanVotes",
     "TemporalFusion",
     "VoxelVotes",
+    "flat_mask",
     "fuse_votes",
     "movable_mask",
     "neighbour_offsets",

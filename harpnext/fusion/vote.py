@@ -5,6 +5,9 @@ A neighbour's vote at a point is the mean probability of the neighbour scan's vo
 (neighbour's range / own range) ** ``range_power``, clipped to ``1/max_gain .. max_gain``. A range
 image network labels a thing it sees whole, from a distance, better than one that fills its view
 up close (measured on the simulated drives: this weighting gives 4x the gain of an equal vote).
+Flat ground is the other way round: a kerb or a road's edge is sharpest from close by, and votes
+from farther cost those classes IoU; a vote for a ``flat`` class weighs at most ``flat_gain``
+(on the simulated drives of seeds 1-3, 0.25 took ``--temporal 4`` from +2.55 to +4.02 mIoU).
 
 Gates keep moving things in place:
 
@@ -18,8 +21,9 @@ Gates keep moving things in place:
   and the later one the part behind (a truck's cab, then its trailer), or the road; one-sided (the
   ends of a log) it does not count. On the simulated drives (``benchmarks/quality.py --rows
   two-sided``) it keeps every movable class within 1 IoU point of the plain job, where the default
-  loses up to 9.6 on one seed, but it also gives up most of the gain: the one-sided votes that
-  smear a truck into its trailer are the ones that fix a motorcycle's flickering label.
+  loses up to 9.6 on one seed, but it also gives up 40 % of the gain (+2.42 mIoU against +4.02 on
+  seeds 1-3): the one-sided votes that smear a truck into its trailer are the ones that fix a
+  motorcycle's flickering label.
 """
 
 from __future__ import annotations
@@ -67,12 +71,15 @@ def fuse_votes(
     range_power: float = 2.0,
     far_m: float = 30.0,
     movable_agreed: bool = False,
+    flat: torch.Tensor | None = None,
+    flat_gain: float = 0.25,
 ) -> torch.Tensor:
     """(N, C) fused probabilities of a scan from its own ``own`` (N, C) and its neighbours' votes.
 
-    ``movable`` (C,) bool marks the classes that may move; ``own_range`` (N,) is each point's
-    distance to the sensor (None: no point counts as far). Rows of ``own`` that are all zero (points
-    left out) stay zero. ``movable_agreed``: movable votes count only where both sides agree (above).
+        ``movable`` (C,) bool marks the classes that may move; ``own_range`` (N,) is each point's
+        distance to the sensor (None: no point counts as far). Rows of ``own`` that are all zero (points
+        left out) stay zero. ``movable_agreed``: movable votes count only where both sides agree (above).
+    ``flat`` (C,) bool marks flat ground, whose votes weigh at most ``flat_gain`` (None: no cap).
     """
     if not neighbours:
         return own
@@ -86,6 +93,8 @@ def fuse_votes(
     if movable_agreed:
         allowed = allowed & (~vote_movable | _agreed(neighbours, labels, found))
     gain = ratio.clamp_min(1e-6).pow(-range_power).clamp(1.0 / max_gain, max_gain)
+    if flat is not None:
+        gain = torch.where(flat[labels], gain.clamp_max(flat_gain), gain)
     weight = (found & allowed).float() * gain
     weight = weight * (own.sum(dim=1) > 0).float()  # points left out take no votes
     total = self_weight * own + (weight.unsqueeze(2) * probs).sum(dim=0)

@@ -74,6 +74,8 @@ class TemporalFusion:
         range_power: float = 2.0,
         far_m: float = 30.0,
         movable_agreed: bool = False,
+        flat: torch.Tensor | None = None,
+        flat_gain: float = 0.25,
     ):
         if not offsets or min(offsets) < 1:
             raise InputError(f"neighbour offsets must be positive scan counts; got {list(offsets)}")
@@ -87,6 +89,8 @@ class TemporalFusion:
             "range_power": range_power,
             "far_m": far_m,
             "movable_agreed": movable_agreed,
+            "flat": flat,
+            "flat_gain": flat_gain,
         }
         self._count = 0
         self._votes: dict[int, tuple[VoxelVotes, np.ndarray]] = {}

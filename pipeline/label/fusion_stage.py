@@ -188,10 +188,11 @@ class OfflineStage:
         return pose
 
     def _window(self, period_s: float) -> TemporalFusion:
-        from harpnext.fusion import TemporalFusion, movable_mask, neighbour_offsets
+        from harpnext.fusion import TemporalFusion, flat_mask, movable_mask, neighbour_offsets
 
-        movable = movable_mask(self.seg.preset.labelset, self.seg.device)
-        return TemporalFusion(neighbour_offsets(self.neighbours, period_s), movable)
+        labelset, device = self.seg.preset.labelset, self.seg.device
+        offsets = neighbour_offsets(self.neighbours, period_s)
+        return TemporalFusion(offsets, movable_mask(labelset, device), flat=flat_mask(labelset, device))
 
     def _drain(self, state: _TopicWindow, *, final: bool) -> None:
         if state.window is None and state.first is not None:

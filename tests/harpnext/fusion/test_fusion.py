@@ -10,6 +10,7 @@ from harpnext.fusion import (
     ScanVotes,
     TemporalFusion,
     VoxelVotes,
+    flat_mask,
     fuse_votes,
     movable_mask,
     neighbour_offsets,
@@ -19,8 +20,9 @@ from harpnext.fusion import (
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 C = 16
-CAR, TRAILER, TRUCK, ROAD, MANMADE, VEG = 3, 8, 9, 10, 14, 15
+CAR, TRAILER, TRUCK, ROAD, SIDEWALK, MANMADE, VEG = 3, 8, 9, 10, 12, 14, 15
 MOVABLE = movable_mask("nuscenes16")
+FLAT = flat_mask("nuscenes16")
 
 
 def pose_at(x: float) -> np.ndarray:
@@ -129,6 +131,19 @@ def test_the_neighbour_that_saw_the_place_from_farther_counts_more():
     # with equal weights the closer, surer view would win
     even = fuse_votes(own, [farther, closer], MOVABLE, torch.full((50,), 10.0), range_power=0.0)
     assert (even.argmax(1) == ROAD).all()
+
+
+def test_flat_ground_keeps_what_the_scan_saw_close_by():
+    # a kerb's sidewalk, seen close by; the neighbours saw the place from twice as far and call it road
+    own = one_hot(np.full(50, SIDEWALK), 0.5)
+    farther = [votes_of(ROAD, 0.6, 0.5, side, offset=1) for side in (-1, 1)]
+    ranges = torch.full((50,), 10.0)
+    assert (fuse_votes(own, farther, MOVABLE, ranges, flat=FLAT).argmax(1) == SIDEWALK).all()
+    assert (fuse_votes(own, farther, MOVABLE, ranges).argmax(1) == ROAD).all()  # uncapped: 4x each
+    # a wall's votes are not flat: the farther view still wins there
+    walls = [votes_of(MANMADE, 0.6, 0.5, side, offset=1) for side in (-1, 1)]
+    assert (fuse_votes(own, walls, MOVABLE, ranges, flat=FLAT).argmax(1) == MANMADE).all()
+    assert FLAT.sum() == 4 and not (FLAT & MOVABLE).any()
 
 
 def test_a_far_point_takes_no_movable_votes():
