@@ -53,7 +53,7 @@ def _allowed(own_movable: torch.Tensor, vote_movable: torch.Tensor, far: torch.T
 
 
 def _agreed(neighbours: Sequence[Neighbour], labels: torch.Tensor, found: torch.Tensor) -> torch.Tensor:
-    """(J, N) bool: the neighbour as far the other way found the same class there, or there is none."""
+    """(J, N) bool: the neighbour as far the other way found the same class there (False without one)."""
     at = {(nb.offset, nb.side): j for j, nb in enumerate(neighbours)}
     partner = torch.tensor([at.get((nb.offset, -nb.side), -1) for nb in neighbours], device=labels.device)
     other = partner.clamp_min(0)
@@ -76,9 +76,9 @@ def fuse_votes(
 ) -> torch.Tensor:
     """(N, C) fused probabilities of a scan from its own ``own`` (N, C) and its neighbours' votes.
 
-        ``movable`` (C,) bool marks the classes that may move; ``own_range`` (N,) is each point's
-        distance to the sensor (None: no point counts as far). Rows of ``own`` that are all zero (points
-        left out) stay zero. ``movable_agreed``: movable votes count only where both sides agree (above).
+    ``movable`` (C,) bool marks the classes that may move; ``own_range`` (N,) is each point's
+    distance to the sensor (None: no point counts as far). Rows of ``own`` that are all zero (points
+    left out) stay zero. ``movable_agreed``: movable votes count only where both sides agree (above).
     ``flat`` (C,) bool marks flat ground, whose votes weigh at most ``flat_gain`` (None: no cap).
     """
     if not neighbours:
