@@ -7,7 +7,6 @@ Errors print one line; ``--debug`` (anywhere on the line, or HARPNEXT_DEBUG=1) s
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import traceback
 
@@ -161,8 +160,6 @@ def main(argv: list[str] | None = None) -> int:
         if debug:
             traceback.print_exc()
         code = _report_unexpected(exc)
-    if code == EXIT_INTERRUPTED and argv is None:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C while exiting must not kill it (-2)
     if argv is None:
         sys.exit(code)
     return code
