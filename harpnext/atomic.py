@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -26,6 +27,20 @@ def temp_path_for(target: Path) -> Path:
 def stale_temps(target: Path) -> list[Path]:
     """Temporary files a crashed writer of ``target`` left behind."""
     return sorted(target.parent.glob(f".{target.name}.tmp-*"))
+
+
+def remove_own_temps(target: Path) -> None:
+    """Delete the temporary files and folders of ``target`` that this process made.
+
+    The last resort of a writer that was interrupted (Ctrl-C) between making its temporary output
+    and handing it to the object that would abort it: other processes' temporaries stay.
+    """
+    own = f".{target.name}.tmp-{os.getpid()}-"
+    for tmp in (t for t in stale_temps(target) if t.name.startswith(own)):
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
 
 
 def fsync_path(path: Path) -> None:
@@ -51,8 +66,12 @@ class AtomicFile:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.tmp = temp_path_for(self.path)
-        self.file: BinaryIO = open(self.tmp, "wb")  # noqa: SIM115 - closed by commit() or abort()
         self.done = False
+        try:  # a Ctrl-C right after the file is made, before it is ours to abort, must not leave it
+            self.file: BinaryIO = open(self.tmp, "wb")  # noqa: SIM115 - closed by commit() or abort()
+        except BaseException:
+            self.tmp.unlink(missing_ok=True)
+            raise
 
     def commit(self) -> None:
         """Flush, fsync and rename into place, then fsync the folder so the rename is durable."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 import traceback
+from collections.abc import Iterator
 
 import typer
 from typer.core import TyperGroup, TyperOption
@@ -107,14 +108,25 @@ def _command() -> TyperGroup:
     return group
 
 
+def _chain(exc: BaseException) -> Iterator[BaseException]:
+    """``exc`` and the exceptions it was raised from or while handling."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        yield seen
+        seen = seen.__cause__ or seen.__context__
+
+
+def _ctrl_c_inside(exc: BaseException) -> bool:
+    """Whether ``exc`` is another exception wrapped around a Ctrl-C."""
+    return any(isinstance(e, KeyboardInterrupt) for e in _chain(exc))
+
+
 def _interrupted_line(exc: BaseException) -> str:
     """What Ctrl-C left: a command's own account (a KeyboardInterrupt with a message, e.g. a fleet's
     kept and redone logs) found along the exception's chain, else "nothing written"."""
-    seen: BaseException | None = exc
-    while seen is not None:
+    for seen in _chain(exc):
         if isinstance(seen, KeyboardInterrupt) and seen.args:
             return str(seen)
-        seen = seen.__cause__ or seen.__context__
     return "interrupted; nothing written"
 
 
@@ -130,6 +142,17 @@ def _report_unexpected(exc: Exception) -> int:
         file=sys.stderr,
     )
     return EXIT_INTERNAL
+
+
+def _forget_caught_interrupt() -> None:
+    """Let a ``python -m pipeline`` run exit 130 after Ctrl-C, not die by SIGINT (-2).
+
+    CPython 3.11 marks a KeyboardInterrupt that ends code run from a string (``exec``, which
+    dataclasses and namedtuples use to build their methods, e.g. in a lazy import) as uncaught,
+    even when it is caught later, and ``python -m`` then kills itself with SIGINT at exit. Every
+    string ``exec`` starts by clearing that mark.
+    """
+    exec("")  # an empty string, run only for that side effect
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -157,9 +180,15 @@ def main(argv: list[str] | None = None) -> int:
         print(_interrupted_line(exc), file=sys.stderr)  # outputs are atomic: none was moved in
         code = EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - a bug: say so in one line (exit 3), never a traceback
-        if debug:
-            traceback.print_exc()
-        code = _report_unexpected(exc)
+        if _ctrl_c_inside(exc):  # e.g. Python 3.11 wraps one that hit a class being built (__set_name__)
+            print(_interrupted_line(exc), file=sys.stderr)
+            code = EXIT_INTERRUPTED
+        else:
+            if debug:
+                traceback.print_exc()
+            code = _report_unexpected(exc)
+    if code == EXIT_INTERRUPTED:
+        _forget_caught_interrupt()
     if argv is None:
         sys.exit(code)
     return code

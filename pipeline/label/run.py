@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from harpnext.atomic import remove_own_temps
 from harpnext.errors import InputError
 from pipeline.errors import CorruptLogError, LogError
 from pipeline.label.batching import Batches
@@ -39,6 +40,7 @@ from pipeline.label.plan import TopicPlan
 from pipeline.label.progress import _Progress
 from pipeline.label.reading import Reader
 from pipeline.label.writing import _Writer
+from pipeline.object_store import is_url
 from pipeline.packets.assembler import ScanAssembler, read_metadata_file
 from pipeline.sinks import Sink, check_output, open_sink, output_format
 from pipeline.sinks.atomic_folder import check_output_folder
@@ -82,6 +84,10 @@ def run_label(opts: LabelOptions, *, segmenter: Segmenter | None = None) -> Labe
             return _run(job)
         finally:
             progress.close()
+    except BaseException:
+        if not is_url(opts.output):  # a Ctrl-C before the sink could abort its temporary output
+            remove_own_temps(Path(opts.output))
+        raise
     finally:
         source.close()
 

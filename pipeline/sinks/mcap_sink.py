@@ -112,14 +112,18 @@ class McapSink:
         check_compression(compression, compression_level)  # before the file: a bad level leaves nothing
         self.path = Path(path)
         self._file = open_output(path, overwrite)  # a URL string: a multipart upload
-        self._writer = ChunkedWriter(
-            self._file.file,
-            compression=compression,
-            level=compression_level,
-            chunk_size=chunk_size,
-            threads=compress_threads,
-        )
-        self._writer.start(profile=profile, library=library)
+        try:  # the sink aborts its output from here on; until it exists, this does
+            self._writer = ChunkedWriter(
+                self._file.file,
+                compression=compression,
+                level=compression_level,
+                chunk_size=chunk_size,
+                threads=compress_threads,
+            )
+            self._writer.start(profile=profile, library=library)
+        except BaseException:
+            self._file.abort()
+            raise
         self._schemas = _Ids(keep=keep_ids, reserved=reserved_ids[0], what="schema")
         self._channels = _Ids(keep=keep_ids, reserved=reserved_ids[1], what="channel")
         self._labelled: dict[int, int] = {}

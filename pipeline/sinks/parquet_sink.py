@@ -85,14 +85,18 @@ class ParquetSink:
             labelset=labelset, class_names=tuple(class_names), extra_metadata=extra_metadata
         )
         self._file = open_output(path, overwrite)  # a URL string: a multipart upload
-        self._writer = pq.ParquetWriter(
-            self._file.file,
-            self.schema,
-            compression=None if compression == "none" else compression,
-            compression_level=compression_level,  # None: pyarrow's default for the codec
-            use_dictionary=DICTIONARY_COLUMNS,
-            write_statistics=STATISTICS_COLUMNS,
-        )
+        try:  # the sink aborts its output from here on; until it exists, this does
+            self._writer = pq.ParquetWriter(
+                self._file.file,
+                self.schema,
+                compression=None if compression == "none" else compression,
+                compression_level=compression_level,  # None: pyarrow's default for the codec
+                use_dictionary=DICTIONARY_COLUMNS,
+                write_statistics=STATISTICS_COLUMNS,
+            )
+        except BaseException:
+            self._file.abort()
+            raise
         self.rows = 0
         self.scans_per_group = scans_per_group
         self.points_per_group = points_per_group

@@ -198,6 +198,52 @@ def test_ctrl_c_during_label_exits_130_and_leaves_nothing(tmp_path):
     assert inp.read_bytes() == before
 
 
+def test_a_ctrl_c_that_python_wrapped_in_another_error_still_exits_130(
+    tmp_path, weights, capsys, monkeypatch
+):
+    """Python 3.11 turns a KeyboardInterrupt raised while a class is built (a lazy import's
+    dataclass, ``__set_name__``) into a RuntimeError: it is still the user's Ctrl-C, not a bug."""
+    import pipeline.label.run as label_run
+
+    def wrapped(job):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise RuntimeError("Error calling __set_name__ on 'Field' instance 'topics'") from exc
+
+    inp = tmp_path / "in.mcap"
+    write_ros2_mcap(inp, {"/points": [make_cloud("plain", 300)]}, chatter=0)
+    monkeypatch.setattr(label_run, "_start_io", wrapped)
+    assert _label(inp, tmp_path / "o.mcap", weights) == 130
+    assert capsys.readouterr().err.strip() == "interrupted; nothing written"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]
+
+
+def test_a_ctrl_c_inside_exec_code_still_exits_130_under_python_m(tmp_path, weights):
+    """A Ctrl-C that ends string-``exec`` code (how dataclasses build their methods, e.g. in a lazy
+    import) made ``python -m pipeline`` die by SIGINT (-2) after printing its line: CPython 3.11
+    marks it uncaught though the CLI caught it."""
+    (tmp_path / "interrupted_cli.py").write_text(
+        "import pipeline.label.run as label_run\n"
+        "from pipeline.cli import main\n"
+        "label_run._start_io = lambda job: exec('raise KeyboardInterrupt')\n"
+        "main()\n"
+    )
+    inp = tmp_path / "in.mcap"
+    write_ros2_mcap(inp, {"/points": [make_cloud("plain", 300)]}, chatter=0)
+    root = Path(__file__).resolve().parents[3]
+    cmd = ["label", str(inp), "-o", str(tmp_path / "o.mcap"), "--weights", str(weights), "--device", "cpu"]
+    done = subprocess.run(
+        [sys.executable, "-m", "interrupted_cli", *cmd, "-q"],
+        env={**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{root}"},
+        capture_output=True,
+        timeout=120,
+    )
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.decode().strip() == "interrupted; nothing written"
+    assert not (tmp_path / "o.mcap").exists() and not list(tmp_path.glob(".o.mcap.tmp-*"))
+
+
 def test_compile_reaches_the_network_and_a_failed_build_is_one_line(tmp_path, weights, capsys):
     """With no C++ compiler, ``--compile`` fails in the build (exit 1, one line, no output);
     the same job without it needs no compiler. Nothing is compiled for real here (see

@@ -1290,3 +1290,19 @@ def test_parquet_poses_come_from_the_tf_tree(tmp_path, seg):
     (pose,) = pq.read_table(out).column("pose").to_pylist()
     truth = ScanDataset(ds, "train").read_scan(0)["pose"]
     np.testing.assert_allclose(np.asarray(pose).reshape(4, 4), np.asarray(truth).reshape(4, 4), atol=1e-9)
+
+
+def test_a_ctrl_c_between_opening_the_sink_and_starting_leaves_nothing(tmp_path, seg, monkeypatch):
+    """The sink's temporary file exists before the job's own clean-up covers it: the job's last
+    resort (``remove_own_temps``) takes it."""
+    import pipeline.label.run as label_run
+
+    def interrupted(job):
+        assert any(tmp_path.glob(".o.mcap.tmp-*"))  # the window: made, not yet anyone's to abort
+        raise KeyboardInterrupt
+
+    _log(tmp_path / "in.mcap", n=2)
+    monkeypatch.setattr(label_run, "_start_io", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_label(_opts(tmp_path / "in.mcap", tmp_path / "o.mcap"), segmenter=seg)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]

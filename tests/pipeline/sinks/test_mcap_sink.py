@@ -309,3 +309,15 @@ def test_abort_after_writing_leaves_nothing(tmp_path):
     sink.add_scan(scan)
     sink.abort()
     assert [p.name for p in tmp_path.iterdir()] == ["o.mcap"] and (tmp_path / "o.mcap").read_bytes() == b"old"
+
+
+def test_a_ctrl_c_while_the_sink_starts_leaves_nothing(tmp_path, monkeypatch):
+    from pipeline.sinks.mcap_writer import ChunkedWriter
+
+    def interrupted(self, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ChunkedWriter, "start", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _sink(tmp_path / "o.mcap")
+    assert list(tmp_path.iterdir()) == []
