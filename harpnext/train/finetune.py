@@ -17,6 +17,7 @@
   too, at 3e-5 they gained about 5 points within 6 steps and fell back by 12. Neither setting
   gains on that drive yet: the whole recipe (120 steps) ended at 31.4 % on the 6 most uncertain
   scans and 47.9 % on 6 random ones, from 50.4 % (``benchmarks/loop.py``; docs/training.md says why);
+  on the drives of ``--seed 1`` the same recipe took 44.4 % to 49.2 % and 52.4 %;
 - augmentation on (the preset's, as in full training; ``augment`` overrides settings);
 - batch 2 and no DataLoader workers: on a CPU the batch's activations and each worker's copy of
   torch and the data are what cost memory, and two scans a step is as fast per scan;
