@@ -10,12 +10,17 @@ alike. Prints the median process CPU time and wall time of each and their ratio 
 and each network's logits against the official ones. The base runs bf16 under autocast when its
 ``fold_batchnorm`` takes no dtype (the code before the bf16 change); this checkout runs its bf16
 folded copy.
+
+``--train`` times a fine-tuning step instead: the unfolded networks in training mode, forward and
+backward of a batch of two copies of the scan (what ``--finetune`` steps over), fp32; prints how far
+this checkout's gradients are from the base's.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import inspect
 import re
 import shutil
@@ -23,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -52,6 +58,7 @@ def main(argv: list[str] | None = None) -> None:
         "--reference", type=Path, default=Path(__file__).resolve().parents[1] / "../shared/reference"
     )
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--train", action="store_true", help="time a training step (forward + backward)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     from harpnext.inference.allocator import retain_freed_memory
@@ -73,6 +80,15 @@ def main(argv: list[str] | None = None) -> None:
     new.load_state_dict(state)
     old = b_net.HARPNeXt(args.preset).eval()
     old.load_state_dict(state)
+    if args.train:
+        pts = torch.from_numpy(data["points"])
+        batches = (
+            b_pre.preprocess(torch.cat([pts, pts]), [len(pts)] * 2, old.preset),
+            preprocess(torch.cat([pts, pts]), [len(pts)] * 2, new.preset),
+        )
+        target = torch.from_numpy(data["logits"]).argmax(1).repeat(2)
+        time_train((old, new), batches, target, args.reps, args.preset)
+        return
     bf16 = args.precision == "bf16"
     f_new = fold_batchnorm(new, torch.bfloat16) if bf16 else fold_batchnorm(new)
     base_takes_dtype = "dtype" in inspect.signature(b_fold.fold_batchnorm).parameters
@@ -108,11 +124,53 @@ def main(argv: list[str] | None = None) -> None:
                 run(which)
                 cpu[which].append(time.process_time() - c0)
                 wall[which].append(time.perf_counter() - t0)
+    report(cpu, wall, f"{args.preset} {args.precision}")
+
+
+def train_step(net: torch.nn.Module, batch: Any, target: torch.Tensor) -> list[torch.Tensor]:
+    """One forward and backward in training mode; the parameters' gradients."""
+    net.train()
+    net.zero_grad(set_to_none=True)
+    out = net(batch, with_aux=True)
+    loss = torch.nn.functional.cross_entropy(out["logits"], target)
+    loss = loss + sum(a.float().square().mean() for a in out["aux"])
+    loss.backward()
+    return [p.grad for p in net.parameters() if p.grad is not None]
+
+
+def time_train(
+    nets: tuple[torch.nn.Module, torch.nn.Module],
+    batches: tuple[Any, Any],
+    target: torch.Tensor,
+    reps: int,
+    preset: str,
+) -> None:
+    """Interleaved training steps of the base (0) and this checkout (1); gradients compared first."""
+    states = [copy.deepcopy(n.state_dict()) for n in nets]  # BatchNorm statistics move each step
+    grads = [train_step(n, b, target) for n, b in zip(nets, batches, strict=True)]
+    for n, st in zip(nets, states, strict=True):
+        n.load_state_dict(st)
+    diff = sum(float((a - b).square().sum()) for a, b in zip(grads[1], grads[0], strict=True))
+    norm = sum(float(b.square().sum()) for b in grads[0])
+    print(f"gradients: |this - base| / |base| over all parameters = {(diff / norm) ** 0.5:.2e}")
+    cpu: list[list[float]] = [[], []]
+    wall: list[list[float]] = [[], []]
+    for r in range(reps):
+        for which in (0, 1) if r % 2 == 0 else (1, 0):
+            c0, t0 = time.process_time(), time.perf_counter()
+            train_step(nets[which], batches[which], target)
+            cpu[which].append(time.process_time() - c0)
+            wall[which].append(time.perf_counter() - t0)
+    report(cpu, wall, f"{preset} training step")
+
+
+def report(cpu: list[list[float]], wall: list[list[float]], what: str) -> None:
+    """Median CPU and wall time of each side and their per-repetition ratios."""
     for label, t in (("CPU time", cpu), ("wall", wall)):
         a, b = np.median(t[0]), np.median(t[1])
         reps = [round(x / y, 2) for x, y in zip(t[0], t[1], strict=True)]
         print(
-            f"{args.preset} {args.precision} {label}: base {a * 1e3:.0f} ms, this {b * 1e3:.0f} ms, "
+            f"{what} {label}: base {a * 1e3:.0f} ms, this {b * 1e3:.0f} ms, "
             f"base/this {a / b:.2f} (per repetition {reps})"
         )
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from harpnext.model.layers import bn2d
+from harpnext.model.layers import bn2d, training_layout
 
 
 class SqueezeExcite(nn.Module):
@@ -66,6 +66,7 @@ class ConvSENeXt(nn.Module):
         self.out_act = nn.Hardswish(inplace=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = training_layout(x, self)
         y = self.dw_act(self.dw_norm(self.dw(x)))
         y = self.se(self.pw_norm(self.pw(y)))
         return self.out_act(y + self.skip(x))

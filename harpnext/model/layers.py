@@ -31,6 +31,20 @@ def bn2d(channels: int) -> nn.BatchNorm2d:
     return nn.BatchNorm2d(channels, eps=BN_EPS, momentum=BN_MOMENTUM)
 
 
+def training_layout(x: torch.Tensor, module: nn.Module) -> torch.Tensor:
+    """``x`` in the memory layout ``module``'s convolutions should take it in.
+
+    Pixel maps are channels-last (``mapping.py``): the CPU inference convolutions run fastest that
+    way. A convolution that is trained on the CPU runs them as NCHW instead: oneDNN's channels-last
+    backward costs 5-7 times its forward there, NCHW's about 2.2 times (the head's 640 -> 256 3x3
+    convolution of two VLP-16 scans: 5.4 s against 2.0 s, forward 0.75 against 0.90 s), so a
+    fine-tuning step is about a fifth shorter. Elsewhere (inference, CUDA) ``x`` is returned as it is.
+    """
+    if module.training and x.device.type == "cpu" and torch.is_grad_enabled():
+        return x.contiguous()
+    return x
+
+
 def set_batchnorm(model: nn.Module, *, eps: float, momentum: float) -> None:
     """Set eps and momentum of every BatchNorm in ``model``."""
     for module in model.modules():
@@ -216,7 +230,7 @@ class ConvBNAct(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.winograd is not None and use_winograd(self.conv, x):
             return self.act(winograd_conv3x3(x, self.winograd, self.conv.bias))
-        return self.act(self.norm(self.conv(x)))
+        return self.act(self.norm(self.conv(training_layout(x, self))))
 
     def forward_parts(self, parts: Sequence[torch.Tensor]) -> torch.Tensor:
         """``forward`` of the channel concatenation of ``parts`` (maps of one size); the Winograd

@@ -169,3 +169,46 @@ def test_parts_under_autocast(grad):
         got = layer.forward_parts([PixelGather(pixels, index), a, b])
     assert got.dtype == torch.bfloat16
     torch.testing.assert_close(got.float(), want, rtol=3e-2, atol=3e-2)
+
+
+def _conv_inputs(module: nn.Module, x: torch.Tensor) -> list[torch.Tensor]:
+    """The inputs every ``Conv2d`` inside ``module`` received during one forward of ``x``."""
+    seen: list[torch.Tensor] = []
+    hooks = [
+        m.register_forward_pre_hook(lambda _m, args: seen.append(args[0]))
+        for m in module.modules()
+        if isinstance(m, nn.Conv2d)
+    ]
+    try:
+        module(x)
+    finally:
+        for h in hooks:
+            h.remove()
+    return seen
+
+
+@pytest.mark.parametrize("block", ["conv_bn_act", "conv_se_next"])
+def test_training_convolutions_take_nchw_and_inference_keeps_channels_last(block):
+    from harpnext.model.blocks import ConvSENeXt
+    from harpnext.model.layers import ConvBNAct
+
+    module = ConvBNAct(16, 16) if block == "conv_bn_act" else ConvSENeXt(16, 3, 1, 1, bias=True)
+    x = _map(2, 16, 8, 12, 0)
+    assert not x.is_contiguous()
+    trained = _conv_inputs(module.train(), x)
+    assert trained and all(t.is_contiguous() for t in trained)
+    with torch.no_grad():
+        inferred = _conv_inputs(module.eval(), x)
+    assert inferred[0].is_contiguous(memory_format=torch.channels_last)
+
+
+def test_training_layout_changes_no_result():
+    from harpnext.model.layers import ConvBNAct
+
+    module = ConvBNAct(16, 8).train()
+    x = _map(2, 16, 8, 12, 1).requires_grad_(True)
+    reference = module.act(module.norm(module.conv(x)))  # the channels-last path
+    (g_ref,) = torch.autograd.grad(reference.square().sum(), x)
+    (g_new,) = torch.autograd.grad(module(x).square().sum(), x)
+    torch.testing.assert_close(module(x), reference, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(g_new, g_ref, rtol=1e-4, atol=1e-4)
