@@ -122,6 +122,8 @@ class McapSink:
             )
             self._writer.start(profile=profile, library=library)
         except BaseException:
+            if hasattr(self, "_writer"):
+                self._writer.close()  # its compression threads, if any started
             self._file.abort()
             raise
         self._schemas = _Ids(keep=keep_ids, reserved=reserved_ids[0], what="schema")

@@ -317,7 +317,10 @@ def test_a_ctrl_c_while_the_sink_starts_leaves_nothing(tmp_path, monkeypatch):
     def interrupted(self, **kw):
         raise KeyboardInterrupt
 
+    closed = []
     monkeypatch.setattr(ChunkedWriter, "start", interrupted)
+    monkeypatch.setattr(ChunkedWriter, "close", lambda self: closed.append(self))
     with pytest.raises(KeyboardInterrupt):
         _sink(tmp_path / "o.mcap")
     assert list(tmp_path.iterdir()) == []
+    assert len(closed) == 1  # the writer's compression threads are stopped too
