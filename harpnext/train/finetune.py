@@ -2,10 +2,13 @@
 
 :class:`FinetuneRecipe` is the recipe as settings of :class:`harpnext.train.loop.TrainConfig`:
 
-- a short schedule: about ``scans_seen`` training scans in all (240: 40 epochs of 6 scans), at
-  least ``min_epochs`` and at most ``max_epochs`` epochs;
+- a short schedule: about ``scans_seen`` training scans in all (144: 24 epochs of 6 scans, 72
+  steps), at least ``min_epochs`` and at most ``max_epochs`` epochs. On the drives of
+  ``benchmarks/loop.py --seed 1`` 24 epochs gained as much as 40 (random scans 52.6 against 52.4 %
+  mIoU, ``score`` scans 49.9 against 49.2 %) in 9.7-9.8 minutes instead of 16-17; on those of
+  ``--seed 0`` 2.6 points less on the random scans (45.3 against 47.9 %), as much on ``score``'s;
 - whole scans (``crop`` None): windows of a third of the width (``harpnext.train.crop``) cost a
-  third of a step, but the recipe's 120 steps on them took the simulated VLP-16 drive from 50.4 %
+  third of a step, but 120 steps on them (40 epochs) took the simulated VLP-16 drive from 50.4 %
   to 27.0 % mIoU;
 - a peak learning rate of 3e-4 (a third of the paper's 1e-3: the start weights are already good),
   one warm-up epoch, cosine to 1e-5;
@@ -15,9 +18,9 @@
   batch's and 19.9 % with statistics re-estimated on 6 of its scans. Frozen statistics
   (``bn_frozen``) leave each weight's change unrenormalised: at lr 3e-4 they lost within 3 steps
   too, at 3e-5 they gained about 5 points within 6 steps and fell back by 12. Neither setting
-  gains on that drive yet: the whole recipe (120 steps) ended at 31.4 % on the 6 most uncertain
-  scans and 47.9 % on 6 random ones, from 50.4 % (``benchmarks/loop.py``; docs/training.md says why);
-  on the drives of ``--seed 1`` the same recipe took 44.4 % to 49.2 % and 52.4 %;
+  gains on that drive yet: the whole recipe (72 steps) ended at 31.1 % on the 6 most uncertain
+  scans and 45.3 % on 6 random ones, from 50.4 % (``benchmarks/loop.py``; docs/training.md says why);
+  on the drives of ``--seed 1`` the same recipe took 44.4 % to 49.9 % and 52.6 %;
 - augmentation on (the preset's, as in full training; ``augment`` overrides settings);
 - batch 2 and no DataLoader workers: on a CPU the batch's activations and each worker's copy of
   torch and the data are what cost memory, and two scans a step is as fast per scan;
@@ -48,7 +51,7 @@ from harpnext.train.loop import BEST, LAST, TrainConfig, TrainReporter, TrainRes
 class FinetuneRecipe:
     """The fine-tuning settings (see the module docstring for why each has its value)."""
 
-    scans_seen: int = 240
+    scans_seen: int = 144
     min_epochs: int = 3
     max_epochs: int = 40
     lr: float = 3e-4

@@ -24,7 +24,7 @@ from tests.helpers.training import MICRO_PRESET, write_street_dataset
 
 def test_the_recipe_for_six_scans_is_the_measured_one() -> None:
     s = FINETUNE.settings(6)
-    assert (s["epochs"], s["lr"], s["warmup_epochs"], s["bn_momentum"]) == (40, 3e-4, 1.0, 0.1)
+    assert (s["epochs"], s["lr"], s["warmup_epochs"], s["bn_momentum"]) == (24, 3e-4, 1.0, 0.1)
     assert not s["bn_frozen"] and s["crop"] is None and s["augment"] == {}
     assert not s["no_augment"] and s["batch_size"] == 2 and s["workers"] == 0
     assert FINETUNE.epochs_for(300) == 3 and FINETUNE.epochs_for(1) == 40
@@ -39,7 +39,7 @@ def test_settings_the_caller_gave_stay(tmp_path: Path) -> None:
     assert "augmentation on," not in line and line.endswith("augmentation on"), line
     # given at TrainConfig's default value (lr 1e-3, batch 4): still the caller's
     cfg = finetune_config(base, frozenset({"lr", "batch_size"}), scans=6)
-    assert (cfg.lr, cfg.batch_size, cfg.epochs, cfg.bn_momentum) == (1e-3, 4, 40, 0.1)
+    assert (cfg.lr, cfg.batch_size, cfg.epochs, cfg.bn_momentum) == (1e-3, 4, 24, 0.1)
     # not given: the recipe's, even where the config holds another value
     assert finetune_config(replace(base, lr=1e-4), frozenset(), scans=6).lr == 3e-4
     # augmentation settings given: over the recipe's, not instead of them
@@ -134,7 +134,7 @@ def test_cli_finetune_keeps_options_given_at_their_default(
     assert main([*args, "-o", str(tmp_path / "run")]) == 0
     (cfg,) = seen
     assert (cfg.lr, cfg.batch_size) == (1e-3, 4)
-    assert (cfg.epochs, cfg.bn_momentum, cfg.warmup_epochs, cfg.workers) == (40, 0.1, 1.0, 0)
+    assert (cfg.epochs, cfg.bn_momentum, cfg.warmup_epochs, cfg.workers) == (36, 0.1, 1.0, 0)
     line = capsys.readouterr().err
-    assert "fine-tuning 4 scans: 40 epochs, lr 0.001 " in line, line
+    assert "fine-tuning 4 scans: 36 epochs, lr 0.001 " in line, line
     assert "batch 4" in line, line
