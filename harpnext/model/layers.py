@@ -37,8 +37,9 @@ def training_layout(x: torch.Tensor, module: nn.Module) -> torch.Tensor:
     Pixel maps are channels-last (``mapping.py``): the CPU inference convolutions run fastest that
     way. A convolution that is trained on the CPU runs them as NCHW instead: oneDNN's channels-last
     backward costs 5-7 times its forward there, NCHW's about 2.2 times (the head's 640 -> 256 3x3
-    convolution of two VLP-16 scans: 5.4 s against 2.0 s, forward 0.75 against 0.90 s), so a
-    fine-tuning step is about a fifth shorter. Elsewhere (inference, CUDA) ``x`` is returned as it is.
+    convolution of two VLP-16 scans: 5.4 s against 2.0 s, forward 0.75 against 0.90 s): a training
+    step takes 1.62 times less CPU (``benchmarks/ab_network.py --train``), a whole fine-tune 1.42
+    times less. Elsewhere (inference, CUDA) ``x`` is returned as it is.
     """
     if module.training and x.device.type == "cpu" and torch.is_grad_enabled():
         return x.contiguous()
