@@ -1,15 +1,17 @@
 """The annotation loop end to end, on a sensor the bundled weights never saw (the simulator's VLP-16).
 
     python benchmarks/loop.py [--pool 30] [--heldout 20] [--k 6] [--seed 0] [--epochs N]
-                              [--rank score,entropy,balanced] [--precision auto] [--train-args '...']
+                              [--rank score,entropy,balanced] [--no-spread] [--precision auto]
+                              [--row-fill auto] [--train-args '...']
                               [--work DIR] [--json OUT]
 
 1. simulates a VLP-16 drive of ``--pool`` scans (the team's log) and another of ``--heldout`` scans
    (the held-out drive, with its ground truth as a dataset);
 2. labels the pool drive with the demo weights (``harpnext label --uncertainty``);
 3. exports ``--k`` scans by each ranking of ``--rank`` (``harpnext export scans --review K --rank R``:
-   score, entropy, balanced; the default is the export's default ranking alone) and ``--k`` scans
-   drawn at random (seeded);
+   score, entropy, balanced; the default is the export's default ranking alone; spread over the
+   drive as the export spreads them, at most one scan from each of ``--k`` stretches, unless
+   ``--no-spread``) and ``--k`` scans drawn at random (seeded);
 4. writes the simulator's truth into the exported PCD files' ``label`` field, as an annotator would;
 5. converts both (``harpnext convert annotations``) and fine-tunes the demo weights on each
    (``harpnext train --init demo --finetune``, each in its own process: minutes and peak RSS are
@@ -24,6 +26,9 @@ slower; the trainer's ``auto`` is fp32 on every CPU).
 Prints a table: before, after (each ranking), after (random), minutes (wall), CPU seconds (user +
 system) and peak RSS of each fine-tune, headed by the precisions ``--precision`` resolved to. On a
 shared machine the wall time grows with the other load; CPU s / 2 is the time on two idle cores.
+``--row-fill`` (default ``auto``, as every command's) is the row fill of labelling, fine-tuning and
+scoring (``harpnext.model.row_fill``: virtual points in the rows the VLP-16 leaves empty on the
+demo weights' 32-row image); ``off`` gives the loop on the points as they are.
 ``--epochs`` shortens the fine-tunes (the recipe's schedule otherwise), for a quick run on a busy
 machine; a run with it is not the recipe's figure.
 """
@@ -69,7 +74,9 @@ def measured(*args: str) -> tuple[float, float, float]:
     return (time.monotonic() - started) / 60, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 2**20
 
 
-def simulate(work: Path, pool: int, heldout: int, seed: int, precision: str) -> tuple[Path, Path]:
+def simulate(
+    work: Path, pool: int, heldout: int, seed: int, precision: str, row_fill: str = "auto"
+) -> tuple[Path, Path]:
     """The pool drive's labelled log and the held-out drive's dataset."""
     pool_log = str(work / "pool.mcap")
     sh("synth", "-n", str(pool), "--sensor", SENSOR, "--seed", str(seed), "-o", pool_log, "-q", "--overwrite")
@@ -78,7 +85,7 @@ def simulate(work: Path, pool: int, heldout: int, seed: int, precision: str) -> 
     sh("synth", "-n", str(heldout), "--sensor", SENSOR, "--seed", str(seed + 1000), "-o", held_log, "-q",
        "--dataset", str(held), "--split", "val", "--overwrite")  # fmt: skip
     sh("label", str(work / "pool.mcap"), "-o", str(work / "pool_labelled.mcap"), "--uncertainty",
-       "--precision", precision, "--overwrite", "-q")  # fmt: skip
+       "--precision", precision, "--row-fill", row_fill, "--overwrite", "-q")  # fmt: skip
     return work / "pool_labelled.mcap", held
 
 
@@ -98,15 +105,19 @@ def annotate(folder: Path, truth: dict[int, np.ndarray]) -> None:
         cloud.save(path, encoding=Encoding.BINARY)
 
 
-def exports(labelled: Path, work: Path, k: int, seed: int, rankings: list[str]) -> dict[str, Path]:
-    """K scans by each ranking and K at random, each in its own folder."""
+def exports(
+    labelled: Path, work: Path, k: int, seed: int, rankings: list[str], spread: bool
+) -> dict[str, Path]:
+    """K scans by each ranking (``spread``: one a stretch of the drive) and K at random, each in its
+    own folder."""
     from pipeline.review.annotator_export import export_scans
 
     out = {}
     for ranking in rankings:
-        out[ranking] = work / f"rank_{ranking}"
-        shutil.rmtree(out[ranking], ignore_errors=True)
-        export_scans(labelled, out[ranking], fmt="pcd", review=k, overwrite=True, ranking=ranking)
+        name = f"{ranking}_spread" if spread else ranking
+        out[name] = work / f"rank_{name}"
+        shutil.rmtree(out[name], ignore_errors=True)
+        export_scans(labelled, out[name], fmt="pcd", review=k, overwrite=True, ranking=ranking, spread=spread)
     every = work / "every"
     export_scans(labelled, every, fmt="pcd", overwrite=True)
     chance = work / "random"
@@ -130,12 +141,12 @@ def truth_of(labelled: Path) -> dict[int, np.ndarray]:
     return out
 
 
-def score(weights: str, heldout: Path, precision: str) -> float:
+def score(weights: str, heldout: Path, precision: str, row_fill: str = "auto") -> float:
     """mIoU (%) of ``weights`` on the held-out drive."""
     from harpnext import Segmenter
     from harpnext.evaluation.evaluate import evaluate_dataset
 
-    seg = Segmenter.from_weights(weights, device="cpu", precision=precision)
+    seg = Segmenter.from_weights(weights, device="cpu", precision=precision, row_fill=row_fill)
     miou = evaluate_dataset(seg, heldout, split="val").scores.miou
     return 100 * float(miou or 0.0)
 
@@ -186,6 +197,13 @@ def main() -> None:
     ap.add_argument(
         "--rank", default=None, help="rankings to compare, comma-separated (default: the export's)"
     )
+    ap.add_argument("--row-fill", default="auto", help="row fill of labelling, fine-tuning and scoring")
+    ap.add_argument(
+        "--spread",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="rankings pick one scan a stretch of the drive (export's default); --no-spread: anywhere",
+    )
     ap.add_argument(
         "--train-args",
         default="",
@@ -197,13 +215,14 @@ def main() -> None:
     work = a.work or Path(f"/tmp/harpnext-loop-{a.seed}")
     work.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    labelled, heldout = simulate(work, a.pool, a.heldout, a.seed, a.precision)
+    labelled, heldout = simulate(work, a.pool, a.heldout, a.seed, a.precision, a.row_fill)
     from pipeline.review.ranking import DEFAULT_RANKING
 
     rankings = a.rank.split(",") if a.rank else [DEFAULT_RANKING]
-    folders = exports(labelled, work, a.k, a.seed, rankings)
+    folders = exports(labelled, work, a.k, a.seed, rankings, a.spread)
     truth = truth_of(labelled)
-    rows: dict[str, dict[str, Any]] = {"before": {"miou": score("demo", heldout, a.precision)}}
+    rows: dict[str, dict[str, Any]] = {"before": {"miou": score("demo", heldout, a.precision, a.row_fill)}}
+    train_args = ["--row-fill", a.row_fill, *shlex.split(a.train_args)]
     done: dict[frozenset[str], str] = {}
     for name, folder in folders.items():
         picked = frozenset(p.name for p in folder.glob("*.pcd"))
@@ -212,11 +231,9 @@ def main() -> None:
             continue
         done[picked] = name
         annotate(folder, truth)
-        weights, minutes, cpu, rss = finetune(
-            work, name, folder, a.epochs, a.precision, shlex.split(a.train_args)
-        )
+        weights, minutes, cpu, rss = finetune(work, name, folder, a.epochs, a.precision, train_args)
         rows[name] = {
-            "miou": score(str(weights), heldout, a.precision),
+            "miou": score(str(weights), heldout, a.precision, a.row_fill),
             "minutes": minutes,
             "cpu_s": cpu,
             "peak_rss_gib": rss,
@@ -236,10 +253,10 @@ def print_table(rows: dict[str, dict[str, Any]], a: argparse.Namespace) -> None:
     print(
         f"VLP-16 (simulated): {a.k} corrected scans of a {a.pool}-scan drive, held-out drive of {a.heldout}"
     )
-    print(f"precision (--precision {a.precision}): {resolved_precisions(a.precision)}")
+    print(f"precision (--precision {a.precision}): {resolved_precisions(a.precision)}; row fill {a.row_fill}")
     extra = f" --epochs {a.epochs}" if a.epochs else ""
     print(f"fine-tunes: harpnext train --init demo --finetune{extra} {a.train_args}".rstrip())
-    print(f"{'weights':<18} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'CPU s':>7} {'peak RSS GiB':>13}")
+    print(f"{'weights':<22} {'mIoU %':>7} {'gain':>6} {'minutes':>8} {'CPU s':>7} {'peak RSS GiB':>13}")
     base = rows["before"]["miou"]
     for name, r in rows.items():
         label = "demo (before)" if name == "before" else f"after ({name})"
@@ -248,7 +265,7 @@ def print_table(rows: dict[str, dict[str, Any]], a: argparse.Namespace) -> None:
         cpu = f"{r['cpu_s']:.0f}" if "cpu_s" in r else "-"
         same = f"  (the scans of {r['same_as']})" if "same_as" in r else ""
         gain = r["miou"] - base
-        print(f"{label:<18} {r['miou']:>7.1f} {gain:>+6.1f} {minutes:>8} {cpu:>7} {rss:>13}{same}")
+        print(f"{label:<22} {r['miou']:>7.1f} {gain:>+6.1f} {minutes:>8} {cpu:>7} {rss:>13}{same}")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
     PYTHONPATH=. python benchmarks/quality.py [--seeds 1 2] [--sensors hdl32 vlp16] [--scans 36]
                                               [--tta 4] [--temporal 4] [--precision bf16] [--shared]
+                                              [--row-fill auto|on|off]
                                               [--rows plain tta temporal both registration two-sided]
 
 Rows: plain (one pass per scan, what ``harpnext label`` does), ``--tta N``, ``--temporal K`` (true
@@ -126,7 +127,7 @@ def run_worker(args: argparse.Namespace, modes: list[str]) -> dict[str, ModeResu
     from harpnext.inference.tta import AugmentedSegmenter
     from pipeline.synth import Drive
 
-    seg = Segmenter.from_weights("demo", device="cpu", precision=args.precision)
+    seg = Segmenter.from_weights("demo", device="cpu", precision=args.precision, row_fill=args.row_fill)
     aug = AugmentedSegmenter(seg, args.tta if any(MODES[m][0] for m in modes) else 1)
     scorers = {m: Scorer(seg.preset.num_classes) for m in modes}
     network_s, fusion_s = 0.0, dict.fromkeys(modes, 0.0)
@@ -234,6 +235,8 @@ def _passthrough(args: argparse.Namespace) -> list[str]:
         str(args.temporal),
         "--precision",
         args.precision,
+        "--row-fill",
+        args.row_fill,
     ]
 
 
@@ -245,6 +248,7 @@ def main() -> None:
     p.add_argument("--tta", type=int, default=4)
     p.add_argument("--temporal", type=int, default=4)
     p.add_argument("--precision", default="bf16")
+    p.add_argument("--row-fill", default="auto", help="auto, on or off, as harpnext label --row-fill")
     p.add_argument("--shared", action="store_true", help="fused rows reuse their unfused row's pass")
     p.add_argument(
         "--rows", nargs="+", choices=list(MODES), default=list(MODES), help="modes to run (plain always runs)"
@@ -286,7 +290,8 @@ def main() -> None:
     named = {names[m]: results[m] for m in MODES if m in results}
     print(
         f"drives: seeds {args.seeds} x sensors {args.sensors}, {args.scans} scans each, "
-        f"demo weights, {args.precision} on the CPU{', shared passes' if args.shared else ''}"
+        f"demo weights, {args.precision} on the CPU, row fill {args.row_fill}"
+        f"{', shared passes' if args.shared else ''}"
     )
     movable = movable_mask("nuscenes16").numpy()
     print(format_table(named, movable))

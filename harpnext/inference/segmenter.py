@@ -36,6 +36,7 @@ from harpnext.model.bn_folding import fold_batchnorm
 from harpnext.model.network import HARPNeXt
 from harpnext.model.preprocess import ladder_size, preprocess
 from harpnext.model.projection import point_depth
+from harpnext.model.row_fill import check_row_fill, fill_rows
 from harpnext.presets import Preset, get_preset
 
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -112,6 +113,7 @@ class Segmenter:
         shape_ladder: bool = True,
         scans_per_forward: int | None = None,
         compile_network: bool = False,
+        row_fill: str = "auto",
     ):
         if precision not in PRECISIONS and precision != "auto":
             raise InputError(f"unknown precision {precision!r}; choose auto, fp32, bf16 or fp16")
@@ -128,6 +130,9 @@ class Segmenter:
         self.compile_network = compile_network
         self._compiled: CompiledNetwork | None = None
         self.class_names = get_labelset(self.preset.labelset).class_names
+        #: virtual points in the rows a sparse sensor leaves empty (``harpnext.model.row_fill``):
+        #: auto (scans that need it), on or off; they fill pixels and their outputs are dropped
+        self.row_fill = check_row_fill(row_fill)
 
     @classmethod
     def from_weights(
@@ -139,6 +144,7 @@ class Segmenter:
         *,
         shape_ladder: bool = True,
         compile_network: bool = False,
+        row_fill: str = "auto",
     ) -> Segmenter:
         """Load our safetensors weights file (see ``harpnext.inference.weights_file``), on the preset
         the file records (its ``preset_config``: image size, channels); ``preset``, when given, must
@@ -159,6 +165,7 @@ class Segmenter:
             weights_sha256=file_sha256(path),
             shape_ladder=shape_ladder,
             compile_network=compile_network,
+            row_fill=row_fill,
         )
 
     @property
@@ -191,6 +198,7 @@ class Segmenter:
         kept = points[valid]
         if kept.shape[0] == 0:
             return points.new_zeros(0, self.preset.num_classes), valid
+        kept, valid_sizes, original = fill_rows(kept, valid_sizes, self.preset, self.row_fill)
         padded = ladder_size(kept.shape[0]) if self.shape_ladder else None
         batch = preprocess(kept, valid_sizes, self.preset, padded_size=padded)
         with self._autocast():
@@ -200,7 +208,7 @@ class Segmenter:
                 logits = self._compiled.logits(batch)
             else:
                 logits = self.inference_model(batch, with_aux=False)["logits"]
-        return logits[: batch.num_real].float(), valid
+        return logits[: batch.num_real][original].float(), valid
 
     @torch.inference_mode()
     def predict(

@@ -42,6 +42,7 @@ from torch.utils.data import DataLoader
 
 from harpnext.errors import InputError, RunExistsError
 from harpnext.evaluation.metrics import ConfusionMeter
+from harpnext.model.row_fill import check_row_fill, fill_rows
 from harpnext.presets import Preset, get_preset
 from harpnext.train.augment import AugmentConfig
 from harpnext.train.checkpoint import CHECKPOINT, load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -118,6 +119,7 @@ class TrainConfig:
     init_weights: str | None = None  # start from these weights (fine-tuning) instead of a fresh network
     bn_momentum: float | None = None  # override the network's BatchNorm momentum (0.01) for short runs
     bn_frozen: bool = False  # BatchNorm normalises with the start weights' statistics and keeps them
+    row_fill: str = "auto"  # virtual points in a sparse sensor's empty rows, as the Segmenter adds them
     deterministic: bool = True  # deterministic kernels (CPU index_put backward is not, by default)
     log_every: int = 0  # a progress line every N iterations (0: none); read by the default reporter
     quiet: bool = False  # no progress reports from the default reporter (errors are still raised)
@@ -321,6 +323,7 @@ def open_splits(
     config: TrainConfig, preset: Preset, reporter: TrainReporter
 ) -> tuple[ScanDataset, ScanDataset | None]:
     """Step 2: the training split (not empty) and the validation split (None when absent or empty)."""
+    check_row_fill(config.row_fill)
     train_scans = open_split(config.dataset, config.train_split, preset)
     if len(train_scans) == 0:
         raise InputError(f"{config.dataset}: split {config.train_split!r} has no scans")
@@ -488,14 +491,13 @@ def train_step(r: _Run, i: int, batch: dict[str, Any], epoch: int) -> tuple[dict
     from harpnext.model.preprocess import preprocess
 
     config, device, amp = r.config, r.device, r.amp
-    pts = batch["points"].to(device, non_blocking=True)
-    labels = batch["labels"].to(device, non_blocking=True)
+    pts, labels, sizes, original = row_filled(batch, r.preset, config.row_fill, device)
     last_micro = (i + 1) % config.accum == 0 or i + 1 == r.batches
     sync: AbstractContextManager[Any] = (
         r.model.no_sync() if r.d.enabled and not last_micro else nullcontext()  # type: ignore[operator]
     )
     with sync:
-        pb = preprocess(pts, batch["sizes"], r.preset)
+        pb = preprocess(pts, sizes, r.preset)
         if config.crop is not None:
             pb = crop_batch(pb, config.crop)
         with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
@@ -521,7 +523,23 @@ def train_step(r: _Run, i: int, batch: dict[str, Any], epoch: int) -> tuple[dict
         r.scaler.update()
         r.optimizer.zero_grad(set_to_none=True)
         r.step += 1
-    return parts, out["logits"]
+    return parts, out["logits"][original]
+
+
+def row_filled(
+    batch: dict[str, Any], preset: Preset, mode: str, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A batch's points, labels and sizes on ``device`` with the row fill of ``mode``
+    (``harpnext.model.row_fill``: what the Segmenter adds at inference), and the mask of its own
+    points. Virtual points are labelled ``ignore``: they fill pixels and are never scored."""
+    pts = batch["points"].to(device, non_blocking=True)
+    labels = batch["labels"].to(device, non_blocking=True)
+    filled, sizes, original = fill_rows(pts, batch["sizes"], preset, mode)
+    if filled.shape[0] == pts.shape[0]:
+        return pts, labels, sizes, original
+    full = labels.new_full((filled.shape[0],), preset.ignore_index)
+    full[original] = labels
+    return filled, full, sizes, original
 
 
 def train_epoch(r: _Run, epoch: int) -> dict[str, Any]:
@@ -573,6 +591,7 @@ def evaluate_model(
     device: torch.device,
     amp: torch.dtype | None,
     d: Dist | None = None,
+    row_fill: str = "auto",
 ) -> ConfusionMeter:
     """Confusion matrix of ``model`` over every batch of ``loader`` (original points only).
 
@@ -584,10 +603,10 @@ def evaluate_model(
     was_training = model.training
     model.eval()
     for batch in loader:
-        pts = batch["points"].to(device, non_blocking=True)
-        pb = preprocess(pts, batch["sizes"], preset)
+        pts, _, sizes, original = row_filled(batch, preset, row_fill, device)
+        pb = preprocess(pts, sizes, preset)
         with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
-            logits = model(pb, with_aux=False)["logits"]
+            logits = model(pb, with_aux=False)["logits"][original]
         meter.update(batch["labels"], logits.argmax(1).cpu(), batch["original"])
     if d is not None:
         sum_confusion(meter, d, device)
@@ -601,7 +620,9 @@ def _validate(r: _Run, record: dict[str, Any]) -> float | None:
     if r.loaders.val is None:
         return record["train_miou"]
     # the bare network, not through DDP: no collectives but the confusion sum
-    vs = evaluate_model(r.core, r.loaders.val, r.preset, r.device, r.amp, r.d).scores(r.class_names)
+    vs = evaluate_model(r.core, r.loaders.val, r.preset, r.device, r.amp, r.d, r.config.row_fill).scores(
+        r.class_names
+    )
     record.update(
         val_miou=vs.miou,
         val_oacc=vs.oacc,

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from harpnext.errors import InputError
+from harpnext.model.row_fill import ROW_FILL_MODES
 from harpnext.presets import PRESETS
 from pipeline.commands.options import LabelFlags
 from pipeline.packets.velodyne_settings import TIMINGS
@@ -37,6 +38,7 @@ def check_label_choices(flags: LabelFlags) -> None:
     choice(flags.bad_messages, ("fail", "skip"), "--bad-messages")
     choice(flags.velodyne_timing, TIMINGS, "--velodyne-timing")
     choice(flags.preset, tuple(PRESETS), "--preset")
+    choice(flags.row_fill, ROW_FILL_MODES, "--row-fill")
     if not flags.labelled_suffix:
         raise typer.BadParameter("must not be empty", param_hint="--labelled-suffix")
 

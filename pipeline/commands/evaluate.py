@@ -62,6 +62,14 @@ class EvaluateFlags:
             "the precision used is printed and in --json.",
         ),
     ] = "auto"
+    row_fill: Annotated[
+        str,
+        typer.Option(
+            "--row-fill",
+            help="auto, on or off: virtual points in a sparse sensor's empty range-image rows, as label "
+            "adds them (the default is label's).",
+        ),
+    ] = "auto"
     batch_size: Annotated[int, typer.Option("--batch-size", "-b", min=1, help="Scans per network call.")] = 4
     workers: Annotated[int, typer.Option("--workers", min=0, help="Processes reading dataset scans.")] = 0
     max_scans: Annotated[
@@ -136,7 +144,10 @@ def _segmenter(flags: EvaluateFlags) -> tuple[Segmenter, Path]:
             f"note: no --weights given; using the bundled demo weights ({weights_path.name}), trained on "
             "simulated drives only"
         )
-    return Segmenter.from_weights(weights_path, device=flags.device, precision=flags.precision), weights_path
+    seg = Segmenter.from_weights(
+        weights_path, device=flags.device, precision=flags.precision, row_fill=flags.row_fill
+    )
+    return seg, weights_path
 
 
 def _score_network(path: Path, flags: EvaluateFlags) -> tuple[EvaluationReport, str]:
@@ -160,6 +171,7 @@ def _score_network(path: Path, flags: EvaluateFlags) -> tuple[EvaluationReport, 
         weights_sha256=seg.weights_sha256,
         preset=seg.preset.name,
         precision=seg.precision,
+        row_fill=seg.row_fill,
     )
     return report, weights_path.name
 

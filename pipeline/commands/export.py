@@ -60,6 +60,13 @@ def scans(
         "needs a log labelled with --uncertainty) or balanced (uncertain points of every predicted "
         "class covered, rare ones too). See docs/review.md.",
     ),
+    spread: bool = typer.Option(
+        True,
+        "--spread/--no-spread",
+        help="With --review K: at most one scan from each of K stretches of the log, the ranking's "
+        "first there (neighbouring scans are near copies; the most uncertain come in runs). "
+        "--no-spread: the ranking's first K wherever they are.",
+    ),
     topic: str | None = typer.Option(None, "--topic", "-t", help="Only scans of this input topic."),
     low_score: float = typer.Option(0.5, "--low-score", min=0.0, max=1.0, help="Low-score threshold."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
@@ -82,6 +89,7 @@ def scans(
         overwrite=overwrite,
         threshold=low_score,
         ranking=rank,
+        spread=spread,
     )
     for s in done:
         typer.echo(f"{s.name}  mean score {s.mean_score:.3f}  low {s.low_score_share:.1%}")

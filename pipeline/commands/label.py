@@ -57,7 +57,7 @@ ORDER = (
     *("salvage", "bad_messages", "sensor_metadata", "calibration", "sensor_model", "velodyne_timing"),
     *("overwrite", "quiet", "storage_options"),
     *("color", "uncertainty"),
-    *("compile", "low_score_threshold", "tta", "temporal"),
+    *("compile", "low_score_threshold", "tta", "temporal", "row_fill"),
 )
 
 

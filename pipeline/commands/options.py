@@ -189,6 +189,15 @@ TemporalOpt = Annotated[
         "movable classes are not smeared; 0 to 8.",
     ),
 ]
+RowFillOpt = Annotated[
+    str,
+    typer.Option(
+        "--row-fill",
+        help="Virtual points in the range-image rows a sensor with fewer beams than the weights' leaves "
+        "empty (a VLP-16 on nuScenes weights): they fill pixels only and are never written. auto fills "
+        "the scans whose beams skip rows, on every scan, off none.",
+    ),
+]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar, no summary.")]
 StorageOptionsOpt = Annotated[
     list[str] | None,
@@ -228,6 +237,7 @@ class LabelFlags:
     compile: CompileOpt = False
     tta: TtaOpt = 1
     temporal: TemporalOpt = 0
+    row_fill: RowFillOpt = "auto"
     quiet: QuietOpt = False
     storage_options: StorageOptionsOpt = None
 

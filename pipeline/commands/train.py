@@ -131,6 +131,14 @@ class TrainFlags:
             "network's stride of 8): a step costs about that share of a whole scan's.",
         ),
     ] = None
+    row_fill: Annotated[
+        str,
+        typer.Option(
+            "--row-fill",
+            help="auto, on or off: virtual points (labelled ignore) in the range-image rows a sparse "
+            "sensor leaves empty, as label adds them; auto: the scans that need it.",
+        ),
+    ] = "auto"
     grad_clip: Annotated[float | None, typer.Option("--grad-clip", help="Clip the gradient norm.")] = None
     deterministic: Annotated[
         bool,

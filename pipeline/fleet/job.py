@@ -33,6 +33,7 @@ from pipeline.fleet.log_input import LogInput
 from pipeline.fleet.result import LogResult
 from pipeline.fleet.storage import Store, download, is_remote, sweep_run_temps, worker_temp_dir
 from pipeline.label import LabelOptions, resolve_weights, run_label
+from pipeline.label.network import segmenter_for
 from pipeline.object_store import storage_options
 from pipeline.sources.remote_source import streams
 
@@ -74,16 +75,8 @@ class Worker:
     """One model on one device, reused for every log this worker is given."""
 
     def __init__(self, template: LabelOptions, out_root: str, fmt: str, name: str = "") -> None:
-        from harpnext import Segmenter
-
         weights, _ = resolve_weights(template.weights)
-        self.segmenter = Segmenter.from_weights(
-            weights,
-            device=template.device,
-            precision=template.precision,
-            preset=template.preset,
-            compile_network=template.compile,
-        )
+        self.segmenter = segmenter_for(template, weights)
         self.template = replace(template, weights=weights, quiet=True, progress=False, overwrite=True)
         with storage_options(template.storage_options):  # the run's --storage-options, in this worker
             self.store = Store(out_root)

@@ -47,6 +47,7 @@ def output_settings(template: LabelOptions, fmt: str) -> dict[str, Any]:
         **({"velodyne_timing": timing} if (timing := template.velodyne_timing) != "firing" else {}),
         **({"tta": template.tta} if template.tta != 1 else {}),
         **({"temporal": template.temporal} if template.temporal else {}),
+        **({"row_fill": template.row_fill} if template.row_fill != "auto" else {}),
         "color": template.color,
         "uncertainty": template.uncertainty,
         "low_score_threshold": template.low_score_threshold,

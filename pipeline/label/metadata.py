@@ -52,6 +52,7 @@ def _harpnext_metadata(
         "salvaged_at": salvaged or "",
         "device": str(getattr(seg, "device", "")),
         "precision": str(getattr(seg, "precision", opts.precision)),
+        "row_fill": str(getattr(seg, "row_fill", opts.row_fill)),
         "color_fields": (
             "rgb (PointCloud2) / red, green, blue, alpha (foxglove.PointCloud)" if opts.color else ""
         ),
@@ -102,6 +103,7 @@ def parquet_metadata(seg: Segmenter, opts: LabelOptions) -> dict[str, str]:
         "harpnext.source": Path(opts.input).name,
         "harpnext.device": str(getattr(seg, "device", "")),
         "harpnext.precision": str(getattr(seg, "precision", opts.precision)),
+        "harpnext.row_fill": str(getattr(seg, "row_fill", opts.row_fill)),
         "harpnext.low_score_threshold": str(opts.low_score_threshold),
         **({"harpnext.tta_views": str(opts.tta)} if opts.tta != 1 else {}),
         **({"harpnext.temporal_neighbours": str(opts.temporal)} if opts.temporal else {}),

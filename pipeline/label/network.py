@@ -35,16 +35,8 @@ def load_network(
     """
     if segmenter is not None:
         return segmenter, Path(opts.weights or "in-memory")
-    from harpnext import Segmenter
-
     weights, demo = resolve_weights(opts.weights)
-    seg = Segmenter.from_weights(
-        weights,
-        device=opts.device,
-        precision=opts.precision,
-        preset=opts.preset,
-        compile_network=opts.compile,
-    )
+    seg = segmenter_for(opts, weights)
     say(
         f"weights: {weights}{' (bundled demo)' if demo else ''}, preset {seg.preset.name}, "
         f"sha256 {(seg.weights_sha256 or '')[:12]}, device {seg.device}, "
@@ -52,6 +44,20 @@ def load_network(
         + (", compiled (each new scan size builds first: up to a minute)" if opts.compile else "")
     )
     return seg, weights
+
+
+def segmenter_for(opts: LabelOptions, weights: Path) -> Segmenter:
+    """The ``Segmenter`` of ``weights`` on the device, precision, preset and row fill ``opts`` name."""
+    from harpnext import Segmenter
+
+    return Segmenter.from_weights(
+        weights,
+        device=opts.device,
+        precision=opts.precision,
+        preset=opts.preset,
+        compile_network=opts.compile,
+        row_fill=opts.row_fill,
+    )
 
 
 def with_batch_size(opts: LabelOptions, seg: Segmenter) -> LabelOptions:

@@ -53,6 +53,7 @@ class LabelOptions:
     compile: bool = False  # the network through torch.compile (harpnext.inference.compiled)
     tta: int = 1  # views of each scan, probabilities averaged (harpnext.inference.tta); 1: one pass
     temporal: int = 0  # neighbour scans each way fused with each scan (harpnext.fusion); 0: none
+    row_fill: str = "auto"  # virtual points in a sparse sensor's empty rows (harpnext.model.row_fill)
     overlap: bool | None = None  # decode and write on threads of their own; None: off the CPU (io_on_threads)
     # fsspec keyword arguments of every object-store URL (pipeline.object_store.storage_options);
     # may hold secrets: out of the repr, the fleet's resume key and report

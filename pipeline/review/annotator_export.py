@@ -32,7 +32,7 @@ from harpnext.errors import InputError
 from pipeline.output_guard import check_overwrite
 from pipeline.pointcloud.colors import color_table, label_colors, pack_rgb
 from pipeline.review.labelled_log import LabelledFrame, LabelledLog, iter_frames, open_labelled
-from pipeline.review.ranking import DEFAULT_RANKING, RANKINGS, ScanSummary, rank, summarise
+from pipeline.review.ranking import DEFAULT_RANKING, DEFAULT_SPREAD, RANKINGS, ScanSummary, rank, summarise
 from pipeline.review.scan_identity import identity_fields, intensity_scale_of
 
 FORMATS = ("pcd", "segments")
@@ -125,10 +125,11 @@ class ExportedScan:
 
 
 def _review(
-    log: LabelledLog, topic: str | None, k: int | None, threshold: float, ranking: str
+    log: LabelledLog, topic: str | None, k: int | None, threshold: float, ranking: str, spread: bool
 ) -> Iterator[tuple[LabelledFrame, ScanSummary]]:
     """(frame, summary): every frame in log order, or (``k`` given) the ``k`` to review first in
-    ``ranking``'s order; the log is read twice then (summaries first), never held whole."""
+    ``ranking``'s order (``spread``: one a stretch of the log); the log is read twice then
+    (summaries first), never held whole."""
     classes = len(log.class_names)
 
     def summary(seq: int, f: LabelledFrame) -> ScanSummary:
@@ -139,7 +140,7 @@ def _review(
         for seq, f in enumerate(frames):
             yield f, summary(seq, f)
         return
-    chosen = rank([summary(seq, f) for seq, f in enumerate(frames)], k, ranking)
+    chosen = rank([summary(seq, f) for seq, f in enumerate(frames)], k, ranking, spread=spread)
     place = {s.seq: i for i, s in enumerate(chosen)}
     picked = [(place[seq], f) for seq, f in enumerate(iter_frames(log, topic, truth=False)) if seq in place]
     for i, f in sorted(picked, key=lambda t: t[0]):
@@ -156,9 +157,11 @@ def export_scans(
     overwrite: bool = False,
     threshold: float = 0.5,
     ranking: str = DEFAULT_RANKING,
+    spread: bool = DEFAULT_SPREAD,
 ) -> list[ExportedScan]:
     """Write the scans of a labelled log, or the ``review`` to correct first in ``ranking``'s order
-    (:mod:`pipeline.review.ranking`: score, entropy or balanced)."""
+    (:mod:`pipeline.review.ranking`: score, entropy or balanced; ``spread``: at most one from each
+    of ``review`` stretches of the log)."""
     if fmt not in FORMATS:
         raise InputError(f"unknown export format {fmt!r}; choose {' or '.join(FORMATS)}")
     if ranking not in RANKINGS:
@@ -172,7 +175,7 @@ def export_scans(
     table = color_table(log.colors)
     done = [
         _write_scan(log, frame, summary, out, fmt, table, overwrite)
-        for frame, summary in _review(log, topic, review, threshold, ranking)
+        for frame, summary in _review(log, topic, review, threshold, ranking, spread)
     ]
     if not done:
         raise InputError(f"{log_path}: no labelled scans{f' on {topic}' if topic else ''} to export")
@@ -181,7 +184,8 @@ def export_scans(
             out / "segments_categories.json",
             json.dumps(segments_categories(log.class_names, log.colors), indent=2) + "\n",
         )
-    _write_review_index(out, log_path, done, log.facts.get("labelset"), ranking if review else None)
+    picked = (ranking, spread) if review else None
+    _write_review_index(out, log_path, done, log.facts.get("labelset"), picked)
     return done
 
 
@@ -239,10 +243,10 @@ def _write_review_index(
     log_path: str | Path,
     done: list[ExportedScan],
     labelset: str | None = None,
-    ranking: str | None = None,
+    picked: tuple[str, bool] | None = None,
 ) -> None:
     """``review.json``: the exported scans in order, with their scores, files and identity, and the
-    ranking that picked them (absent when every scan was exported)."""
+    ranking that picked them and whether spread over the log (absent when every scan was exported)."""
     index = [
         {
             "name": s.name,
@@ -262,7 +266,7 @@ def _write_review_index(
             {
                 "source": str(log_path),
                 "labelset": labelset,
-                **({"ranking": ranking} if ranking else {}),
+                **({"ranking": picked[0], "spread": picked[1]} if picked else {}),
                 "scans": index,
             },
             indent=2,

@@ -11,10 +11,16 @@ so a whole log's summaries stay small):
   every predicted class counts the same whatever its size; scans are then taken greedily by the
   gain in ``sum over classes of sqrt(covered share)``, which favours the classes the scans picked
   so far cover least (rare classes are not drowned by road and vegetation).
+
+``spread`` (any ranking) cuts the log into ``k`` stretches of consecutive scans, as equal in count
+as they divide, and takes at most one scan from each: the ranking's first there. At 10 Hz
+neighbouring scans are near copies of each other, and the most uncertain ones come in runs (one
+hard scene seen for a second), so without it the ``k`` scans are often one scene ``k`` times.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +31,10 @@ from pipeline.label.uncertainty import scan_uncertainty
 
 RANKINGS = ("score", "entropy", "balanced")
 DEFAULT_RANKING = "score"
+#: ``export --review`` spreads its picks over the log unless told not to: on the simulated VLP-16
+#: drives of ``benchmarks/loop.py`` the spread ``score`` scans fine-tuned to within 1.1 points of
+#: random ones (44.7 / 53.0 against 45.8 / 53.1 %), the unspread ones to 32.5 / 53.1 %
+DEFAULT_SPREAD = True
 _MASS_FLOOR = 0.01  # a class's log-wide mass is at least this share of the mean class's (noise guard)
 
 
@@ -62,25 +72,57 @@ def summarise(
     return ScanSummary(seq, log_time_ns, mean, low, ent, mass)
 
 
-def rank(scans: list[ScanSummary], k: int, ranking: str = DEFAULT_RANKING) -> list[ScanSummary]:
-    """The ``k`` scans to review first under ``ranking``, in review order."""
+#: review order of the sorted rankings: most uncertain first, then the earlier scan
+_SORT_KEYS: dict[str, Callable[[ScanSummary], tuple[float, ...]]] = {
+    "score": lambda s: (s.mean_score, -s.low_score_share, s.seq),
+    "entropy": lambda s: (-(s.mean_entropy or 0.0), s.mean_score, s.seq),
+}
+
+
+def rank(
+    scans: list[ScanSummary], k: int, ranking: str = DEFAULT_RANKING, *, spread: bool = False
+) -> list[ScanSummary]:
+    """The ``k`` scans to review first under ``ranking``, in review order; with ``spread``, at most
+    one from each of ``k`` stretches of the log (see the module docstring)."""
     if ranking not in RANKINGS:
         raise InputError(f"unknown ranking {ranking!r}; choose {', '.join(RANKINGS)}")
-    if ranking == "score":
-        return sorted(scans, key=lambda s: (s.mean_score, -s.low_score_share, s.seq))[:k]
-    if ranking == "entropy":
-        if any(s.mean_entropy is None for s in scans):
-            raise InputError("ranking by entropy needs a log labelled with --uncertainty (no entropy field)")
-        return sorted(scans, key=lambda s: (-(s.mean_entropy or 0.0), s.mean_score, s.seq))[:k]
-    return [scans[i] for i in balanced_order(np.stack([s.class_mass for s in scans]), k)] if scans else []
+    group = stretches([s.seq for s in scans], k) if spread else None
+    if ranking == "balanced":
+        mass = np.stack([s.class_mass for s in scans]) if scans else np.zeros((0, 0))
+        return [scans[i] for i in balanced_order(mass, k, group)]
+    if ranking == "entropy" and any(s.mean_entropy is None for s in scans):
+        raise InputError("ranking by entropy needs a log labelled with --uncertainty (no entropy field)")
+    key = _SORT_KEYS[ranking]
+    order = sorted(range(len(scans)), key=lambda i: key(scans[i]))
+    return [scans[i] for i in first_per_group(order, k, group)]
 
 
-def balanced_order(mass: np.ndarray, k: int) -> list[int]:
+def stretches(seqs: list[int], k: int) -> np.ndarray:
+    """For each scan (by its ``seq``), which of ``k`` stretches of consecutive scans of the log it is in."""
+    position = np.argsort(np.argsort(np.asarray(seqs, dtype=np.int64), kind="stable"), kind="stable")
+    return position * max(k, 1) // max(len(seqs), 1)
+
+
+def first_per_group(order: list[int], k: int, group: np.ndarray | None) -> list[int]:
+    """The first ``k`` of ``order``, skipping any whose group (None: no groups) is already taken."""
+    if group is None:
+        return order[:k]
+    taken: set[int] = set()
+    chosen: list[int] = []
+    for i in order:
+        if int(group[i]) not in taken and len(chosen) < k:
+            taken.add(int(group[i]))
+            chosen.append(i)
+    return chosen
+
+
+def balanced_order(mass: np.ndarray, k: int, group: np.ndarray | None = None) -> list[int]:
     """Greedy class-balanced pick of ``k`` rows of ``mass`` (scans x classes uncertain mass).
 
     Each class's column is divided by its total (floored), so a row holds the share of each class's
     uncertain mass the scan covers; each step takes the row with the largest gain in
-    ``sum(sqrt(covered))`` (ties: the earlier scan)."""
+    ``sum(sqrt(covered))`` (ties: the earlier scan). With ``group`` (a group id per row), a pick
+    takes its whole group out of the running."""
     total = mass.sum(axis=0)
     present = total > 0
     floor = _MASS_FLOOR * float(total[present].mean()) if present.any() else 1.0
@@ -92,7 +134,11 @@ def balanced_order(mass: np.ndarray, k: int) -> list[int]:
         gain = (np.sqrt(covered + share) - np.sqrt(covered)).sum(axis=1)
         gain[~free] = -np.inf
         best = int(np.argmax(gain))
+        if not free[best]:
+            break
         chosen.append(best)
         free[best] = False
+        if group is not None:
+            free[group == group[best]] = False
         covered += share[best]
     return chosen

@@ -66,11 +66,14 @@ def test_resume_key_names_the_decoder_and_offline_settings_only_when_set():
         {"temporal": 2},
         {"sensor_model": "VLP16"},
         {"calibration": Path("VLS128.yaml")},
+        {"row_fill": "off"},
     ):
         key = output_settings(LabelOptions(input=None, output=None, **changed), "mcap")
         assert settings_hash(key) != base, changed
     plain = output_settings(LabelOptions(input=None, output=None), "mcap")
-    assert not {"tta", "temporal", "sensor_model", "calibration"} & set(plain)  # older fleets resume
+    assert not {"tta", "temporal", "sensor_model", "calibration", "row_fill"} & set(
+        plain
+    )  # older fleets resume
 
 
 def test_manifest_streams_in_rel_order_and_compaction_feeds_the_report(tmp_path):

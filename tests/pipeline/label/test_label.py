@@ -586,6 +586,7 @@ def test_mcap_job_batches_orders_and_records_everything(tmp_path, seg, monkeypat
         "salvaged_at": "",
         "device": "cpu",
         "precision": "fp32",
+        "row_fill": "auto",
         "color_fields": "rgb (PointCloud2) / red, green, blue, alpha (foxglove.PointCloud)",
         "entropy_field": "",
         "low_score_threshold": "0.5",
@@ -745,6 +746,7 @@ JOB_KEYS = [
     "harpnext.source",
     "harpnext.device",
     "harpnext.precision",
+    "harpnext.row_fill",
     "harpnext.low_score_threshold",
 ]
 
@@ -766,6 +768,7 @@ def test_parquet_job_carries_the_job_metadata(tmp_path, seg):
         "harpnext.source": "drive.mcap",
         "harpnext.device": "cpu",
         "harpnext.precision": "fp32",
+        "harpnext.row_fill": "auto",
         "harpnext.low_score_threshold": "0.25",
     }
     assert pq.ParquetFile(out).metadata.row_group(0).column(0).compression == "GZIP"

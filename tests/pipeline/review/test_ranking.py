@@ -11,7 +11,7 @@ import pytest
 from harpnext.errors import InputError
 from pipeline.cli import main
 from pipeline.review.labelled_log import iter_frames, open_labelled
-from pipeline.review.ranking import DEFAULT_RANKING, RANKINGS, ScanSummary, rank, summarise
+from pipeline.review.ranking import DEFAULT_RANKING, DEFAULT_SPREAD, RANKINGS, ScanSummary, rank, summarise
 from tests.helpers.scene import label_scene, write_scene_log
 
 
@@ -35,6 +35,7 @@ def test_each_ranking_picks_its_own_scans():
     assert picked("entropy") == [1, 3]  # highest mean entropy
     assert picked("balanced") == [3, 2]  # the scans holding the rare classes' uncertain points
     assert DEFAULT_RANKING == "score"  # the measured default (docs/review.md); change it with its figures
+    assert DEFAULT_SPREAD  # measured too (benchmarks/README.md, the annotation loop)
     with pytest.raises(InputError, match="unknown ranking"):
         rank(scans(), 2, "loss")
 
@@ -72,3 +73,40 @@ def test_export_rank_option(tmp_path):
         if ranking != "balanced":
             assert [s["log_time_ns"] for s in index["scans"]] == [f.log_time_ns for f in frames[:0:-1]]
         assert all("mean_entropy" in s for s in index["scans"])
+
+
+def run_of_doubt() -> list[ScanSummary]:
+    """Twelve scans in log order whose six least sure are one run (scans 6-11), as one hard scene."""
+    means = [0.90, 0.80, 0.85, 0.70, 0.88, 0.75, 0.50, 0.40, 0.45, 0.42, 0.48, 0.41]
+    mass = [np.array([1.0 - m, 0.0]) for m in means]
+    return [
+        ScanSummary(i, 100 + i, m, 0.0, 1.0 - m, c) for i, (m, c) in enumerate(zip(means, mass, strict=True))
+    ]
+
+
+@pytest.mark.parametrize("ranking", RANKINGS)
+def test_spread_takes_one_scan_from_each_stretch_of_the_log(ranking):
+    together = [s.seq for s in rank(run_of_doubt(), 3, ranking)]
+    spread = [s.seq for s in rank(run_of_doubt(), 3, ranking, spread=True)]
+    assert len(spread) == 3 and sorted(s // 4 for s in spread) == [0, 1, 2]  # stretches 0-3, 4-7, 8-11
+    if ranking != "balanced":
+        assert together == [7, 11, 9]  # the run itself
+        assert spread == [7, 11, 3]  # each stretch's least sure, in review order
+    assert [s.seq for s in rank(run_of_doubt(), 20, ranking, spread=True)] == sorted(
+        range(12), key=lambda i: [s.seq for s in rank(run_of_doubt(), 20, ranking)].index(i)
+    )  # more scans asked than the log has: every scan, in the ranking's order
+
+
+def test_export_spread_option_is_recorded(tmp_path):
+    src = write_scene_log(tmp_path / "scene.mcap", scans=4)
+    log = label_scene(src, tmp_path / "drive.mcap")
+    for flag, spread in (("--spread", True), ("--no-spread", False)):
+        out = tmp_path / flag
+        assert main(["export", str(log), "-o", str(out), "--review", "2", flag]) == 0
+        index = json.loads((out / "review.json").read_text())
+        assert index["spread"] is spread and len(index["scans"]) == 2
+        if spread:
+            stretch = {
+                f.log_time_ns: i // 2 for i, f in enumerate(iter_frames(open_labelled(log), truth=False))
+            }
+            assert sorted(stretch[s["log_time_ns"]] for s in index["scans"]) == [0, 1]
