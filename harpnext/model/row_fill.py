@@ -59,35 +59,22 @@ def _nearest_occupied(grid: torch.Tensor, step: int) -> tuple[torch.Tensor, torc
     return found, distance
 
 
-def virtual_points(
-    points: torch.Tensor, sizes: torch.Tensor, preset: Preset
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The virtual points of a concatenated batch (finite, non-zero depth) and the scan of each.
+def pixel_grid(points: torch.Tensor, sizes: torch.Tensor, preset: Preset) -> torch.Tensor:
+    """(B, H, W) int64: the index of each pixel's nearest point in the concatenated batch, -1 empty.
 
-    ``points`` (N, F), ``sizes`` (B,) per-scan counts. Returns ((V, F) points, (V,) int64 scan ids)."""
+    ``points`` (N, F) finite with non-zero depth, ``sizes`` (B,) per-scan counts."""
     b, h, w = int(sizes.numel()), preset.height, preset.width
     scan = torch.repeat_interleave(torch.arange(b, device=points.device), sizes.to(points.device))
     xyz = points[:, :3].float()
     depth = point_depth(xyz)
     rows, cols = spherical_projection(xyz, h, w, preset.fov_up, preset.fov_down, depth)
-    grid = nearest_winner((scan * h + rows) * w + cols, depth, b * h * w).view(b, h, w)
-    up, up_rows = _nearest_occupied(grid, -1)
-    down, down_rows = _nearest_occupied(grid, +1)
-    empty = (grid < 0) & (up >= 0) & (down >= 0)
-    a, z = up[empty], down[empty]
-    toward_up = (down_rows[empty] / (up_rows[empty] + down_rows[empty])).to(points.dtype).unsqueeze(1)
-    made = toward_up * points[a] + (1 - toward_up) * points[z]
-    return made, scan[a]
+    return nearest_winner((scan * h + rows) * w + cols, depth, b * h * w).view(b, h, w)
 
 
-def gap_rows(points: torch.Tensor, sizes: torch.Tensor, preset: Preset) -> torch.Tensor:
-    """(B,) int64: each scan's gap rows, the rows its beams skip (see the module docstring)."""
-    b, h, w = int(sizes.numel()), preset.height, preset.width
-    scan = torch.repeat_interleave(torch.arange(b, device=points.device), sizes.to(points.device))
-    rows, cols = spherical_projection(points[:, :3].float(), h, w, preset.fov_up, preset.fov_down)
-    occupied = torch.zeros(b * h * w, dtype=torch.float32, device=points.device)
-    occupied[(scan * h + rows) * w + cols] = 1.0
-    share = occupied.view(b, h, w).mean(dim=2)
+def gap_rows(grid: torch.Tensor) -> torch.Tensor:
+    """(B,) int64: each scan's gap rows in its ``pixel_grid``, the rows its beams skip (see the
+    module docstring)."""
+    share = (grid >= 0).float().mean(dim=2)
     above = torch.zeros_like(share)
     below = torch.zeros_like(share)
     for k in range(1, REACH + 1):
@@ -96,6 +83,18 @@ def gap_rows(points: torch.Tensor, sizes: torch.Tensor, preset: Preset) -> torch
     beams = torch.minimum(above, below)
     gap = (beams >= MIN_BEAM_SHARE) & (share < GAP_RATIO * beams)
     return gap.sum(dim=1)
+
+
+def virtual_points(points: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The virtual points of the batch whose ``pixel_grid`` is ``grid``, and the scan of each:
+    ((V, F) points, (V,) int64 scan ids)."""
+    up, up_rows = _nearest_occupied(grid, -1)
+    down, down_rows = _nearest_occupied(grid, +1)
+    empty = (grid < 0) & (up >= 0) & (down >= 0)
+    a, z = up[empty], down[empty]
+    toward_up = (down_rows[empty] / (up_rows[empty] + down_rows[empty])).to(points.dtype).unsqueeze(1)
+    scan = torch.arange(grid.shape[0], device=grid.device).view(-1, 1, 1).expand_as(grid)[empty]
+    return toward_up * points[a] + (1 - toward_up) * points[z], scan
 
 
 def fill_rows(
@@ -111,10 +110,11 @@ def fill_rows(
     keep_all = torch.ones(points.shape[0], dtype=torch.bool, device=points.device)
     if mode == "off" or points.shape[0] == 0:
         return points, sizes, keep_all
-    filled = gap_rows(points, sizes, preset) >= MIN_GAP_ROWS if mode == "auto" else None
+    grid = pixel_grid(points, sizes, preset)
+    filled = gap_rows(grid) >= MIN_GAP_ROWS if mode == "auto" else None
     if filled is not None and not bool(filled.any()):  # one check a batch: a dense sensor's path
         return points, sizes, keep_all
-    made, scan = virtual_points(points, sizes, preset)
+    made, scan = virtual_points(points, grid)
     if filled is not None:
         made, scan = made[filled[scan]], scan[filled[scan]]
     counts = torch.bincount(scan, minlength=sizes.numel())

@@ -11,7 +11,7 @@ from harpnext import Segmenter
 from harpnext.bench.scangen import generate_scan
 from harpnext.errors import InputError
 from harpnext.model.projection import spherical_projection
-from harpnext.model.row_fill import MIN_GAP_ROWS, fill_rows, gap_rows
+from harpnext.model.row_fill import MIN_GAP_ROWS, fill_rows, gap_rows, pixel_grid
 from harpnext.presets import NUSCENES
 from harpnext.train.loop import row_filled
 from tests.helpers.training import ring_scan
@@ -44,12 +44,12 @@ def test_a_sparse_scan_gets_points_in_its_empty_rows_between_its_beams() -> None
 
 
 def test_gap_rows_are_the_rows_a_sparse_sensors_beams_skip() -> None:
-    one = torch.tensor([0])
-    assert int(gap_rows(_scan(16), one + len(_scan(16)), NUSCENES)[0]) >= MIN_GAP_ROWS
-    assert int(gap_rows(_scan(32), one + len(_scan(32)), NUSCENES)[0]) == 0
+    def gaps(points: torch.Tensor) -> int:
+        return int(gap_rows(pixel_grid(points, torch.tensor([len(points)]), NUSCENES))[0])
+
+    assert gaps(_scan(16)) >= MIN_GAP_ROWS and gaps(_scan(32)) == 0
     for n in (300, 2500, 30000):  # a thin scan has empty pixels everywhere, but no rows its beams skip
-        pts = torch.from_numpy(generate_scan(NUSCENES, num_points=n, seed=n))
-        assert int(gap_rows(pts, torch.tensor([n]), NUSCENES)[0]) == 0
+        assert gaps(torch.from_numpy(generate_scan(NUSCENES, num_points=n, seed=n))) == 0
 
 
 def test_auto_fills_the_sparse_scan_of_a_batch_and_leaves_the_dense_one() -> None:
