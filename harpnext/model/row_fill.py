@@ -10,12 +10,13 @@ and never scores or writes them.
 
 Measured with the demo weights on simulated VLP-16 drives (20 scans each, fp32): 44.4 -> 51.3 %
 mIoU (``benchmarks/loop.py --seed 1``'s held-out drive) and 50.4 -> 57.1 % (``--seed 0``'s), about
-2,700 virtual points per 20,000-point scan. On a simulated HDL-32 drive, filling its few empty
-pixels (0.25 % of its points) cost 0.6 points. So ``auto`` fills only the scans with *gap rows*:
-at least ``MIN_GAP_ROWS`` rows whose share of occupied pixels is under ``GAP_RATIO`` of the less
-occupied of the best rows within ``REACH`` above and below them, those being at least
-``MIN_BEAM_SHARE`` occupied. A VLP-16 scan on the nuScenes image has 6-8 such rows (0 % between
-rows of 40-100 %); a real nuScenes HDL-32E scan has none (its emptiest row is 29 % occupied).
+2,700 virtual points per 20,000-point scan. On simulated HDL-32 drives, filling their few empty
+pixels (0.23 % of their points) cost 0.2 points (``benchmarks/row_fill.py``). So ``auto`` fills
+only the scans with *gap rows*: at least ``MIN_GAP_ROWS`` rows whose share of occupied pixels is
+under ``GAP_RATIO`` of the less occupied of the best rows within ``REACH`` above and below them,
+those being at least ``MIN_BEAM_SHARE`` occupied. Every scan of the simulated VLP-16 drives has 7
+such rows on the nuScenes image (0 % between rows of 40-100 %); a real nuScenes HDL-32E scan has
+none (its emptiest row is 29 % occupied).
 
 Everything runs on the points' device in a few tensor operations per batch: no loop over points.
 """
